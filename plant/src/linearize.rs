@@ -1,0 +1,189 @@
+//! Linearization about a state (MODEL.md §7): the 7x7 Jacobian, its
+//! eigenvalues, and the modes they form (natural frequency and damping ratio).
+
+use nalgebra::{Complex, SMatrix};
+use serde::Serialize;
+
+use crate::model::Model;
+use crate::state::{Inputs, State};
+
+/// The 7x7 Jacobian of the state derivative, row-major in the state order.
+pub type Jacobian = SMatrix<f64, 7, 7>;
+
+/// One vibration mode of the linearized rover.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Mode {
+    /// `body`, `wheel_hop`, `wheel_spin`, or `other`.
+    pub name: String,
+    /// A longer description for tables.
+    pub label: String,
+    /// Natural frequency f_n = omega_n / 2 pi [Hz]; for a real pair, the
+    /// equivalent sqrt(lambda1 lambda2) / 2 pi.
+    pub f_n_hz: f64,
+    /// Damped frequency |Im lambda| / 2 pi [Hz]; 0 for an overdamped pair.
+    pub f_damped_hz: f64,
+    /// Damping ratio -(lambda1 + lambda2) / (2 omega_n); > 1 when overdamped.
+    pub zeta: f64,
+    /// The mode's eigenvalues as `[re, im]` [1/s].
+    pub eigenvalues: Vec<[f64; 2]>,
+}
+
+/// The linearized rover.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct Linearization {
+    /// d(state derivative)/d(state).
+    #[serde(skip)]
+    pub jacobian: Jacobian,
+    /// All 7 eigenvalues as `[re, im]` [1/s], sorted by |lambda|.
+    pub eigenvalues: Vec<[f64; 2]>,
+    /// The modes (eigenvalue pairs), the cyclic `phi` root left out.
+    pub modes: Vec<Mode>,
+}
+
+/// Jacobian by central differences with one Richardson extrapolation
+/// (error O(h^4)); exact enough for 1e-10 relative eigenvalues away from the
+/// contact and stick/slip kinks, where the derivative is smooth.
+pub fn jacobian(model: &Model, x: &State, inputs: &Inputs) -> Jacobian {
+    let x0 = x.to_array();
+    let f = |xs: [f64; 7]| model.derivatives(&State::from_array(xs), inputs).to_array();
+    let mut jac = Jacobian::zeros();
+    for j in 0..7 {
+        let h = 1e-5 * x0[j].abs().max(1.0);
+        let central = |h: f64| {
+            let mut plus = x0;
+            let mut minus = x0;
+            plus[j] += h;
+            minus[j] -= h;
+            let (fp, fm) = (f(plus), f(minus));
+            let mut d = [0.0; 7];
+            for i in 0..7 {
+                d[i] = (fp[i] - fm[i]) / (2.0 * h);
+            }
+            d
+        };
+        let (d1, d2) = (central(h), central(2.0 * h));
+        for i in 0..7 {
+            jac[(i, j)] = (4.0 * d1[i] - d2[i]) / 3.0;
+        }
+    }
+    jac
+}
+
+/// Linearizes about `x` and sorts the eigenvalues into modes.
+pub fn linearize(model: &Model, x: &State, inputs: &Inputs) -> Linearization {
+    let jac = jacobian(model, x, inputs);
+    let mut eig: Vec<Complex<f64>> = jac.complex_eigenvalues().iter().copied().collect();
+    eig.sort_by(|a, b| a.norm().total_cmp(&b.norm()).then(a.im.total_cmp(&b.im)));
+    let scale = eig.iter().map(|l| l.norm()).fold(0.0, f64::max).max(1.0);
+    let r_s = model.outputs(x, inputs).r_s_m;
+
+    // Group the non-zero eigenvalues by the coordinate that dominates their
+    // eigenvector's displacement part [z, a beta, r_s phi].
+    let mut groups: [Vec<Complex<f64>>; 3] = Default::default();
+    for &l in &eig {
+        if l.norm() <= 1e-9 * scale {
+            continue; // phi is cyclic: lambda = 0
+        }
+        let v = eigenvector(&jac, l);
+        let w = [v[0].norm(), model.params().a * v[1].norm(), r_s * v[2].norm()];
+        let dominant = (0..3).max_by(|&a, &b| w[a].total_cmp(&w[b])).unwrap_or(0);
+        groups[dominant].push(l);
+    }
+
+    const NAMES: [(&str, &str); 3] = [
+        ("body", "body (chassis bounce)"),
+        ("wheel_hop", "wheel hop (trailing arm)"),
+        ("wheel_spin", "wheel spin / longitudinal tire"),
+    ];
+    let mut modes = Vec::new();
+    for (group, (name, label)) in groups.iter().zip(NAMES) {
+        if group.len() == 2 {
+            modes.push(pair_mode(name, label, group[0], group[1]));
+        } else {
+            // Not a pair (unusual parameters): one entry per root, named so.
+            for &l in group.iter().filter(|l| l.im >= 0.0) {
+                let conj = if l.im > 0.0 { l.conj() } else { l };
+                let mut m = pair_mode("other", label, l, conj);
+                m.label = format!("{label}, unpaired root");
+                modes.push(m);
+            }
+        }
+    }
+    Linearization {
+        jacobian: jac,
+        eigenvalues: eig.iter().map(|l| [l.re, l.im]).collect(),
+        modes,
+    }
+}
+
+fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mode {
+    let tau = std::f64::consts::TAU;
+    let omega_n = (l1 * l2).re.abs().sqrt();
+    let overdamped = l1.im == 0.0 && l2.im == 0.0;
+    let label = if overdamped && l1 != l2 {
+        format!("{label}, overdamped real pair")
+    } else {
+        label.to_string()
+    };
+    let mut eigenvalues = vec![[l1.re, l1.im], [l2.re, l2.im]];
+    eigenvalues.sort_by(|a, b| b[1].total_cmp(&a[1]).then(b[0].total_cmp(&a[0])));
+    Mode {
+        name: name.to_string(),
+        label,
+        f_n_hz: omega_n / tau,
+        f_damped_hz: l1.im.abs() / tau,
+        zeta: -(l1.re + l2.re) / (2.0 * omega_n),
+        eigenvalues,
+    }
+}
+
+/// A unit right eigenvector for `lambda`: the right singular vector of
+/// `A - lambda I` with the smallest singular value.
+fn eigenvector(jac: &Jacobian, lambda: Complex<f64>) -> [Complex<f64>; 7] {
+    let a = jac.map(|v| Complex::new(v, 0.0)) - SMatrix::<Complex<f64>, 7, 7>::identity() * lambda;
+    let svd = a.svd(false, true);
+    let v_t = svd.v_t.expect("v_t was requested");
+    let (k, _) = svd
+        .singular_values
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.total_cmp(b.1))
+        .unwrap_or((0, &0.0));
+    let mut v = [Complex::new(0.0, 0.0); 7];
+    for (i, slot) in v.iter_mut().enumerate() {
+        *slot = v_t[(k, i)].conj();
+    }
+    v
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::equilibrium::equilibrium;
+    use crate::params::Params;
+
+    #[test]
+    fn finite_difference_jacobian_is_consistent_with_a_step() {
+        // A small perturbation evolves as J dx to first order.
+        let p = Params::TABLE1;
+        let m = Model::new(p).unwrap();
+        let x = equilibrium(&p, 0.0).unwrap().state();
+        let j = jacobian(&m, &x, &Inputs::default());
+        let mut dx = [1e-7, -2e-7, 0.0, 3e-7, 1e-7, -1e-7, 2e-9];
+        let xa = x.to_array();
+        for i in 0..7 {
+            dx[i] += xa[i];
+        }
+        let d = m
+            .derivatives(&State::from_array(dx), &Inputs::default())
+            .to_array();
+        let mut pert = [0.0; 7];
+        for i in 0..7 {
+            pert[i] = dx[i] - xa[i];
+        }
+        for i in 0..7 {
+            let lin: f64 = (0..7).map(|k| j[(i, k)] * pert[k]).sum();
+            assert!((lin - d[i]).abs() < 1e-9, "row {i}: {lin} vs {}", d[i]);
+        }
+    }
+}

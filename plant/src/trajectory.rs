@@ -1,0 +1,144 @@
+//! The trajectory CSV: one row per step, every float in its shortest
+//! round-trip form, so a file read back gives the same bits.
+
+use std::io::{self, Write};
+
+use crate::sim::Sample;
+
+/// The columns, in order.
+pub const COLUMNS: [&str; 14] = [
+    "t_s",
+    "z_m",
+    "beta_rad",
+    "phi_rad",
+    "z_dot_m_s",
+    "beta_dot_rad_s",
+    "phi_dot_rad_s",
+    "delta_m",
+    "z_ddot_m_s2",
+    "fz_n",
+    "fx_n",
+    "u_m",
+    "u_dot_m_s",
+    "t_a_nm",
+];
+
+/// Writes trajectory rows to any sink (buffer it: rows are small).
+#[derive(Debug)]
+pub struct TrajectoryWriter<W: Write> {
+    out: W,
+    line: String,
+}
+
+impl<W: Write> TrajectoryWriter<W> {
+    /// Writes the header line.
+    pub fn new(mut out: W) -> io::Result<Self> {
+        writeln!(out, "{},step,contact,slip", COLUMNS.join(","))?;
+        Ok(TrajectoryWriter {
+            out,
+            line: String::with_capacity(512),
+        })
+    }
+
+    /// Writes one row.
+    pub fn write(&mut self, s: &Sample) -> io::Result<()> {
+        let x = &s.state;
+        let values = [
+            s.t_s(),
+            x.z_m,
+            x.beta_rad,
+            x.phi_rad,
+            x.z_dot_m_s,
+            x.beta_dot_rad_s,
+            x.phi_dot_rad_s,
+            x.delta_m,
+            s.outputs.z_ddot_m_s2,
+            s.outputs.fz_n,
+            s.outputs.fx_n,
+            s.inputs.u_m,
+            s.inputs.u_dot_m_s,
+            s.inputs.t_a_nm,
+        ];
+        self.line.clear();
+        let mut buf = ryu::Buffer::new();
+        for v in values {
+            self.line.push_str(format_f64(&mut buf, v));
+            self.line.push(',');
+        }
+        let mut ints = itoa_u64(s.step);
+        ints.push(',');
+        ints.push(if s.outputs.contact { '1' } else { '0' });
+        ints.push(',');
+        ints.push(if s.outputs.slip { '1' } else { '0' });
+        self.line.push_str(&ints);
+        self.line.push('\n');
+        self.out.write_all(self.line.as_bytes())
+    }
+
+    /// Flushes and returns the sink.
+    pub fn finish(mut self) -> io::Result<W> {
+        self.out.flush()?;
+        Ok(self.out)
+    }
+}
+
+/// Shortest round-trip text of `v` (`NaN`, `inf`, `-inf` for non-finite).
+pub fn format_f64(buf: &mut ryu::Buffer, v: f64) -> &str {
+    if v.is_finite() {
+        buf.format_finite(v)
+    } else if v.is_nan() {
+        "NaN"
+    } else if v > 0.0 {
+        "inf"
+    } else {
+        "-inf"
+    }
+}
+
+fn itoa_u64(v: u64) -> String {
+    v.to_string()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::Outputs;
+    use crate::state::{Inputs, State};
+
+    #[test]
+    fn rows_round_trip_bit_for_bit() {
+        let s = Sample {
+            step: 7,
+            t_ns: 7_000_000,
+            state: State {
+                z_m: 0.018419140634420912,
+                beta_rad: -0.03642522404620756,
+                phi_rad: 1e-300,
+                z_dot_m_s: -1.0 / 3.0,
+                beta_dot_rad_s: 5e-324,
+                phi_dot_rad_s: 123456789.0,
+                delta_m: -0.0,
+            },
+            inputs: Inputs {
+                u_m: 0.1,
+                u_dot_m_s: 0.2,
+                t_a_nm: 0.30000000000000004,
+            },
+            outputs: Outputs {
+                contact: true,
+                ..Outputs::default()
+            },
+        };
+        let mut w = TrajectoryWriter::new(Vec::new()).unwrap();
+        w.write(&s).unwrap();
+        let text = String::from_utf8(w.finish().unwrap()).unwrap();
+        let row: Vec<&str> = text.lines().nth(1).unwrap().split(',').collect();
+        let back: Vec<f64> = row[..14].iter().map(|v| v.parse().unwrap()).collect();
+        let x = s.state.to_array();
+        for i in 0..7 {
+            assert_eq!(back[i + 1].to_bits(), x[i].to_bits(), "column {}", COLUMNS[i + 1]);
+        }
+        assert_eq!(back[13].to_bits(), 0.30000000000000004f64.to_bits());
+        assert_eq!(&row[14..], &["7", "1", "0"]);
+    }
+}
