@@ -77,38 +77,69 @@ pub fn linearize(model: &Model, x: &State, inputs: &Inputs) -> Linearization {
     let scale = eig.iter().map(|l| l.norm()).fold(0.0, f64::max).max(1.0);
     let r_s = model.outputs(x, inputs).r_s_m;
 
-    // Group the non-zero eigenvalues by the coordinate that dominates their
-    // eigenvector's displacement part [z, a beta, r_s phi].
-    let mut groups: [Vec<Complex<f64>>; 3] = Default::default();
-    for &l in &eig {
-        if l.norm() <= 1e-9 * scale {
-            continue; // phi is cyclic: lambda = 0
-        }
-        let v = eigenvector(&jac, l);
-        let w = [v[0].norm(), model.params().a * v[1].norm(), r_s * v[2].norm()];
-        let dominant = (0..3).max_by(|&a, &b| w[a].total_cmp(&w[b])).unwrap_or(0);
-        groups[dominant].push(l);
+    // Pair the non-zero roots: complex conjugates together, real roots with
+    // their neighbours in value (phi is cyclic: its lambda = 0 is left out).
+    let roots: Vec<Complex<f64>> = eig.iter().copied().filter(|l| l.norm() > 1e-9 * scale).collect();
+    let mut pairs: Vec<(Complex<f64>, Complex<f64>)> = roots
+        .iter()
+        .filter(|l| l.im > 0.0)
+        .map(|&l| (l, l.conj()))
+        .collect();
+    let mut reals: Vec<Complex<f64>> = roots.iter().copied().filter(|l| l.im == 0.0).collect();
+    reals.sort_by(|a, b| a.re.total_cmp(&b.re));
+    for chunk in reals.chunks(2) {
+        pairs.push((chunk[0], *chunk.last().unwrap_or(&chunk[0])));
     }
 
+    // Name each pair by what moves most in its eigenvectors: the tire
+    // circumference (r_s phi: wheel spin), the chassis (z: body) or the wheel
+    // centre (z + a cos(beta) beta: wheel hop). In the body mode the wheel
+    // nearly stays on the plate while the chassis moves; in wheel hop the
+    // chassis nearly stays.
+    let a_cos = model.params().a * x.beta_rad.cos();
+    let shares: Vec<[f64; 3]> = pairs
+        .iter()
+        .map(|&(l1, l2)| {
+            let mut share = [0.0; 3];
+            for l in [l1, l2] {
+                let v = eigenvector(&jac, l);
+                let w = [v[0].norm(), (v[0] + v[1] * a_cos).norm(), r_s * v[2].norm()];
+                let total: f64 = w.iter().sum::<f64>().max(f64::MIN_POSITIVE);
+                for k in 0..3 {
+                    share[k] += w[k] / total;
+                }
+            }
+            share
+        })
+        .collect();
+    let mut names: Vec<Option<usize>> = vec![None; pairs.len()];
+    // Spin first (the clearest), then body, then wheel hop.
+    for kind in [2usize, 0, 1] {
+        let best = (0..pairs.len())
+            .filter(|&i| names[i].is_none())
+            .max_by(|&a, &b| {
+                let score = |i: usize| shares[i][kind] - shares[i].iter().sum::<f64>() / 3.0;
+                score(a).total_cmp(&score(b))
+            });
+        if let Some(i) = best {
+            names[i] = Some(kind);
+        }
+    }
     const NAMES: [(&str, &str); 3] = [
         ("body", "body (chassis bounce)"),
         ("wheel_hop", "wheel hop (trailing arm)"),
         ("wheel_spin", "wheel spin / longitudinal tire"),
     ];
-    let mut modes = Vec::new();
-    for (group, (name, label)) in groups.iter().zip(NAMES) {
-        if group.len() == 2 {
-            modes.push(pair_mode(name, label, group[0], group[1]));
-        } else {
-            // Not a pair (unusual parameters): one entry per root, named so.
-            for &l in group.iter().filter(|l| l.im >= 0.0) {
-                let conj = if l.im > 0.0 { l.conj() } else { l };
-                let mut m = pair_mode("other", label, l, conj);
-                m.label = format!("{label}, unpaired root");
-                modes.push(m);
-            }
-        }
-    }
+    let mut modes: Vec<(usize, Mode)> = pairs
+        .iter()
+        .zip(&names)
+        .map(|(&(l1, l2), name)| match name {
+            Some(k) => (*k, pair_mode(NAMES[*k].0, NAMES[*k].1, l1, l2)),
+            None => (3, pair_mode("other", "other", l1, l2)),
+        })
+        .collect();
+    modes.sort_by_key(|(k, _)| *k);
+    let modes = modes.into_iter().map(|(_, m)| m).collect();
     Linearization {
         jacobian: jac,
         eigenvalues: eig.iter().map(|l| [l.re, l.im]).collect(),
@@ -135,6 +166,54 @@ fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mod
         zeta: -(l1.re + l2.re) / (2.0 * omega_n),
         eigenvalues,
     }
+}
+
+/// d(state derivative)/du: how the plate displacement drives the linearized
+/// rover (u_dot enters no force, MODEL.md §5).
+pub fn plate_input_column(model: &Model, x: &State, inputs: &Inputs) -> [f64; 7] {
+    let h = 1e-6;
+    let at = |du: f64| {
+        let i = Inputs {
+            u_m: inputs.u_m + du,
+            ..*inputs
+        };
+        model.derivatives(x, &i).to_array()
+    };
+    let (p1, m1, p2, m2) = (at(h), at(-h), at(2.0 * h), at(-2.0 * h));
+    let mut b = [0.0; 7];
+    for i in 0..7 {
+        let d1 = (p1[i] - m1[i]) / (2.0 * h);
+        let d2 = (p2[i] - m2[i]) / (4.0 * h);
+        b[i] = (4.0 * d1 - d2) / 3.0;
+    }
+    b
+}
+
+/// Linear plate-to-chassis-acceleration transfer |Z_ddot / U| at `omega_rad_s`.
+pub fn z_ddot_gain(jac: &Jacobian, b: &[f64; 7], omega_rad_s: f64) -> f64 {
+    let jw = Complex::new(0.0, omega_rad_s);
+    let a = SMatrix::<Complex<f64>, 7, 7>::identity() * jw - jac.map(|v| Complex::new(v, 0.0));
+    let rhs = nalgebra::SVector::<Complex<f64>, 7>::from_fn(|i, _| Complex::new(b[i], 0.0));
+    match a.lu().solve(&rhs) {
+        // z_ddot = j omega z_dot.
+        Some(x) => (jw * x[3]).norm(),
+        None => f64::INFINITY,
+    }
+}
+
+/// RMS chassis acceleration of the linearized rover on a random road: the
+/// discrete sum `sqrt(sum A_i^2/2 |H(j Omega_i v)|^2)` (MODEL.md §10).
+pub fn linear_rms_z_ddot(model: &Model, x: &State, road: &crate::road::Iso8608Road) -> f64 {
+    let inputs = Inputs::default();
+    let jac = jacobian(model, x, &inputs);
+    let b = plate_input_column(model, x, &inputs);
+    let v = road.spec().speed_m_s;
+    road.wave_numbers()
+        .iter()
+        .zip(road.amplitudes())
+        .map(|(&o, &a)| 0.5 * a * a * z_ddot_gain(&jac, &b, o * v).powi(2))
+        .sum::<f64>()
+        .sqrt()
 }
 
 /// A unit right eigenvector for `lambda`: the right singular vector of

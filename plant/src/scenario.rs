@@ -364,6 +364,21 @@ impl Scenario {
         })
     }
 
+    /// The same scenario with another step (duration must stay a whole
+    /// number of steps). Integrator and input sampling are kept.
+    pub fn with_dt(&self, dt_s: f64) -> Result<Scenario, ScenarioError> {
+        let mut file = self.file.clone();
+        file.dt_s = dt_s;
+        // Paths in `file` were resolved on load, so no base folder is needed.
+        let mut s = Scenario::from_file(file, Path::new("."))?;
+        s.integrator = self.integrator;
+        s.inputs = self.inputs;
+        if let (RoadProfile::Iso8608(mine), RoadProfile::Iso8608(_)) = (&self.road, &s.road) {
+            s.road = RoadProfile::Iso8608(mine.clone());
+        }
+        Ok(s)
+    }
+
     /// The step [s].
     pub fn dt_s(&self) -> f64 {
         self.dt_ns as f64 / 1e9

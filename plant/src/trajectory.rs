@@ -82,6 +82,9 @@ impl<W: Write> TrajectoryWriter<W> {
     }
 }
 
+/// Scratch space for [`format_f64`].
+pub type FloatBuffer = ryu::Buffer;
+
 /// Shortest round-trip text of `v` (`NaN`, `inf`, `-inf` for non-finite).
 pub fn format_f64(buf: &mut ryu::Buffer, v: f64) -> &str {
     if v.is_finite() {

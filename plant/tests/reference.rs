@@ -313,3 +313,19 @@ fn reference_bump_is_the_scenario_bump() {
     let road = RoadProfile::CosineBump(b);
     assert_eq!(road.sample(0.25).u_m, 0.05);
 }
+
+#[test]
+fn linear_theory_rms_on_random_roads_matches_reference() {
+    use qrm_plant::linearize::linear_rms_z_ddot;
+    use qrm_plant::road::{Iso8608Road, Iso8608Spec};
+    let r = reference();
+    let p = Params::TABLE1;
+    let m = Model::new(p).unwrap();
+    let eq = equilibrium(&p, 0.0).unwrap();
+    for (phi0, key) in [(1e-6, "phi0=1e-06"), (16e-6, "phi0=1.6e-05"), (256e-6, "phi0=0.000256")] {
+        let road = Iso8608Road::seeded(Iso8608Spec::reference(22.222, phi0), 1).unwrap();
+        let got = linear_rms_z_ddot(&m, &eq.state(), &road);
+        let want = f(&r, &format!("random_road_linear_theory/rms_zdd_linear/{key}/discrete_sum"));
+        assert!(((got - want) / want).abs() < 1e-6, "{key}: {got} vs {want}");
+    }
+}

@@ -1,0 +1,43 @@
+//! The commands of `qrm`.
+
+pub mod args;
+mod equilibrium;
+mod output;
+mod plot;
+mod simulate;
+mod study;
+
+use std::path::Path;
+
+use anyhow::{Context, Result};
+use qrm_plant::Params;
+
+use args::{Cli, Command, RoverArg};
+
+/// Runs one command.
+pub fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Equilibrium(a) => equilibrium::run(&a),
+        Command::Simulate(a) => simulate::run(&a),
+        Command::Study(a) => study::run(&a),
+    }
+}
+
+/// The rover parameters: the file given, or the paper's Table 1.
+pub fn load_rover(arg: &RoverArg) -> Result<(Params, String)> {
+    match &arg.rover {
+        Some(path) => Ok((
+            Params::load(path).context("cannot use the rover file")?,
+            path.display().to_string(),
+        )),
+        None => Ok((Params::TABLE1, "Table 1 (built in)".to_string())),
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename, so a
+/// reader never sees half a file.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let tmp = output::temp_path(path);
+    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}

@@ -1,0 +1,143 @@
+//! `qrm simulate`: an offline run of a scenario.
+
+use std::fs::File;
+use std::io::{BufWriter, IsTerminal};
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use qrm_plant::road::load_phases;
+use qrm_plant::trajectory::TrajectoryWriter;
+use qrm_plant::{RideMetrics, Scenario, Simulation};
+use serde_json::json;
+
+use super::args::SimulateArgs;
+use super::output::{ride_table, temp_path};
+use super::plot::{self, Series};
+
+pub fn run(a: &SimulateArgs) -> Result<()> {
+    let (p, rover) = super::load_rover(&a.rover)?;
+    let mut scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
+    if let Some(dt) = a.dt {
+        scenario = scenario
+            .with_dt(dt)
+            .with_context(|| format!("--dt {dt} does not fit the scenario"))?;
+    }
+    if let Some(i) = a.integrator {
+        scenario.integrator = i;
+    }
+    if let Some(i) = a.inputs {
+        scenario.inputs = i;
+    }
+    if let Some(path) = &a.phases {
+        let phases = load_phases(path).context("cannot use --phases")?;
+        scenario
+            .replace_phases(phases)
+            .context("cannot use --phases")?;
+    }
+    let mut sim = Simulation::new(p, &scenario).context("cannot start the simulation")?;
+    let mut metrics = RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, sim.equilibrium());
+
+    let tmp = temp_path(&a.out);
+    let file = File::create(&tmp).with_context(|| format!("cannot create {}", a.out.display()))?;
+    let mut writer = TrajectoryWriter::new(BufWriter::with_capacity(1 << 20, file))?;
+    let steps = sim.steps();
+    let bar = progress(steps);
+    let stride = (steps / 20_000).max(1);
+    let mut series = plot_series();
+    let eq = *sim.equilibrium();
+    let mut failure = None;
+    while let Some(s) = sim.step() {
+        writer.write(&s)?;
+        metrics.push(&s);
+        if s.step % stride == 0 {
+            let t = s.t_s();
+            for (ser, v) in series.iter_mut().zip([
+                s.state.z_m - eq.z_st_m,
+                s.state.beta_rad,
+                s.outputs.z_ddot_m_s2,
+                s.outputs.fz_n,
+                s.inputs.u_m,
+                s.inputs.t_a_nm,
+            ]) {
+                ser.x.push(t);
+                ser.y.push(v);
+            }
+        }
+        if s.step % 65_536 == 0 {
+            bar.set_position(s.step);
+        }
+        if !sim.plant().state().is_finite() {
+            failure = Some(s.step);
+            break;
+        }
+    }
+    bar.finish_and_clear();
+    writer.finish()?;
+    std::fs::rename(&tmp, &a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+    if let Some(k) = failure {
+        bail!(
+            "the state became non-finite in step {k} (t = {} s); the trajectory up to it is in {}",
+            k as f64 * scenario.dt_s(),
+            a.out.display()
+        );
+    }
+    if let Some(png) = &a.plot {
+        let title = format!("{} ({}, {}, {})", a.scenario.display(), scenario.road.kind(), scenario.integrator, scenario.inputs);
+        plot::panels(png, &title, "t [s]", &series, false)?;
+    }
+    let summary = metrics.summary();
+    if a.json {
+        let out = json!({
+            "scenario": a.scenario,
+            "rover": rover,
+            "steps": steps,
+            "dt_s": scenario.dt_s(),
+            "integrator": scenario.integrator.name(),
+            "inputs": scenario.inputs.name(),
+            "trajectory": a.out,
+            "metrics": summary,
+        });
+        println!("{}", serde_json::to_string_pretty(&out)?);
+    } else {
+        println!(
+            "{}: {steps} steps of {} s ({}, inputs {}), rover {rover}",
+            a.scenario.display(),
+            scenario.dt_s(),
+            scenario.integrator,
+            scenario.inputs
+        );
+        println!("trajectory: {}", a.out.display());
+        if let Some(png) = &a.plot {
+            println!("plot: {}", png.display());
+        }
+        println!("\nRide metrics");
+        print!("{}", ride_table(&summary));
+    }
+    Ok(())
+}
+
+fn plot_series() -> Vec<Series> {
+    [
+        ("z - z_st [m]", "z - z_st"),
+        ("beta [rad]", "beta"),
+        ("z_ddot [m/s^2]", "z_ddot"),
+        ("F_z [N]", "F_z"),
+        ("u [m]", "u"),
+        ("T_a [N m]", "T_a"),
+    ]
+    .into_iter()
+    .map(|(panel, name)| Series::new(panel, name))
+    .collect()
+}
+
+fn progress(steps: u64) -> ProgressBar {
+    if steps < 500_000 || !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(steps);
+    bar.set_style(
+        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
+}
