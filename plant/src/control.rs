@@ -11,28 +11,28 @@ use crate::state::State;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum Controller {
-    /// T_a = 0.
-    Passive,
+    /// T_a = 0. (A struct variant, so that stray keys beside `kind` are refused.)
+    Passive {},
     /// Skyhook damper on the chassis: the actuator pushes the chassis with
     /// F_a = -c_sky z_dot, i.e. T_a = -F_a a cos(beta) = c_sky z_dot a cos(beta)
     /// (MODEL.md §4), saturated at +-max_torque_nm.
     Skyhook {
-        /// Skyhook damping [N s/m].
+        /// Skyhook damping \[N s/m\].
         c_sky_n_s_m: f64,
-        /// Torque saturation [N m]; no limit when absent.
+        /// Torque saturation \[N m\]; no limit when absent.
         #[serde(default)]
         max_torque_nm: Option<f64>,
     },
-    /// A constant torque [N m].
+    /// A constant torque \[N m\].
     Constant {
-        /// The torque [N m].
+        /// The torque \[N m\].
         torque_nm: f64,
     },
 }
 
 impl Default for Controller {
     fn default() -> Self {
-        Controller::Passive
+        Controller::Passive {}
     }
 }
 
@@ -40,7 +40,7 @@ impl Controller {
     /// Checks the gains.
     pub fn validate(&self) -> Result<(), FieldError> {
         match *self {
-            Controller::Passive => Ok(()),
+            Controller::Passive {} => Ok(()),
             Controller::Skyhook {
                 c_sky_n_s_m,
                 max_torque_nm,
@@ -55,11 +55,11 @@ impl Controller {
         }
     }
 
-    /// The torque answering a sample of state `x` [N m].
+    /// The torque answering a sample of state `x` \[N m\].
     #[inline]
     pub fn torque_nm(&self, p: &Params, x: &State) -> f64 {
         match *self {
-            Controller::Passive => 0.0,
+            Controller::Passive {} => 0.0,
             Controller::Skyhook {
                 c_sky_n_s_m,
                 max_torque_nm,
@@ -77,7 +77,7 @@ impl Controller {
     /// Short kind name.
     pub fn kind(&self) -> &'static str {
         match self {
-            Controller::Passive => "passive",
+            Controller::Passive {} => "passive",
             Controller::Skyhook { .. } => "skyhook",
             Controller::Constant { .. } => "constant",
         }

@@ -8,23 +8,23 @@ use crate::state::State;
 /// The rover at rest on a plate at height `u_m` with a constant active torque.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
 pub struct Equilibrium {
-    /// Plate height the equilibrium is for [m].
+    /// Plate height the equilibrium is for \[m\].
     pub u_m: f64,
-    /// Constant active torque [N m].
+    /// Constant active torque \[N m\].
     pub t_a_nm: f64,
-    /// Static trailing-arm angle [rad].
+    /// Static trailing-arm angle \[rad\].
     pub beta_st_rad: f64,
-    /// Static chassis displacement (includes `u_m`) [m].
+    /// Static chassis displacement (includes `u_m`) \[m\].
     pub z_st_m: f64,
-    /// Static vertical tire load m_t g [N].
+    /// Static vertical tire load m_t g \[N\].
     pub fz_st_n: f64,
-    /// Static tire radius r_s,st [m].
+    /// Static tire radius r_s,st \[m\].
     pub rs_st_m: f64,
-    /// Static tire deflection r_0 - r_s,st [m].
+    /// Static tire deflection r_0 - r_s,st \[m\].
     pub tire_deflection_m: f64,
-    /// Suspension torque at rest [N m].
+    /// Suspension torque at rest \[N m\].
     pub ts_st_nm: f64,
-    /// Horizontal distance of the wheel centre behind B [m].
+    /// Horizontal distance of the wheel centre behind B \[m\].
     pub wheel_centre_behind_b_m: f64,
     /// Newton iterations taken.
     pub iterations: u32,
@@ -47,15 +47,15 @@ pub enum EquilibriumError {
     /// The tire's static deflection m_t g / c_z reaches its radius.
     #[error("EquilibriumError::TireBottomsOut: static tire deflection {deflection_m} m >= r0 {r0_m} m; raise c_z_n_m")]
     TireBottomsOut {
-        /// m_t g / c_z [m].
+        /// m_t g / c_z \[m\].
         deflection_m: f64,
-        /// r_0 [m].
+        /// r_0 \[m\].
         r0_m: f64,
     },
     /// Newton left |beta| < pi/2 or did not converge: the spring cannot hold the load.
     #[error("EquilibriumError::NoRoot: no static arm angle in |beta| < pi/2 (last beta {beta_rad} rad); the preload/spring cannot carry the load")]
     NoRoot {
-        /// The last iterate [rad].
+        /// The last iterate \[rad\].
         beta_rad: f64,
     },
 }
@@ -102,7 +102,7 @@ pub fn equilibrium_with_torque(
             break;
         }
     }
-    if !(last_step.abs() <= 1e-12) {
+    if last_step.is_nan() || last_step.abs() > 1e-12 {
         return Err(EquilibriumError::NoRoot { beta_rad: beta });
     }
     let (sb, cb) = beta.sin_cos();

@@ -85,11 +85,15 @@ pub fn finite(field: &str, v: f64) -> Result<f64, FieldError> {
     }
 }
 
-/// Checks that `v` is finite and inside `[lo, hi]`.
+/// Checks that `v` is finite and inside `\[lo, hi\]`.
 pub fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<f64, FieldError> {
     if v.is_finite() && v >= lo && v <= hi {
         Ok(v)
     } else {
-        Err(FieldError::new(field, v, format!("finite and in [{lo}, {hi}]")))
+        Err(FieldError::new(
+            field,
+            v,
+            format!("finite and in [{lo}, {hi}]"),
+        ))
     }
 }

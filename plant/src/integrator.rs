@@ -137,6 +137,8 @@ impl FromStr for IntegratorKind {
         IntegratorKind::ALL
             .into_iter()
             .find(|k| k.name() == s)
-            .ok_or_else(|| FieldError::text("integrator", s, "one of rk4, heun, semi_implicit_euler"))
+            .ok_or_else(|| {
+                FieldError::text("integrator", s, "one of rk4, heun, semi_implicit_euler")
+            })
     }
 }

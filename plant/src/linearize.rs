@@ -17,14 +17,14 @@ pub struct Mode {
     pub name: String,
     /// A longer description for tables.
     pub label: String,
-    /// Natural frequency f_n = omega_n / 2 pi [Hz]; for a real pair, the
+    /// Natural frequency f_n = omega_n / 2 pi \[Hz\]; for a real pair, the
     /// equivalent sqrt(lambda1 lambda2) / 2 pi.
     pub f_n_hz: f64,
-    /// Damped frequency |Im lambda| / 2 pi [Hz]; 0 for an overdamped pair.
+    /// Damped frequency |Im lambda| / 2 pi \[Hz\]; 0 for an overdamped pair.
     pub f_damped_hz: f64,
     /// Damping ratio -(lambda1 + lambda2) / (2 omega_n); > 1 when overdamped.
     pub zeta: f64,
-    /// The mode's eigenvalues as `[re, im]` [1/s].
+    /// The mode's eigenvalues as `\[re, im\]` \[1/s\].
     pub eigenvalues: Vec<[f64; 2]>,
 }
 
@@ -34,7 +34,7 @@ pub struct Linearization {
     /// d(state derivative)/d(state).
     #[serde(skip)]
     pub jacobian: Jacobian,
-    /// All 7 eigenvalues as `[re, im]` [1/s], sorted by |lambda|.
+    /// All 7 eigenvalues as `\[re, im\]` \[1/s\], sorted by |lambda|.
     pub eigenvalues: Vec<[f64; 2]>,
     /// The modes (eigenvalue pairs), the cyclic `phi` root left out.
     pub modes: Vec<Mode>,
@@ -79,7 +79,11 @@ pub fn linearize(model: &Model, x: &State, inputs: &Inputs) -> Linearization {
 
     // Pair the non-zero roots: complex conjugates together, real roots with
     // their neighbours in value (phi is cyclic: its lambda = 0 is left out).
-    let roots: Vec<Complex<f64>> = eig.iter().copied().filter(|l| l.norm() > 1e-9 * scale).collect();
+    let roots: Vec<Complex<f64>> = eig
+        .iter()
+        .copied()
+        .filter(|l| l.norm() > 1e-9 * scale)
+        .collect();
     let mut pairs: Vec<(Complex<f64>, Complex<f64>)> = roots
         .iter()
         .filter(|l| l.im > 0.0)

@@ -9,19 +9,19 @@ use crate::state::{Derivatives, Inputs, State};
 /// Contact forces and kinematic outputs at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Outputs {
-    /// Vertical tire force on the wheel, >= 0 [N].
+    /// Vertical tire force on the wheel, >= 0 \[N\].
     pub fz_n: f64,
-    /// Longitudinal tire force on the wheel, |F_x| <= mu F_z [N].
+    /// Longitudinal tire force on the wheel, |F_x| <= mu F_z \[N\].
     pub fx_n: f64,
-    /// Chassis acceleration [m/s²].
+    /// Chassis acceleration \[m/s²\].
     pub z_ddot_m_s2: f64,
-    /// Trailing-arm angular acceleration [rad/s²].
+    /// Trailing-arm angular acceleration \[rad/s²\].
     pub beta_ddot_rad_s2: f64,
-    /// Static (loaded) tire radius: wheel-centre height above the plate [m].
+    /// Static (loaded) tire radius: wheel-centre height above the plate \[m\].
     pub r_s_m: f64,
-    /// x-velocity of the wheel material point at the contact [m/s].
+    /// x-velocity of the wheel material point at the contact \[m/s\].
     pub v_p_m_s: f64,
-    /// Suspension torque T_s (eq 7) [N m].
+    /// Suspension torque T_s (eq 7) \[N m\].
     pub t_s_nm: f64,
     /// The tire touches the plate (r_s < r_0).
     pub contact: bool,
@@ -32,14 +32,14 @@ pub struct Outputs {
 /// Energy of the rover relative to z = 0, beta = 0 at a fixed plate height.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Energy {
-    /// Kinetic energy [J].
+    /// Kinetic energy \[J\].
     pub kinetic_j: f64,
-    /// Gravity, torsion spring, tire and bristle potential [J].
+    /// Gravity, torsion spring, tire and bristle potential \[J\].
     pub potential_j: f64,
 }
 
 impl Energy {
-    /// Kinetic + potential [J].
+    /// Kinetic + potential \[J\].
     pub fn total_j(&self) -> f64 {
         self.kinetic_j + self.potential_j
     }
@@ -91,17 +91,17 @@ impl Model {
         &self.p
     }
 
-    /// Total mass m_t [kg].
+    /// Total mass m_t \[kg\].
     pub fn total_mass(&self) -> f64 {
         self.m_t
     }
 
-    /// Coupling mass m_k = s m_K + a m_W [kg m].
+    /// Coupling mass m_k = s m_K + a m_W \[kg m\].
     pub fn coupling_mass(&self) -> f64 {
         self.m_k
     }
 
-    /// Arm + wheel inertia about B, I_B [kg m²].
+    /// Arm + wheel inertia about B, I_B \[kg m²\].
     pub fn arm_inertia(&self) -> f64 {
         self.i_b
     }
@@ -185,7 +185,11 @@ impl Model {
         let p = &self.p;
         let sb = x.beta_rad.sin();
         let r_s = self.h_minus_b + x.z_m + p.a * sb - u_m;
-        let fz = if r_s < p.r0 { p.c_z * (p.r0 - r_s) } else { 0.0 };
+        let fz = if r_s < p.r0 {
+            p.c_z * (p.r0 - r_s)
+        } else {
+            0.0
+        };
         let v_p = p.a * sb * x.beta_dot_rad_s - r_s * x.phi_dot_rad_s;
         let f_s = -p.c_x * x.delta_m - p.d_x * v_p;
         let limit = p.mu * fz;

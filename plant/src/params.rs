@@ -13,58 +13,58 @@ use crate::error::FieldError;
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
-    /// Gravity [m/s²].
+    /// Gravity \[m/s²\].
     #[serde(rename = "g_m_s2")]
     pub g: f64,
-    /// Joint B to the knuckle/trailing-arm centre of mass [m].
+    /// Joint B to the knuckle/trailing-arm centre of mass \[m\].
     #[serde(rename = "s_m")]
     pub s: f64,
-    /// Joint B to the wheel centre [m].
+    /// Joint B to the wheel centre \[m\].
     #[serde(rename = "a_m")]
     pub a: f64,
-    /// Chassis centre C to joint B (B lies b below C) [m].
+    /// Chassis centre C to joint B (B lies b below C) \[m\].
     #[serde(rename = "b_m")]
     pub b: f64,
-    /// Height of C above the plate zero level at z = 0 [m].
+    /// Height of C above the plate zero level at z = 0 \[m\].
     #[serde(rename = "h_m")]
     pub h: f64,
-    /// Unloaded tire radius [m].
+    /// Unloaded tire radius \[m\].
     #[serde(rename = "r0_m")]
     pub r0: f64,
-    /// Chassis (quarter) mass [kg].
+    /// Chassis (quarter) mass \[kg\].
     #[serde(rename = "m_c_kg")]
     pub m_c: f64,
-    /// Knuckle + trailing-arm mass [kg].
+    /// Knuckle + trailing-arm mass \[kg\].
     #[serde(rename = "m_k_kg")]
     pub m_k: f64,
-    /// Wheel mass [kg].
+    /// Wheel mass \[kg\].
     #[serde(rename = "m_w_kg")]
     pub m_w: f64,
-    /// Knuckle inertia about its centre of mass [kg m²].
+    /// Knuckle inertia about its centre of mass \[kg m²\].
     #[serde(rename = "theta_k_kg_m2")]
     pub theta_k: f64,
-    /// Wheel inertia about its axle [kg m²].
+    /// Wheel inertia about its axle \[kg m²\].
     #[serde(rename = "theta_w_kg_m2")]
     pub theta_w: f64,
-    /// Torsion-spring preload [N m].
+    /// Torsion-spring preload \[N m\].
     #[serde(rename = "t_s0_nm")]
     pub t_s0: f64,
-    /// Torsion-spring rate [N m/rad].
+    /// Torsion-spring rate \[N m/rad\].
     #[serde(rename = "c_s_nm_rad")]
     pub c_s: f64,
-    /// Torsional damping coefficient [N m s/rad].
+    /// Torsional damping coefficient \[N m s/rad\].
     #[serde(rename = "d_s_nm_s_rad")]
     pub d_s: f64,
-    /// Longitudinal tire (bristle) stiffness [N/m].
+    /// Longitudinal tire (bristle) stiffness \[N/m\].
     #[serde(rename = "c_x_n_m")]
     pub c_x: f64,
-    /// Longitudinal tire (bristle) damping [N s/m].
+    /// Longitudinal tire (bristle) damping \[N s/m\].
     #[serde(rename = "d_x_n_s_m")]
     pub d_x: f64,
-    /// Vertical tire stiffness [N/m].
+    /// Vertical tire stiffness \[N/m\].
     #[serde(rename = "c_z_n_m")]
     pub c_z: f64,
-    /// Friction coefficient bounding |F_x| <= mu F_z [-].
+    /// Friction coefficient bounding |F_x| <= mu F_z \[-\].
     pub mu: f64,
 }
 
@@ -218,12 +218,12 @@ impl Params {
         })
     }
 
-    /// Total mass m_t = m_C + m_K + m_W [kg].
+    /// Total mass m_t = m_C + m_K + m_W \[kg\].
     pub fn total_mass(&self) -> f64 {
         self.m_c + self.m_k + self.m_w
     }
 
-    /// Static vertical tire load G = m_t g [N].
+    /// Static vertical tire load G = m_t g \[N\].
     pub fn static_tire_load(&self) -> f64 {
         self.total_mass() * self.g
     }

@@ -11,11 +11,11 @@ use serde::{Deserialize, Serialize};
 use crate::control::Controller;
 use crate::error::{non_negative, positive, FieldError};
 use crate::integrator::IntegratorKind;
+use crate::road::iso8608::{load_phases, Iso8608Spec};
 use crate::road::{
     CosineBump, DriveFileError, DriveTrace, Iso8608Road, PhasesError, RectBump, RoadClass,
     RoadProfile, SineSweep, SweepLaw,
 };
-use crate::road::iso8608::{load_phases, Iso8608Spec};
 use crate::sim::InputSampling;
 use crate::state::State;
 
@@ -28,50 +28,50 @@ pub enum InitialKind {
     /// controller the equilibrium includes its torque.
     #[default]
     Equilibrium,
-    /// The `[initial_state]` table, missing components 0.
+    /// The `\[initial_state\]` table, missing components 0.
     State,
 }
 
-/// The `[road]` table as written.
+/// The `\[road\]` table as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
 pub enum RoadSpec {
     /// A still plate at `height_m`.
     Flat {
-        /// Plate height [m].
+        /// Plate height \[m\].
         #[serde(default)]
         height_m: f64,
     },
     /// Rectangular bump.
     RectBump {
-        /// Driving speed [m/s].
+        /// Driving speed \[m/s\].
         speed_m_s: f64,
-        /// Bump height [m] (negative: pothole).
+        /// Bump height \[m\] (negative: pothole).
         height_m: f64,
-        /// Bump length [m].
+        /// Bump length \[m\].
         length_m: f64,
-        /// Distance to the bump's start [m].
+        /// Distance to the bump's start \[m\].
         start_m: f64,
     },
     /// Cosine bump.
     CosineBump {
-        /// Driving speed [m/s].
+        /// Driving speed \[m/s\].
         speed_m_s: f64,
-        /// Bump height [m].
+        /// Bump height \[m\].
         height_m: f64,
-        /// Bump length [m].
+        /// Bump length \[m\].
         length_m: f64,
-        /// Distance to the bump's start [m].
+        /// Distance to the bump's start \[m\].
         start_m: f64,
     },
     /// ISO 8608 random road; give `class` or `phi0`, not both.
     Iso8608 {
-        /// Driving speed [m/s].
+        /// Driving speed \[m/s\].
         speed_m_s: f64,
         /// Road class A..H (w = 2 centre lines).
         #[serde(default)]
         class: Option<String>,
-        /// PSD level at 1 rad/m [m²/(rad/m)].
+        /// PSD level at 1 rad/m \[m²/(rad/m)\].
         #[serde(default)]
         phi0: Option<f64>,
         /// Waviness w.
@@ -80,10 +80,10 @@ pub enum RoadSpec {
         /// Number of harmonics.
         #[serde(default = "default_n")]
         n: usize,
-        /// Lowest wave number [rad/m].
+        /// Lowest wave number \[rad/m\].
         #[serde(default = "default_omega_min")]
         omega_min_rad_m: f64,
-        /// Highest wave number [rad/m].
+        /// Highest wave number \[rad/m\].
         #[serde(default = "default_omega_max")]
         omega_max_rad_m: f64,
         /// Seed of the phase generator.
@@ -96,24 +96,24 @@ pub enum RoadSpec {
     },
     /// A recorded plate trace; `path` relative to the scenario file.
     DriveFile {
-        /// CSV `t_s,u_m[,u_dot_m_s]`.
+        /// CSV `t_s,u_m\[,u_dot_m_s\]`.
         path: PathBuf,
     },
     /// Sine sweep of the plate.
     SineSweep {
-        /// Amplitude [m].
+        /// Amplitude \[m\].
         amplitude_m: f64,
-        /// Start frequency [Hz].
+        /// Start frequency \[Hz\].
         f_start_hz: f64,
-        /// End frequency [Hz].
+        /// End frequency \[Hz\].
         f_end_hz: f64,
-        /// Sweep duration [s]; the scenario's duration less `start_s` when absent.
+        /// Sweep duration \[s\]; the scenario's duration less `start_s` when absent.
         #[serde(default)]
         sweep_s: Option<f64>,
-        /// Delay before the sweep [s].
+        /// Delay before the sweep \[s\].
         #[serde(default)]
         start_s: f64,
-        /// Raised-cosine fade at each end [s].
+        /// Raised-cosine fade at each end \[s\].
         #[serde(default)]
         taper_s: f64,
         /// `linear` or `log`.
@@ -141,14 +141,14 @@ fn default_dt() -> f64 {
     0.001
 }
 
-/// The optional `[metrics]` table: the window the ride metrics cover.
+/// The optional `\[metrics\]` table: the window the ride metrics cover.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MetricsSpec {
-    /// Window start [s]; 0 when absent.
+    /// Window start \[s\]; 0 when absent.
     #[serde(default)]
     pub window_start_s: Option<f64>,
-    /// Window end [s]; the run's end when absent.
+    /// Window end \[s\]; the run's end when absent.
     #[serde(default)]
     pub window_end_s: Option<f64>,
 }
@@ -157,9 +157,9 @@ pub struct MetricsSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ScenarioFile {
-    /// Run length [s]; a whole number of steps.
+    /// Run length \[s\]; a whole number of steps.
     pub duration_s: f64,
-    /// Step [s]; a whole number of ns.
+    /// Step \[s\]; a whole number of ns.
     #[serde(default = "default_dt")]
     pub dt_s: f64,
     /// Start state.
@@ -187,15 +187,15 @@ pub struct ScenarioFile {
 /// A validated scenario, ready to run.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Scenario {
-    /// Run length [s].
+    /// Run length \[s\].
     pub duration_s: f64,
-    /// Step [ns].
+    /// Step \[ns\].
     pub dt_ns: u64,
     /// Number of steps.
     pub steps: u64,
     /// Start state rule.
     pub initial: InitialKind,
-    /// The `[initial_state]` table (for `InitialKind::State`).
+    /// The `\[initial_state\]` table (for `InitialKind::State`).
     pub initial_state: State,
     /// Integrator.
     pub integrator: IntegratorKind,
@@ -205,7 +205,7 @@ pub struct Scenario {
     pub road: RoadProfile,
     /// The internal controller.
     pub controller: Controller,
-    /// Ride-metric window [s].
+    /// Ride-metric window \[s\].
     pub metrics_window_s: (f64, f64),
     /// The file as written (kept for run folders and replay).
     pub file: ScenarioFile,
@@ -255,7 +255,11 @@ pub fn dt_ns_from_s(field: &str, dt_s: f64) -> Result<u64, FieldError> {
     }
     let ns = (dt_s * 1e9).round();
     if (ns - dt_s * 1e9).abs() > 1e-3 {
-        return Err(FieldError::new(field, dt_s, "a whole number of nanoseconds"));
+        return Err(FieldError::new(
+            field,
+            dt_s,
+            "a whole number of nanoseconds",
+        ));
     }
     Ok(ns as u64)
 }
@@ -271,7 +275,10 @@ pub fn steps_in(duration_s: f64, dt_ns: u64) -> Result<u64, FieldError> {
         return Err(FieldError::new(
             "duration_s",
             duration_s,
-            format!("a whole number (>= 1) of dt_s = {} s steps", dt_ns as f64 / 1e9),
+            format!(
+                "a whole number (>= 1) of dt_s = {} s steps",
+                dt_ns as f64 / 1e9
+            ),
         ));
     }
     Ok(steps as u64)
@@ -308,7 +315,9 @@ impl Scenario {
             (InitialKind::State, Some(s)) => {
                 for (name, v) in crate::state::STATE_COLUMNS.iter().zip(s.to_array()) {
                     if !v.is_finite() {
-                        return Err(FieldError::new(format!("initial_state.{name}"), v, "finite").into());
+                        return Err(
+                            FieldError::new(format!("initial_state.{name}"), v, "finite").into(),
+                        );
                     }
                 }
                 s
@@ -345,7 +354,10 @@ impl Scenario {
             return Err(FieldError::new(
                 "metrics.window_end_s",
                 end,
-                format!("in (window_start_s = {start}, duration_s = {}]", file.duration_s),
+                format!(
+                    "in (window_start_s = {start}, duration_s = {}]",
+                    file.duration_s
+                ),
             )
             .into());
         }
@@ -379,7 +391,7 @@ impl Scenario {
         Ok(s)
     }
 
-    /// The step [s].
+    /// The step \[s\].
     pub fn dt_s(&self) -> f64 {
         self.dt_ns as f64 / 1e9
     }
@@ -496,8 +508,16 @@ fn build_road(
             let start = non_negative("start_s", *start_s).map_err(road)?;
             let sweep = sweep_s.unwrap_or(duration_s - start);
             RoadProfile::SineSweep(
-                SineSweep::new(*amplitude_m, *f_start_hz, *f_end_hz, sweep, start, *taper_s, *law)
-                    .map_err(road)?,
+                SineSweep::new(
+                    *amplitude_m,
+                    *f_start_hz,
+                    *f_end_hz,
+                    sweep,
+                    start,
+                    *taper_s,
+                    *law,
+                )
+                .map_err(road)?,
             )
         }
     })
@@ -528,22 +548,46 @@ start_m = 1.0
         assert_eq!(s.dt_ns, 1_000_000);
         assert_eq!(s.steps, 3000);
         assert_eq!(s.dt_s(), 0.001);
-        assert_eq!(s.controller, Controller::Passive);
+        assert_eq!(s.controller, Controller::Passive {});
         assert_eq!(s.metrics_window_s, (0.0, 3.0));
     }
 
     #[test]
     fn errors_name_the_field() {
         let cases = [
-            (BUMP.replace("speed_m_s = 5.0", "speed_m_s = -5.0"), "road.speed_m_s"),
-            (BUMP.replace("dt_s = 0.001", "dt_s = 0.0010000001"), "whole number of nanoseconds"),
-            (BUMP.replace("duration_s = 3.0", "duration_s = 3.0005"), "whole number"),
+            (
+                BUMP.replace("speed_m_s = 5.0", "speed_m_s = -5.0"),
+                "road.speed_m_s",
+            ),
+            (
+                BUMP.replace("dt_s = 0.001", "dt_s = 0.0010000001"),
+                "whole number of nanoseconds",
+            ),
+            (
+                BUMP.replace("duration_s = 3.0", "duration_s = 3.0005"),
+                "whole number",
+            ),
             (BUMP.replace("dt_s = 0.001", "dt_s = nan"), "dt_s"),
-            (BUMP.replace("start_m = 1.0", "start_m = 1.0\nwidth_m = 2"), "width_m"),
+            (
+                BUMP.replace("start_m = 1.0", "start_m = 1.0\nwidth_m = 2"),
+                "width_m",
+            ),
             (BUMP.replace("cosine_bump", "square_bump"), "square_bump"),
-            (format!("{BUMP}\n[controller]\nkind = \"skyhook\"\nc_sky_n_s_m = -1.0\n"), "controller.c_sky_n_s_m"),
-            (format!("{BUMP}\n[metrics]\nwindow_start_s = 5.0\n"), "metrics.window_start_s"),
-            (BUMP.replace("duration_s = 3.0\n", "initial = \"state\"\nduration_s = 3.0\n"), "initial_state"),
+            (
+                format!("{BUMP}\n[controller]\nkind = \"skyhook\"\nc_sky_n_s_m = -1.0\n"),
+                "controller.c_sky_n_s_m",
+            ),
+            (
+                format!("{BUMP}\n[metrics]\nwindow_start_s = 5.0\n"),
+                "metrics.window_start_s",
+            ),
+            (
+                BUMP.replace(
+                    "duration_s = 3.0\n",
+                    "initial = \"state\"\nduration_s = 3.0\n",
+                ),
+                "initial_state",
+            ),
         ];
         for (text, needle) in cases {
             let e = parse(&text).unwrap_err().to_string();
@@ -567,8 +611,14 @@ start_m = 1.0
     #[test]
     fn replace_phases_only_on_random_roads() {
         let mut s = parse(BUMP).unwrap();
-        assert_eq!(s.replace_phases(vec![0.0, 1.0]).unwrap_err().field, "road.kind");
-        let mut s2 = parse("duration_s = 1.0\n[road]\nkind = \"iso8608\"\nspeed_m_s = 22.222\nclass = \"A\"\n").unwrap();
+        assert_eq!(
+            s.replace_phases(vec![0.0, 1.0]).unwrap_err().field,
+            "road.kind"
+        );
+        let mut s2 = parse(
+            "duration_s = 1.0\n[road]\nkind = \"iso8608\"\nspeed_m_s = 22.222\nclass = \"A\"\n",
+        )
+        .unwrap();
         s2.replace_phases(vec![0.0, 1.0, 2.0]).unwrap();
         match &s2.road {
             RoadProfile::Iso8608(r) => assert_eq!(r.phases(), &[0.0, 1.0, 2.0]),

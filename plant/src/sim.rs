@@ -68,7 +68,7 @@ impl FromStr for InputSampling {
 pub struct Sample {
     /// Step index k.
     pub step: u64,
-    /// Sim time k dt [ns].
+    /// Sim time k dt \[ns\].
     pub t_ns: u64,
     /// State x_k.
     pub state: State,
@@ -79,7 +79,7 @@ pub struct Sample {
 }
 
 impl Sample {
-    /// Sim time [s].
+    /// Sim time \[s\].
     pub fn t_s(&self) -> f64 {
         self.t_ns as f64 / 1e9
     }
@@ -114,12 +114,12 @@ impl Plant {
         &self.model
     }
 
-    /// The step [ns].
+    /// The step \[ns\].
     pub fn dt_ns(&self) -> u64 {
         self.dt_ns
     }
 
-    /// The step [s].
+    /// The step \[s\].
     pub fn dt_s(&self) -> f64 {
         self.dt_s
     }
@@ -139,7 +139,7 @@ impl Plant {
         self.integrator
     }
 
-    /// The sample at the current step with the inputs `at_start` [t_k].
+    /// The sample at the current step with the inputs `at_start` \[t_k\].
     #[inline]
     pub fn sample(&self, at_start: &Inputs) -> Sample {
         Sample {
@@ -172,7 +172,12 @@ pub struct InternalInputs {
 
 impl InternalInputs {
     /// Inputs from `road` and `controller` with the given sampling.
-    pub fn new(road: &RoadProfile, controller: Controller, sampling: InputSampling, dt_ns: u64) -> Self {
+    pub fn new(
+        road: &RoadProfile,
+        controller: Controller,
+        sampling: InputSampling,
+        dt_ns: u64,
+    ) -> Self {
         let dt_s = dt_ns as f64 / 1e9;
         let grid_s = match sampling {
             InputSampling::Exact => 0.5 * dt_s,

@@ -2,29 +2,29 @@
 
 use serde::{Deserialize, Serialize};
 
-/// The 7 states `[z, beta, phi, z_dot, beta_dot, phi_dot, delta]` (MODEL.md §1).
+/// The 7 states `\[z, beta, phi, z_dot, beta_dot, phi_dot, delta\]` (MODEL.md §1).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct State {
-    /// Chassis centre displacement, positive up [m].
+    /// Chassis centre displacement, positive up \[m\].
     #[serde(default)]
     pub z_m: f64,
-    /// Trailing-arm angle, positive with the wheel above B [rad].
+    /// Trailing-arm angle, positive with the wheel above B \[rad\].
     #[serde(default)]
     pub beta_rad: f64,
-    /// Absolute wheel rotation, positive rolling forward [rad].
+    /// Absolute wheel rotation, positive rolling forward \[rad\].
     #[serde(default)]
     pub phi_rad: f64,
-    /// Chassis vertical velocity [m/s].
+    /// Chassis vertical velocity \[m/s\].
     #[serde(default)]
     pub z_dot_m_s: f64,
-    /// Trailing-arm angular velocity [rad/s].
+    /// Trailing-arm angular velocity \[rad/s\].
     #[serde(default)]
     pub beta_dot_rad_s: f64,
-    /// Wheel angular velocity [rad/s].
+    /// Wheel angular velocity \[rad/s\].
     #[serde(default)]
     pub phi_dot_rad_s: f64,
-    /// Longitudinal tire (bristle) deflection [m].
+    /// Longitudinal tire (bristle) deflection \[m\].
     #[serde(default)]
     pub delta_m: f64,
 }
@@ -93,19 +93,19 @@ impl State {
 /// Time derivative of [`State`].
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Derivatives {
-    /// dz/dt [m/s].
+    /// dz/dt \[m/s\].
     pub z_dot: f64,
-    /// dbeta/dt [rad/s].
+    /// dbeta/dt \[rad/s\].
     pub beta_dot: f64,
-    /// dphi/dt [rad/s].
+    /// dphi/dt \[rad/s\].
     pub phi_dot: f64,
-    /// d²z/dt² [m/s²].
+    /// d²z/dt² \[m/s²\].
     pub z_ddot: f64,
-    /// d²beta/dt² [rad/s²].
+    /// d²beta/dt² \[rad/s²\].
     pub beta_ddot: f64,
-    /// d²phi/dt² [rad/s²].
+    /// d²phi/dt² \[rad/s²\].
     pub phi_ddot: f64,
-    /// d delta/dt [m/s].
+    /// d delta/dt \[m/s\].
     pub delta_dot: f64,
 }
 
@@ -127,11 +127,11 @@ impl Derivatives {
 /// The plant's inputs at one instant.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Inputs {
-    /// Rig plate (road) displacement u [m].
+    /// Rig plate (road) displacement u \[m\].
     pub u_m: f64,
-    /// Rig plate velocity u_dot [m/s] (enters no force; see MODEL.md §5).
+    /// Rig plate velocity u_dot \[m/s\] (enters no force; see MODEL.md §5).
     pub u_dot_m_s: f64,
-    /// Active torque on the trailing arm, +beta sense [N m].
+    /// Active torque on the trailing arm, +beta sense \[N m\].
     pub t_a_nm: f64,
 }
 

@@ -25,13 +25,13 @@ use crate::state::{Inputs, State};
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StudyKind {
-    /// Torsion-spring rate c_s [N m/rad].
+    /// Torsion-spring rate c_s \[N m/rad\].
     Cs,
-    /// Torsional damping d_s [N m s/rad].
+    /// Torsional damping d_s \[N m s/rad\].
     Ds,
-    /// Road PSD level Phi0 [m²/(rad/m)].
+    /// Road PSD level Phi0 \[m²/(rad/m)\].
     Phi0,
-    /// Road waviness w [-].
+    /// Road waviness w \[-\].
     Waviness,
 }
 
@@ -82,7 +82,11 @@ impl FromStr for StudyKind {
             "ds" => Ok(StudyKind::Ds),
             "phi0" => Ok(StudyKind::Phi0),
             "waviness" => Ok(StudyKind::Waviness),
-            _ => Err(FieldError::text("study", s, "one of cs, ds, phi0, waviness")),
+            _ => Err(FieldError::text(
+                "study",
+                s,
+                "one of cs, ds, phi0, waviness",
+            )),
         }
     }
 }
@@ -98,19 +102,19 @@ pub struct StudyOptions {
     pub points: usize,
     /// Geometric instead of linear spacing.
     pub log_spacing: bool,
-    /// Integration step [s].
+    /// Integration step \[s\].
     pub dt_s: f64,
-    /// Bump speed for cs/ds [m/s].
+    /// Bump speed for cs/ds \[m/s\].
     pub bump_speed_m_s: f64,
-    /// Road speed for phi0/waviness [m/s].
+    /// Road speed for phi0/waviness \[m/s\].
     pub road_speed_m_s: f64,
-    /// Phi0 held in the waviness study [m²/(rad/m)].
+    /// Phi0 held in the waviness study \[m²/(rad/m)\].
     pub phi0: f64,
     /// Waviness held in the Phi0 study.
     pub waviness: f64,
     /// Random-road realisations averaged per point (seeds 1..=seeds).
     pub seeds: u64,
-    /// Random-road run length [s]; RMS over [2 s, end] (MODEL.md §8).
+    /// Random-road run length \[s\]; RMS over \[2 s, end\] (MODEL.md §8).
     pub road_duration_s: f64,
 }
 
@@ -137,7 +141,11 @@ impl StudyOptions {
     pub fn validate(&self, kind: StudyKind) -> Result<(), FieldError> {
         let positive = |f: &str, v: f64| crate::error::positive(f, v).map(|_| ());
         if !(2..=10_000).contains(&self.points) {
-            return Err(FieldError::new("steps", self.points as f64, "an integer in [2, 10000]"));
+            return Err(FieldError::new(
+                "steps",
+                self.points as f64,
+                "an integer in [2, 10000]",
+            ));
         }
         match kind {
             StudyKind::Waviness => {
@@ -150,7 +158,11 @@ impl StudyOptions {
             }
         }
         if self.to <= self.from {
-            return Err(FieldError::new("to", self.to, format!("> from ({})", self.from)));
+            return Err(FieldError::new(
+                "to",
+                self.to,
+                format!("> from ({})", self.from),
+            ));
         }
         crate::scenario::dt_ns_from_s("dt", self.dt_s)?;
         positive("bump_speed_m_s", self.bump_speed_m_s)?;
@@ -158,10 +170,21 @@ impl StudyOptions {
         positive("phi0", self.phi0)?;
         crate::error::in_range("waviness", self.waviness, 0.0, 10.0)?;
         if !(1..=100).contains(&self.seeds) {
-            return Err(FieldError::new("seeds", self.seeds as f64, "an integer in [1, 100]"));
+            return Err(FieldError::new(
+                "seeds",
+                self.seeds as f64,
+                "an integer in [1, 100]",
+            ));
         }
-        if !(self.road_duration_s.is_finite() && self.road_duration_s > 3.0 && self.road_duration_s <= 3600.0) {
-            return Err(FieldError::new("road_duration_s", self.road_duration_s, "in (3, 3600] s"));
+        if !(self.road_duration_s.is_finite()
+            && self.road_duration_s > 3.0
+            && self.road_duration_s <= 3600.0)
+        {
+            return Err(FieldError::new(
+                "road_duration_s",
+                self.road_duration_s,
+                "in (3, 3600] s",
+            ));
         }
         Ok(())
     }
@@ -348,7 +371,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
         integrator: IntegratorKind::Rk4,
         inputs: InputSampling::Exact,
         road,
-        controller: Controller::Passive,
+        controller: Controller::Passive {},
         metrics_window_s: window,
         file: ScenarioFile {
             duration_s,
@@ -358,7 +381,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
             integrator: None,
             inputs: None,
             road: RoadSpec::Flat { height_m: 0.0 },
-            controller: Controller::Passive,
+            controller: Controller::Passive {},
             metrics: MetricsSpec::default(),
         },
     }
@@ -501,14 +524,20 @@ fn road_study(
             let road = Iso8608Road::seeded(spec, seed).map_err(|e| e.within("road"))?;
             let linear = linear_rms_z_ddot(&model, &eq.state(), &road);
             let window = (2.0, opts.road_duration_s);
-            let scenario = study_scenario(RoadProfile::Iso8608(road), dt_ns, opts.road_duration_s, window);
+            let scenario = study_scenario(
+                RoadProfile::Iso8608(road),
+                dt_ns,
+                opts.road_duration_s,
+                window,
+            );
             let mut sim = Simulation::new(*p, &scenario).map_err(|_| StudyError::Equilibrium {
                 parameter: kind.parameter(),
                 value: v,
                 source: EquilibriumError::NoRoot { beta_rad: f64::NAN },
             })?;
             let mut m = RideMetrics::new(window, opts.dt_s, p.a, sim.equilibrium());
-            let (mut n, mut s_db2, mut s_dz2, mut s_beta, mut peak_dz) = (0u64, 0.0, 0.0, 0.0, 0.0f64);
+            let (mut n, mut s_db2, mut s_dz2, mut s_beta, mut peak_dz) =
+                (0u64, 0.0, 0.0, 0.0, 0.0f64);
             let window_start_ns = (window.0 * 1e9) as u64;
             while let Some(s) = sim.step() {
                 m.push(&s);
@@ -556,7 +585,11 @@ fn road_study(
         panels: vec![
             vec!["rms_dbeta_rad".into(), "peak_abs_dbeta_rad".into()],
             vec!["rms_dz_m".into(), "peak_abs_dz_m".into()],
-            vec!["rms_z_ddot_m_s2".into(), "linear_rms_z_ddot_m_s2".into(), "wk_rms_m_s2".into()],
+            vec![
+                "rms_z_ddot_m_s2".into(),
+                "linear_rms_z_ddot_m_s2".into(),
+                "wk_rms_m_s2".into(),
+            ],
             vec!["airborne_fraction".into()],
         ],
         log_x: kind == StudyKind::Phi0,
@@ -620,8 +653,10 @@ fn road_findings(t: &StudyTable, opts: &StudyOptions, beta_st: f64) -> Vec<Strin
         ));
     }
     if let Some(dir) = monotonic(&dbeta) {
-        out.push(format!("RMS(beta - beta_st) is strictly {dir} in {name}; RMS(z - z_st) is {}.",
-            monotonic(&dz).unwrap_or("not monotonic")));
+        out.push(format!(
+            "RMS(beta - beta_st) is strictly {dir} in {name}; RMS(z - z_st) is {}.",
+            monotonic(&dz).unwrap_or("not monotonic")
+        ));
     } else {
         let i = (0..dbeta.len())
             .min_by(|&a, &b| dbeta[a].total_cmp(&dbeta[b]))
@@ -686,10 +721,16 @@ mod tests {
         assert!((at(1000.0) + 0.4452).abs() < 1e-4);
         assert!((at(10000.0) + 0.0364).abs() < 1e-4);
         assert!((at(20000.0) + 0.0182).abs() < 1e-4);
-        assert!(t.findings.iter().any(|f| f.contains("no threshold at c_s = 4700")));
+        assert!(t
+            .findings
+            .iter()
+            .any(|f| f.contains("no threshold at c_s = 4700")));
         // Every point keeps a body mode, however soft the spring.
         let f_body = t.column("f_body_hz").unwrap();
-        assert!(f_body.iter().all(|f| f.is_finite() && *f > 0.5 && *f < 5.0), "{f_body:?}");
+        assert!(
+            f_body.iter().all(|f| f.is_finite() && *f > 0.5 && *f < 5.0),
+            "{f_body:?}"
+        );
     }
 
     #[test]

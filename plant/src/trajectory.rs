@@ -139,7 +139,12 @@ mod tests {
         let back: Vec<f64> = row[..14].iter().map(|v| v.parse().unwrap()).collect();
         let x = s.state.to_array();
         for i in 0..7 {
-            assert_eq!(back[i + 1].to_bits(), x[i].to_bits(), "column {}", COLUMNS[i + 1]);
+            assert_eq!(
+                back[i + 1].to_bits(),
+                x[i].to_bits(),
+                "column {}",
+                COLUMNS[i + 1]
+            );
         }
         assert_eq!(back[13].to_bits(), 0.30000000000000004f64.to_bits());
         assert_eq!(&row[14..], &["7", "1", "0"]);

@@ -46,8 +46,7 @@ fn stepping_does_not_allocate() {
                 sc.integrator = integrator;
                 sc.inputs = inputs;
                 let mut sim = Simulation::new(Params::TABLE1, &sc).unwrap();
-                let mut metrics =
-                    RideMetrics::new((0.0, 2.5), sc.dt_s(), 0.4, sim.equilibrium());
+                let mut metrics = RideMetrics::new((0.0, 2.5), sc.dt_s(), 0.4, sim.equilibrium());
                 // The first step is part of the run too: no warm-up is excluded.
                 let before = ALLOCATIONS.load(Ordering::SeqCst);
                 let mut steps = 0;

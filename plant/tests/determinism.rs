@@ -6,8 +6,14 @@ use std::path::Path;
 
 use qrm_plant::{InputSampling, IntegratorKind, Params, Scenario, Simulation};
 
-fn trajectory_hash(road: &str, controller: &str, integrator: IntegratorKind, inputs: InputSampling) -> u64 {
-    let text = format!("duration_s = 3.0\ndt_s = 0.001\n[road]\n{road}\n[controller]\n{controller}\n");
+fn trajectory_hash(
+    road: &str,
+    controller: &str,
+    integrator: IntegratorKind,
+    inputs: InputSampling,
+) -> u64 {
+    let text =
+        format!("duration_s = 3.0\ndt_s = 0.001\n[road]\n{road}\n[controller]\n{controller}\n");
     let mut sc = Scenario::from_toml_str(&text, Path::new(".")).unwrap();
     sc.integrator = integrator;
     sc.inputs = inputs;
@@ -15,7 +21,12 @@ fn trajectory_hash(road: &str, controller: &str, integrator: IntegratorKind, inp
     let mut h: u64 = 0xcbf29ce484222325;
     for s in sim {
         let x = s.state.to_array();
-        let extra = [s.outputs.fz_n, s.outputs.fx_n, s.inputs.u_m, s.inputs.t_a_nm];
+        let extra = [
+            s.outputs.fz_n,
+            s.outputs.fx_n,
+            s.inputs.u_m,
+            s.inputs.t_a_nm,
+        ];
         for v in x.iter().chain(&extra) {
             for b in v.to_bits().to_le_bytes() {
                 h ^= b as u64;
@@ -27,7 +38,8 @@ fn trajectory_hash(road: &str, controller: &str, integrator: IntegratorKind, inp
 }
 
 const CLASS_C: &str = "kind = \"iso8608\"\nspeed_m_s = 22.222\nclass = \"C\"\nseed = 1";
-const BUMP: &str = "kind = \"cosine_bump\"\nspeed_m_s = 5.0\nheight_m = 0.05\nlength_m = 0.5\nstart_m = 1.0";
+const BUMP: &str =
+    "kind = \"cosine_bump\"\nspeed_m_s = 5.0\nheight_m = 0.05\nlength_m = 0.5\nstart_m = 1.0";
 const PASSIVE: &str = "kind = \"passive\"";
 const SKYHOOK: &str = "kind = \"skyhook\"\nc_sky_n_s_m = 1500.0";
 
@@ -41,18 +53,58 @@ fn runs_repeat_bit_for_bit() {
     // Sampled and exact inputs are different laws: they must differ.
     assert_ne!(
         trajectory_hash(CLASS_C, PASSIVE, IntegratorKind::Rk4, InputSampling::Exact),
-        trajectory_hash(CLASS_C, PASSIVE, IntegratorKind::Rk4, InputSampling::Sampled)
+        trajectory_hash(
+            CLASS_C,
+            PASSIVE,
+            IntegratorKind::Rk4,
+            InputSampling::Sampled
+        )
     );
 }
 
 #[test]
 fn golden_trajectory_hashes() {
     let cases = [
-        ("bump rk4 exact passive", BUMP, PASSIVE, IntegratorKind::Rk4, InputSampling::Exact, GOLDEN[0]),
-        ("class C rk4 exact passive", CLASS_C, PASSIVE, IntegratorKind::Rk4, InputSampling::Exact, GOLDEN[1]),
-        ("class C rk4 sampled skyhook", CLASS_C, SKYHOOK, IntegratorKind::Rk4, InputSampling::Sampled, GOLDEN[2]),
-        ("class C heun sampled passive", CLASS_C, PASSIVE, IntegratorKind::Heun, InputSampling::Sampled, GOLDEN[3]),
-        ("bump semi-implicit euler exact", BUMP, PASSIVE, IntegratorKind::SemiImplicitEuler, InputSampling::Exact, GOLDEN[4]),
+        (
+            "bump rk4 exact passive",
+            BUMP,
+            PASSIVE,
+            IntegratorKind::Rk4,
+            InputSampling::Exact,
+            GOLDEN[0],
+        ),
+        (
+            "class C rk4 exact passive",
+            CLASS_C,
+            PASSIVE,
+            IntegratorKind::Rk4,
+            InputSampling::Exact,
+            GOLDEN[1],
+        ),
+        (
+            "class C rk4 sampled skyhook",
+            CLASS_C,
+            SKYHOOK,
+            IntegratorKind::Rk4,
+            InputSampling::Sampled,
+            GOLDEN[2],
+        ),
+        (
+            "class C heun sampled passive",
+            CLASS_C,
+            PASSIVE,
+            IntegratorKind::Heun,
+            InputSampling::Sampled,
+            GOLDEN[3],
+        ),
+        (
+            "bump semi-implicit euler exact",
+            BUMP,
+            PASSIVE,
+            IntegratorKind::SemiImplicitEuler,
+            InputSampling::Exact,
+            GOLDEN[4],
+        ),
     ];
     let mut report = String::new();
     let mut ok = true;
@@ -61,7 +113,10 @@ fn golden_trajectory_hashes() {
         report.push_str(&format!("    {got:#018x}, // {name}\n"));
         ok &= got == want;
     }
-    assert!(ok, "trajectory hashes changed; if deliberate, commit:\n{report}");
+    assert!(
+        ok,
+        "trajectory hashes changed; if deliberate, commit:\n{report}"
+    );
 }
 
 /// x86_64 Linux (glibc libm sin/cos); another libm may differ in the last bit.

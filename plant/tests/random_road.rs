@@ -36,7 +36,10 @@ fn variance_is_the_sum_of_line_powers() {
     }
     let mean = s1 / n as f64;
     let var = s2 / n as f64 - mean * mean;
-    assert!((var / expected - 1.0).abs() < 0.02, "measured {var:e} vs {expected:e}");
+    assert!(
+        (var / expected - 1.0).abs() < 0.02,
+        "measured {var:e} vs {expected:e}"
+    );
 }
 
 /// One-sided Welch PSD in rad/m of `x` sampled every `dx` m (Hann, 50 % overlap).
@@ -62,7 +65,9 @@ fn welch(x: &[f64], dx: f64, seg: usize) -> (Vec<f64>, Vec<f64>) {
         count += 1;
         start += seg / 2;
     }
-    let omega = (0..psd.len()).map(|k| TAU * k as f64 / (seg as f64 * dx)).collect();
+    let omega = (0..psd.len())
+        .map(|k| TAU * k as f64 / (seg as f64 * dx))
+        .collect();
     (omega, psd.into_iter().map(|p| p / count as f64).collect())
 }
 
@@ -95,8 +100,14 @@ fn welch_psd_follows_phi0_per_octave_band() {
                 .sum();
             let r_cont = measured / continuous;
             let r_lines = measured / lines;
-            assert!((r_cont - 1.0).abs() < 0.15, "{class} [{lo},{hi}): PSD/Phi = {r_cont}");
-            assert!((r_lines - 1.0).abs() < 0.05, "{class} [{lo},{hi}): PSD/lines = {r_lines}");
+            assert!(
+                (r_cont - 1.0).abs() < 0.15,
+                "{class} [{lo},{hi}): PSD/Phi = {r_cont}"
+            );
+            assert!(
+                (r_lines - 1.0).abs() < 0.05,
+                "{class} [{lo},{hi}): PSD/lines = {r_lines}"
+            );
         }
     }
 }
@@ -109,7 +120,10 @@ fn same_seed_same_bits() {
     let again: Vec<u64> = seeded_phases(1, 4).iter().map(|v| v.to_bits()).collect();
     assert_eq!(bits, again);
     let hash = fnv1a(seeded_phases(1, 200).iter().map(|v| v.to_bits()));
-    assert_eq!(hash, GOLDEN_PHASES_SEED1, "seeded phases changed: {hash:#018x}");
+    assert_eq!(
+        hash, GOLDEN_PHASES_SEED1,
+        "seeded phases changed: {hash:#018x}"
+    );
 
     let road = RoadProfile::Iso8608(class_c());
     let run = || {

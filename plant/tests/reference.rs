@@ -16,7 +16,9 @@ fn reference() -> Value {
     // The spec lives beside the repo (../shared) in development and CI.
     let here = Path::new(env!("CARGO_MANIFEST_DIR"));
     let candidates: Vec<PathBuf> = vec![
-        std::env::var("QRM_SPEC_DIR").map(PathBuf::from).unwrap_or_default(),
+        std::env::var("QRM_SPEC_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_default(),
         here.join("../../shared/spec"),
         here.join("../spec"),
     ];
@@ -26,7 +28,9 @@ fn reference() -> Value {
             return serde_json::from_str(&text).expect("reference_values.json parses");
         }
     }
-    panic!("reference_values.json not found: set QRM_SPEC_DIR or keep ../shared/spec beside the repo");
+    panic!(
+        "reference_values.json not found: set QRM_SPEC_DIR or keep ../shared/spec beside the repo"
+    );
 }
 
 fn f(v: &Value, path: &str) -> f64 {
@@ -34,7 +38,8 @@ fn f(v: &Value, path: &str) -> f64 {
     for key in path.split('/') {
         cur = &cur[key];
     }
-    cur.as_f64().unwrap_or_else(|| panic!("{path} is not a number"))
+    cur.as_f64()
+        .unwrap_or_else(|| panic!("{path} is not a number"))
 }
 
 #[test]
@@ -81,7 +86,10 @@ fn equilibrium_matches_reference_to_1e_12() {
     ];
     for (k, v) in checks {
         let want = f(&r, &format!("equilibrium/{k}"));
-        assert!((v - want).abs() <= 1e-12 * want.abs().max(1.0), "{k}: {v} vs {want}");
+        assert!(
+            (v - want).abs() <= 1e-12 * want.abs().max(1.0),
+            "{k}: {v} vs {want}"
+        );
     }
     assert!(eq.iterations <= 6, "{} Newton steps", eq.iterations);
 }
@@ -99,9 +107,20 @@ fn linear_modes_match_reference_to_1e_6() {
     for (name, idx) in [("body", 0usize), ("wheel_spin", 3)] {
         let ours = lin.modes.iter().find(|m| m.name == name).expect(name);
         let theirs = &modes[idx];
-        assert!(rel(ours.f_n_hz, f(theirs, "f_n_Hz")) < 1e-6, "{name} f_n {}", ours.f_n_hz);
-        assert!(rel(ours.zeta, f(theirs, "zeta")) < 1e-6, "{name} zeta {}", ours.zeta);
-        assert!(rel(ours.f_damped_hz, f(theirs, "f_damped_Hz")) < 1e-6, "{name} f_d");
+        assert!(
+            rel(ours.f_n_hz, f(theirs, "f_n_Hz")) < 1e-6,
+            "{name} f_n {}",
+            ours.f_n_hz
+        );
+        assert!(
+            rel(ours.zeta, f(theirs, "zeta")) < 1e-6,
+            "{name} zeta {}",
+            ours.zeta
+        );
+        assert!(
+            rel(ours.f_damped_hz, f(theirs, "f_damped_Hz")) < 1e-6,
+            "{name} f_d"
+        );
     }
     // Wheel hop: an overdamped real pair.
     let hop = lin.modes.iter().find(|m| m.name == "wheel_hop").unwrap();
@@ -109,12 +128,22 @@ fn linear_modes_match_reference_to_1e_6() {
     let l2 = f(&modes[2], "eig_re");
     let mut ours: Vec<f64> = hop.eigenvalues.iter().map(|e| e[0]).collect();
     ours.sort_by(|a, b| b.total_cmp(a));
-    assert!(rel(ours[0], l1) < 1e-6 && rel(ours[1], l2) < 1e-6, "{ours:?}");
+    assert!(
+        rel(ours[0], l1) < 1e-6 && rel(ours[1], l2) < 1e-6,
+        "{ours:?}"
+    );
     assert!(hop.eigenvalues.iter().all(|e| e[1] == 0.0));
     assert!(rel(hop.zeta, 1.1046) < 1e-3, "equivalent zeta {}", hop.zeta);
-    assert!(rel(hop.f_n_hz, 12.04) < 1e-3, "equivalent f_n {}", hop.f_n_hz);
+    assert!(
+        rel(hop.f_n_hz, 12.04) < 1e-3,
+        "equivalent f_n {}",
+        hop.f_n_hz
+    );
     // phi is cyclic: one eigenvalue is 0.
-    assert!(lin.eigenvalues.iter().any(|e| e[0].abs() < 1e-6 && e[1].abs() < 1e-6));
+    assert!(lin
+        .eigenvalues
+        .iter()
+        .any(|e| e[0].abs() < 1e-6 && e[1].abs() < 1e-6));
     assert_eq!(lin.modes.len(), 3);
 }
 
@@ -131,7 +160,11 @@ fn undamped_frequencies_match_reference() {
     for (name, w) in ["body", "wheel_hop", "wheel_spin"].iter().zip(want) {
         let mode = lin.modes.iter().find(|m| m.name == *name).unwrap();
         let w = w.as_f64().unwrap();
-        assert!(((mode.f_n_hz - w) / w).abs() < 1e-6, "{name}: {} vs {w}", mode.f_n_hz);
+        assert!(
+            ((mode.f_n_hz - w) / w).abs() < 1e-6,
+            "{name}: {} vs {w}",
+            mode.f_n_hz
+        );
         assert!(mode.zeta.abs() < 1e-6, "{name} zeta {}", mode.zeta);
     }
 }
@@ -271,13 +304,24 @@ fn cosine_bump_summaries_within_rk4_error_band() {
         ];
         for (name, got, band) in checks {
             let want = f(refs, name);
-            assert!((got - want).abs() <= band, "{key} {name}: {got} vs {want} (band {band})");
+            assert!(
+                (got - want).abs() <= band,
+                "{key} {name}: {got} vs {want} (band {band})"
+            );
         }
         // Airborne time on the 1 ms grid: within two samples.
         let air = f(refs, "airborne_time_s");
-        assert!((ours.airborne_s - air).abs() <= 0.002, "{key} airborne {} vs {air}", ours.airborne_s);
+        assert!(
+            (ours.airborne_s - air).abs() <= 0.002,
+            "{key} airborne {} vs {air}",
+            ours.airborne_s
+        );
         let rms = f(err, "rms_zdd_ref");
-        assert!((ours.rms_z_ddot_m_s2 - rms).abs() < 2e-3 * rms, "{key} rms {}", ours.rms_z_ddot_m_s2);
+        assert!(
+            (ours.rms_z_ddot_m_s2 - rms).abs() < 2e-3 * rms,
+            "{key} rms {}",
+            ours.rms_z_ddot_m_s2
+        );
     }
 }
 
@@ -322,10 +366,17 @@ fn linear_theory_rms_on_random_roads_matches_reference() {
     let p = Params::TABLE1;
     let m = Model::new(p).unwrap();
     let eq = equilibrium(&p, 0.0).unwrap();
-    for (phi0, key) in [(1e-6, "phi0=1e-06"), (16e-6, "phi0=1.6e-05"), (256e-6, "phi0=0.000256")] {
+    for (phi0, key) in [
+        (1e-6, "phi0=1e-06"),
+        (16e-6, "phi0=1.6e-05"),
+        (256e-6, "phi0=0.000256"),
+    ] {
         let road = Iso8608Road::seeded(Iso8608Spec::reference(22.222, phi0), 1).unwrap();
         let got = linear_rms_z_ddot(&m, &eq.state(), &road);
-        let want = f(&r, &format!("random_road_linear_theory/rms_zdd_linear/{key}/discrete_sum"));
+        let want = f(
+            &r,
+            &format!("random_road_linear_theory/rms_zdd_linear/{key}/discrete_sum"),
+        );
         assert!(((got - want) / want).abs() < 1e-6, "{key}: {got} vs {want}");
     }
 }

@@ -45,10 +45,20 @@ pub struct EquilibriumArgs {
     #[arg(long)]
     pub json: bool,
     /// Rig plate height [m].
-    #[arg(long, value_name = "M", default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "M",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
     pub plate_m: f64,
     /// Constant active torque [N m].
-    #[arg(long, value_name = "NM", default_value_t = 0.0, allow_negative_numbers = true)]
+    #[arg(
+        long,
+        value_name = "NM",
+        default_value_t = 0.0,
+        allow_negative_numbers = true
+    )]
     pub torque_nm: f64,
 }
 

@@ -12,7 +12,8 @@ pub fn run(a: &EquilibriumArgs) -> Result<()> {
     for (name, v) in [("--plate-m", a.plate_m), ("--torque-nm", a.torque_nm)] {
         anyhow::ensure!(v.is_finite(), "{name} = {v} is not allowed: must be finite");
     }
-    let eq = equilibrium_with_torque(&p, a.plate_m, a.torque_nm).context("no static equilibrium")?;
+    let eq =
+        equilibrium_with_torque(&p, a.plate_m, a.torque_nm).context("no static equilibrium")?;
     let model = Model::new(p)?;
     let inputs = Inputs {
         u_m: a.plate_m,
@@ -48,13 +49,29 @@ pub fn run(a: &EquilibriumArgs) -> Result<()> {
     print!(
         "{}",
         table(&[
-            r("beta_st", format!("{} ({:.7} deg)", eq.beta_st_rad, eq.beta_st_rad.to_degrees()), "rad"),
+            r(
+                "beta_st",
+                format!(
+                    "{} ({:.7} deg)",
+                    eq.beta_st_rad,
+                    eq.beta_st_rad.to_degrees()
+                ),
+                "rad"
+            ),
             r("z_st", eq.z_st_m.to_string(), "m"),
             r("F_z,st", eq.fz_st_n.to_string(), "N"),
-            r("tire deflection r0 - r_s,st", eq.tire_deflection_m.to_string(), "m"),
+            r(
+                "tire deflection r0 - r_s,st",
+                eq.tire_deflection_m.to_string(),
+                "m"
+            ),
             r("r_s,st", eq.rs_st_m.to_string(), "m"),
             r("T_s,st", eq.ts_st_nm.to_string(), "N m"),
-            r("wheel centre behind B", eq.wheel_centre_behind_b_m.to_string(), "m"),
+            r(
+                "wheel centre behind B",
+                eq.wheel_centre_behind_b_m.to_string(),
+                "m"
+            ),
             r("Newton iterations", eq.iterations.to_string(), ""),
         ])
     );
@@ -70,7 +87,13 @@ pub fn run(a: &EquilibriumArgs) -> Result<()> {
         let eig: Vec<String> = m
             .eigenvalues
             .iter()
-            .map(|e| if e[1] == 0.0 { format!("{:.4}", e[0]) } else { format!("{:.4}{:+.4}i", e[0], e[1]) })
+            .map(|e| {
+                if e[1] == 0.0 {
+                    format!("{:.4}", e[0])
+                } else {
+                    format!("{:.4}{:+.4}i", e[0], e[1])
+                }
+            })
             .collect();
         rows.push(vec![
             format!("  {}", m.label),

@@ -1,5 +1,8 @@
 //! The commands of `qrm`.
 
+// clap prints these doc comments verbatim as --help, so units stay `[s]`
+// there instead of rustdoc's escaped `\[s\]`.
+#[allow(rustdoc::broken_intra_doc_links)]
 pub mod args;
 mod equilibrium;
 mod output;

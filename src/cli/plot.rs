@@ -31,7 +31,11 @@ fn register_font() {
     static ONCE: Once = Once::new();
     ONCE.call_once(|| {
         // The embedded font always parses; a failure would only lose text.
-        let _ = plotters::style::register_font("sans-serif", FontStyle::Normal, dejavu::sans::regular());
+        let _ = plotters::style::register_font(
+            "sans-serif",
+            FontStyle::Normal,
+            dejavu::sans::regular(),
+        );
     });
 }
 
@@ -54,7 +58,9 @@ fn compact(v: f64) -> String {
 fn bounds(vals: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = vals
         .filter(|v| v.is_finite())
-        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| (a.min(v), b.max(v)));
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
+            (a.min(v), b.max(v))
+        });
     if !lo.is_finite() {
         return (0.0, 1.0);
     }
@@ -67,7 +73,13 @@ fn bounds(vals: impl Iterator<Item = f64>) -> (f64, f64) {
 }
 
 /// Draws the series grouped by panel into a grid of charts, two per row.
-pub fn panels(path: &Path, title: &str, x_label: &str, series: &[Series], log_x: bool) -> Result<()> {
+pub fn panels(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    series: &[Series],
+    log_x: bool,
+) -> Result<()> {
     register_font();
     let mut names: Vec<&str> = Vec::new();
     for s in series {
@@ -77,17 +89,21 @@ pub fn panels(path: &Path, title: &str, x_label: &str, series: &[Series], log_x:
     }
     let cols = if names.len() > 1 { 2 } else { 1 };
     let rows = names.len().div_ceil(cols).max(1);
-    let root = BitMapBackend::new(path, (700 * cols as u32, 60 + 360 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE).map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+    let root =
+        BitMapBackend::new(path, (700 * cols as u32, 60 + 360 * rows as u32)).into_drawing_area();
+    root.fill(&WHITE)
+        .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
     let root = root
         .titled(title, ("sans-serif", 22))
         .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
     let areas = root.split_evenly((rows, cols));
     for (area, name) in areas.iter().zip(&names) {
         let mine: Vec<&Series> = series.iter().filter(|s| s.panel == *name).collect();
-        draw_panel(area, name, x_label, &mine, log_x).map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+        draw_panel(area, name, x_label, &mine, log_x)
+            .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
     }
-    root.present().map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+    root.present()
+        .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
     Ok(())
 }
 
@@ -105,11 +121,16 @@ macro_rules! draw_into {
             let color = Palette99::pick(i).to_rgba();
             chart
                 .draw_series(LineSeries::new(
-                    s.x.iter().zip(&s.y).filter(|(_, y)| y.is_finite()).map(|(a, b)| (*a, *b)),
+                    s.x.iter()
+                        .zip(&s.y)
+                        .filter(|(_, y)| y.is_finite())
+                        .map(|(a, b)| (*a, *b)),
                     color.stroke_width(2),
                 ))?
                 .label(s.name.clone())
-                .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2)));
+                .legend(move |(x, y)| {
+                    PathElement::new(vec![(x, y), (x + 20, y)], color.stroke_width(2))
+                });
         }
         if $mine.len() > 1 {
             chart
@@ -140,12 +161,20 @@ fn draw_panel(
         .y_label_area_size(80);
     if log_x {
         let (lx0, lx1) = {
-            let xs: Vec<f64> = mine.iter().flat_map(|s| s.x.iter().copied()).filter(|v| *v > 0.0).collect();
+            let xs: Vec<f64> = mine
+                .iter()
+                .flat_map(|s| s.x.iter().copied())
+                .filter(|v| *v > 0.0)
+                .collect();
             let lo = xs.iter().copied().fold(f64::INFINITY, f64::min);
             let hi = xs.iter().copied().fold(0.0, f64::max);
             (lo / 1.2, hi * 1.2)
         };
-        draw_into!(builder.build_cartesian_2d((lx0..lx1).log_scale(), y0..y1)?, x_label, mine);
+        draw_into!(
+            builder.build_cartesian_2d((lx0..lx1).log_scale(), y0..y1)?,
+            x_label,
+            mine
+        );
     } else {
         draw_into!(builder.build_cartesian_2d(x0..x1, y0..y1)?, x_label, mine);
     }

@@ -35,8 +35,16 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .context("cannot use --phases")?;
     }
     let mut sim = Simulation::new(p, &scenario).context("cannot start the simulation")?;
-    let mut metrics = RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, sim.equilibrium());
+    let mut metrics = RideMetrics::new(
+        scenario.metrics_window_s,
+        scenario.dt_s(),
+        p.a,
+        sim.equilibrium(),
+    );
 
+    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    }
     let tmp = temp_path(&a.out);
     let file = File::create(&tmp).with_context(|| format!("cannot create {}", a.out.display()))?;
     let mut writer = TrajectoryWriter::new(BufWriter::with_capacity(1 << 20, file))?;
@@ -82,7 +90,13 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         );
     }
     if let Some(png) = &a.plot {
-        let title = format!("{} ({}, {}, {})", a.scenario.display(), scenario.road.kind(), scenario.integrator, scenario.inputs);
+        let title = format!(
+            "{} ({}, {}, {})",
+            a.scenario.display(),
+            scenario.road.kind(),
+            scenario.integrator,
+            scenario.inputs
+        );
         plot::panels(png, &title, "t [s]", &series, false)?;
     }
     let summary = metrics.summary();

@@ -34,7 +34,8 @@ pub fn run(a: &StudyArgs) -> Result<()> {
     opts.seeds = a.seeds;
     opts.phi0 = a.phi0;
     opts.waviness = a.waviness;
-    std::fs::create_dir_all(&a.out).with_context(|| format!("cannot create {}", a.out.display()))?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
 
     let bar = if std::io::stderr().is_terminal() {
         let b = ProgressBar::new(0);
@@ -64,8 +65,18 @@ pub fn run(a: &StudyArgs) -> Result<()> {
         let _ = writeln!(findings, "- {f}");
     }
     write_atomic(&findings_path, findings.as_bytes())?;
-    let title = format!("qrm study {}: {} points, rover {rover}", a.kind, table.rows.len());
-    plot::panels(&png_path, &title, table.kind.parameter(), &series(&table), table.log_x)?;
+    let title = format!(
+        "qrm study {}: {} points, rover {rover}",
+        a.kind,
+        table.rows.len()
+    );
+    plot::panels(
+        &png_path,
+        &title,
+        table.kind.parameter(),
+        &series(&table),
+        table.log_x,
+    )?;
 
     if a.json {
         println!("{}", serde_json::to_string_pretty(&table)?);
@@ -73,7 +84,12 @@ pub fn run(a: &StudyArgs) -> Result<()> {
         print!("{}", pretty(&table));
         println!();
         print!("{findings}");
-        println!("\nwrote {}, {}, {}", csv_path.display(), png_path.display(), findings_path.display());
+        println!(
+            "\nwrote {}, {}, {}",
+            csv_path.display(),
+            png_path.display(),
+            findings_path.display()
+        );
     }
     Ok(())
 }
@@ -83,7 +99,10 @@ fn csv(t: &StudyTable) -> String {
     out.push('\n');
     let mut buf = ryu_buffer();
     for r in &t.rows {
-        let cells: Vec<String> = r.iter().map(|v| format_f64(&mut buf, *v).to_string()).collect();
+        let cells: Vec<String> = r
+            .iter()
+            .map(|v| format_f64(&mut buf, *v).to_string())
+            .collect();
         out.push_str(&cells.join(","));
         out.push('\n');
     }

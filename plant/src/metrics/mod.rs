@@ -45,50 +45,50 @@ pub struct RideMetrics {
 pub struct RideSummary {
     /// Samples in the window.
     pub samples: u64,
-    /// Window start [s].
+    /// Window start \[s\].
     pub window_start_s: f64,
-    /// Window end [s].
+    /// Window end \[s\].
     pub window_end_s: f64,
-    /// RMS chassis acceleration [m/s²].
+    /// RMS chassis acceleration \[m/s²\].
     pub rms_z_ddot_m_s2: f64,
-    /// Peak |z_ddot| [m/s²].
+    /// Peak |z_ddot| \[m/s²\].
     pub peak_abs_z_ddot_m_s2: f64,
-    /// Largest z_ddot [m/s²].
+    /// Largest z_ddot \[m/s²\].
     pub max_z_ddot_m_s2: f64,
-    /// Smallest z_ddot [m/s²].
+    /// Smallest z_ddot \[m/s²\].
     pub min_z_ddot_m_s2: f64,
-    /// ISO 2631-1 W_k weighted RMS acceleration [m/s²].
+    /// ISO 2631-1 W_k weighted RMS acceleration \[m/s²\].
     pub wk_rms_m_s2: f64,
-    /// std(F_z) / F_z,st [-].
+    /// std(F_z) / F_z,st \[-\].
     pub dynamic_tire_load: f64,
-    /// Largest F_z [N].
+    /// Largest F_z \[N\].
     pub max_fz_n: f64,
-    /// Smallest F_z [N].
+    /// Smallest F_z \[N\].
     pub min_fz_n: f64,
-    /// Largest |F_x| [N].
+    /// Largest |F_x| \[N\].
     pub max_abs_fx_n: f64,
-    /// Largest beta [rad].
+    /// Largest beta \[rad\].
     pub max_beta_rad: f64,
-    /// Smallest beta [rad].
+    /// Smallest beta \[rad\].
     pub min_beta_rad: f64,
-    /// Peak |beta - beta_st| [rad].
+    /// Peak |beta - beta_st| \[rad\].
     pub peak_abs_dbeta_rad: f64,
-    /// Largest z - z_st [m].
+    /// Largest z - z_st \[m\].
     pub max_dz_m: f64,
-    /// Smallest z - z_st [m].
+    /// Smallest z - z_st \[m\].
     pub min_dz_m: f64,
-    /// Suspension travel: max beta - min beta [rad].
+    /// Suspension travel: max beta - min beta \[rad\].
     pub suspension_travel_rad: f64,
-    /// Suspension travel at the wheel: a (sin max beta - sin min beta) [m].
+    /// Suspension travel at the wheel: a (sin max beta - sin min beta) \[m\].
     pub suspension_travel_m: f64,
-    /// Time with the tire off the plate [s].
+    /// Time with the tire off the plate \[s\].
     pub airborne_s: f64,
-    /// Largest |phi_dot| [rad/s].
+    /// Largest |phi_dot| \[rad/s\].
     pub max_abs_phi_dot_rad_s: f64,
 }
 
 impl RideMetrics {
-    /// Metrics over `[window_start_s, window_end_s]` for samples `dt_s` apart,
+    /// Metrics over `\[window_start_s, window_end_s\]` for samples `dt_s` apart,
     /// deviations taken from `eq` (plate at 0).
     pub fn new(window_s: (f64, f64), dt_s: f64, a_m: f64, eq: &Equilibrium) -> RideMetrics {
         let ns = |s: f64| (s * 1e9).round().max(0.0) as u64;
@@ -169,11 +169,9 @@ impl RideMetrics {
             max_abs_fx_n: self.max_abs_fx,
             max_beta_rad: or0(self.max_beta),
             min_beta_rad: or0(self.min_beta),
-            peak_abs_dbeta_rad: or0(
-                (self.max_beta - self.beta_st_rad)
-                    .abs()
-                    .max((self.min_beta - self.beta_st_rad).abs()),
-            ),
+            peak_abs_dbeta_rad: or0((self.max_beta - self.beta_st_rad)
+                .abs()
+                .max((self.min_beta - self.beta_st_rad).abs())),
             max_dz_m: or0(self.max_dz),
             min_dz_m: or0(self.min_dz),
             suspension_travel_rad: or0(self.max_beta - self.min_beta),

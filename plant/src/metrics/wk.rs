@@ -17,7 +17,7 @@ struct Biquad {
 
 impl Biquad {
     /// Maps `(b2 s² + b1 s + b0) / (s² + a1 s + a0)` at sampling step `dt_s`,
-    /// pre-warped at `omega_p` [rad/s].
+    /// pre-warped at `omega_p` \[rad/s\].
     fn bilinear(num: [f64; 3], den: [f64; 3], omega_p: f64, dt_s: f64) -> Biquad {
         let k = omega_p / (0.5 * omega_p * dt_s).tan();
         let k2 = k * k;
@@ -53,7 +53,10 @@ impl Biquad {
             self.b[0] + self.b[1] * c1 + self.b[2] * c2,
             -(self.b[1] * s1 + self.b[2] * s2),
         );
-        let den = (1.0 + self.a[0] * c1 + self.a[1] * c2, -(self.a[0] * s1 + self.a[1] * s2));
+        let den = (
+            1.0 + self.a[0] * c1 + self.a[1] * c2,
+            -(self.a[0] * s1 + self.a[1] * s2),
+        );
         (num.0.hypot(num.1)) / (den.0.hypot(den.1))
     }
 }
@@ -74,9 +77,19 @@ impl WkFilter {
         let q1 = FRAC_1_SQRT_2;
         let (w1, w2, w3, w4, w5, w6) = (w(0.4), w(100.0), w(12.5), w(12.5), w(2.37), w(3.35));
         let (q4, q5, q6) = (0.63, 0.91, 0.91);
-        let mut sections = vec![Biquad::bilinear([1.0, 0.0, 0.0], [1.0, w1 / q1, w1 * w1], w1, dt_s)];
+        let mut sections = vec![Biquad::bilinear(
+            [1.0, 0.0, 0.0],
+            [1.0, w1 / q1, w1 * w1],
+            w1,
+            dt_s,
+        )];
         if 100.0 < 0.45 / dt_s {
-            sections.push(Biquad::bilinear([0.0, 0.0, w2 * w2], [1.0, w2 / q1, w2 * w2], w2, dt_s));
+            sections.push(Biquad::bilinear(
+                [0.0, 0.0, w2 * w2],
+                [1.0, w2 / q1, w2 * w2],
+                w2,
+                dt_s,
+            ));
         }
         sections.push(Biquad::bilinear(
             [0.0, w4 * w4 / w3, w4 * w4],
@@ -135,7 +148,10 @@ mod tests {
             let f = WkFilter::new(dt);
             for (hz, want) in TABLE {
                 let got = f.gain(hz);
-                assert!((got / want - 1.0).abs() < 0.02, "dt={dt} {hz} Hz: {got} vs {want}");
+                assert!(
+                    (got / want - 1.0).abs() < 0.02,
+                    "dt={dt} {hz} Hz: {got} vs {want}"
+                );
             }
         }
     }

@@ -24,7 +24,7 @@ impl Bump {
         })
     }
 
-    /// Distance into the bump at time t [m].
+    /// Distance into the bump at time t \[m\].
     fn offset_m(&self, t_s: f64) -> f64 {
         self.speed_m_s * t_s - self.start_m
     }
@@ -40,7 +40,12 @@ pub struct RectBump(Bump);
 impl RectBump {
     /// A bump of `height_m` (negative: a pothole) and `length_m`, starting at
     /// `start_m`, driven over at `speed_m_s`.
-    pub fn new(speed_m_s: f64, height_m: f64, length_m: f64, start_m: f64) -> Result<Self, FieldError> {
+    pub fn new(
+        speed_m_s: f64,
+        height_m: f64,
+        length_m: f64,
+        start_m: f64,
+    ) -> Result<Self, FieldError> {
         Bump::new(speed_m_s, height_m, length_m, start_m).map(RectBump)
     }
 
@@ -54,10 +59,13 @@ impl RectBump {
         }
     }
 
-    /// Times the plate jumps [s], for aligning steps with the edges.
+    /// Times the plate jumps \[s\], for aligning steps with the edges.
     pub fn edge_times_s(&self) -> [f64; 2] {
         let b = &self.0;
-        [b.start_m / b.speed_m_s, (b.start_m + b.length_m) / b.speed_m_s]
+        [
+            b.start_m / b.speed_m_s,
+            (b.start_m + b.length_m) / b.speed_m_s,
+        ]
     }
 }
 
@@ -67,7 +75,12 @@ pub struct CosineBump(Bump);
 
 impl CosineBump {
     /// A bump of `height_m` and `length_m` starting at `start_m`, at `speed_m_s`.
-    pub fn new(speed_m_s: f64, height_m: f64, length_m: f64, start_m: f64) -> Result<Self, FieldError> {
+    pub fn new(
+        speed_m_s: f64,
+        height_m: f64,
+        length_m: f64,
+        start_m: f64,
+    ) -> Result<Self, FieldError> {
         Bump::new(speed_m_s, height_m, length_m, start_m).map(CosineBump)
     }
 

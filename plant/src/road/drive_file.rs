@@ -1,4 +1,4 @@
-//! Recorded plate traces: CSV `t_s,u_m[,u_dot_m_s]`, linearly interpolated.
+//! Recorded plate traces: CSV `t_s,u_m\[,u_dot_m_s\]`, linearly interpolated.
 //!
 //! A header line is allowed (its first field must not parse as a number);
 //! `#` starts a comment line; blank lines are skipped. Time must strictly
@@ -42,7 +42,9 @@ pub enum DriveFileError {
         text: String,
     },
     /// A value is NaN or infinite.
-    #[error("DriveFileError::NonFinite: line {line}, column {column} (`{name}`): {value} is not finite")]
+    #[error(
+        "DriveFileError::NonFinite: line {line}, column {column} (`{name}`): {value} is not finite"
+    )]
     NonFinite {
         /// Line number.
         line: usize,
@@ -174,12 +176,12 @@ impl DriveTrace {
         })
     }
 
-    /// Time of the last row [s].
+    /// Time of the last row \[s\].
     pub fn end_s(&self) -> f64 {
         self.t_s[self.t_s.len() - 1]
     }
 
-    /// Time of the first row [s].
+    /// Time of the first row \[s\].
     pub fn start_s(&self) -> f64 {
         self.t_s[0]
     }
@@ -232,7 +234,13 @@ mod tests {
         assert!((s.u_m - 0.05).abs() < 1e-15);
         assert!((s.u_dot_m_s - 0.1).abs() < 1e-15);
         assert_eq!(d.sample(-1.0).u_m, 0.0);
-        assert_eq!(d.sample(5.0), RoadSample { u_m: 0.1, u_dot_m_s: 0.0 });
+        assert_eq!(
+            d.sample(5.0),
+            RoadSample {
+                u_m: 0.1,
+                u_dot_m_s: 0.0
+            }
+        );
         assert_eq!(d.sample(1.5).u_dot_m_s, 0.0);
     }
 

@@ -49,7 +49,7 @@ impl RoadClass {
         RoadClass::H,
     ];
 
-    /// Phi0 of the class's centre line [m²/(rad/m)].
+    /// Phi0 of the class's centre line \[m²/(rad/m)\].
     pub fn phi0(self) -> f64 {
         let k = RoadClass::ALL.iter().position(|&c| c == self).unwrap_or(0) as i32;
         4f64.powi(k) * 1e-6
@@ -63,7 +63,11 @@ impl FromStr for RoadClass {
         const LETTERS: &str = "ABCDEFGH";
         match (s.len(), LETTERS.find(s)) {
             (1, Some(i)) => Ok(RoadClass::ALL[i]),
-            _ => Err(FieldError::text("class", s, "one of A, B, C, D, E, F, G, H")),
+            _ => Err(FieldError::text(
+                "class",
+                s,
+                "one of A, B, C, D, E, F, G, H",
+            )),
         }
     }
 }
@@ -77,17 +81,17 @@ impl fmt::Display for RoadClass {
 /// The spectrum and discretization of a random road.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Iso8608Spec {
-    /// Driving speed v, s = v t [m/s].
+    /// Driving speed v, s = v t \[m/s\].
     pub speed_m_s: f64,
-    /// PSD level at Omega0 = 1 rad/m [m²/(rad/m)].
+    /// PSD level at Omega0 = 1 rad/m \[m²/(rad/m)\].
     pub phi0: f64,
-    /// Waviness w [-].
+    /// Waviness w \[-\].
     pub waviness: f64,
     /// Number of harmonics N.
     pub n: usize,
-    /// Lowest wave number [rad/m].
+    /// Lowest wave number \[rad/m\].
     pub omega_min_rad_m: f64,
-    /// Highest wave number [rad/m].
+    /// Highest wave number \[rad/m\].
     pub omega_max_rad_m: f64,
 }
 
@@ -110,7 +114,11 @@ impl Iso8608Spec {
         positive("phi0", self.phi0)?;
         in_range("waviness", self.waviness, 0.0, 10.0)?;
         if !(2..=100_000).contains(&self.n) {
-            return Err(FieldError::new("n", self.n as f64, "an integer in [2, 100000]"));
+            return Err(FieldError::new(
+                "n",
+                self.n as f64,
+                "an integer in [2, 100000]",
+            ));
         }
         positive("omega_min_rad_m", self.omega_min_rad_m)?;
         if !(self.omega_max_rad_m.is_finite() && self.omega_max_rad_m > self.omega_min_rad_m) {
@@ -123,12 +131,12 @@ impl Iso8608Spec {
         Ok(())
     }
 
-    /// One-sided PSD Phi(Omega) [m²/(rad/m)].
+    /// One-sided PSD Phi(Omega) \[m²/(rad/m)\].
     pub fn psd(&self, omega_rad_m: f64) -> f64 {
         self.phi0 * omega_rad_m.powf(-self.waviness)
     }
 
-    /// Line spacing dOmega [rad/m].
+    /// Line spacing dOmega \[rad/m\].
     pub fn d_omega(&self) -> f64 {
         (self.omega_max_rad_m - self.omega_min_rad_m) / (self.n - 1) as f64
     }
@@ -181,7 +189,7 @@ pub enum PhasesError {
     },
 }
 
-/// Reads a JSON array of phases [rad].
+/// Reads a JSON array of phases \[rad\].
 pub fn load_phases(path: &Path) -> Result<Vec<f64>, PhasesError> {
     let text = std::fs::read_to_string(path).map_err(|source| PhasesError::Io {
         path: path.to_path_buf(),
@@ -247,22 +255,22 @@ impl Iso8608Road {
         &self.spec
     }
 
-    /// The wave numbers Omega_i [rad/m].
+    /// The wave numbers Omega_i \[rad/m\].
     pub fn wave_numbers(&self) -> &[f64] {
         &self.omega
     }
 
-    /// The amplitudes A_i [m].
+    /// The amplitudes A_i \[m\].
     pub fn amplitudes(&self) -> &[f64] {
         &self.amplitude
     }
 
-    /// The phases psi_i [rad].
+    /// The phases psi_i \[rad\].
     pub fn phases(&self) -> &[f64] {
         &self.phase
     }
 
-    /// Variance of u over a long run: sum A_i²/2 [m²].
+    /// Variance of u over a long run: sum A_i²/2 \[m²\].
     pub fn variance_m2(&self) -> f64 {
         self.amplitude.iter().map(|a| 0.5 * a * a).sum()
     }
@@ -294,7 +302,7 @@ const ANCHOR_EVERY: u64 = 1024;
 #[derive(Debug, Clone)]
 pub(super) struct Phasors {
     grid_s: f64,
-    /// Omega_i v [rad/s].
+    /// Omega_i v \[rad/s\].
     rate: Vec<f64>,
     phase: Vec<f64>,
     amp_u: Vec<f64>,
@@ -459,7 +467,10 @@ mod tests {
         for &j in &[2999u64, 17, 1024, 1023, 2048, 5, 0, 2500] {
             let v = jumpy.at(j);
             assert_eq!(v.u_m.to_bits(), values[j as usize].u_m.to_bits(), "j={j}");
-            assert_eq!(v.u_dot_m_s.to_bits(), values[j as usize].u_dot_m_s.to_bits());
+            assert_eq!(
+                v.u_dot_m_s.to_bits(),
+                values[j as usize].u_dot_m_s.to_bits()
+            );
         }
     }
 
@@ -480,7 +491,10 @@ mod tests {
         assert_eq!(Iso8608Road::seeded(s, 1).unwrap_err().field, "n");
         let mut s = Iso8608Spec::reference(22.222, 16e-6);
         s.omega_max_rad_m = 0.01;
-        assert_eq!(Iso8608Road::seeded(s, 1).unwrap_err().field, "omega_max_rad_m");
+        assert_eq!(
+            Iso8608Road::seeded(s, 1).unwrap_err().field,
+            "omega_max_rad_m"
+        );
         let s = Iso8608Spec::reference(22.222, -1.0);
         assert_eq!(Iso8608Road::seeded(s, 1).unwrap_err().field, "phi0");
         let e = Iso8608Road::with_phases(Iso8608Spec::reference(5.0, 1e-6), vec![0.0, f64::NAN])

@@ -20,18 +20,18 @@ pub use sweep::{SineSweep, SweepLaw};
 /// Plate displacement and velocity at one time.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct RoadSample {
-    /// Plate displacement u [m].
+    /// Plate displacement u \[m\].
     pub u_m: f64,
-    /// Plate velocity u_dot [m/s].
+    /// Plate velocity u_dot \[m/s\].
     pub u_dot_m_s: f64,
 }
 
 /// A road input for the rig plate.
 #[derive(Debug, Clone, PartialEq)]
 pub enum RoadProfile {
-    /// The plate at a fixed height [m].
+    /// The plate at a fixed height \[m\].
     Flat {
-        /// Plate height [m].
+        /// Plate height \[m\].
         height_m: f64,
     },
     /// Rectangular bump (eq 18).
@@ -99,12 +99,12 @@ pub struct RoadSampler {
 }
 
 impl RoadSampler {
-    /// The grid spacing [s].
+    /// The grid spacing \[s\].
     pub fn grid_s(&self) -> f64 {
         self.grid_s
     }
 
-    /// The time of grid index `j` [s].
+    /// The time of grid index `j` \[s\].
     #[inline]
     pub fn time_s(&self, j: u64) -> f64 {
         j as f64 * self.grid_s

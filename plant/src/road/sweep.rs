@@ -62,7 +62,7 @@ impl SineSweep {
         })
     }
 
-    /// Instantaneous frequency at `tau` into the sweep [Hz].
+    /// Instantaneous frequency at `tau` into the sweep \[Hz\].
     pub fn frequency_hz(&self, tau_s: f64) -> f64 {
         let r = tau_s / self.sweep_s;
         match self.law {

@@ -1,0 +1,322 @@
+//! End-to-end tests of the offline commands: `qrm equilibrium`, `qrm simulate`,
+//! `qrm study`, run as a user runs them.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn qrm(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_qrm"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("qrm runs")
+}
+
+fn ok(args: &[&str]) -> String {
+    let out = qrm(args);
+    assert!(
+        out.status.success(),
+        "qrm {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+fn fails(args: &[&str]) -> String {
+    let out = qrm(args);
+    assert!(!out.status.success(), "qrm {args:?} should fail");
+    String::from_utf8(out.stderr).unwrap()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("qrm-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn read_csv(path: &Path) -> (Vec<String>, Vec<Vec<f64>>) {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<String> = lines.next().unwrap().split(',').map(String::from).collect();
+    let rows = lines
+        .map(|l| l.split(',').map(|v| v.parse::<f64>().unwrap()).collect())
+        .collect();
+    (header, rows)
+}
+
+#[test]
+fn equilibrium_json_has_the_reference_values() {
+    let out = ok(&["equilibrium", "--json", "--rover", "config/rover.toml"]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let beta = v["beta_st_rad"].as_f64().unwrap();
+    assert!((beta - -0.03642522404620756).abs() < 1e-12);
+    assert!((v["z_st_m"].as_f64().unwrap() - 0.018419140634420912).abs() < 1e-12);
+    assert_eq!(v["fz_st_n"].as_f64().unwrap(), 2452.5);
+    let modes = v["modes"].as_array().unwrap();
+    let names: Vec<&str> = modes.iter().map(|m| m["name"].as_str().unwrap()).collect();
+    assert_eq!(names, ["body", "wheel_hop", "wheel_spin"]);
+    for m in modes {
+        assert!(m["f_n_hz"].as_f64().unwrap() > 0.0);
+        assert!(m["zeta"].as_f64().unwrap() > 0.0);
+    }
+    // The table form prints the same numbers.
+    let table = ok(&["equilibrium"]);
+    assert!(table.contains("-0.0364252240462"), "{table}");
+    assert!(table.contains("body (chassis bounce)"));
+}
+
+#[test]
+fn simulate_writes_full_precision_rows_and_metrics() {
+    let dir = scratch("bump");
+    let csv = dir.join("bump.csv");
+    let png = dir.join("bump.png");
+    let out = ok(&[
+        "simulate",
+        "--scenario",
+        "config/scenarios/cosine_bump_5ms.toml",
+        "--out",
+        csv.to_str().unwrap(),
+        "--plot",
+        png.to_str().unwrap(),
+        "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let peak = v["metrics"]["peak_abs_z_ddot_m_s2"].as_f64().unwrap();
+    assert!((peak - 23.838).abs() < 0.03, "{peak}");
+    let (header, rows) = read_csv(&csv);
+    for col in [
+        "t_s",
+        "z_m",
+        "beta_rad",
+        "phi_rad",
+        "z_dot_m_s",
+        "beta_dot_rad_s",
+        "phi_dot_rad_s",
+        "delta_m",
+        "z_ddot_m_s2",
+        "fz_n",
+        "fx_n",
+        "u_m",
+        "u_dot_m_s",
+        "t_a_nm",
+    ] {
+        assert!(header.iter().any(|h| h == col), "missing {col}");
+    }
+    assert_eq!(rows.len(), 3000, "one row per step from t = 0");
+    assert_eq!(rows[0][0], 0.0);
+    assert_eq!(rows[2999][0], 2.999);
+    // Row 0 is the equilibrium to the last digit.
+    assert!((rows[0][2] - -0.03642522404620756).abs() < 1e-15);
+    assert!(std::fs::metadata(&png).unwrap().len() > 10_000);
+    // No temporary file left behind.
+    assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
+}
+
+#[test]
+fn sampled_inputs_and_integrators_change_the_trajectory() {
+    let dir = scratch("modes");
+    let run = |extra: &[&str], name: &str| {
+        let csv = dir.join(name);
+        let mut args = vec![
+            "simulate",
+            "--scenario",
+            "config/scenarios/cosine_bump_22ms.toml",
+            "--out",
+            csv.to_str().unwrap(),
+        ];
+        args.extend_from_slice(extra);
+        ok(&args);
+        std::fs::read_to_string(csv).unwrap()
+    };
+    let exact = run(&[], "exact.csv");
+    let sampled = run(&["--inputs", "sampled"], "sampled.csv");
+    let heun = run(&["--integrator", "heun"], "heun.csv");
+    let fine = run(&["--dt", "0.0001"], "fine.csv");
+    assert!(exact != sampled);
+    assert!(exact != heun);
+    assert_eq!(fine.lines().count(), 30_001);
+    assert!(exact == run(&[], "again.csv"), "same inputs, same bits");
+}
+
+#[test]
+fn phases_file_replays_a_seeded_road_exactly() {
+    let dir = scratch("phases");
+    let phases = qrm_plant::road::seeded_phases(1, 200);
+    let file = dir.join("phases.json");
+    std::fs::write(&file, serde_json::to_string(&phases).unwrap()).unwrap();
+    let seeded = dir.join("seeded.csv");
+    let replayed = dir.join("replayed.csv");
+    let scenario = "config/scenarios/iso8608_class_c.toml";
+    ok(&[
+        "simulate",
+        "--scenario",
+        scenario,
+        "--out",
+        seeded.to_str().unwrap(),
+    ]);
+    ok(&[
+        "simulate",
+        "--scenario",
+        scenario,
+        "--phases",
+        file.to_str().unwrap(),
+        "--out",
+        replayed.to_str().unwrap(),
+    ]);
+    assert!(
+        std::fs::read(&seeded).unwrap() == std::fs::read(&replayed).unwrap(),
+        "replayed road differs"
+    );
+    // Other phases, another road.
+    let shifted: Vec<f64> = phases.iter().map(|p| p + 0.5).collect();
+    std::fs::write(&file, serde_json::to_string(&shifted).unwrap()).unwrap();
+    ok(&[
+        "simulate",
+        "--scenario",
+        scenario,
+        "--phases",
+        file.to_str().unwrap(),
+        "--out",
+        replayed.to_str().unwrap(),
+    ]);
+    assert!(std::fs::read(&seeded).unwrap() != std::fs::read(&replayed).unwrap());
+}
+
+#[test]
+fn bad_input_is_named_and_nothing_panics() {
+    let dir = scratch("bad");
+    let write = |name: &str, text: &str| {
+        let p = dir.join(name);
+        std::fs::write(&p, text).unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let out = dir.join("o.csv");
+    let out = out.to_str().unwrap();
+    let bump = std::fs::read_to_string("config/scenarios/cosine_bump_5ms.toml").unwrap();
+    let cases: Vec<(Vec<String>, &str)> = vec![
+        (
+            vec![write(
+                "s1.toml",
+                &bump.replace("speed_m_s = 5.0", "speed_m_s = -1.0"),
+            )],
+            "road.speed_m_s",
+        ),
+        (
+            vec![write(
+                "s2.toml",
+                &bump.replace("dt_s = 0.001", "dt_s = 0.0"),
+            )],
+            "dt_s",
+        ),
+        (
+            vec![write("s3.toml", &format!("{bump}\nbogus = 1\n"))],
+            "bogus",
+        ),
+        (
+            vec![write("s3b.toml", &format!("bogus_top = 1\n{bump}"))],
+            "bogus_top",
+        ),
+        (
+            vec![write(
+                "s4.toml",
+                "duration_s = 1.0\n[road]\nkind = \"drive_file\"\npath = \"d.csv\"\n",
+            )],
+            "d.csv",
+        ),
+        (
+            vec![
+                write(
+                    "s5.toml",
+                    "duration_s = 1.0\n[road]\nkind = \"drive_file\"\npath = \"d5.csv\"\n",
+                ),
+                write("d5.csv", "t_s,u_m\n0,0\n0.5,0.01\n0.4,0.02\n"),
+            ],
+            "line 4",
+        ),
+    ];
+    for (files, needle) in cases {
+        let err = fails(&["simulate", "--scenario", &files[0], "--out", out]);
+        assert!(err.contains(needle), "{needle}: {err}");
+        assert!(!err.contains("panicked"), "{err}");
+    }
+    let bump_path = "config/scenarios/cosine_bump_5ms.toml";
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        bump_path,
+        "--dt",
+        "0.0007",
+        "--out",
+        out,
+    ]);
+    assert!(err.contains("whole number"), "{err}");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        bump_path,
+        "--integrator",
+        "euler",
+        "--out",
+        out,
+    ]);
+    assert!(err.contains("rk4, heun, semi_implicit_euler"), "{err}");
+    let phases = write("p.json", "[0.1, 0.2, 0.3]");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        bump_path,
+        "--phases",
+        &phases,
+        "--out",
+        out,
+    ]);
+    assert!(err.contains("iso8608"), "{err}");
+    let bad_phases = write("q.json", "[0.1, \"x\"]");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        "config/scenarios/iso8608_class_a.toml",
+        "--phases",
+        &bad_phases,
+        "--out",
+        out,
+    ]);
+    assert!(err.contains("q.json") && err.contains("line 1"), "{err}");
+    let rover = write(
+        "r.toml",
+        &std::fs::read_to_string("config/rover.toml")
+            .unwrap()
+            .replace("c_z_n_m = 220000.0", "c_z_n_m = -5"),
+    );
+    let err = fails(&["equilibrium", "--rover", &rover]);
+    assert!(err.contains("c_z_n_m") && err.contains("> 0"), "{err}");
+    let err = fails(&["equilibrium", "--torque-nm", "NaN"]);
+    assert!(err.contains("--torque-nm"), "{err}");
+}
+
+#[test]
+fn study_writes_table_plot_and_findings() {
+    let dir = scratch("study");
+    let d = dir.to_str().unwrap();
+    let out = ok(&["study", "ds", "--steps", "5", "--out", d]);
+    assert!(out.contains("DOES NOT HOLD"), "{out}");
+    let (header, rows) = read_csv(&dir.join("ds.csv"));
+    assert_eq!(header[0], "d_s_nm_s_rad");
+    assert_eq!(rows.len(), 5);
+    assert_eq!(rows[0][0], 100.0);
+    assert_eq!(rows[4][0], 2000.0);
+    assert!(std::fs::metadata(dir.join("ds.png")).unwrap().len() > 10_000);
+    assert!(std::fs::read_to_string(dir.join("ds_findings.txt"))
+        .unwrap()
+        .contains("d_s"));
+    let out = ok(&[
+        "study", "phi0", "--steps", "3", "--seeds", "1", "--out", d, "--json",
+    ]);
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["rows"].as_array().unwrap().len(), 3);
+    let err = fails(&["study", "cs", "--from", "5000", "--to", "1000", "--out", d]);
+    assert!(err.contains("`to`"), "{err}");
+    let err = fails(&["study", "nope", "--out", d]);
+    assert!(err.contains("cs, ds, phi0, waviness"), "{err}");
+}
