@@ -1,0 +1,269 @@
+//! The wire protocol, version 1 (DESIGN §3, `docs/protocol.md`).
+//!
+//! Every payload is `#[repr(C)]`, fixed size, made of `u32`/`u64`/`f64` only
+//! with explicit padding, starts with `version` and `flags`, and carries an
+//! iceoryx2 type name with the protocol version in it (`qrm::SensorSampleV1`),
+//! which the Python and C twins declare too. iceoryx2 checks name, size and
+//! alignment, not layout: the tests pin every offset.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+/// The protocol version in every payload's `version` field.
+pub const PROTOCOL_VERSION: u32 = 1;
+
+/// Bits of [`SensorSample::flags`].
+pub mod sensor_flags {
+    /// The tire touches the plate.
+    pub const CONTACT: u32 = 1 << 0;
+    /// The bristle slides (or the tire is airborne).
+    pub const SLIP: u32 = 1 << 1;
+    /// At least one overrun since the previous sample.
+    pub const OVERRUN: u32 = 1 << 2;
+    /// A command source is in fallback (no fresh command within its timeout).
+    pub const FALLBACK: u32 = 1 << 3;
+    /// A command was clamped or rejected by a limit since the previous sample.
+    pub const LIMIT: u32 = 1 << 4;
+    /// The plant has tripped its e-stop and stopped stepping.
+    pub const ESTOP: u32 = 1 << 5;
+    /// The plant runs in lockstep (commands answering sample k act over step k);
+    /// clear in realtime (they act over step k + 1).
+    pub const LOCKSTEP: u32 = 1 << 6;
+    /// The last sample of the run: the plant stops after it.
+    pub const FINAL: u32 = 1 << 7;
+}
+
+/// Bits of the command payloads' `flags`.
+pub mod command_flags {
+    /// Ask the plant to trip its e-stop.
+    pub const ESTOP_REQUEST: u32 = 1 << 0;
+}
+
+/// One sensor sample: the plant at the start of step `step` (time `sim_time_ns`).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("qrm::SensorSampleV1")]
+#[repr(C)]
+pub struct SensorSample {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// [`sensor_flags`].
+    pub flags: u32,
+    /// Sample index k; a command answering it carries `answers_step = k`.
+    pub step: u64,
+    /// Sim time k dt \[ns\].
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC when the plant published it \[ns\].
+    pub publish_time_ns: u64,
+    /// The plant's step dt \[ns\].
+    pub dt_ns: u64,
+    /// Chassis displacement z \[m\].
+    pub z_m: f64,
+    /// Trailing-arm angle beta \[rad\].
+    pub beta_rad: f64,
+    /// Wheel angle phi \[rad\].
+    pub phi_rad: f64,
+    /// Chassis velocity \[m/s\].
+    pub z_dot_m_s: f64,
+    /// Arm angular velocity \[rad/s\].
+    pub beta_dot_rad_s: f64,
+    /// Wheel angular velocity \[rad/s\].
+    pub phi_dot_rad_s: f64,
+    /// Bristle deflection \[m\].
+    pub delta_m: f64,
+    /// Chassis acceleration \[m/s²\].
+    pub z_ddot_m_s2: f64,
+    /// Vertical tire force \[N\].
+    pub fz_n: f64,
+    /// Longitudinal tire force \[N\].
+    pub fx_n: f64,
+    /// Plate displacement at this instant \[m\].
+    pub u_m: f64,
+    /// Plate velocity \[m/s\].
+    pub u_dot_m_s: f64,
+    /// Active torque applied over the step that ended here \[N m\].
+    pub t_a_nm: f64,
+    /// `seq` of the road command applied over that step (0: internal road).
+    pub road_seq: u64,
+    /// `seq` of the damper command applied over that step (0: internal controller).
+    pub damper_seq: u64,
+    /// Overruns counted so far.
+    pub overruns: u64,
+}
+
+/// A road (rig plate) command from the emulated hydro-pulse rig.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("qrm::RoadCommandV1")]
+#[repr(C)]
+pub struct RoadCommand {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// [`command_flags`].
+    pub flags: u32,
+    /// Sender's sequence number, from 1, increasing by 1 per command.
+    pub seq: u64,
+    /// The sample this command answers.
+    pub answers_step: u64,
+    /// Sim time `u_m` refers to \[ns\]; the plant applies
+    /// `u_m + u_dot_m_s (t_k - sim_time_ns)` at the step it uses it.
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC when sent \[ns\].
+    pub sent_time_ns: u64,
+    /// Plate displacement \[m\].
+    pub u_m: f64,
+    /// Plate velocity \[m/s\].
+    pub u_dot_m_s: f64,
+}
+
+/// An active damping torque command from a controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("qrm::DamperCommandV1")]
+#[repr(C)]
+pub struct DamperCommand {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// [`command_flags`].
+    pub flags: u32,
+    /// Sender's sequence number, from 1, increasing by 1 per command.
+    pub seq: u64,
+    /// The sample this command answers.
+    pub answers_step: u64,
+    /// CLOCK_MONOTONIC when sent \[ns\].
+    pub sent_time_ns: u64,
+    /// Active torque on the arm, +beta sense \[N m\].
+    pub t_a_nm: f64,
+}
+
+/// Fixed percentiles of one histogram.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("qrm::HistogramSummaryV1")]
+#[repr(C)]
+pub struct HistogramSummary {
+    /// Values recorded.
+    pub count: u64,
+    /// Median \[ns or steps\].
+    pub p50: u64,
+    /// 90th percentile.
+    pub p90: u64,
+    /// 99th percentile.
+    pub p99: u64,
+    /// 99.9th percentile.
+    pub p999: u64,
+    /// 99.99th percentile.
+    pub p9999: u64,
+    /// Largest value.
+    pub max: u64,
+    /// Mean.
+    pub mean: f64,
+}
+
+/// Number of histograms in a [`LatencySnapshot`], in [`HISTOGRAM_NAMES`] order.
+pub const HISTOGRAMS: usize = 7;
+
+/// The histograms' names in [`LatencySnapshot::histograms`] order.
+pub const HISTOGRAM_NAMES: [&str; HISTOGRAMS] = [
+    "wakeup_latency_ns",
+    "wakeup_latency_corrected_ns",
+    "compute_ns",
+    "round_trip_road_ns",
+    "round_trip_damper_ns",
+    "command_age_road_steps",
+    "command_age_damper_steps",
+];
+
+/// The plant's live statistics, about 10 per second on `stats`.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("qrm::LatencySnapshotV1")]
+#[repr(C)]
+pub struct LatencySnapshot {
+    /// [`PROTOCOL_VERSION`].
+    pub version: u32,
+    /// [`sensor_flags`] of the latest sample.
+    pub flags: u32,
+    /// Steps taken.
+    pub step: u64,
+    /// Sim time \[ns\].
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC when published \[ns\].
+    pub publish_time_ns: u64,
+    /// Steps per wall-clock second since the previous snapshot.
+    pub rate_hz: f64,
+    /// Overruns so far.
+    pub overruns: u64,
+    /// Deadlines skipped by the overrun policy so far.
+    pub skipped: u64,
+    /// Command faults so far (timeouts, rejected commands).
+    pub faults: u64,
+    /// Summaries in [`HISTOGRAM_NAMES`] order.
+    pub histograms: [HistogramSummary; HISTOGRAMS],
+}
+
+impl SensorSample {
+    /// A sample with the version set.
+    pub fn new() -> Self {
+        SensorSample {
+            version: PROTOCOL_VERSION,
+            ..Default::default()
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::mem::{align_of, offset_of, size_of};
+
+    // The layout is the protocol: these numbers are in docs/protocol.md and
+    // in the Python and C twins.
+    #[test]
+    fn sensor_sample_layout() {
+        assert_eq!(size_of::<SensorSample>(), 168);
+        assert_eq!(align_of::<SensorSample>(), 8);
+        assert_eq!(offset_of!(SensorSample, version), 0);
+        assert_eq!(offset_of!(SensorSample, flags), 4);
+        assert_eq!(offset_of!(SensorSample, step), 8);
+        assert_eq!(offset_of!(SensorSample, sim_time_ns), 16);
+        assert_eq!(offset_of!(SensorSample, publish_time_ns), 24);
+        assert_eq!(offset_of!(SensorSample, dt_ns), 32);
+        assert_eq!(offset_of!(SensorSample, z_m), 40);
+        assert_eq!(offset_of!(SensorSample, delta_m), 88);
+        assert_eq!(offset_of!(SensorSample, z_ddot_m_s2), 96);
+        assert_eq!(offset_of!(SensorSample, u_m), 120);
+        assert_eq!(offset_of!(SensorSample, t_a_nm), 136);
+        assert_eq!(offset_of!(SensorSample, road_seq), 144);
+        assert_eq!(offset_of!(SensorSample, damper_seq), 152);
+        assert_eq!(offset_of!(SensorSample, overruns), 160);
+    }
+
+    #[test]
+    fn command_layouts() {
+        assert_eq!(size_of::<RoadCommand>(), 56);
+        assert_eq!(offset_of!(RoadCommand, seq), 8);
+        assert_eq!(offset_of!(RoadCommand, answers_step), 16);
+        assert_eq!(offset_of!(RoadCommand, sim_time_ns), 24);
+        assert_eq!(offset_of!(RoadCommand, sent_time_ns), 32);
+        assert_eq!(offset_of!(RoadCommand, u_m), 40);
+        assert_eq!(offset_of!(RoadCommand, u_dot_m_s), 48);
+        assert_eq!(size_of::<DamperCommand>(), 40);
+        assert_eq!(offset_of!(DamperCommand, seq), 8);
+        assert_eq!(offset_of!(DamperCommand, answers_step), 16);
+        assert_eq!(offset_of!(DamperCommand, sent_time_ns), 24);
+        assert_eq!(offset_of!(DamperCommand, t_a_nm), 32);
+    }
+
+    #[test]
+    fn snapshot_layout() {
+        assert_eq!(size_of::<HistogramSummary>(), 64);
+        assert_eq!(offset_of!(LatencySnapshot, histograms), 64);
+        assert_eq!(size_of::<LatencySnapshot>(), 64 + 64 * HISTOGRAMS);
+    }
+
+    #[test]
+    fn type_names_carry_the_version() {
+        use iceoryx2::prelude::ZeroCopySend as _;
+        unsafe {
+            assert_eq!(SensorSample::type_name(), "qrm::SensorSampleV1");
+            assert_eq!(RoadCommand::type_name(), "qrm::RoadCommandV1");
+            assert_eq!(DamperCommand::type_name(), "qrm::DamperCommandV1");
+            assert_eq!(LatencySnapshot::type_name(), "qrm::LatencySnapshotV1");
+        }
+    }
+}
