@@ -2,5 +2,13 @@
 //! the step loop with its pacing, and the latency records.
 
 pub mod clock;
+pub mod config;
 pub mod pacing;
+pub mod records;
+pub mod rt;
+pub mod run_folder;
+pub mod runner;
+pub mod service;
+pub mod services;
+pub mod signals;
 pub mod wire;

@@ -40,7 +40,9 @@ impl WaitStrategy {
 impl fmt::Display for WaitStrategy {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            WaitStrategy::Hybrid { margin_ns } => write!(f, "hybrid (margin {} us)", margin_ns / 1000),
+            WaitStrategy::Hybrid { margin_ns } => {
+                write!(f, "hybrid (margin {} us)", margin_ns / 1000)
+            }
             other => f.write_str(other.name()),
         }
     }
@@ -56,7 +58,9 @@ impl FromStr for WaitStrategy {
             "hybrid" => Ok(WaitStrategy::Hybrid {
                 margin_ns: WaitStrategy::DEFAULT_MARGIN_NS,
             }),
-            _ => Err(format!("`{s}` is not a wait strategy: one of sleep, spin, hybrid")),
+            _ => Err(format!(
+                "`{s}` is not a wait strategy: one of sleep, spin, hybrid"
+            )),
         }
     }
 }
@@ -191,9 +195,10 @@ impl Pacer {
         self.t0_ns + tick * self.cfg.period_ns
     }
 
-    /// Waits for the next deadline. `poll(now)` is called while busy-waiting
-    /// (and once after a sleep), so the caller can watch for commands.
-    pub fn wait<C: Clock>(&mut self, clock: &C, poll: &mut dyn FnMut(u64)) -> Pace {
+    /// Waits for the next deadline. `poll(now, busy)` is called while
+    /// busy-waiting (`busy` true) and once on waking from a sleep (`busy`
+    /// false: whatever it finds arrived at some time during the sleep).
+    pub fn wait<C: Clock>(&mut self, clock: &C, poll: &mut dyn FnMut(u64, bool)) -> Pace {
         let tick = self.next_tick;
         let deadline = self.deadline_ns(tick);
         wait_until(clock, deadline, self.cfg.wait, poll);
@@ -231,34 +236,42 @@ impl Pacer {
             skipped_ticks: skipped,
         };
         match self.cfg.policy {
-            OverrunPolicy::Halt { consecutive } if self.consecutive >= consecutive.max(1) => Pace::Halt {
-                wake,
-                consecutive: self.consecutive,
-            },
+            OverrunPolicy::Halt { consecutive } if self.consecutive >= consecutive.max(1) => {
+                Pace::Halt {
+                    wake,
+                    consecutive: self.consecutive,
+                }
+            }
             _ => Pace::Run(wake),
         }
     }
 }
 
 /// Waits until `deadline_ns` with `strategy`, calling `poll` while spinning.
-pub fn wait_until<C: Clock>(clock: &C, deadline_ns: u64, strategy: WaitStrategy, poll: &mut dyn FnMut(u64)) {
+pub fn wait_until<C: Clock>(
+    clock: &C,
+    deadline_ns: u64,
+    strategy: WaitStrategy,
+    poll: &mut dyn FnMut(u64, bool),
+) {
     let spin_from = match strategy {
         WaitStrategy::Sleep => deadline_ns,
         WaitStrategy::Spin => 0,
         WaitStrategy::Hybrid { margin_ns } => deadline_ns.saturating_sub(margin_ns),
     };
-    if clock.now_ns() < spin_from {
+    let slept = clock.now_ns() < spin_from;
+    if slept {
         clock.sleep_until_ns(spin_from);
     }
     let mut last = clock.now_ns();
-    poll(last);
+    poll(last, !slept);
     while last < deadline_ns {
         clock.spin_once();
         let now = clock.now_ns();
         if now - last > STARVED_NS {
             clock.yield_now();
         }
-        poll(now);
+        poll(now, true);
         last = now;
     }
 }
@@ -286,7 +299,7 @@ mod tests {
     fn run(p: &mut Pacer, clock: &FakeClock, n: u64, stall_at: u64, stall_ns: u64) -> Vec<Pace> {
         let mut out = Vec::new();
         for step in 0..n {
-            let pace = p.wait(clock, &mut |_| {});
+            let pace = p.wait(clock, &mut |_, _| {});
             out.push(pace);
             if matches!(pace, Pace::Halt { .. }) {
                 break;
@@ -304,7 +317,11 @@ mod tests {
 
     #[test]
     fn steady_steps_wake_on_their_absolute_deadlines() {
-        for wait in [WaitStrategy::Sleep, WaitStrategy::Spin, WaitStrategy::Hybrid { margin_ns: 100_000 }] {
+        for wait in [
+            WaitStrategy::Sleep,
+            WaitStrategy::Spin,
+            WaitStrategy::Hybrid { margin_ns: 100_000 },
+        ] {
             let clock = FakeClock::new(0);
             let mut p = pacer(OverrunPolicy::default(), wait, 0);
             let paces = run(&mut p, &clock, 100, u64::MAX, 0);
@@ -328,7 +345,11 @@ mod tests {
     #[test]
     fn a_late_wake_within_the_period_is_not_an_overrun() {
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::Halt { consecutive: 1 }, WaitStrategy::Sleep, 0);
+        let mut p = pacer(
+            OverrunPolicy::Halt { consecutive: 1 },
+            WaitStrategy::Sleep,
+            0,
+        );
         let paces = run(&mut p, &clock, 20, 5, P + P / 2);
         assert_eq!(paces.len(), 20);
         let w = wake(&paces[6]);
@@ -339,7 +360,11 @@ mod tests {
     #[test]
     fn stall_under_catch_up_runs_the_missed_steps_back_to_back() {
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::CatchUp { max_burst: 10 }, WaitStrategy::Sleep, 0);
+        let mut p = pacer(
+            OverrunPolicy::CatchUp { max_burst: 10 },
+            WaitStrategy::Sleep,
+            0,
+        );
         // Step 10 takes 3.5 periods: step 11 starts 2.5 periods late.
         let paces = run(&mut p, &clock, 20, 10, 3 * P + P / 2);
         let ticks: Vec<u64> = paces.iter().map(|p| wake(p).tick).collect();
@@ -357,7 +382,11 @@ mod tests {
     #[test]
     fn catch_up_is_bounded() {
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::CatchUp { max_burst: 2 }, WaitStrategy::Sleep, 0);
+        let mut p = pacer(
+            OverrunPolicy::CatchUp { max_burst: 2 },
+            WaitStrategy::Sleep,
+            0,
+        );
         let paces = run(&mut p, &clock, 20, 10, 6 * P);
         // 5 periods behind at step 11: 2 caught up, 3 skipped.
         let w = wake(&paces[11]);
@@ -385,20 +414,32 @@ mod tests {
     #[test]
     fn stall_under_halt_stops_after_consecutive_overruns() {
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::Halt { consecutive: 2 }, WaitStrategy::Sleep, 0);
+        let mut p = pacer(
+            OverrunPolicy::Halt { consecutive: 2 },
+            WaitStrategy::Sleep,
+            0,
+        );
         let paces = run(&mut p, &clock, 20, 10, 3 * P + P / 2);
         assert_eq!(paces.len(), 13);
         assert!(matches!(paces[12], Pace::Halt { consecutive: 2, .. }));
         // One overrun in a row is tolerated with consecutive = 3.
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::Halt { consecutive: 3 }, WaitStrategy::Sleep, 0);
+        let mut p = pacer(
+            OverrunPolicy::Halt { consecutive: 3 },
+            WaitStrategy::Sleep,
+            0,
+        );
         assert_eq!(run(&mut p, &clock, 20, 10, 3 * P + P / 2).len(), 20);
     }
 
     #[test]
     fn grace_period_overruns_never_halt() {
         let clock = FakeClock::new(0);
-        let mut p = pacer(OverrunPolicy::Halt { consecutive: 1 }, WaitStrategy::Sleep, 50);
+        let mut p = pacer(
+            OverrunPolicy::Halt { consecutive: 1 },
+            WaitStrategy::Sleep,
+            50,
+        );
         let paces = run(&mut p, &clock, 30, 3, 10 * P);
         assert_eq!(paces.len(), 30);
         assert_eq!(p.counts().overruns, 0);
@@ -409,11 +450,16 @@ mod tests {
     fn busy_waits_poll_until_the_deadline() {
         let clock = FakeClock::new(0);
         let mut polls = 0;
-        wait_until(&clock, 1_000, WaitStrategy::Spin, &mut |_| polls += 1);
+        wait_until(&clock, 1_000, WaitStrategy::Spin, &mut |_, _| polls += 1);
         assert!(polls >= 20, "{polls}");
         assert!(clock.now_ns() >= 1_000);
         let mut polls = 0;
-        wait_until(&clock, 1_000_000, WaitStrategy::Hybrid { margin_ns: 10_000 }, &mut |_| polls += 1);
+        wait_until(
+            &clock,
+            1_000_000,
+            WaitStrategy::Hybrid { margin_ns: 10_000 },
+            &mut |_, _| polls += 1,
+        );
         assert_eq!(clock.sleeps(), 1);
         assert!(polls >= 10_000 / 50);
     }

@@ -17,7 +17,7 @@ use crate::error::FieldError;
 use crate::integrator::{Integrator, IntegratorKind};
 use crate::model::{Model, Outputs};
 use crate::params::Params;
-use crate::road::{RoadProfile, RoadSampler};
+use crate::road::{RoadProfile, RoadSample, RoadSampler};
 use crate::scenario::{InitialKind, Scenario};
 use crate::state::{Inputs, StageInputs, State};
 
@@ -191,28 +191,47 @@ impl InternalInputs {
         }
     }
 
+    /// The road at the stage times of step `k`: evaluated there (`exact`) or
+    /// held to first order from `u_k`, `u_dot_k` (`sampled`).
+    #[inline]
+    pub fn road_stages(&mut self, k: u64) -> [RoadSample; 3] {
+        match self.sampling {
+            InputSampling::Sampled => {
+                let r = self.road.sample(k);
+                hold_stages(r.u_m, r.u_dot_m_s, self.dt_s)
+            }
+            InputSampling::Exact => [
+                self.road.sample(2 * k),
+                self.road.sample(2 * k + 1),
+                self.road.sample(2 * k + 2),
+            ],
+        }
+    }
+
+    /// The internal controller.
+    pub fn controller(&self) -> &Controller {
+        &self.controller
+    }
+
     /// The stage inputs of step `k` given the sample x_k.
     #[inline]
     pub fn stage_inputs(&mut self, k: u64, params: &Params, x: &State) -> StageInputs {
         let t_a_nm = self.controller.torque_nm(params, x);
-        match self.sampling {
-            InputSampling::Sampled => {
-                let r = self.road.sample(k);
-                StageInputs::hold(r.u_m, r.u_dot_m_s, t_a_nm, self.dt_s)
-            }
-            InputSampling::Exact => {
-                let at = |r: crate::road::RoadSample| Inputs {
-                    u_m: r.u_m,
-                    u_dot_m_s: r.u_dot_m_s,
-                    t_a_nm,
-                };
-                let start = at(self.road.sample(2 * k));
-                let mid = at(self.road.sample(2 * k + 1));
-                let end = at(self.road.sample(2 * k + 2));
-                StageInputs { start, mid, end }
-            }
-        }
+        StageInputs::from_road(self.road_stages(k), t_a_nm)
     }
+}
+
+/// The plate at the stage times t_k, t_k + dt/2, t_k + dt under the
+/// first-order hold `u(t) = u_k + u_dot_k (t - t_k)`. Every `sampled` source,
+/// internal or external, goes through this one function, which is what makes
+/// offline and lockstep runs bit-identical.
+#[inline]
+pub fn hold_stages(u_m: f64, u_dot_m_s: f64, dt_s: f64) -> [RoadSample; 3] {
+    let at = |tau: f64| RoadSample {
+        u_m: u_m + u_dot_m_s * tau,
+        u_dot_m_s,
+    };
+    [at(0.0), at(0.5 * dt_s), at(dt_s)]
 }
 
 /// Why a simulation could not start.

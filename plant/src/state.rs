@@ -166,6 +166,21 @@ impl StageInputs {
         }
     }
 
+    /// The road at the three stage times with a torque held over the step.
+    #[inline]
+    pub fn from_road(road: [crate::road::RoadSample; 3], t_a_nm: f64) -> StageInputs {
+        let at = |r: crate::road::RoadSample| Inputs {
+            u_m: r.u_m,
+            u_dot_m_s: r.u_dot_m_s,
+            t_a_nm,
+        };
+        StageInputs {
+            start: at(road[0]),
+            mid: at(road[1]),
+            end: at(road[2]),
+        }
+    }
+
     /// Constant inputs over the step (a fixed plate).
     pub fn constant(inputs: Inputs) -> StageInputs {
         StageInputs {

@@ -25,6 +25,174 @@ pub enum Command {
     Simulate(SimulateArgs),
     /// The paper's parametric studies: tables, plots and findings.
     Study(StudyArgs),
+    /// The hard-rate plant service over iceoryx2 shared memory.
+    Plant(Box<PlantArgs>),
+    /// An external damper controller answering the plant's samples.
+    Control(ControlArgs),
+    /// The emulated hydro-pulse rig: plays a road as plate commands.
+    Rig(RigArgs),
+    /// Plant, rig and skyhook controller as three processes for a few seconds.
+    Demo(DemoArgs),
+}
+
+/// `qrm plant`.
+#[derive(Debug, Args)]
+pub struct PlantArgs {
+    /// Scenario file: the internal road and controller, duration and step.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    /// Service settings (TOML); built-in defaults when absent and
+    /// config/plant.toml does not exist.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    #[command(flatten)]
+    pub rover: RoverArg,
+    /// Instance name: services live under qrm/<instance>/.
+    #[arg(long)]
+    pub instance: Option<String>,
+    /// realtime (paced by the clock) or lockstep (waits for every answer).
+    #[arg(long, value_parser = ["realtime", "lockstep"])]
+    pub mode: Option<String>,
+    /// Step rate [Hz] (overrides the scenario's dt_s).
+    #[arg(long)]
+    pub rate_hz: Option<f64>,
+    /// Run length [s] (overrides the scenario's duration_s).
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// How to wait for each deadline: sleep, spin or hybrid.
+    #[arg(long, value_parser = ["sleep", "spin", "hybrid"])]
+    pub wait: Option<String>,
+    /// Hybrid wait: spin this long before each deadline [us].
+    #[arg(long)]
+    pub margin_us: Option<f64>,
+    /// Road input: internal (the scenario's road) or external (cmd/road).
+    #[arg(long, value_parser = ["internal", "external"])]
+    pub road: Option<String>,
+    /// Damper torque: internal (the scenario's controller) or external (cmd/damper).
+    #[arg(long, value_parser = ["internal", "external"])]
+    pub damper: Option<String>,
+    /// Overrun policy: catch_up, skip or halt.
+    #[arg(long, value_parser = ["catch_up", "skip", "halt"])]
+    pub overrun: Option<String>,
+    /// SCHED_FIFO priority 1..99 (0: normal scheduler).
+    #[arg(long)]
+    pub priority: Option<u8>,
+    /// Pin the plant to these CPUs (comma separated).
+    #[arg(long, value_delimiter = ',')]
+    pub cpus: Option<Vec<usize>>,
+    /// Lock all pages in memory (mlockall).
+    #[arg(long)]
+    pub mlock: bool,
+    /// Lockstep: longest wait for an answer [ms].
+    #[arg(long)]
+    pub lockstep_timeout_ms: Option<f64>,
+    /// Longest wait for external sources to connect [s].
+    #[arg(long)]
+    pub connect_timeout_s: Option<f64>,
+    /// Run folder (default runs/<instance>-<unix ms>).
+    #[arg(long, value_name = "DIR")]
+    pub record: Option<PathBuf>,
+    /// Skip the PNG plots of the run folder.
+    #[arg(long)]
+    pub no_plots: bool,
+    /// Print summary.json instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// The control laws `qrm control` runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Law {
+    /// T_a = 0.
+    Passive,
+    /// T_a = c_sky z_dot a cos(beta), saturated.
+    Skyhook,
+    /// A constant torque.
+    Constant,
+}
+
+/// How a client waits for samples.
+#[derive(Debug, Args)]
+pub struct ClientArgs {
+    /// Instance name of the plant.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// poll (busy), event (sleep on tick) or hybrid (sleep until shortly before
+    /// the next sample is due, then poll).
+    #[arg(long, default_value = "hybrid", value_parser = ["poll", "event", "hybrid"])]
+    pub wait: String,
+    /// Longest wait for the plant to appear [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub connect_timeout_s: f64,
+    /// Longest wait for the next sample before giving up [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qrm control`.
+#[derive(Debug, Args)]
+pub struct ControlArgs {
+    /// The control law.
+    #[arg(value_enum)]
+    pub law: Law,
+    #[command(flatten)]
+    pub client: ClientArgs,
+    #[command(flatten)]
+    pub rover: RoverArg,
+    /// Skyhook damping [N s/m].
+    #[arg(long, default_value_t = 2000.0)]
+    pub c_sky_n_s_m: f64,
+    /// Skyhook torque limit [N m].
+    #[arg(long)]
+    pub max_torque_nm: Option<f64>,
+    /// Constant torque [N m].
+    #[arg(long, default_value_t = 0.0, allow_negative_numbers = true)]
+    pub torque_nm: f64,
+}
+
+/// `qrm rig`.
+#[derive(Debug, Args)]
+pub struct RigArgs {
+    #[command(flatten)]
+    pub client: ClientArgs,
+    /// Play this scenario's road (any kind, sine sweeps included).
+    #[arg(
+        long,
+        value_name = "FILE",
+        conflicts_with = "drive",
+        required_unless_present = "drive"
+    )]
+    pub scenario: Option<PathBuf>,
+    /// Play this drive file (CSV t_s,u_m[,u_dot_m_s]).
+    #[arg(long, value_name = "FILE.csv")]
+    pub drive: Option<PathBuf>,
+}
+
+/// `qrm demo`.
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Scenario the plant and the rig play.
+    #[arg(
+        long,
+        value_name = "FILE",
+        default_value = "config/scenarios/demo.toml"
+    )]
+    pub scenario: PathBuf,
+    /// Run length [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub duration_s: f64,
+    /// Step rate [Hz].
+    #[arg(long, default_value_t = 1000.0)]
+    pub rate_hz: f64,
+    /// How the rig and the controller wait for samples.
+    #[arg(long, default_value = "hybrid", value_parser = ["poll", "event", "hybrid"])]
+    pub client_wait: String,
+    /// Run folder (default runs/demo-<unix ms>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 /// Where the rover parameters come from.

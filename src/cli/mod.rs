@@ -4,8 +4,11 @@
 // there instead of rustdoc's escaped `\[s\]`.
 #[allow(rustdoc::broken_intra_doc_links)]
 pub mod args;
+mod clients;
+mod demo;
 mod equilibrium;
 mod output;
+mod plant;
 mod plot;
 mod simulate;
 mod study;
@@ -17,12 +20,16 @@ use qrm_plant::Params;
 
 use args::{Cli, Command, RoverArg};
 
-/// Runs one command.
-pub fn run(cli: Cli) -> Result<()> {
+/// Runs one command; returns the process exit status.
+pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
-        Command::Equilibrium(a) => equilibrium::run(&a),
-        Command::Simulate(a) => simulate::run(&a),
-        Command::Study(a) => study::run(&a),
+        Command::Equilibrium(a) => equilibrium::run(&a).map(|_| 0),
+        Command::Simulate(a) => simulate::run(&a).map(|_| 0),
+        Command::Study(a) => study::run(&a).map(|_| 0),
+        Command::Plant(a) => plant::run(&a),
+        Command::Control(a) => clients::control(&a).map(|_| 0),
+        Command::Rig(a) => clients::rig(&a).map(|_| 0),
+        Command::Demo(a) => demo::run(&a).map(|_| 0),
     }
 }
 

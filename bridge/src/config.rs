@@ -1,0 +1,310 @@
+//! `config/plant.toml`: how the plant service runs. Flags override it.
+//! Unknown keys are errors; every value is range-checked with its field named.
+
+use std::path::{Path, PathBuf};
+
+use qrm_plant::FieldError;
+use serde::{Deserialize, Serialize};
+
+use crate::pacing::{OverrunPolicy, WaitStrategy};
+use crate::runner::{Mode, Source};
+
+/// The `[realtime]` table.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// `sleep`, `spin` or `hybrid`.
+    #[serde(default = "default_wait")]
+    pub wait: String,
+    /// Hybrid: spin this long before each deadline \[us\].
+    #[serde(default = "default_margin")]
+    pub hybrid_margin_us: f64,
+    /// What to do with a step that starts after the next deadline.
+    #[serde(default)]
+    pub overrun: OverrunPolicy,
+    /// Steps at the start whose overruns never halt.
+    #[serde(default = "default_grace")]
+    pub grace_steps: u64,
+    /// Delay from start-up to the first deadline \[ms\].
+    #[serde(default = "default_start_delay")]
+    pub start_delay_ms: f64,
+    /// SCHED_FIFO priority 1..=99; 0 keeps the normal scheduler.
+    #[serde(default)]
+    pub priority: u8,
+    /// CPUs to pin the plant to; empty: any.
+    #[serde(default)]
+    pub cpus: Vec<usize>,
+    /// Lock all pages in memory.
+    #[serde(default)]
+    pub mlock: bool,
+}
+
+fn default_wait() -> String {
+    "hybrid".into()
+}
+fn default_margin() -> f64 {
+    100.0
+}
+fn default_grace() -> u64 {
+    200
+}
+fn default_start_delay() -> f64 {
+    10.0
+}
+fn default_instance() -> String {
+    "default".into()
+}
+fn default_lockstep_timeout() -> f64 {
+    2000.0
+}
+fn default_connect_timeout() -> f64 {
+    10.0
+}
+fn default_stats_interval() -> f64 {
+    100.0
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        RealtimeConfig {
+            wait: default_wait(),
+            hybrid_margin_us: default_margin(),
+            overrun: OverrunPolicy::default(),
+            grace_steps: default_grace(),
+            start_delay_ms: default_start_delay(),
+            priority: 0,
+            cpus: Vec::new(),
+            mlock: false,
+        }
+    }
+}
+
+/// `plant.toml`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PlantConfig {
+    /// Instance name: services live under `qrm/<instance>/`.
+    #[serde(default = "default_instance")]
+    pub instance: String,
+    /// `realtime` or `lockstep`.
+    #[serde(default = "default_mode")]
+    pub mode: Mode,
+    /// Step rate \[Hz\]; the scenario's dt_s when absent.
+    #[serde(default)]
+    pub rate_hz: Option<f64>,
+    /// Run length \[s\]; the scenario's when absent.
+    #[serde(default)]
+    pub duration_s: Option<f64>,
+    /// Road input source.
+    #[serde(default = "default_source")]
+    pub road: Source,
+    /// Damper torque source.
+    #[serde(default = "default_source")]
+    pub damper: Source,
+    /// Lockstep: longest wait for an answer \[ms\].
+    #[serde(default = "default_lockstep_timeout")]
+    pub lockstep_timeout_ms: f64,
+    /// Longest wait for external sources to connect before the first step \[s\].
+    #[serde(default = "default_connect_timeout")]
+    pub connect_timeout_s: f64,
+    /// `stats` snapshot interval \[ms\].
+    #[serde(default = "default_stats_interval")]
+    pub stats_interval_ms: f64,
+    /// Realtime settings.
+    #[serde(default)]
+    pub realtime: RealtimeConfig,
+}
+
+fn default_mode() -> Mode {
+    Mode::Realtime
+}
+fn default_source() -> Source {
+    Source::Internal
+}
+
+impl Default for PlantConfig {
+    fn default() -> Self {
+        PlantConfig {
+            instance: default_instance(),
+            mode: default_mode(),
+            rate_hz: None,
+            duration_s: None,
+            road: Source::Internal,
+            damper: Source::Internal,
+            lockstep_timeout_ms: default_lockstep_timeout(),
+            connect_timeout_s: default_connect_timeout(),
+            stats_interval_ms: default_stats_interval(),
+            realtime: RealtimeConfig::default(),
+        }
+    }
+}
+
+/// Why `plant.toml` was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantConfigError {
+    /// The file could not be read.
+    #[error("PlantConfigError::Io: {}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: std::io::Error,
+    },
+    /// Malformed TOML, or an unknown key.
+    #[error("PlantConfigError::Parse: {}: {source}", path.display())]
+    Parse {
+        /// The file.
+        path: PathBuf,
+        /// The TOML error with its line.
+        source: Box<toml::de::Error>,
+    },
+    /// A value out of range.
+    #[error("PlantConfigError::Invalid: {}: {source}", path.display())]
+    Invalid {
+        /// The file (or `flags`).
+        path: PathBuf,
+        /// Which field and the allowed range.
+        source: FieldError,
+    },
+}
+
+impl PlantConfig {
+    /// Reads and validates a plant config.
+    pub fn load(path: &Path) -> Result<PlantConfig, PlantConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| PlantConfigError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        let cfg: PlantConfig = toml::from_str(&text).map_err(|e| PlantConfigError::Parse {
+            path: path.to_path_buf(),
+            source: Box::new(e),
+        })?;
+        cfg.validate().map_err(|source| PlantConfigError::Invalid {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Ok(cfg)
+    }
+
+    /// Checks every value.
+    pub fn validate(&self) -> Result<(), FieldError> {
+        crate::services::ServiceNames::new(&self.instance).map_err(|_| {
+            FieldError::text("instance", &self.instance, "1 to 64 of A-Z a-z 0-9 _ -")
+        })?;
+        if let Some(r) = self.rate_hz {
+            rate_to_dt_ns(r)?;
+        }
+        if let Some(d) = self.duration_s {
+            if !(d.is_finite() && d > 0.0 && d <= 1e6) {
+                return Err(FieldError::new("duration_s", d, "in (0, 1e6] s"));
+            }
+        }
+        let ms = |f: &str, v: f64, lo: f64, hi: f64| {
+            qrm_plant::error::in_range(f, v, lo, hi).map(|_| ())
+        };
+        ms(
+            "lockstep_timeout_ms",
+            self.lockstep_timeout_ms,
+            0.001,
+            3.6e6,
+        )?;
+        ms("connect_timeout_s", self.connect_timeout_s, 0.0, 3600.0)?;
+        ms("stats_interval_ms", self.stats_interval_ms, 1.0, 60_000.0)?;
+        let rt = &self.realtime;
+        self.wait_strategy()?;
+        ms("realtime.hybrid_margin_us", rt.hybrid_margin_us, 0.0, 1e6)?;
+        ms("realtime.start_delay_ms", rt.start_delay_ms, 0.0, 60_000.0)?;
+        if rt.priority > 99 {
+            return Err(FieldError::new(
+                "realtime.priority",
+                rt.priority as f64,
+                "0 (off) or 1..=99",
+            ));
+        }
+        match rt.overrun {
+            OverrunPolicy::CatchUp { max_burst } if max_burst > 1_000_000 => {
+                return Err(FieldError::new(
+                    "realtime.overrun.max_burst",
+                    max_burst as f64,
+                    "<= 1000000",
+                ))
+            }
+            OverrunPolicy::Halt { consecutive: 0 } => {
+                return Err(FieldError::new("realtime.overrun.consecutive", 0.0, ">= 1"))
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    /// The wait strategy with its margin.
+    pub fn wait_strategy(&self) -> Result<WaitStrategy, FieldError> {
+        match self.realtime.wait.as_str() {
+            "sleep" => Ok(WaitStrategy::Sleep),
+            "spin" => Ok(WaitStrategy::Spin),
+            "hybrid" => Ok(WaitStrategy::Hybrid {
+                margin_ns: (self.realtime.hybrid_margin_us * 1000.0).round() as u64,
+            }),
+            other => Err(FieldError::text(
+                "realtime.wait",
+                other,
+                "one of sleep, spin, hybrid",
+            )),
+        }
+    }
+}
+
+/// The step for a rate: 1e9 / rate_hz, which must be whole nanoseconds.
+pub fn rate_to_dt_ns(rate_hz: f64) -> Result<u64, FieldError> {
+    if !(rate_hz.is_finite() && (10.0..=1_000_000.0).contains(&rate_hz)) {
+        return Err(FieldError::new("rate_hz", rate_hz, "in [10, 1000000] Hz"));
+    }
+    let ns = 1e9 / rate_hz;
+    if (ns - ns.round()).abs() > 1e-6 {
+        return Err(FieldError::new(
+            "rate_hz",
+            rate_hz,
+            "a rate whose period 1e9/rate_hz is a whole number of ns",
+        ));
+    }
+    Ok(ns.round() as u64)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn shipped_plant_toml_is_valid() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/plant.toml");
+        let cfg = PlantConfig::load(&p).unwrap();
+        assert_eq!(cfg.mode, Mode::Realtime);
+    }
+
+    #[test]
+    fn bad_values_name_the_field() {
+        let cases = [
+            ("rate_hz = 3.0", "rate_hz"),
+            ("rate_hz = 3000.0", "whole number of ns"),
+            ("mode = \"fast\"", "mode"),
+            ("[realtime]\nwait = \"nap\"", "realtime.wait"),
+            ("[realtime]\npriority = 120", "realtime.priority"),
+            (
+                "[realtime.overrun]\nkind = \"halt\"\nconsecutive = 0",
+                "realtime.overrun.consecutive",
+            ),
+            ("instance = \"a/b\"", "instance"),
+            ("bogus = 1", "bogus"),
+        ];
+        for (text, needle) in cases {
+            let r: Result<PlantConfig, _> = toml::from_str(text);
+            let msg = match r {
+                Err(e) => e.to_string(),
+                Ok(c) => c.validate().unwrap_err().to_string(),
+            };
+            assert!(msg.contains(needle), "{text}: {msg}");
+        }
+        assert_eq!(rate_to_dt_ns(1000.0).unwrap(), 1_000_000);
+        assert_eq!(rate_to_dt_ns(10_000.0).unwrap(), 100_000);
+    }
+}

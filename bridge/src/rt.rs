@@ -1,0 +1,67 @@
+//! Real-time setup on request: SCHED_FIFO priority, mlockall, CPU affinity.
+//! Each step says plainly whether the OS granted it.
+
+/// What to ask the OS for.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtRequest {
+    /// SCHED_FIFO priority 1..=99; 0 leaves the normal scheduler.
+    pub priority: u8,
+    /// CPUs to pin to; empty: any.
+    pub cpus: Vec<usize>,
+    /// Lock all current and future pages in memory.
+    pub mlock: bool,
+}
+
+/// Applies `req` to the calling thread and process. Returns one line per
+/// request: granted, or refused with the OS's reason.
+pub fn apply(req: &RtRequest) -> Vec<String> {
+    let mut out = Vec::new();
+    let err = || std::io::Error::last_os_error();
+    if !req.cpus.is_empty() {
+        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays within it for cpu < CPU_SETSIZE.
+        let rc = unsafe {
+            let mut set: libc::cpu_set_t = std::mem::zeroed();
+            for &c in &req.cpus {
+                if c < libc::CPU_SETSIZE as usize {
+                    libc::CPU_SET(c, &mut set);
+                }
+            }
+            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        };
+        out.push(if rc == 0 {
+            format!("cpu affinity: pinned to {:?}", req.cpus)
+        } else {
+            format!(
+                "WARNING: cpu affinity {:?} refused by the OS: {}",
+                req.cpus,
+                err()
+            )
+        });
+    }
+    if req.mlock {
+        // SAFETY: plain syscall.
+        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        out.push(if rc == 0 {
+            "mlockall: all pages locked".to_string()
+        } else {
+            format!("WARNING: mlockall refused by the OS: {} (raise RLIMIT_MEMLOCK or run with CAP_IPC_LOCK)", err())
+        });
+    }
+    if req.priority > 0 {
+        let param = libc::sched_param {
+            sched_priority: req.priority as libc::c_int,
+        };
+        // SAFETY: valid sched_param for the calling thread.
+        let rc = unsafe { libc::sched_setscheduler(0, libc::SCHED_FIFO, &param) };
+        out.push(if rc == 0 {
+            format!("SCHED_FIFO priority {}: granted", req.priority)
+        } else {
+            format!(
+                "WARNING: SCHED_FIFO priority {} refused by the OS: {} (needs CAP_SYS_NICE or an rtprio limit); running under the normal scheduler",
+                req.priority,
+                err()
+            )
+        });
+    }
+    out
+}

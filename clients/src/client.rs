@@ -1,0 +1,302 @@
+//! `PlantClient`: the controller side of one plant instance.
+
+use std::time::Duration;
+
+use hdrhistogram::Histogram;
+use qrm_bridge::clock::{monotonic_ns, Clock, MonotonicClock};
+use qrm_bridge::records::HIGHEST_NS;
+use qrm_bridge::services::{ClientPorts, Pub, ServiceError};
+use qrm_bridge::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION};
+use qrm_plant::State;
+
+/// How a client waits for the next sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SampleWait {
+    /// Busy-poll the subscriber (lowest latency; takes a core, yields when starved).
+    Poll,
+    /// Sleep on the `tick` event (no CPU while waiting; the OS's wake-up latency).
+    Event,
+    /// Sleep until `margin_ns` before the next sample is due (the plant's rate
+    /// is known), then poll.
+    Hybrid {
+        /// How long before the due time to start polling \[ns\].
+        margin_ns: u64,
+    },
+}
+
+impl std::str::FromStr for SampleWait {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "poll" => Ok(SampleWait::Poll),
+            "event" => Ok(SampleWait::Event),
+            "hybrid" => Ok(SampleWait::Hybrid { margin_ns: 150_000 }),
+            _ => Err(format!(
+                "`{s}` is not a wait mode: one of poll, event, hybrid"
+            )),
+        }
+    }
+}
+
+/// Why a client call failed.
+#[derive(Debug, thiserror::Error)]
+pub enum ClientError {
+    /// Setting up the services failed.
+    #[error("ClientError::Service: {0}")]
+    Service(#[from] ServiceError),
+    /// No plant appeared on the instance within the connect timeout.
+    #[error("ClientError::NoPlant: no plant on instance `{instance}` within {waited_s} s")]
+    NoPlant {
+        /// The instance.
+        instance: String,
+        /// How long it waited.
+        waited_s: f64,
+    },
+    /// No new sample within the timeout: the plant stopped or is stalled.
+    #[error("ClientError::Timeout: no new sample within {0:?}")]
+    Timeout(Duration),
+    /// A sample with another protocol version.
+    #[error("ClientError::WrongVersion: the plant speaks protocol version {0}, this client {PROTOCOL_VERSION}")]
+    WrongVersion(u32),
+    /// Sending failed.
+    #[error("ClientError::Send: {0}")]
+    Send(String),
+}
+
+/// A connection to one plant instance.
+pub struct PlantClient {
+    ports: ClientPorts,
+    wait: SampleWait,
+    road: Option<Pub<RoadCommand>>,
+    damper: Option<Pub<DamperCommand>>,
+    last_step: Option<u64>,
+    last_publish_ns: u64,
+    dt_ns: u64,
+    road_seq: u64,
+    damper_seq: u64,
+    sample_age: Histogram<u64>,
+    reaction: Histogram<u64>,
+    received_at_ns: u64,
+}
+
+impl PlantClient {
+    /// Connects to `instance`, retrying until its plant is up or `timeout`.
+    pub fn connect(
+        instance: &str,
+        node_name: &str,
+        wait: SampleWait,
+        timeout: Duration,
+    ) -> Result<PlantClient, ClientError> {
+        let t0 = monotonic_ns();
+        let ports = loop {
+            match ClientPorts::open(instance, node_name) {
+                Ok(p) => break p,
+                Err(ServiceError::NoPlant(_))
+                    if monotonic_ns() - t0 < timeout.as_nanos() as u64 =>
+                {
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                Err(ServiceError::NoPlant(_)) => {
+                    return Err(ClientError::NoPlant {
+                        instance: instance.to_string(),
+                        waited_s: timeout.as_secs_f64(),
+                    })
+                }
+                Err(e) => return Err(e.into()),
+            }
+        };
+        Ok(PlantClient {
+            ports,
+            wait,
+            road: None,
+            damper: None,
+            last_step: None,
+            last_publish_ns: 0,
+            dt_ns: 0,
+            road_seq: 0,
+            damper_seq: 0,
+            sample_age: Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds"),
+            reaction: Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds"),
+            received_at_ns: 0,
+        })
+    }
+
+    /// Publishes on `cmd/damper` from now on.
+    pub fn enable_damper(&mut self) -> Result<(), ClientError> {
+        let name = self.ports.names.damper.clone();
+        self.damper = Some(self.ports.command_publisher::<DamperCommand>(&name)?);
+        Ok(())
+    }
+
+    /// Publishes on `cmd/road` from now on.
+    pub fn enable_road(&mut self) -> Result<(), ClientError> {
+        let name = self.ports.names.road.clone();
+        self.road = Some(self.ports.command_publisher::<RoadCommand>(&name)?);
+        Ok(())
+    }
+
+    /// The plant's step \[ns\] (0 before the first sample).
+    pub fn dt_ns(&self) -> u64 {
+        self.dt_ns
+    }
+
+    /// Sample age at receipt: now - publish time \[ns\], one entry per sample.
+    pub fn sample_age(&self) -> &Histogram<u64> {
+        &self.sample_age
+    }
+
+    /// Receipt of a sample to the command answering it sent \[ns\], one entry per command.
+    pub fn reaction(&self) -> &Histogram<u64> {
+        &self.reaction
+    }
+
+    fn try_take(&mut self) -> Result<Option<SensorSample>, ClientError> {
+        let mut newest = None;
+        while let Ok(Some(s)) = self.ports.sensors.receive() {
+            newest = Some(*s.payload());
+        }
+        let Some(s) = newest else { return Ok(None) };
+        if s.version != PROTOCOL_VERSION {
+            return Err(ClientError::WrongVersion(s.version));
+        }
+        if self.last_step.is_some_and(|l| s.step <= l) {
+            return Ok(None);
+        }
+        let now = monotonic_ns();
+        self.sample_age
+            .saturating_record(now.saturating_sub(s.publish_time_ns));
+        self.received_at_ns = now;
+        self.last_step = Some(s.step);
+        self.last_publish_ns = s.publish_time_ns;
+        self.dt_ns = s.dt_ns;
+        Ok(Some(s))
+    }
+
+    /// The next sample newer than the last one returned.
+    pub fn next_sample(&mut self, timeout: Duration) -> Result<SensorSample, ClientError> {
+        let clock = MonotonicClock;
+        let t0 = clock.now_ns();
+        let deadline = t0 + timeout.as_nanos() as u64;
+        if let SampleWait::Hybrid { margin_ns } = self.wait {
+            if self.dt_ns > 0 && self.last_step.is_some() {
+                let due = self.last_publish_ns + self.dt_ns;
+                let wake = due.saturating_sub(margin_ns);
+                if wake > clock.now_ns() {
+                    clock.sleep_until_ns(wake.min(deadline));
+                }
+            }
+        }
+        let mut spins = 0u32;
+        loop {
+            if let Some(s) = self.try_take()? {
+                return Ok(s);
+            }
+            let now = clock.now_ns();
+            if now >= deadline {
+                return Err(ClientError::Timeout(timeout));
+            }
+            match self.wait {
+                SampleWait::Event => {
+                    let left = Duration::from_nanos((deadline - now).min(50_000_000));
+                    let _ = self.ports.tick.timed_wait(|_| {}, left);
+                }
+                _ => {
+                    spins += 1;
+                    // Sharing two cores with the plant: spin briefly, then yield.
+                    if spins > 32 {
+                        std::thread::yield_now();
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                }
+            }
+        }
+    }
+
+    fn stamp_reaction(&mut self, now: u64) {
+        self.reaction
+            .saturating_record(now.saturating_sub(self.received_at_ns));
+    }
+
+    /// Sends a torque answering `sample`.
+    pub fn send_damper(
+        &mut self,
+        sample: &SensorSample,
+        t_a_nm: f64,
+        flags: u32,
+    ) -> Result<(), ClientError> {
+        let Some(publisher) = &self.damper else {
+            return Err(ClientError::Send("call enable_damper first".into()));
+        };
+        self.damper_seq += 1;
+        let now = monotonic_ns();
+        let cmd = DamperCommand {
+            version: PROTOCOL_VERSION,
+            flags,
+            seq: self.damper_seq,
+            answers_step: sample.step,
+            sent_time_ns: now,
+            t_a_nm,
+        };
+        publisher
+            .send_copy(cmd)
+            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        self.stamp_reaction(now);
+        Ok(())
+    }
+
+    /// Sends a plate command answering `sample`; `u_m` is the plate at sim
+    /// time `sim_time_ns`.
+    pub fn send_road(
+        &mut self,
+        sample: &SensorSample,
+        sim_time_ns: u64,
+        u_m: f64,
+        u_dot_m_s: f64,
+    ) -> Result<(), ClientError> {
+        let Some(publisher) = &self.road else {
+            return Err(ClientError::Send("call enable_road first".into()));
+        };
+        self.road_seq += 1;
+        let now = monotonic_ns();
+        let cmd = RoadCommand {
+            version: PROTOCOL_VERSION,
+            flags: 0,
+            seq: self.road_seq,
+            answers_step: sample.step,
+            sim_time_ns,
+            sent_time_ns: now,
+            u_m,
+            u_dot_m_s,
+        };
+        publisher
+            .send_copy(cmd)
+            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        self.stamp_reaction(now);
+        Ok(())
+    }
+}
+
+/// The plant state carried by a sample.
+pub fn state_of(s: &SensorSample) -> State {
+    State {
+        z_m: s.z_m,
+        beta_rad: s.beta_rad,
+        phi_rad: s.phi_rad,
+        z_dot_m_s: s.z_dot_m_s,
+        beta_dot_rad_s: s.beta_dot_rad_s,
+        phi_dot_rad_s: s.phi_dot_rad_s,
+        delta_m: s.delta_m,
+    }
+}
+
+/// The sample is the plant's last.
+pub fn is_final(s: &SensorSample) -> bool {
+    s.flags & sensor_flags::FINAL != 0
+}
+
+/// The plant runs in lockstep (answers act over the same step).
+pub fn is_lockstep(s: &SensorSample) -> bool {
+    s.flags & sensor_flags::LOCKSTEP != 0
+}

@@ -1,0 +1,105 @@
+//! `qrm demo`: plant, rig and skyhook controller as three processes on a
+//! fresh instance; prints the latency table and the ride metrics.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+
+use anyhow::{bail, Context, Result};
+
+use super::args::DemoArgs;
+
+pub fn run(a: &DemoArgs) -> Result<()> {
+    let exe = std::env::current_exe().context("cannot find the qrm binary")?;
+    let instance = format!("demo-{}", std::process::id());
+    let out = a
+        .out
+        .clone()
+        .unwrap_or_else(|| qrm_bridge::service::default_record_dir("demo"));
+    let scenario = a
+        .scenario
+        .to_str()
+        .context("scenario path is not UTF-8")?
+        .to_string();
+    let out_s = out
+        .to_str()
+        .context("output path is not UTF-8")?
+        .to_string();
+    let rate = a.rate_hz.to_string();
+    let duration = a.duration_s.to_string();
+    println!(
+        "qrm demo: plant (realtime, {} Hz, {} s, hybrid wait) + rig + skyhook controller on instance {instance}",
+        a.rate_hz, a.duration_s
+    );
+    let mut plant = Command::new(&exe)
+        .args([
+            "plant",
+            "--scenario",
+            &scenario,
+            "--instance",
+            &instance,
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            &rate,
+            "--duration-s",
+            &duration,
+            "--road",
+            "external",
+            "--damper",
+            "external",
+            "--wait",
+            "hybrid",
+            "--record",
+            &out_s,
+        ])
+        .stdout(Stdio::piped())
+        .spawn()
+        .context("cannot start the plant")?;
+    let client = |role: &[&str]| -> Result<std::process::Child> {
+        Command::new(&exe)
+            .args(role)
+            .args(["--instance", &instance, "--wait", &a.client_wait])
+            .stdout(Stdio::piped())
+            .spawn()
+            .with_context(|| format!("cannot start {}", role[0]))
+    };
+    let rig = client(&["rig", "--scenario", &scenario]);
+    let ctl = client(&[
+        "control",
+        "skyhook",
+        "--c-sky-n-s-m",
+        "2000",
+        "--max-torque-nm",
+        "400",
+    ]);
+    let (rig, ctl) = match (rig, ctl) {
+        (Ok(r), Ok(c)) => (r, c),
+        (r, c) => {
+            let _ = plant.kill();
+            r?;
+            c?;
+            unreachable!()
+        }
+    };
+    let plant_out = plant.wait_with_output()?;
+    let rig_out = rig.wait_with_output()?;
+    let ctl_out = ctl.wait_with_output()?;
+    print!("{}", String::from_utf8_lossy(&plant_out.stdout));
+    println!();
+    print!("{}", String::from_utf8_lossy(&rig_out.stdout));
+    print!("{}", String::from_utf8_lossy(&ctl_out.stdout));
+    println!("\nrun folder {}:", out.display());
+    for f in super::plant::listing(&PathBuf::from(&out)) {
+        println!("  {}", f.display());
+    }
+    for (name, st) in [
+        ("plant", plant_out.status),
+        ("rig", rig_out.status),
+        ("controller", ctl_out.status),
+    ] {
+        if !st.success() {
+            bail!("the {name} process failed ({st})");
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,253 @@
+//! `qrm plant`: the plant service.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use qrm_bridge::config::PlantConfig;
+use qrm_bridge::pacing::OverrunPolicy;
+use qrm_bridge::records::percentile_distribution;
+use qrm_bridge::runner::{Mode, Source};
+use qrm_bridge::service::{default_record_dir, run_plant, PlantOptions, RunReport};
+use qrm_bridge::wire::HISTOGRAM_NAMES;
+use qrm_plant::Scenario;
+
+use super::args::PlantArgs;
+use super::output::{ride_table, table};
+use super::plot::{self, Series};
+
+/// The plant's exit status for a finished run: 0 unless it stopped for a fault.
+pub fn run(a: &PlantArgs) -> Result<i32> {
+    let (params, rover) = super::load_rover(&a.rover)?;
+    let scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
+    let config = merged_config(a)?;
+    let record_dir = a
+        .record
+        .clone()
+        .unwrap_or_else(|| default_record_dir(&config.instance));
+    let stop = qrm_bridge::signals::install();
+    let opts = PlantOptions {
+        scenario,
+        scenario_path: a.scenario.clone(),
+        params,
+        rover,
+        config,
+        record_dir,
+    };
+    let report = run_plant(&opts, stop).context("the plant could not run")?;
+    if !a.no_plots {
+        if let Err(e) = plots(&report) {
+            eprintln!("qrm plant: warning: plots not drawn: {e:#}");
+        }
+    }
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&report.summary)?);
+    } else {
+        print!("{}", summary_text(&report));
+    }
+    let fault = report.summary.end.is_fault();
+    if fault {
+        eprintln!(
+            "qrm plant: stopped for a fault: {:?} (records in {})",
+            report.summary.end,
+            report.dir.display()
+        );
+    }
+    Ok(if fault { 1 } else { 0 })
+}
+
+fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
+    let default_path = Path::new("config/plant.toml");
+    let mut c = match &a.config {
+        Some(p) => PlantConfig::load(p)?,
+        None if default_path.exists() => PlantConfig::load(default_path)?,
+        None => PlantConfig::default(),
+    };
+    if let Some(v) = &a.instance {
+        c.instance = v.clone();
+    }
+    if let Some(v) = &a.mode {
+        c.mode = if v == "lockstep" {
+            Mode::Lockstep
+        } else {
+            Mode::Realtime
+        };
+    }
+    if a.rate_hz.is_some() {
+        c.rate_hz = a.rate_hz;
+    }
+    if a.duration_s.is_some() {
+        c.duration_s = a.duration_s;
+    }
+    if let Some(v) = &a.wait {
+        c.realtime.wait = v.clone();
+    }
+    if let Some(v) = a.margin_us {
+        c.realtime.hybrid_margin_us = v;
+    }
+    let source = |s: &str| {
+        if s == "external" {
+            Source::External
+        } else {
+            Source::Internal
+        }
+    };
+    if let Some(v) = &a.road {
+        c.road = source(v);
+    }
+    if let Some(v) = &a.damper {
+        c.damper = source(v);
+    }
+    if let Some(v) = &a.overrun {
+        c.realtime.overrun = match v.as_str() {
+            "skip" => OverrunPolicy::Skip {},
+            "halt" => OverrunPolicy::Halt { consecutive: 10 },
+            _ => OverrunPolicy::CatchUp { max_burst: 10 },
+        };
+    }
+    if let Some(v) = a.priority {
+        c.realtime.priority = v;
+    }
+    if let Some(v) = &a.cpus {
+        c.realtime.cpus = v.clone();
+    }
+    if a.mlock {
+        c.realtime.mlock = true;
+    }
+    if a.lockstep_timeout_ms.is_some() {
+        c.lockstep_timeout_ms = a.lockstep_timeout_ms.unwrap_or_default();
+    }
+    if let Some(v) = a.connect_timeout_s {
+        c.connect_timeout_s = v;
+    }
+    c.validate().context("flags")?;
+    Ok(c)
+}
+
+fn us(ns: u64) -> String {
+    format!("{:.2}", ns as f64 / 1000.0)
+}
+
+/// The latency table and the run's facts, as printed at the end.
+pub fn summary_text(r: &RunReport) -> String {
+    let s = &r.summary;
+    let mut out = format!(
+        "qrm plant: instance {}, {:?}, {} Hz, {} of {} steps in {:.3} s ({:.0} steps/s), end: {:?}\n",
+        s.instance, s.mode, s.rate_hz, s.steps, s.steps_planned, s.wall_s, s.achieved_rate_hz, s.end
+    );
+    out.push_str(&format!(
+        "road {:?}, damper {:?}, wait {}, overruns {} (+{} in grace), skipped ticks {}, run folder {}\n",
+        s.road, s.damper, s.wait, s.pace.overruns, s.pace.overruns_in_grace, s.pace.skipped_ticks, r.dir.display()
+    ));
+    for line in &s.realtime_setup {
+        out.push_str(&format!("{line}\n"));
+    }
+    let mut rows = vec![[
+        "histogram",
+        "count",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "p99.99",
+        "max",
+    ]
+    .map(String::from)
+    .to_vec()];
+    for name in HISTOGRAM_NAMES {
+        let Some(h) = s.histograms.get(name) else {
+            continue;
+        };
+        let steps = name.ends_with("_steps");
+        let f = |v: u64| if steps { v.to_string() } else { us(v) };
+        rows.push(vec![
+            format!("{name}{}", if steps { "" } else { " [us]" }).replace("_ns [us]", " [us]"),
+            h.count.to_string(),
+            f(h.p50),
+            f(h.p90),
+            f(h.p99),
+            f(h.p99_9),
+            f(h.p99_99),
+            f(h.max),
+        ]);
+    }
+    out.push('\n');
+    out.push_str(&table(&rows));
+    if let Some(ride) = &s.ride {
+        out.push_str("\nRide metrics\n");
+        out.push_str(&ride_table(ride));
+    }
+    out
+}
+
+fn plots(r: &RunReport) -> Result<()> {
+    // Trajectory, read back from the CSV the recorder wrote.
+    let text = std::fs::read_to_string(r.dir.join("trajectory.csv"))?;
+    let rows = text.lines().count().saturating_sub(1).max(1);
+    let stride = rows.div_ceil(20_000);
+    let cols = [
+        (1, "z [m]"),
+        (2, "beta [rad]"),
+        (8, "z_ddot [m/s^2]"),
+        (9, "F_z [N]"),
+        (11, "u [m]"),
+        (13, "T_a [N m]"),
+    ];
+    let mut series: Vec<Series> = cols.iter().map(|(_, n)| Series::new(n, n)).collect();
+    for (i, line) in text.lines().skip(1).enumerate() {
+        if i % stride != 0 {
+            continue;
+        }
+        let v: Vec<f64> = line
+            .split(',')
+            .map(|x| x.parse().unwrap_or(f64::NAN))
+            .collect();
+        for (s, (c, _)) in series.iter_mut().zip(cols) {
+            s.x.push(v[0]);
+            s.y.push(v[c]);
+        }
+    }
+    plot::panels(
+        &r.dir.join("trajectory.png"),
+        "trajectory",
+        "t [s]",
+        &series,
+        false,
+    )?;
+    // Latency percentile curves: value against 1/(1 - percentile), as HdrHistogram plots them.
+    let mut lat = Vec::new();
+    for (name, h) in r.records.named() {
+        if h.is_empty() || name.ends_with("_steps") {
+            continue;
+        }
+        let mut s = Series::new("latency by percentile [us] vs 1/(1-p)", name);
+        for v in h.iter_quantiles(5) {
+            let q = v.quantile_iterated_to();
+            if q >= 1.0 {
+                break;
+            }
+            s.x.push(1.0 / (1.0 - q));
+            s.y.push(v.value_iterated_to() as f64 / 1000.0);
+        }
+        lat.push(s);
+    }
+    if !lat.is_empty() {
+        plot::panels(
+            &r.dir.join("latency.png"),
+            "latency percentiles",
+            "1/(1-p): 10 = p90, 100 = p99, 1000 = p99.9",
+            &lat,
+            true,
+        )?;
+    }
+    let _ = percentile_distribution;
+    Ok(())
+}
+
+/// The run folder's files, for the demo's listing.
+pub fn listing(dir: &Path) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| d.filter_map(|e| e.ok().map(|e| e.path())).collect())
+        .unwrap_or_default();
+    v.sort();
+    v
+}
