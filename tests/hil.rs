@@ -1,0 +1,510 @@
+//! End-to-end tests of the plant service: real processes over real shared
+//! memory. Each test uses its own instance name, so they run in parallel and
+//! never see each other's services; processes are killed if a test fails.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+const QRM: &str = env!("CARGO_BIN_EXE_qrm");
+
+fn instance(test: &str) -> String {
+    format!("t{}-{test}", std::process::id())
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("qrm-hil-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// A child process that is killed if the test panics.
+struct Proc(Option<Child>, &'static str);
+
+impl Proc {
+    fn spawn(role: &'static str, args: &[&str]) -> Proc {
+        let child = Command::new(QRM)
+            .args(args)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("qrm starts");
+        Proc(Some(child), role)
+    }
+
+    /// Waits up to `limit`; kills on overrun.
+    fn finish(mut self, limit: Duration) -> Output {
+        let mut child = self.0.take().unwrap();
+        let t0 = Instant::now();
+        loop {
+            if child.try_wait().unwrap().is_some() {
+                return child.wait_with_output().unwrap();
+            }
+            if t0.elapsed() > limit {
+                let _ = child.kill();
+                let out = child.wait_with_output().unwrap();
+                panic!(
+                    "{} did not finish in {limit:?}: {}",
+                    self.1,
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        if let Some(c) = self.0.as_mut() {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+fn check(out: &Output, what: &str) -> String {
+    assert!(
+        out.status.success(),
+        "{what} failed ({}): {}\n{}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr),
+        String::from_utf8_lossy(&out.stdout)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn simulate_sampled(scenario: &str, out: &Path) -> Vec<u8> {
+    let o = Command::new(QRM)
+        .args([
+            "simulate",
+            "--scenario",
+            scenario,
+            "--inputs",
+            "sampled",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    check(&o, "simulate");
+    std::fs::read(out).unwrap()
+}
+
+/// Plant in lockstep with the rig and a controller: returns trajectory.csv.
+fn lockstep_run(test: &str, scenario: &str, law: &[&str], dir: &Path) -> Vec<u8> {
+    let inst = instance(test);
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--road",
+            "external",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let rig = Proc::spawn(
+        "rig",
+        &[
+            "rig",
+            "--instance",
+            &inst,
+            "--scenario",
+            scenario,
+            "--wait",
+            "poll",
+        ],
+    );
+    let mut args = vec!["control"];
+    args.extend_from_slice(law);
+    args.extend_from_slice(&["--instance", &inst, "--wait", "poll"]);
+    let ctl = Proc::spawn("control", &args);
+    let p = plant.finish(Duration::from_secs(120));
+    let summary = check(&p, "plant");
+    check(&rig.finish(Duration::from_secs(10)), "rig");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(v["end"]["reason"], "completed", "{summary}");
+    assert_eq!(v["steps"], v["steps_planned"]);
+    assert_eq!(v["trajectory_rows"], v["steps"]);
+    std::fs::read(record.join("trajectory.csv")).unwrap()
+}
+
+fn first_difference(a: &[u8], b: &[u8]) -> String {
+    let (a, b) = (String::from_utf8_lossy(a), String::from_utf8_lossy(b));
+    for (i, (x, y)) in a.lines().zip(b.lines()).enumerate() {
+        if x != y {
+            return format!("line {}:\n  offline:  {x}\n  lockstep: {y}", i + 1);
+        }
+    }
+    format!("lengths {} vs {}", a.lines().count(), b.lines().count())
+}
+
+#[test]
+fn lockstep_passive_matches_offline_sampled_bit_for_bit() {
+    let dir = scratch("lockstep-passive");
+    let scenario = "config/scenarios/iso8608_class_c.toml";
+    let offline = simulate_sampled(scenario, &dir.join("offline.csv"));
+    let first = lockstep_run("lp1", scenario, &["passive"], &dir.join("a"));
+    assert!(
+        offline == first,
+        "differs at {}",
+        first_difference(&offline, &first)
+    );
+    let second = lockstep_run("lp2", scenario, &["passive"], &dir.join("b"));
+    assert!(first == second, "two lockstep runs differ");
+    assert_eq!(String::from_utf8_lossy(&first).lines().count(), 12_001);
+}
+
+#[test]
+fn lockstep_skyhook_matches_offline_skyhook_bit_for_bit() {
+    let dir = scratch("lockstep-skyhook");
+    // demo.toml's controller is skyhook 2000 N s/m, 400 N m.
+    let scenario = "config/scenarios/demo.toml";
+    let offline = simulate_sampled(scenario, &dir.join("offline.csv"));
+    let law = ["skyhook", "--c-sky-n-s-m", "2000", "--max-torque-nm", "400"];
+    let run = lockstep_run("ls1", scenario, &law, &dir.join("a"));
+    assert!(
+        offline == run,
+        "differs at {}",
+        first_difference(&offline, &run)
+    );
+    // The torque column is not trivially zero.
+    let text = String::from_utf8_lossy(&run);
+    let nonzero = text
+        .lines()
+        .skip(1)
+        .filter(|l| l.split(',').nth(13) != Some("0.0"))
+        .count();
+    assert!(nonzero > 4000, "{nonzero} rows with torque");
+    // A different gain gives a different trajectory: the comparison can fail.
+    let other = lockstep_run(
+        "ls2",
+        scenario,
+        &["skyhook", "--c-sky-n-s-m", "2100", "--max-torque-nm", "400"],
+        &dir.join("b"),
+    );
+    assert!(other != offline);
+}
+
+#[test]
+fn realtime_records_one_entry_per_step() {
+    let dir = scratch("realtime");
+    let inst = instance("rt");
+    let record = dir.join("run");
+    let scenario = "config/scenarios/demo.toml";
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "3",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--json",
+        ],
+    );
+    let ctl = Proc::spawn(
+        "control",
+        &[
+            "control",
+            "skyhook",
+            "--c-sky-n-s-m",
+            "2000",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+        ],
+    );
+    let summary = check(&plant.finish(Duration::from_secs(60)), "plant");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(v["steps"], 3000);
+    assert_eq!(v["trajectory_rows"], 3000);
+    let h = &v["histograms"];
+    assert_eq!(h["wakeup_latency_ns"]["count"], 3000);
+    assert_eq!(h["compute_ns"]["count"], 3000);
+    assert!(h["wakeup_latency_corrected_ns"]["count"].as_u64().unwrap() >= 3000);
+    let applied = v["counts"]["damper_commands"].as_u64().unwrap();
+    assert!(applied > 2500, "{applied} commands applied");
+    assert_eq!(
+        h["round_trip_damper_ns"]["count"].as_u64().unwrap()
+            + v["counts"]["round_trips_unmatched"].as_u64().unwrap(),
+        applied
+    );
+    assert_eq!(
+        h["command_age_damper_steps"]["count"].as_u64().unwrap(),
+        applied
+    );
+    // In realtime a command acts one step after the sample it answers, at the earliest.
+    assert!(h["command_age_damper_steps"]["p50"].as_u64().unwrap() >= 1);
+    // The run folder is complete.
+    let rows = std::fs::read_to_string(record.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(rows, 3001);
+    let cmds = std::fs::read_to_string(record.join("commands.csv"))
+        .unwrap()
+        .lines()
+        .count();
+    assert_eq!(cmds, 3001);
+    for f in [
+        "summary.json",
+        "wakeup_latency_ns.hgrm",
+        "compute_ns.hgrm",
+        "round_trip_damper_ns.hgrm",
+        "trajectory.png",
+        "latency.png",
+    ] {
+        assert!(record.join(f).exists(), "{f} missing");
+    }
+    let hgrm = std::fs::read_to_string(record.join("wakeup_latency_ns.hgrm")).unwrap();
+    assert!(hgrm.contains("Total count    =         3000"), "{hgrm}");
+    // No temporary file is left behind.
+    assert!(std::fs::read_dir(&record).unwrap().all(|e| !e
+        .unwrap()
+        .file_name()
+        .to_string_lossy()
+        .ends_with(".tmp")));
+}
+
+#[test]
+fn sigterm_writes_a_complete_run_folder() {
+    let dir = scratch("sigterm");
+    let inst = instance("term");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "60",
+            "--record",
+            record.to_str().unwrap(),
+            "--json",
+            "--no-plots",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(800));
+    let pid = plant.0.as_ref().unwrap().id();
+    unsafe { libc_kill(pid as i32, 15) };
+    let out = plant.finish(Duration::from_secs(20));
+    let summary = check(&out, "plant after SIGTERM");
+    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
+    assert_eq!(v["end"]["reason"], "stopped");
+    assert_eq!(v["signal"], "SIGTERM");
+    let steps = v["steps"].as_u64().unwrap();
+    assert!(steps > 100 && steps < 60_000, "{steps}");
+    let rows = std::fs::read_to_string(record.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1;
+    assert_eq!(rows, steps);
+    assert_eq!(
+        v["histograms"]["wakeup_latency_ns"]["count"]
+            .as_u64()
+            .unwrap(),
+        steps
+    );
+}
+
+#[test]
+fn a_second_plant_on_the_same_instance_is_refused() {
+    let dir = scratch("second");
+    let inst = instance("two");
+    let first = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "3",
+            "--record",
+            dir.join("a").to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let second = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "1",
+            "--record",
+            dir.join("b").to_str().unwrap(),
+            "--no-plots",
+        ],
+    )
+    .finish(Duration::from_secs(20));
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(
+        err.contains("another plant") && err.contains(&inst),
+        "{err}"
+    );
+    check(&first.finish(Duration::from_secs(20)), "first plant");
+}
+
+#[test]
+fn lockstep_refuses_to_start_without_its_sources() {
+    let dir = scratch("timeout");
+    let inst = instance("to");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--connect-timeout-s",
+            "0.3",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    )
+    .finish(Duration::from_secs(20));
+    assert!(!plant.status.success());
+    let err = String::from_utf8_lossy(&plant.stderr);
+    assert!(err.contains("damper"), "{err}");
+}
+
+#[test]
+fn lockstep_controller_killed_mid_run_times_out_and_keeps_the_records() {
+    let dir = scratch("killed");
+    let inst = instance("kill");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--duration-s",
+            "1000",
+            "--lockstep-timeout-ms",
+            "300",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let ctl = Proc::spawn(
+        "control",
+        &["control", "passive", "--instance", &inst, "--wait", "poll"],
+    );
+    std::thread::sleep(Duration::from_millis(700));
+    drop(ctl); // SIGKILL
+    let out = plant.finish(Duration::from_secs(30));
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "a fault exits 1: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(v["end"]["reason"], "lockstep_timeout");
+    assert_eq!(v["end"]["source"], "damper");
+    let steps = v["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 1_000_000);
+    // The step it waited in is the first one not integrated.
+    assert_eq!(v["end"]["step"].as_u64().unwrap(), steps);
+    let rows = std::fs::read_to_string(record.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1;
+    assert_eq!(rows, steps);
+}
+
+#[test]
+fn a_plant_starts_cleanly_over_the_stale_services_of_a_killed_one() {
+    let dir = scratch("stale");
+    let inst = instance("stale");
+    let args = |d: &str, secs: &'static str| -> Vec<String> {
+        [
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            secs,
+            "--record",
+            dir.join(d).to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect()
+    };
+    let a = args("a", "60");
+    let first = Proc::spawn("plant", &a.iter().map(String::as_str).collect::<Vec<_>>());
+    std::thread::sleep(Duration::from_millis(600));
+    drop(first); // SIGKILL: its shared memory and node files stay behind
+    let b = args("b", "0.5");
+    let out = Proc::spawn("plant", &b.iter().map(String::as_str).collect::<Vec<_>>())
+        .finish(Duration::from_secs(30));
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&out, "plant after a killed one")).unwrap();
+    assert_eq!(v["steps"], 500);
+}
+
+extern "C" {
+    #[link_name = "kill"]
+    fn libc_kill(pid: i32, sig: i32) -> i32;
+}
