@@ -72,6 +72,7 @@ pub struct FakeClock {
     now: Cell<u64>,
     spin_cost_ns: u64,
     sleeps: Cell<u64>,
+    oversleep_ns: Cell<u64>,
 }
 
 impl FakeClock {
@@ -81,7 +82,13 @@ impl FakeClock {
             now: Cell::new(start_ns),
             spin_cost_ns: 50,
             sleeps: Cell::new(0),
+            oversleep_ns: Cell::new(0),
         }
+    }
+
+    /// Every sleep from now on returns this late, as a real OS's do.
+    pub fn set_oversleep(&self, ns: u64) {
+        self.oversleep_ns.set(ns);
     }
 
     /// Moves time forward, as a slow step or a preemption would.
@@ -103,7 +110,7 @@ impl Clock for FakeClock {
     fn sleep_until_ns(&self, deadline_ns: u64) {
         self.sleeps.set(self.sleeps.get() + 1);
         if deadline_ns > self.now.get() {
-            self.now.set(deadline_ns);
+            self.now.set(deadline_ns + self.oversleep_ns.get());
         }
     }
 

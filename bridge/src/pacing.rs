@@ -16,9 +16,11 @@ pub enum WaitStrategy {
     Sleep,
     /// Busy until the deadline: the lowest jitter, one core taken (yields when starved).
     Spin,
-    /// Sleep to `deadline - margin`, then spin.
+    /// Sleep to `deadline - margin`, then spin. The pacer widens the margin
+    /// to the sleeps' recent worst overshoot (a decaying maximum) plus
+    /// 20 us, so a noisy OS costs CPU, not latency.
     Hybrid {
-        /// How long before the deadline to stop sleeping \[ns\].
+        /// The least margin before the deadline \[ns\].
         margin_ns: u64,
     },
 }
@@ -162,7 +164,12 @@ pub struct Pacer {
     next_tick: u64,
     consecutive: u64,
     counts: PaceCounts,
+    /// Decaying maximum of how late sleeps return \[ns\].
+    oversleep_ns: u64,
 }
+
+/// Margin added to the worst recent oversleep in hybrid waits \[ns\].
+const HYBRID_GUARD_NS: u64 = 20_000;
 
 /// A gap between two clock readings in a busy wait that means the waiter
 /// was not running: time to yield so whoever starved it can finish.
@@ -177,6 +184,17 @@ impl Pacer {
             next_tick: 0,
             consecutive: 0,
             counts: PaceCounts::default(),
+            oversleep_ns: 0,
+        }
+    }
+
+    /// The hybrid margin in use now \[ns\] (the configured one for other strategies).
+    pub fn margin_ns(&self) -> u64 {
+        match self.cfg.wait {
+            WaitStrategy::Hybrid { margin_ns } => margin_ns
+                .max(self.oversleep_ns + HYBRID_GUARD_NS)
+                .min(self.cfg.period_ns),
+            _ => 0,
         }
     }
 
@@ -201,7 +219,15 @@ impl Pacer {
     pub fn wait<C: Clock>(&mut self, clock: &C, poll: &mut dyn FnMut(u64, bool)) -> Pace {
         let tick = self.next_tick;
         let deadline = self.deadline_ns(tick);
-        wait_until(clock, deadline, self.cfg.wait, poll);
+        let strategy = match self.cfg.wait {
+            WaitStrategy::Hybrid { .. } => WaitStrategy::Hybrid {
+                margin_ns: self.margin_ns(),
+            },
+            other => other,
+        };
+        if let Some(late) = wait_until(clock, deadline, strategy, poll) {
+            self.oversleep_ns = late.max(self.oversleep_ns - self.oversleep_ns / 1024);
+        }
         let woke = clock.now_ns();
         let latency = woke.saturating_sub(deadline);
         let period = self.cfg.period_ns;
@@ -248,12 +274,13 @@ impl Pacer {
 }
 
 /// Waits until `deadline_ns` with `strategy`, calling `poll` while spinning.
+/// Returns how late the sleep returned, if it slept.
 pub fn wait_until<C: Clock>(
     clock: &C,
     deadline_ns: u64,
     strategy: WaitStrategy,
     poll: &mut dyn FnMut(u64, bool),
-) {
+) -> Option<u64> {
     let spin_from = match strategy {
         WaitStrategy::Sleep => deadline_ns,
         WaitStrategy::Spin => 0,
@@ -264,6 +291,7 @@ pub fn wait_until<C: Clock>(
         clock.sleep_until_ns(spin_from);
     }
     let mut last = clock.now_ns();
+    let oversleep = slept.then(|| last.saturating_sub(spin_from));
     poll(last, !slept);
     while last < deadline_ns {
         clock.spin_once();
@@ -274,6 +302,7 @@ pub fn wait_until<C: Clock>(
         poll(now, true);
         last = now;
     }
+    oversleep
 }
 
 #[cfg(test)]
@@ -447,10 +476,30 @@ mod tests {
     }
 
     #[test]
+    fn hybrid_margin_grows_to_the_oversleep() {
+        let clock = FakeClock::new(0);
+        clock.set_oversleep(150_000);
+        let mut p = pacer(
+            OverrunPolicy::default(),
+            WaitStrategy::Hybrid { margin_ns: 50_000 },
+            0,
+        );
+        let first = run(&mut p, &clock, 1, u64::MAX, 0);
+        // The first sleep returns 150 us late: 100 us past the deadline.
+        assert_eq!(wake(&first[0]).latency_ns, 100_000);
+        assert_eq!(p.margin_ns(), 170_000);
+        let rest = run(&mut p, &clock, 50, u64::MAX, 0);
+        assert!(
+            rest.iter().all(|r| wake(r).latency_ns < 1_000),
+            "the widened margin absorbs the oversleep"
+        );
+    }
+
+    #[test]
     fn busy_waits_poll_until_the_deadline() {
         let clock = FakeClock::new(0);
         let mut polls = 0;
-        wait_until(&clock, 1_000, WaitStrategy::Spin, &mut |_, _| polls += 1);
+        let _ = wait_until(&clock, 1_000, WaitStrategy::Spin, &mut |_, _| polls += 1);
         assert!(polls >= 20, "{polls}");
         assert!(clock.now_ns() >= 1_000);
         let mut polls = 0;

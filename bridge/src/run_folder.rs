@@ -8,7 +8,7 @@
 use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TryRecvError, TrySendError};
 use std::thread::JoinHandle;
 
 use qrm_plant::trajectory::{format_f64, FloatBuffer, TrajectoryWriter};
@@ -119,7 +119,18 @@ fn write_rows(
     let mut buf = FloatBuffer::new();
     let mut rows = 0u64;
     let mut line = String::with_capacity(256);
-    for r in rx {
+    loop {
+        // Poll rather than block: a blocked receiver makes every send from
+        // the step loop a futex wake-up (microseconds); polling every 2 ms
+        // costs the loop nothing and the channel holds 65 536 rows.
+        let r = match rx.try_recv() {
+            Ok(r) => r,
+            Err(TryRecvError::Empty) => {
+                std::thread::sleep(std::time::Duration::from_millis(2));
+                continue;
+            }
+            Err(TryRecvError::Disconnected) => break,
+        };
         t.write(&r.sample)?;
         if let Some(m) = metrics.as_mut() {
             m.push(&r.sample);

@@ -524,10 +524,9 @@ pub fn run<C: Clock>(
         plant.advance(&stage);
         intake.counts.steps += 1;
         to_publish = plant.sample(&stage.end);
-        let done = clock.now_ns();
-        records.record(Hist::Compute, done.saturating_sub(woke_ns));
 
-        // 6. Record.
+        // 6. Record. Compute time spans wake-up (realtime) or the inputs being
+        // complete (lockstep) to here: publish, intake, integration, records.
         sink.record(&StepRecord {
             sample: row,
             road: last_road,
@@ -535,6 +534,8 @@ pub fn run<C: Clock>(
             flags,
             woke_ns,
         });
+        let done = clock.now_ns();
+        records.record(Hist::Compute, done.saturating_sub(woke_ns));
         if !plant.state().is_finite() {
             end = EndReason::NonFinite { step: k };
             break;
@@ -559,7 +560,7 @@ pub fn run<C: Clock>(
     // The last state, at its own deadline in realtime, flagged final.
     if end == EndReason::Completed && cfg.mode == Mode::Realtime {
         let deadline = pacer.deadline_ns(cfg.steps + pacer.counts().skipped_ticks);
-        wait_until(clock, deadline, cfg.pacer.wait, &mut |_, _| {});
+        let _ = wait_until(clock, deadline, cfg.pacer.wait, &mut |_, _| {});
     }
     let final_flags =
         lockstep_flag | contact_flags(&to_publish) | sensor_flags::FINAL | pending_flags;

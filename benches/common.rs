@@ -1,0 +1,56 @@
+//! Shared by the benchmark targets: the machine line and percentile rows.
+
+use hdrhistogram::Histogram;
+
+/// CPU model, cores and kernel.
+pub fn machine() -> String {
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|t| {
+            t.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
+        .unwrap_or_else(|| "unknown cpu".into());
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    format!("{cpu}, {cores} cores, Linux {}", kernel.trim())
+}
+
+/// A fresh histogram, 1 ns to 1 h, 3 significant figures.
+pub fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 3_600_000_000_000, 3).expect("static bounds")
+}
+
+/// One printed row: name, count and p50/p90/p99/p99.9/p99.99/max in us.
+pub fn row(name: &str, h: &Histogram<u64>) -> String {
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1000.0;
+    format!(
+        "{name:<34} {:>9} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>9.3} {:>10.3}",
+        h.len(),
+        us(0.5),
+        us(0.9),
+        us(0.99),
+        us(0.999),
+        us(0.9999),
+        h.max() as f64 / 1000.0
+    )
+}
+
+/// The header of [`row`].
+pub fn header() -> String {
+    format!(
+        "{:<34} {:>9} {:>9} {:>9} {:>9} {:>9} {:>9} {:>10}",
+        "[us]", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max"
+    )
+}
+
+/// Seconds from `QRM_BENCH_SECONDS`, or `default`.
+pub fn seconds(default: f64) -> f64 {
+    std::env::var("QRM_BENCH_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(default)
+}

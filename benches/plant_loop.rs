@@ -1,0 +1,115 @@
+//! Plant per-step overhead besides the integration: publish, intake, records.
+//!
+//! Runs the real step loop (realtime, spin, internal sources, the real
+//! recorder writing a run folder) at 10 kHz, and in the same process times
+//! the integration alone (sample + advance + sample) the same way. The
+//! overhead is the difference of the medians.
+//!
+//! `cargo bench --bench plant_loop` (QRM_BENCH_SECONDS, default 5).
+
+#[path = "common.rs"]
+mod common;
+
+use std::path::Path;
+use std::sync::atomic::AtomicBool;
+
+use qrm_bridge::clock::{monotonic_ns, MonotonicClock};
+use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
+use qrm_bridge::records::Hist;
+use qrm_bridge::run_folder::Recorder;
+use qrm_bridge::runner::{run, Mode, RunConfig, Source};
+use qrm_bridge::services::PlantPorts;
+use qrm_plant::sim::initial_state;
+use qrm_plant::{InternalInputs, Model, Params, Plant, Scenario, StageInputs};
+
+fn main() {
+    println!("machine: {}", common::machine());
+    let secs = common::seconds(5.0);
+    let dt_ns = 100_000;
+    let steps = (secs * 1e9 / dt_ns as f64) as u64;
+    let sc = Scenario::load(Path::new("config/scenarios/demo.toml"))
+        .expect("demo scenario")
+        .with_dt(1e-4)
+        .expect("10 kHz");
+    let p = Params::TABLE1;
+    let (x0, _) = initial_state(&p, &sc).expect("equilibrium");
+    let fresh = || Plant::new(Model::new(p).unwrap(), sc.integrator, dt_ns, x0);
+    let internal = || {
+        InternalInputs::new(
+            &sc.road,
+            sc.controller,
+            qrm_plant::InputSampling::Sampled,
+            dt_ns,
+        )
+    };
+
+    // Integration alone, timed as the loop times itself.
+    let mut plant = fresh();
+    let mut inputs = internal();
+    let mut integrate = common::histogram();
+    for k in 0..steps {
+        let t0 = monotonic_ns();
+        let stage = inputs.stage_inputs(k, &p, plant.state());
+        let row = plant.sample(&stage.start);
+        plant.advance(&stage);
+        let next = plant.sample(&StageInputs::constant(stage.end).start);
+        std::hint::black_box((row, next));
+        integrate.saturating_record(monotonic_ns() - t0);
+    }
+
+    // The loop.
+    let instance = format!("bench-loop-{}", std::process::id());
+    let ports = PlantPorts::create(&instance).expect("services");
+    let dir = std::env::temp_dir().join(format!("qrm-bench-loop-{}", std::process::id()));
+    let mut recorder = Recorder::create(&dir, None).expect("run folder");
+    let cfg = RunConfig {
+        mode: Mode::Realtime,
+        steps,
+        road: Source::Internal,
+        damper: Source::Internal,
+        pacer: PacerConfig {
+            period_ns: dt_ns,
+            wait: WaitStrategy::Spin,
+            policy: OverrunPolicy::CatchUp { max_burst: 10 },
+            grace_steps: 1000,
+        },
+        lockstep_timeout_ns: 1_000_000_000,
+        stats_interval_ns: 100_000_000,
+        start_delay_ns: 10_000_000,
+    };
+    let stop = AtomicBool::new(false);
+    let out = run(
+        fresh(),
+        internal(),
+        &ports,
+        &cfg,
+        &MonotonicClock,
+        &stop,
+        &mut recorder,
+    );
+    let _ = recorder.finish();
+    let _ = std::fs::remove_dir_all(&dir);
+    let compute = out.records.get(Hist::Compute);
+
+    println!(
+        "{} steps at 10 kHz, spin wait, internal sources, recorder on",
+        out.counts.steps
+    );
+    println!("{}", common::header());
+    println!(
+        "{}",
+        common::row("integration only (sample+advance)", &integrate)
+    );
+    println!("{}", common::row("loop compute (all of step k)", compute));
+    let overhead = compute.value_at_quantile(0.5) as f64 - integrate.value_at_quantile(0.5) as f64;
+    println!(
+        "per-step overhead besides the integration, p50: {:.3} us (goal <= 1 us)",
+        overhead / 1000.0
+    );
+    println!(
+        "overruns: {} of {} steps ({:.4} %)",
+        out.pace.overruns,
+        out.counts.steps,
+        100.0 * out.pace.overruns as f64 / out.counts.steps.max(1) as f64
+    );
+}
