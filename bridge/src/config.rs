@@ -188,6 +188,13 @@ impl PlantConfig {
 
     /// Checks every value.
     pub fn validate(&self) -> Result<(), FieldError> {
+        if self.mode == Mode::Offline {
+            return Err(FieldError::text(
+                "mode",
+                "offline",
+                "realtime or lockstep (offline runs are `qrm simulate`)",
+            ));
+        }
         crate::services::ServiceNames::new(&self.instance).map_err(|_| {
             FieldError::text("instance", &self.instance, "1 to 64 of A-Z a-z 0-9 _ -")
         })?;

@@ -17,6 +17,71 @@ use crate::clock::Clock;
 use crate::pacing::{wait_until, Pace, PaceCounts, Pacer, PacerConfig, WaitStrategy};
 use crate::records::{Hist, LatencyRecords};
 use crate::services::PlantPorts;
+
+/// The IPC side of the loop: the plant's services, or nothing offline.
+pub trait Transport {
+    /// Publishes a sample and rings `tick`; false if the transport refused it.
+    fn publish_sample(&self, s: &SensorSample) -> bool;
+    /// The next queued road command, if any.
+    fn take_road(&self) -> Option<RoadCommand>;
+    /// The next queued damper command, if any.
+    fn take_damper(&self) -> Option<DamperCommand>;
+    /// Publishes a stats snapshot.
+    fn publish_stats(&self, s: &LatencySnapshot);
+    /// Publishers on `cmd/road`.
+    fn road_publishers(&self) -> usize;
+    /// Publishers on `cmd/damper`.
+    fn damper_publishers(&self) -> usize;
+}
+
+impl Transport for PlantPorts {
+    #[inline]
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        let ok = self.sensors.send_copy(*s).is_ok();
+        let _ = self.tick.notify();
+        ok
+    }
+    #[inline]
+    fn take_road(&self) -> Option<RoadCommand> {
+        self.road.receive().ok().flatten().map(|s| *s.payload())
+    }
+    #[inline]
+    fn take_damper(&self) -> Option<DamperCommand> {
+        self.damper.receive().ok().flatten().map(|s| *s.payload())
+    }
+    fn publish_stats(&self, s: &LatencySnapshot) {
+        let _ = self.stats.send_copy(*s);
+    }
+    fn road_publishers(&self) -> usize {
+        PlantPorts::road_publishers(self)
+    }
+    fn damper_publishers(&self) -> usize {
+        PlantPorts::damper_publishers(self)
+    }
+}
+
+/// No IPC at all: the offline run (`qrm simulate`), internal sources only.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Offline;
+
+impl Transport for Offline {
+    fn publish_sample(&self, _: &SensorSample) -> bool {
+        true
+    }
+    fn take_road(&self) -> Option<RoadCommand> {
+        None
+    }
+    fn take_damper(&self) -> Option<DamperCommand> {
+        None
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        0
+    }
+}
 use crate::wire::{
     sensor_flags, DamperCommand, LatencySnapshot, RoadCommand, SensorSample, PROTOCOL_VERSION,
 };
@@ -30,6 +95,9 @@ pub enum Mode {
     /// No wall clock: each step waits for every external source's answer to
     /// sample k, which then acts over step k.
     Lockstep,
+    /// No wall clock and no IPC (`qrm simulate`): internal sources only, as
+    /// fast as possible; the same loop as lockstep.
+    Offline,
 }
 
 /// Where an input comes from.
@@ -207,15 +275,14 @@ impl Intake {
     #[inline]
     fn poll(
         &mut self,
-        ports: &PlantPorts,
+        ports: &impl Transport,
         cfg: &RunConfig,
         now: u64,
         busy: bool,
         published_up_to: u64,
     ) {
         if cfg.road == Source::External {
-            while let Ok(Some(s)) = ports.road.receive() {
-                let c = *s.payload();
+            while let Some(c) = ports.take_road() {
                 if c.version != PROTOCOL_VERSION {
                     self.counts.wrong_version += 1;
                 } else if !(c.u_m.is_finite() && c.u_dot_m_s.is_finite()) {
@@ -229,8 +296,7 @@ impl Intake {
             }
         }
         if cfg.damper == Source::External {
-            while let Ok(Some(s)) = ports.damper.receive() {
-                let c = *s.payload();
+            while let Some(c) = ports.take_damper() {
                 if c.version != PROTOCOL_VERSION {
                     self.counts.wrong_version += 1;
                 } else if !c.t_a_nm.is_finite() {
@@ -312,7 +378,7 @@ fn plate_from(cmd: &RoadCommand, t_k_ns: u64, dt_s: f64) -> [RoadSample; 3] {
 pub fn run<C: Clock>(
     mut plant: Plant,
     mut internal: InternalInputs,
-    ports: &PlantPorts,
+    ports: &impl Transport,
     cfg: &RunConfig,
     clock: &C,
     stop: &AtomicBool,
@@ -354,14 +420,11 @@ pub fn run<C: Clock>(
     let publish =
         |s: &Sample, flags: u32, road: u64, damper: u64, overruns: u64, counts: &mut RunCounts| {
             let now = clock.now_ns();
-            match ports
-                .sensors
-                .send_copy(to_wire(s, dt_ns, flags, road, damper, overruns, now))
-            {
-                Ok(_) => counts.samples_published += 1,
-                Err(_) => counts.publish_errors += 1,
+            if ports.publish_sample(&to_wire(s, dt_ns, flags, road, damper, overruns, now)) {
+                counts.samples_published += 1;
+            } else {
+                counts.publish_errors += 1;
             }
-            let _ = ports.tick.notify();
             now
         };
 
@@ -408,7 +471,7 @@ pub fn run<C: Clock>(
             pacer.counts().overruns,
             &mut intake.counts,
         );
-        if cfg.mode == Mode::Lockstep {
+        if cfg.mode != Mode::Realtime {
             woke_ns = now;
         }
         publish_ns[(k as usize) % PUBLISH_RING] = now;
@@ -416,7 +479,7 @@ pub fn run<C: Clock>(
         pending_flags = 0;
 
         // 3. Lockstep: wait for every external source's answer to sample k.
-        if cfg.mode == Mode::Lockstep {
+        if cfg.mode != Mode::Realtime {
             let mut spins = 0u32;
             loop {
                 let now = clock.now_ns();
@@ -638,7 +701,7 @@ fn contact_flags(s: &Sample) -> u32 {
 
 #[allow(clippy::too_many_arguments)]
 fn publish_stats(
-    ports: &PlantPorts,
+    ports: &impl Transport,
     records: &LatencyRecords,
     counts: &RunCounts,
     pace: &PaceCounts,
@@ -660,13 +723,13 @@ fn publish_stats(
         faults: counts.wrong_version + counts.non_finite + counts.from_the_future,
         histograms: records.summaries(),
     };
-    let _ = ports.stats.send_copy(snap);
+    ports.publish_stats(&snap);
 }
 
 /// Waits until every external source has a publisher, or `timeout_ns`.
 /// Returns the sources still missing.
 pub fn wait_for_sources<C: Clock>(
-    ports: &PlantPorts,
+    ports: &impl Transport,
     cfg: &RunConfig,
     clock: &C,
     timeout_ns: u64,
@@ -690,5 +753,141 @@ pub fn wait_for_sources<C: Clock>(
             WaitStrategy::Sleep,
             &mut |_, _| {},
         );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::clock::FakeClock;
+    use crate::pacing::OverrunPolicy;
+    use qrm_plant::{
+        equilibrium, Controller, InputSampling, IntegratorKind, Model, Params, RoadProfile,
+    };
+
+    const DT: u64 = 1_000_000;
+
+    /// Records rows and stalls the fake clock in one step, as a slow step would.
+    struct StallingSink<'a> {
+        clock: &'a FakeClock,
+        stall_at: u64,
+        stall_ns: u64,
+        rows: Vec<StepRecord>,
+    }
+
+    impl RecordSink for StallingSink<'_> {
+        fn record(&mut self, row: &StepRecord) {
+            self.rows.push(*row);
+            self.clock.advance(if row.sample.step == self.stall_at {
+                self.stall_ns
+            } else {
+                100_000
+            });
+        }
+    }
+
+    fn run_with(policy: OverrunPolicy, mode: Mode, steps: u64) -> (RunOutcome, Vec<StepRecord>) {
+        let p = Params::TABLE1;
+        let plant = Plant::new(
+            Model::new(p).unwrap(),
+            IntegratorKind::Rk4,
+            DT,
+            equilibrium(&p, 0.0).unwrap().state(),
+        );
+        let internal = InternalInputs::new(
+            &RoadProfile::Flat { height_m: 0.0 },
+            Controller::Passive {},
+            InputSampling::Sampled,
+            DT,
+        );
+        let cfg = RunConfig {
+            mode,
+            steps,
+            road: Source::Internal,
+            damper: Source::Internal,
+            pacer: PacerConfig {
+                period_ns: DT,
+                wait: WaitStrategy::Sleep,
+                policy,
+                grace_steps: 0,
+            },
+            lockstep_timeout_ns: 1_000_000_000,
+            stats_interval_ns: 100_000_000,
+            start_delay_ns: DT,
+        };
+        let clock = FakeClock::new(1_000_000_000);
+        let mut sink = StallingSink {
+            clock: &clock,
+            stall_at: 10,
+            stall_ns: 3 * DT + DT / 2,
+            rows: Vec::new(),
+        };
+        let out = run(
+            plant,
+            internal,
+            &Offline,
+            &cfg,
+            &clock,
+            &AtomicBool::new(false),
+            &mut sink,
+        );
+        (out, sink.rows)
+    }
+
+    #[test]
+    fn a_stalled_step_under_catch_up() {
+        let (out, rows) = run_with(OverrunPolicy::CatchUp { max_burst: 10 }, Mode::Realtime, 40);
+        assert_eq!(out.end, EndReason::Completed);
+        assert_eq!(out.counts.steps, 40);
+        assert_eq!(out.overrun_steps, vec![11, 12]);
+        assert!(
+            rows[11].flags & sensor_flags::OVERRUN != 0
+                && rows[12].flags & sensor_flags::OVERRUN != 0
+        );
+        assert!(rows[13].flags & sensor_flags::OVERRUN == 0);
+        assert_eq!(out.records.get(Hist::Wakeup).len(), 40);
+        // Coordinated omission: the late wake-ups imply the ones hidden behind them.
+        assert!(out.records.get(Hist::WakeupCorrected).len() > 40);
+        assert_eq!(out.pace.skipped_ticks, 0);
+    }
+
+    #[test]
+    fn a_stalled_step_under_skip() {
+        let (out, rows) = run_with(OverrunPolicy::Skip {}, Mode::Realtime, 40);
+        assert_eq!(out.end, EndReason::Completed);
+        assert_eq!(out.counts.steps, 40, "skip drops ticks, not steps");
+        assert_eq!(out.overrun_steps, vec![11]);
+        assert_eq!(out.pace.skipped_ticks, 2);
+        // Ticks 12 and 13 were dropped: step 12 woke at the deadline of tick 14
+        // (t0 = start + start delay), and sim time now lags wall time by 2 dt.
+        let t0 = 1_000_000_000 + DT;
+        assert_eq!(rows[12].woke_ns, t0 + 14 * DT);
+        assert_eq!(rows[12].sample.t_ns, 12 * DT);
+    }
+
+    #[test]
+    fn a_stalled_step_under_halt() {
+        let (out, rows) = run_with(OverrunPolicy::Halt { consecutive: 2 }, Mode::Realtime, 40);
+        assert_eq!(
+            out.end,
+            EndReason::Halted {
+                step: 12,
+                consecutive: 2
+            }
+        );
+        // Steps 0..=11 ran; the records hold exactly them.
+        assert_eq!(out.counts.steps, 12);
+        assert_eq!(rows.len(), 12);
+    }
+
+    #[test]
+    fn offline_never_sleeps_and_matches_lockstep_without_sources() {
+        let (off, a) = run_with(OverrunPolicy::default(), Mode::Offline, 30);
+        let (lock, b) = run_with(OverrunPolicy::default(), Mode::Lockstep, 30);
+        assert_eq!(off.counts.steps, 30);
+        assert_eq!(lock.counts.steps, 30);
+        assert_eq!(off.records.get(Hist::Wakeup).len(), 0);
+        let states = |r: &[StepRecord]| r.iter().map(|x| x.sample.state).collect::<Vec<_>>();
+        assert_eq!(states(&a), states(&b));
     }
 }

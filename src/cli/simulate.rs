@@ -5,9 +5,15 @@ use std::io::{BufWriter, IsTerminal};
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
+use qrm_bridge::clock::MonotonicClock;
+use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
+use qrm_bridge::runner::{
+    self, EndReason, Mode, Offline, RecordSink, RunConfig, Source, StepRecord,
+};
 use qrm_plant::road::load_phases;
+use qrm_plant::sim::initial_state;
 use qrm_plant::trajectory::TrajectoryWriter;
-use qrm_plant::{RideMetrics, Scenario, Simulation};
+use qrm_plant::{InternalInputs, Model, Plant, RideMetrics, Scenario};
 use serde_json::json;
 
 use super::args::SimulateArgs;
@@ -34,61 +40,78 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .replace_phases(phases)
             .context("cannot use --phases")?;
     }
-    let mut sim = Simulation::new(p, &scenario).context("cannot start the simulation")?;
-    let mut metrics = RideMetrics::new(
-        scenario.metrics_window_s,
-        scenario.dt_s(),
-        p.a,
-        sim.equilibrium(),
+    // The plant's own step loop, with the IPC side swapped out (Mode::Offline).
+    let model = Model::new(p)?;
+    let (x0, eq) = initial_state(&p, &scenario).context("cannot start the simulation")?;
+    let plant = Plant::new(model, scenario.integrator, scenario.dt_ns, x0);
+    let internal = InternalInputs::new(
+        &scenario.road,
+        scenario.controller,
+        scenario.inputs,
+        scenario.dt_ns,
     );
-
+    let steps = scenario.steps;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let tmp = temp_path(&a.out);
     let file = File::create(&tmp).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut writer = TrajectoryWriter::new(BufWriter::with_capacity(1 << 20, file))?;
-    let steps = sim.steps();
-    let bar = progress(steps);
-    let stride = (steps / 20_000).max(1);
-    let mut series = plot_series();
-    let eq = *sim.equilibrium();
-    let mut failure = None;
-    while let Some(s) = sim.step() {
-        writer.write(&s)?;
-        metrics.push(&s);
-        if s.step % stride == 0 {
-            let t = s.t_s();
-            for (ser, v) in series.iter_mut().zip([
-                s.state.z_m - eq.z_st_m,
-                s.state.beta_rad,
-                s.outputs.z_ddot_m_s2,
-                s.outputs.fz_n,
-                s.inputs.u_m,
-                s.inputs.t_a_nm,
-            ]) {
-                ser.x.push(t);
-                ser.y.push(v);
-            }
-        }
-        if s.step % 65_536 == 0 {
-            bar.set_position(s.step);
-        }
-        if !sim.plant().state().is_finite() {
-            failure = Some(s.step);
-            break;
-        }
+    let mut sink = Sink {
+        writer: TrajectoryWriter::new(BufWriter::with_capacity(1 << 20, file))?,
+        metrics: RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, &eq),
+        series: plot_series(),
+        stride: (steps / 20_000).max(1),
+        z_st_m: eq.z_st_m,
+        bar: progress(steps),
+        error: None,
+    };
+    let cfg = RunConfig {
+        mode: Mode::Offline,
+        steps,
+        road: Source::Internal,
+        damper: Source::Internal,
+        pacer: PacerConfig {
+            period_ns: scenario.dt_ns,
+            wait: WaitStrategy::Spin,
+            policy: OverrunPolicy::default(),
+            grace_steps: 0,
+        },
+        lockstep_timeout_ns: u64::MAX,
+        stats_interval_ns: u64::MAX,
+        start_delay_ns: 0,
+    };
+    let stop = qrm_bridge::signals::install();
+    let outcome = runner::run(
+        plant,
+        internal,
+        &Offline,
+        &cfg,
+        &MonotonicClock,
+        stop,
+        &mut sink,
+    );
+    sink.bar.finish_and_clear();
+    if let Some(e) = sink.error.take() {
+        return Err(e).with_context(|| format!("cannot write {}", a.out.display()));
     }
-    bar.finish_and_clear();
-    writer.finish()?;
+    sink.writer.finish()?;
     std::fs::rename(&tmp, &a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
-    if let Some(k) = failure {
-        bail!(
-            "the state became non-finite in step {k} (t = {} s); the trajectory up to it is in {}",
-            k as f64 * scenario.dt_s(),
+    match outcome.end {
+        EndReason::NonFinite { step } => bail!(
+            "the state became non-finite in step {step} (t = {} s); the trajectory up to it is in {}",
+            step as f64 * scenario.dt_s(),
             a.out.display()
-        );
+        ),
+        EndReason::Stopped => eprintln!(
+            "qrm simulate: stopped by {} after {} of {steps} steps; the trajectory so far is in {}",
+            qrm_bridge::signals::received().unwrap_or("a signal"),
+            outcome.counts.steps,
+            a.out.display()
+        ),
+        _ => {}
     }
+    let series = sink.series;
+    let metrics = sink.metrics;
     if let Some(png) = &a.plot {
         let title = format!(
             "{} ({}, {}, {})",
@@ -128,6 +151,46 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         print!("{}", ride_table(&summary));
     }
     Ok(())
+}
+
+/// Writes each step's row, feeds the metrics and keeps the plotted points.
+struct Sink {
+    writer: TrajectoryWriter<BufWriter<File>>,
+    metrics: RideMetrics,
+    series: Vec<Series>,
+    stride: u64,
+    z_st_m: f64,
+    bar: ProgressBar,
+    error: Option<std::io::Error>,
+}
+
+impl RecordSink for Sink {
+    fn record(&mut self, row: &StepRecord) {
+        let s = &row.sample;
+        if self.error.is_none() {
+            if let Err(e) = self.writer.write(s) {
+                self.error = Some(e);
+            }
+        }
+        self.metrics.push(s);
+        if s.step % self.stride == 0 {
+            let t = s.t_s();
+            for (ser, v) in self.series.iter_mut().zip([
+                s.state.z_m - self.z_st_m,
+                s.state.beta_rad,
+                s.outputs.z_ddot_m_s2,
+                s.outputs.fz_n,
+                s.inputs.u_m,
+                s.inputs.t_a_nm,
+            ]) {
+                ser.x.push(t);
+                ser.y.push(v);
+            }
+        }
+        if s.step % 65_536 == 0 {
+            self.bar.set_position(s.step);
+        }
+    }
 }
 
 fn plot_series() -> Vec<Series> {
