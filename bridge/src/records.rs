@@ -241,8 +241,7 @@ mod tests {
         );
         let last_data = text
             .lines()
-            .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-            .last()
+            .rfind(|l| !l.starts_with('#') && !l.trim().is_empty())
             .unwrap();
         assert!(last_data.contains("1.000000000000"), "{last_data}");
     }

@@ -2,7 +2,7 @@
 
 // clap prints these doc comments verbatim as --help, so units stay `[s]`
 // there instead of rustdoc's escaped `\[s\]`.
-#[allow(rustdoc::broken_intra_doc_links)]
+#[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 pub mod args;
 mod clients;
 mod demo;
