@@ -1,4 +1,5 @@
 //! Shared by the benchmark targets: the machine line and percentile rows.
+#![allow(dead_code)] // each bench target uses part of it
 
 use hdrhistogram::Histogram;
 
