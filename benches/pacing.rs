@@ -118,6 +118,8 @@ fn main() {
         lockstep_timeout_ns: 1_000_000_000,
         stats_interval_ns: 100_000_000,
         start_delay_ns: 10_000_000,
+        limits: qrm_bridge::safety::Limits::default(),
+        watchdog: qrm_bridge::safety::Watchdog::default(),
     };
     let out = run(
         plant,

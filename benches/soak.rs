@@ -19,8 +19,14 @@ fn rss_kib(pid: u32) -> Option<u64> {
 
 fn main() {
     println!("machine: {}", common::machine());
-    let secs: f64 = std::env::var("QRM_SOAK_SECONDS").ok().and_then(|v| v.parse().ok()).unwrap_or(3600.0);
-    let every: f64 = std::env::var("QRM_SOAK_SAMPLE_SECONDS").ok().and_then(|v| v.parse().ok()).unwrap_or(60.0);
+    let secs: f64 = std::env::var("QRM_SOAK_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(3600.0);
+    let every: f64 = std::env::var("QRM_SOAK_SAMPLE_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(60.0);
     let exe = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/qrm");
     assert!(exe.exists(), "build first: cargo build --release");
     let instance = format!("soak-{}", std::process::id());
@@ -29,8 +35,23 @@ fn main() {
     let dur = secs.to_string();
     let mut plant = Command::new(&exe)
         .args([
-            "plant", "--scenario", scenario, "--instance", &instance, "--rate-hz", "1000", "--duration-s", &dur,
-            "--road", "external", "--damper", "external", "--record", dir.to_str().unwrap(), "--json", "--no-plots",
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &instance,
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            &dur,
+            "--road",
+            "external",
+            "--damper",
+            "external",
+            "--record",
+            dir.to_str().unwrap(),
+            "--json",
+            "--no-plots",
         ])
         .stdout(Stdio::piped())
         .spawn()
@@ -38,7 +59,14 @@ fn main() {
     let client = |args: &[&str]| {
         Command::new(&exe)
             .args(args)
-            .args(["--instance", &instance, "--wait", "hybrid", "--timeout-s", "30"])
+            .args([
+                "--instance",
+                &instance,
+                "--wait",
+                "hybrid",
+                "--timeout-s",
+                "30",
+            ])
             .stdout(Stdio::null())
             .spawn()
             .expect("client")
@@ -64,12 +92,23 @@ fn main() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary.json on stdout");
     let steps = v["steps"].as_u64().unwrap_or(0);
     let rows = v["trajectory_rows"].as_u64().unwrap_or(0);
-    let wake = v["histograms"]["wakeup_latency_ns"]["count"].as_u64().unwrap_or(0);
-    println!("steps {steps}, trajectory rows {rows}, wake-up entries {wake}, end {}", v["end"]);
-    println!("overruns {} (+{} in grace)", v["pace"]["overruns"], v["pace"]["overruns_in_grace"]);
+    let wake = v["histograms"]["wakeup_latency_ns"]["count"]
+        .as_u64()
+        .unwrap_or(0);
+    println!(
+        "steps {steps}, trajectory rows {rows}, wake-up entries {wake}, end {}",
+        v["end"]
+    );
+    println!(
+        "overruns {} (+{} in grace)",
+        v["pace"]["overruns"], v["pace"]["overruns_in_grace"]
+    );
     if let (Some(first), Some(last)) = (samples.first(), samples.last()) {
         let max = samples.iter().max().unwrap();
-        println!("RSS first {first} KiB, last {last} KiB, max {max} KiB, growth {} KiB", *last as i64 - *first as i64);
+        println!(
+            "RSS first {first} KiB, last {last} KiB, max {max} KiB, growth {} KiB",
+            *last as i64 - *first as i64
+        );
     }
     let _ = std::fs::remove_dir_all(&dir);
     assert_eq!(rows, steps, "every step recorded");

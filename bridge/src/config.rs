@@ -8,6 +8,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::pacing::{OverrunPolicy, WaitStrategy};
 use crate::runner::{Mode, Source};
+use crate::safety::{Limits, Watchdog};
 
 /// The `[realtime]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -113,6 +114,12 @@ pub struct PlantConfig {
     /// Realtime settings.
     #[serde(default)]
     pub realtime: RealtimeConfig,
+    /// Command limits, timeouts and fallbacks per source.
+    #[serde(default)]
+    pub limits: Limits,
+    /// State limits that trip the e-stop.
+    #[serde(default)]
+    pub watchdog: Watchdog,
 }
 
 fn default_mode() -> Mode {
@@ -135,6 +142,8 @@ impl Default for PlantConfig {
             connect_timeout_s: default_connect_timeout(),
             stats_interval_ms: default_stats_interval(),
             realtime: RealtimeConfig::default(),
+            limits: Limits::default(),
+            watchdog: Watchdog::default(),
         }
     }
 }
@@ -241,7 +250,8 @@ impl PlantConfig {
             }
             _ => {}
         }
-        Ok(())
+        self.limits.validate()?;
+        self.watchdog.validate()
     }
 
     /// The wait strategy with its margin.

@@ -3,11 +3,14 @@
 
 pub mod clock;
 pub mod config;
+pub mod intake;
 pub mod pacing;
 pub mod records;
+pub mod replay;
 pub mod rt;
 pub mod run_folder;
 pub mod runner;
+pub mod safety;
 pub mod service;
 pub mod services;
 pub mod signals;

@@ -48,7 +48,14 @@ impl LatencyRecords {
     /// Empty histograms, 1 ns to 1 h at 3 significant figures.
     pub fn new() -> Self {
         let h = (0..HISTOGRAMS)
-            .map(|_| Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds are valid"))
+            .map(|_| {
+                let mut h =
+                    Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds are valid");
+                // Touch every counter page now, so the resident size does not
+                // creep up through a long run as new latencies find new buckets.
+                h.reset();
+                h
+            })
             .collect();
         LatencyRecords { h }
     }

@@ -8,7 +8,6 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::road::RoadSample;
 use qrm_plant::sim::hold_stages;
 use qrm_plant::{InternalInputs, Plant, Sample, StageInputs};
 use serde::Serialize;
@@ -22,10 +21,10 @@ use crate::services::PlantPorts;
 pub trait Transport {
     /// Publishes a sample and rings `tick`; false if the transport refused it.
     fn publish_sample(&self, s: &SensorSample) -> bool;
-    /// The next queued road command, if any.
-    fn take_road(&self) -> Option<RoadCommand>;
-    /// The next queued damper command, if any.
-    fn take_damper(&self) -> Option<DamperCommand>;
+    /// The next queued road command and its publisher's id, if any.
+    fn take_road(&self) -> Option<(RoadCommand, u128)>;
+    /// The next queued damper command and its publisher's id, if any.
+    fn take_damper(&self) -> Option<(DamperCommand, u128)>;
     /// Publishes a stats snapshot.
     fn publish_stats(&self, s: &LatencySnapshot);
     /// Publishers on `cmd/road`.
@@ -42,12 +41,20 @@ impl Transport for PlantPorts {
         ok
     }
     #[inline]
-    fn take_road(&self) -> Option<RoadCommand> {
-        self.road.receive().ok().flatten().map(|s| *s.payload())
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        self.road
+            .receive()
+            .ok()
+            .flatten()
+            .map(|s| (*s.payload(), s.origin().value()))
     }
     #[inline]
-    fn take_damper(&self) -> Option<DamperCommand> {
-        self.damper.receive().ok().flatten().map(|s| *s.payload())
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        self.damper
+            .receive()
+            .ok()
+            .flatten()
+            .map(|s| (*s.payload(), s.origin().value()))
     }
     fn publish_stats(&self, s: &LatencySnapshot) {
         let _ = self.stats.send_copy(*s);
@@ -68,10 +75,10 @@ impl Transport for Offline {
     fn publish_sample(&self, _: &SensorSample) -> bool {
         true
     }
-    fn take_road(&self) -> Option<RoadCommand> {
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
         None
     }
-    fn take_damper(&self) -> Option<DamperCommand> {
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
         None
     }
     fn publish_stats(&self, _: &LatencySnapshot) {}
@@ -82,6 +89,10 @@ impl Transport for Offline {
         0
     }
 }
+use crate::intake::{Observed, SourceIntake};
+use crate::safety::{
+    check_abs, check_rate, Checked, Limits, PlateFallback, SourceCounts, Watchdog,
+};
 use crate::wire::{
     sensor_flags, DamperCommand, LatencySnapshot, RoadCommand, SensorSample, PROTOCOL_VERSION,
 };
@@ -129,15 +140,10 @@ pub struct RunConfig {
     pub stats_interval_ns: u64,
     /// Realtime: the first deadline is this far after the start \[ns\].
     pub start_delay_ns: u64,
-}
-
-/// A command as the plant saw it.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Observed<T> {
-    /// The payload.
-    pub cmd: T,
-    /// When the plant first saw it \[ns\].
-    pub seen_ns: u64,
+    /// Command limits and timeouts per source.
+    pub limits: Limits,
+    /// State limits that trip the e-stop.
+    pub watchdog: Watchdog,
 }
 
 /// The command applied over one step, per source.
@@ -200,10 +206,15 @@ pub enum EndReason {
         /// The sample it did not answer.
         step: u64,
     },
-    /// The state became NaN or infinite.
-    NonFinite {
-        /// The step whose integration produced it.
+    /// The e-stop tripped: the state watchdog (non-finite state, |beta| or
+    /// |z| beyond its limits) or a command's e-stop request.
+    EStop {
+        /// The step at which it tripped.
         step: u64,
+        /// Why.
+        cause: &'static str,
+        /// The offending value (the request's `seq` for a request).
+        value: f64,
     },
 }
 
@@ -227,16 +238,14 @@ pub struct RunCounts {
     pub road_commands: u64,
     /// Damper commands taken (fresh ones).
     pub damper_commands: u64,
-    /// Commands with a wrong `version`, dropped.
-    pub wrong_version: u64,
-    /// Commands with non-finite values, dropped.
-    pub non_finite: u64,
-    /// Commands answering a sample not yet published, dropped.
-    pub from_the_future: u64,
     /// Steps without any command yet from an external source.
     pub steps_without_command: u64,
     /// Round trips not recorded because the sample answered was too old.
     pub round_trips_unmatched: u64,
+    /// The road source's intake, limit and fallback counters.
+    pub road: SourceCounts,
+    /// The damper source's.
+    pub damper: SourceCounts,
 }
 
 /// The result of a run.
@@ -259,19 +268,14 @@ pub struct RunOutcome {
 const PUBLISH_RING: usize = 4096;
 const MAX_OVERRUN_LOG: usize = 100_000;
 
-/// Everything the loop mutates; kept in one place so the poll closure
-/// can borrow it.
+/// Both sources' intake; one place so the pacer's poll closure can borrow it.
 struct Intake {
-    road: Option<Observed<RoadCommand>>,
-    damper: Option<Observed<DamperCommand>>,
-    counts: RunCounts,
+    road: SourceIntake<RoadCommand>,
+    damper: SourceIntake<DamperCommand>,
 }
 
 impl Intake {
-    /// Drains both subscribers, keeping the newest valid command of each.
-    /// `busy`: the plant was polling until `now`, so `now` is when a command
-    /// arrived; otherwise (first look after a sleep) its send time is the
-    /// best bound on its arrival that the plant has.
+    /// Drains both subscribers.
     #[inline]
     fn poll(
         &mut self,
@@ -282,40 +286,23 @@ impl Intake {
         published_up_to: u64,
     ) {
         if cfg.road == Source::External {
-            while let Some(c) = ports.take_road() {
-                if c.version != PROTOCOL_VERSION {
-                    self.counts.wrong_version += 1;
-                } else if !(c.u_m.is_finite() && c.u_dot_m_s.is_finite()) {
-                    self.counts.non_finite += 1;
-                } else if c.answers_step > published_up_to {
-                    self.counts.from_the_future += 1;
-                } else {
-                    let seen_ns = if busy { now } else { c.sent_time_ns.min(now) };
-                    self.road = Some(Observed { cmd: c, seen_ns });
-                }
+            while let Some((c, origin)) = ports.take_road() {
+                self.road.offer(c, origin, now, busy, published_up_to);
             }
         }
         if cfg.damper == Source::External {
-            while let Some(c) = ports.take_damper() {
-                if c.version != PROTOCOL_VERSION {
-                    self.counts.wrong_version += 1;
-                } else if !c.t_a_nm.is_finite() {
-                    self.counts.non_finite += 1;
-                } else if c.answers_step > published_up_to {
-                    self.counts.from_the_future += 1;
-                } else {
-                    let seen_ns = if busy { now } else { c.sent_time_ns.min(now) };
-                    self.damper = Some(Observed { cmd: c, seen_ns });
-                }
+            while let Some((c, origin)) = ports.take_damper() {
+                self.damper.offer(c, origin, now, busy, published_up_to);
             }
         }
     }
 
-    fn answered(&self, cfg: &RunConfig, k: u64) -> Option<&'static str> {
-        if cfg.road == Source::External && self.road.is_none_or(|r| r.cmd.answers_step < k) {
+    /// The first external source that has not answered sample `k`.
+    fn missing(&self, cfg: &RunConfig, k: u64) -> Option<&'static str> {
+        if cfg.road == Source::External && !self.road.has_answered(k) {
             return Some("road");
         }
-        if cfg.damper == Source::External && self.damper.is_none_or(|d| d.cmd.answers_step < k) {
+        if cfg.damper == Source::External && !self.damper.has_answered(k) {
             return Some("damper");
         }
         None
@@ -360,17 +347,63 @@ fn to_wire(
     }
 }
 
-/// The plate for step k from an external command: its own first-order hold
-/// carried from the time it refers to (exactly `u_m` when that is t_k).
+/// The plate at t_k from a road command: its own first-order hold carried
+/// from the time it refers to (exactly `u_m` when that is t_k).
 #[inline]
-fn plate_from(cmd: &RoadCommand, t_k_ns: u64, dt_s: f64) -> [RoadSample; 3] {
-    let u = if cmd.sim_time_ns == t_k_ns {
+fn plate_at(cmd: &RoadCommand, t_k_ns: u64) -> f64 {
+    if cmd.sim_time_ns == t_k_ns {
         cmd.u_m
     } else {
         let lead_s = (t_k_ns as f64 - cmd.sim_time_ns as f64) / 1e9;
         cmd.u_m + cmd.u_dot_m_s * lead_s
-    };
-    hold_stages(u, cmd.u_dot_m_s, dt_s)
+    }
+}
+
+/// What the road source puts on the plate over one step.
+struct RoadState {
+    /// The last road command accepted after its limits (values as applied).
+    cmd: Option<RoadCommand>,
+    /// The plate velocity applied over the previous step.
+    last_u_dot: f64,
+    in_fallback: bool,
+}
+
+/// What the damper source applies.
+struct DamperState {
+    /// The torque the newest valid command asks for, after the amplitude limit.
+    target: Option<f64>,
+    /// The torque applied over the previous step.
+    last: f64,
+    in_fallback: bool,
+}
+
+/// Maps a limit check into the value to use, counting and flagging it.
+#[inline]
+fn apply_check(c: Checked, clamped: &mut u64, rejected: &mut u64, flags: &mut u32) -> Option<f64> {
+    match c {
+        Checked::Ok(v) => Some(v),
+        Checked::Clamped(v) => {
+            *clamped += 1;
+            *flags |= sensor_flags::LIMIT;
+            Some(v)
+        }
+        Checked::Rejected => {
+            *rejected += 1;
+            *flags |= sensor_flags::LIMIT;
+            None
+        }
+    }
+}
+
+/// The source has been silent past its timeout (realtime only).
+#[inline]
+fn silent(last_fresh_ns: Option<u64>, start_ns: u64, now: u64, timeout_ms: Option<f64>) -> bool {
+    match timeout_ms {
+        Some(t) => {
+            now.saturating_sub(last_fresh_ns.unwrap_or(start_ns).max(start_ns)) as f64 > t * 1e6
+        }
+        None => false,
+    }
 }
 
 /// Runs the loop until every step ran, `stop` is set, or a fault.
@@ -395,13 +428,24 @@ pub fn run<C: Clock>(
     let mut overrun_steps = Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1));
     let mut publish_ns = [0u64; PUBLISH_RING];
     let mut intake = Intake {
-        road: None,
-        damper: None,
-        counts: RunCounts::default(),
+        road: SourceIntake::new("road"),
+        damper: SourceIntake::new("damper"),
     };
+    let mut counts = RunCounts::default();
     let params = *plant.model().params();
+    let limits = cfg.limits;
     // The plate before any road command: the scenario's road at t = 0.
     let mut last_plate = internal.road_stages(0);
+    let mut road = RoadState {
+        cmd: None,
+        last_u_dot: last_plate[0].u_dot_m_s,
+        in_fallback: false,
+    };
+    let mut damper = DamperState {
+        target: None,
+        last: 0.0,
+        in_fallback: false,
+    };
     let mut last_road = Applied::default();
     let mut last_damper = Applied::default();
 
@@ -461,15 +505,27 @@ pub fn run<C: Clock>(
             woke_ns = wake.woke_ns;
         }
 
+        // Realtime takes what arrived up to its deadline: answers to sample
+        // k - 1 at the latest, so every command acts one step after its
+        // sample, however fast the controller.
+        if cfg.mode == Mode::Realtime {
+            intake.poll(ports, cfg, clock.now_ns(), true, k.saturating_sub(1));
+        }
+
         // 2. Publish sample k.
-        let flags = lockstep_flag | contact_flags(&to_publish) | pending_flags;
+        let fallback_flag = if road.in_fallback || damper.in_fallback {
+            sensor_flags::FALLBACK
+        } else {
+            0
+        };
+        let flags = lockstep_flag | contact_flags(&to_publish) | pending_flags | fallback_flag;
         let now = publish(
             &to_publish,
             flags,
             last_road.seq,
             last_damper.seq,
             pacer.counts().overruns,
-            &mut intake.counts,
+            &mut counts,
         );
         if cfg.mode != Mode::Realtime {
             woke_ns = now;
@@ -484,7 +540,7 @@ pub fn run<C: Clock>(
             loop {
                 let now = clock.now_ns();
                 intake.poll(ports, cfg, now, true, published_up_to);
-                let Some(source) = intake.answered(cfg, k) else {
+                let Some(source) = intake.missing(cfg, k) else {
                     break;
                 };
                 if stop.load(Ordering::Relaxed) {
@@ -506,89 +562,235 @@ pub fn run<C: Clock>(
             if end != EndReason::Completed {
                 break;
             }
-        } else {
-            intake.poll(ports, cfg, clock.now_ns(), true, published_up_to);
+        }
+        let now = clock.now_ns();
+
+        // 4. E-stop requests end the run before the step.
+        if let Some(seq) = intake.road.estop_request.or(intake.damper.estop_request) {
+            end = EndReason::EStop {
+                step: k,
+                cause: "e-stop requested by a command",
+                value: seq as f64,
+            };
+        }
+        if end != EndReason::Completed {
+            break;
         }
 
-        // 4. Take the newest command of each source.
+        // 5. The road input of step k.
         let t_k_ns = k * dt_ns;
         let mut no_command = false;
-        let plate = match (cfg.road, intake.road) {
-            (Source::Internal, _) => internal.road_stages(k),
-            (Source::External, Some(o)) => {
-                let fresh =
-                    o.cmd.seq != last_road.seq || last_road.answers_step != o.cmd.answers_step;
-                if fresh {
-                    intake.counts.road_commands += 1;
-                    note_command(
-                        &mut records,
-                        &mut intake.counts,
-                        Hist::AgeRoad,
-                        Hist::RoundTripRoad,
-                        k,
-                        o.cmd.answers_step,
-                        o.seen_ns,
-                        published_up_to,
-                        &publish_ns,
-                    );
+        let plate = match cfg.road {
+            Source::Internal => internal.road_stages(k),
+            Source::External => {
+                if let Some(o) = intake.road.pending.take() {
+                    let c = &mut intake.road.counts;
+                    let u = plate_at(&o.cmd, t_k_ns);
+                    let lim = &limits.road;
+                    let checked = apply_check(
+                        check_abs(u, &lim.stroke_m),
+                        &mut c.amplitude_clamped,
+                        &mut c.amplitude_rejected,
+                        &mut pending_flags,
+                    )
+                    .zip(apply_check(
+                        check_abs(o.cmd.u_dot_m_s, &lim.velocity_m_s),
+                        &mut c.rate_clamped,
+                        &mut c.rate_rejected,
+                        &mut pending_flags,
+                    ))
+                    .and_then(|(u, v)| {
+                        apply_check(
+                            check_rate(v, road.last_u_dot, dt_s, &lim.acceleration_m_s2),
+                            &mut c.acceleration_clamped,
+                            &mut c.acceleration_rejected,
+                            &mut pending_flags,
+                        )
+                        .map(|v| (u, v))
+                    });
+                    if let Some((u, v)) = checked {
+                        counts.road_commands += 1;
+                        note_command(
+                            &mut records,
+                            &mut counts,
+                            Hist::AgeRoad,
+                            Hist::RoundTripRoad,
+                            k,
+                            &o,
+                            &publish_ns,
+                            published_up_to,
+                        );
+                        last_road = Applied {
+                            seq: o.cmd.seq,
+                            answers_step: o.cmd.answers_step,
+                            fresh: true,
+                        };
+                        road.cmd = Some(RoadCommand {
+                            u_m: u,
+                            u_dot_m_s: v,
+                            sim_time_ns: t_k_ns,
+                            ..o.cmd
+                        });
+                        if road.in_fallback {
+                            road.in_fallback = false;
+                            intake.road.counts.recoveries += 1;
+                        }
+                    }
+                } else {
+                    last_road.fresh = false;
                 }
-                last_road = Applied {
-                    seq: o.cmd.seq,
-                    answers_step: o.cmd.answers_step,
-                    fresh,
-                };
-                plate_from(&o.cmd, t_k_ns, dt_s)
-            }
-            (Source::External, None) => {
-                no_command = true;
-                // No rig yet: the plate stays where it was.
-                hold_stages(last_plate[2].u_m, 0.0, dt_s)
+                if cfg.mode == Mode::Realtime
+                    && !road.in_fallback
+                    && silent(
+                        intake.road.last_fresh_ns,
+                        start,
+                        now,
+                        limits.road.timeout_ms,
+                    )
+                {
+                    road.in_fallback = true;
+                    intake.road.counts.timeouts += 1;
+                    intake.road.release();
+                }
+                let here = last_plate[2].u_m;
+                if road.in_fallback {
+                    intake.road.counts.fallback_steps += 1;
+                    match limits.road.fallback {
+                        PlateFallback::Hold => hold_stages(here, 0.0, dt_s),
+                        PlateFallback::Ramp => {
+                            let v = limits.road.velocity_m_s.map_or(1.0, |l| l.limit);
+                            let u_dot = if here.abs() > v * dt_s {
+                                -v.copysign(here)
+                            } else {
+                                -here / dt_s
+                            };
+                            hold_stages(here, u_dot, dt_s)
+                        }
+                    }
+                } else {
+                    match &road.cmd {
+                        Some(cmd) => {
+                            let mut u = plate_at(cmd, t_k_ns);
+                            // A held command drifting by its own velocity stays within the stroke.
+                            if let Checked::Clamped(c) = check_abs(u, &limits.road.stroke_m) {
+                                u = c;
+                            }
+                            hold_stages(u, cmd.u_dot_m_s, dt_s)
+                        }
+                        None => {
+                            no_command = true;
+                            // No rig yet: the plate stays where the road starts.
+                            hold_stages(here, 0.0, dt_s)
+                        }
+                    }
+                }
             }
         };
         last_plate = plate;
-        let t_a = match (cfg.damper, intake.damper) {
-            (Source::Internal, _) => internal.controller().torque_nm(&params, plant.state()),
-            (Source::External, Some(o)) => {
-                let fresh =
-                    o.cmd.seq != last_damper.seq || last_damper.answers_step != o.cmd.answers_step;
-                if fresh {
-                    intake.counts.damper_commands += 1;
-                    note_command(
-                        &mut records,
-                        &mut intake.counts,
-                        Hist::AgeDamper,
-                        Hist::RoundTripDamper,
-                        k,
-                        o.cmd.answers_step,
-                        o.seen_ns,
-                        published_up_to,
-                        &publish_ns,
-                    );
+        road.last_u_dot = plate[0].u_dot_m_s;
+
+        // 6. The damper torque of step k.
+        let t_a = match cfg.damper {
+            Source::Internal => internal.controller().torque_nm(&params, plant.state()),
+            Source::External => {
+                if let Some(o) = intake.damper.pending.take() {
+                    let c = &mut intake.damper.counts;
+                    let lim = &limits.damper;
+                    if let Some(t) = apply_check(
+                        check_abs(o.cmd.t_a_nm, &lim.torque_nm),
+                        &mut c.amplitude_clamped,
+                        &mut c.amplitude_rejected,
+                        &mut pending_flags,
+                    ) {
+                        let rate_ok = match check_rate(t, damper.last, dt_s, &lim.torque_rate_nm_s)
+                        {
+                            Checked::Ok(_) => true,
+                            Checked::Clamped(_) => {
+                                c.rate_clamped += 1;
+                                pending_flags |= sensor_flags::LIMIT;
+                                true
+                            }
+                            Checked::Rejected => {
+                                c.rate_rejected += 1;
+                                pending_flags |= sensor_flags::LIMIT;
+                                false
+                            }
+                        };
+                        if rate_ok {
+                            counts.damper_commands += 1;
+                            note_command(
+                                &mut records,
+                                &mut counts,
+                                Hist::AgeDamper,
+                                Hist::RoundTripDamper,
+                                k,
+                                &o,
+                                &publish_ns,
+                                published_up_to,
+                            );
+                            last_damper = Applied {
+                                seq: o.cmd.seq,
+                                answers_step: o.cmd.answers_step,
+                                fresh: true,
+                            };
+                            damper.target = Some(t);
+                            if damper.in_fallback {
+                                damper.in_fallback = false;
+                                intake.damper.counts.recoveries += 1;
+                            }
+                        }
+                    }
+                } else {
+                    last_damper.fresh = false;
                 }
-                last_damper = Applied {
-                    seq: o.cmd.seq,
-                    answers_step: o.cmd.answers_step,
-                    fresh,
-                };
-                o.cmd.t_a_nm
-            }
-            (Source::External, None) => {
-                no_command = true;
-                0.0
+                if cfg.mode == Mode::Realtime
+                    && !damper.in_fallback
+                    && silent(
+                        intake.damper.last_fresh_ns,
+                        start,
+                        now,
+                        limits.damper.timeout_ms,
+                    )
+                {
+                    damper.in_fallback = true;
+                    intake.damper.counts.timeouts += 1;
+                    intake.damper.release();
+                    damper.target = None;
+                }
+                if damper.in_fallback {
+                    intake.damper.counts.fallback_steps += 1;
+                    0.0
+                } else {
+                    match damper.target {
+                        // A rate-limited torque slews toward its target, one step at a time.
+                        Some(t) => {
+                            match check_rate(t, damper.last, dt_s, &limits.damper.torque_rate_nm_s)
+                            {
+                                Checked::Clamped(v) => v,
+                                _ => t,
+                            }
+                        }
+                        None => {
+                            no_command = true;
+                            0.0
+                        }
+                    }
+                }
             }
         };
+        damper.last = t_a;
         if no_command {
-            intake.counts.steps_without_command += 1;
+            counts.steps_without_command += 1;
         }
         let stage = StageInputs::from_road(plate, t_a);
 
-        // 5. Integrate step k.
+        // 7. Integrate step k.
         let row = plant.sample(&stage.start);
         plant.advance(&stage);
-        intake.counts.steps += 1;
+        counts.steps += 1;
         to_publish = plant.sample(&stage.end);
 
-        // 6. Record. Compute time spans wake-up (realtime) or the inputs being
+        // 8. Record. Compute time spans wake-up (realtime) or the inputs being
         // complete (lockstep) to here: publish, intake, integration, records.
         sink.record(&StepRecord {
             sample: row,
@@ -599,16 +801,22 @@ pub fn run<C: Clock>(
         });
         let done = clock.now_ns();
         records.record(Hist::Compute, done.saturating_sub(woke_ns));
-        if !plant.state().is_finite() {
-            end = EndReason::NonFinite { step: k };
+        if let Some((cause, value)) = cfg.watchdog.trips(plant.state()) {
+            end = EndReason::EStop {
+                step: k,
+                cause,
+                value,
+            };
             break;
         }
         if done - last_stats_ns >= cfg.stats_interval_ns {
             let rate = (k + 1 - last_stats_step) as f64 * 1e9 / (done - last_stats_ns) as f64;
+            counts.road = intake.road.counts;
+            counts.damper = intake.damper.counts;
             publish_stats(
                 ports,
                 &records,
-                &intake.counts,
+                &counts,
                 &pacer.counts(),
                 k + 1,
                 (k + 1) * dt_ns,
@@ -620,23 +828,30 @@ pub fn run<C: Clock>(
             last_stats_step = k + 1;
         }
     }
+    counts.road = intake.road.counts;
+    counts.damper = intake.damper.counts;
     // The last state, at its own deadline in realtime, flagged final.
     if end == EndReason::Completed && cfg.mode == Mode::Realtime {
         let deadline = pacer.deadline_ns(cfg.steps + pacer.counts().skipped_ticks);
         let _ = wait_until(clock, deadline, cfg.pacer.wait, &mut |_, _| {});
     }
+    let estop = if matches!(end, EndReason::EStop { .. }) {
+        sensor_flags::ESTOP
+    } else {
+        0
+    };
     let final_flags =
-        lockstep_flag | contact_flags(&to_publish) | sensor_flags::FINAL | pending_flags;
+        lockstep_flag | contact_flags(&to_publish) | sensor_flags::FINAL | pending_flags | estop;
     publish(
         &to_publish,
         final_flags,
         last_road.seq,
         last_damper.seq,
         pacer.counts().overruns,
-        &mut intake.counts,
+        &mut counts,
     );
     let wall_ns = clock.now_ns() - start;
-    let steps = intake.counts.steps;
+    let steps = counts.steps;
     let rate = if wall_ns > 0 {
         steps as f64 * 1e9 / wall_ns as f64
     } else {
@@ -645,7 +860,7 @@ pub fn run<C: Clock>(
     publish_stats(
         ports,
         &records,
-        &intake.counts,
+        &counts,
         &pacer.counts(),
         steps,
         steps * dt_ns,
@@ -655,7 +870,7 @@ pub fn run<C: Clock>(
     );
     RunOutcome {
         end,
-        counts: intake.counts,
+        counts,
         pace: pacer.counts(),
         overrun_steps,
         records,
@@ -666,22 +881,23 @@ pub fn run<C: Clock>(
 /// Records the age and round trip of a command applied for the first time.
 #[allow(clippy::too_many_arguments)]
 #[inline]
-fn note_command(
+fn note_command<T: crate::intake::Command>(
     records: &mut LatencyRecords,
     counts: &mut RunCounts,
     age: Hist,
     round_trip: Hist,
     k: u64,
-    answers: u64,
-    seen_ns: u64,
-    published_up_to: u64,
+    o: &Observed<T>,
     publish_ns: &[u64; PUBLISH_RING],
+    published_up_to: u64,
 ) {
+    let answers = o.cmd.answers_step();
     records.record(age, k.saturating_sub(answers));
     if published_up_to.saturating_sub(answers) < PUBLISH_RING as u64 {
         records.record(
             round_trip,
-            seen_ns.saturating_sub(publish_ns[(answers as usize) % PUBLISH_RING]),
+            o.seen_ns
+                .saturating_sub(publish_ns[(answers as usize) % PUBLISH_RING]),
         );
     } else {
         counts.round_trips_unmatched += 1;
@@ -720,7 +936,7 @@ fn publish_stats(
         rate_hz,
         overruns: pace.overruns,
         skipped: pace.skipped_ticks,
-        faults: counts.wrong_version + counts.non_finite + counts.from_the_future,
+        faults: counts.road.faults() + counts.damper.faults(),
         histograms: records.summaries(),
     };
     ports.publish_stats(&snap);
@@ -814,6 +1030,8 @@ mod tests {
             lockstep_timeout_ns: 1_000_000_000,
             stats_interval_ns: 100_000_000,
             start_delay_ns: DT,
+            limits: crate::safety::Limits::default(),
+            watchdog: crate::safety::Watchdog::default(),
         };
         let clock = FakeClock::new(1_000_000_000);
         let mut sink = StallingSink {
@@ -889,5 +1107,337 @@ mod tests {
         assert_eq!(off.records.get(Hist::Wakeup).len(), 0);
         let states = |r: &[StepRecord]| r.iter().map(|x| x.sample.state).collect::<Vec<_>>();
         assert_eq!(states(&a), states(&b));
+    }
+
+    /// An in-process controller and rig: answers every published sample
+    /// through `f`, as a client process would over shared memory.
+    struct Responder<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> {
+        f: std::cell::RefCell<F>,
+        road: std::cell::RefCell<std::collections::VecDeque<RoadCommand>>,
+        damper: std::cell::RefCell<std::collections::VecDeque<DamperCommand>>,
+        samples: std::cell::RefCell<Vec<SensorSample>>,
+    }
+
+    impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Responder<F> {
+        fn new(f: F) -> Self {
+            Responder {
+                f: std::cell::RefCell::new(f),
+                road: Default::default(),
+                damper: Default::default(),
+                samples: Default::default(),
+            }
+        }
+    }
+
+    impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Transport for Responder<F> {
+        fn publish_sample(&self, s: &SensorSample) -> bool {
+            self.samples.borrow_mut().push(*s);
+            let (r, d) = (self.f.borrow_mut())(s);
+            self.road.borrow_mut().extend(r);
+            self.damper.borrow_mut().extend(d);
+            true
+        }
+        fn take_road(&self) -> Option<(RoadCommand, u128)> {
+            self.road.borrow_mut().pop_front().map(|c| (c, 1))
+        }
+        fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+            self.damper.borrow_mut().pop_front().map(|c| (c, 2))
+        }
+        fn publish_stats(&self, _: &LatencySnapshot) {}
+        fn road_publishers(&self) -> usize {
+            1
+        }
+        fn damper_publishers(&self) -> usize {
+            1
+        }
+    }
+
+    fn torque(s: &SensorSample, seq: u64, t: f64) -> DamperCommand {
+        DamperCommand {
+            version: PROTOCOL_VERSION,
+            flags: 0,
+            seq,
+            answers_step: s.step,
+            sent_time_ns: s.publish_time_ns,
+            t_a_nm: t,
+        }
+    }
+
+    fn run_ext<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)>(
+        mode: Mode,
+        road: Source,
+        limits: Limits,
+        watchdog: Watchdog,
+        steps: u64,
+        f: F,
+    ) -> (RunOutcome, Vec<StepRecord>, Vec<SensorSample>) {
+        let p = Params::TABLE1;
+        let plant = Plant::new(
+            Model::new(p).unwrap(),
+            IntegratorKind::Rk4,
+            DT,
+            equilibrium(&p, 0.0).unwrap().state(),
+        );
+        let internal = InternalInputs::new(
+            &RoadProfile::Flat { height_m: 0.0 },
+            Controller::Passive {},
+            InputSampling::Sampled,
+            DT,
+        );
+        let cfg = RunConfig {
+            mode,
+            steps,
+            road,
+            damper: Source::External,
+            pacer: PacerConfig {
+                period_ns: DT,
+                wait: WaitStrategy::Sleep,
+                policy: OverrunPolicy::default(),
+                grace_steps: 0,
+            },
+            lockstep_timeout_ns: 1_000_000_000,
+            stats_interval_ns: 100_000_000,
+            start_delay_ns: DT,
+            limits,
+            watchdog,
+        };
+        let clock = FakeClock::new(1_000_000_000);
+        let t = Responder::new(f);
+        let mut rows = Vec::new();
+        let out = run(
+            plant,
+            internal,
+            &t,
+            &cfg,
+            &clock,
+            &AtomicBool::new(false),
+            &mut rows,
+        );
+        let samples = t.samples.borrow().clone();
+        (out, rows, samples)
+    }
+
+    use crate::safety::{Limit, LimitPolicy};
+
+    #[test]
+    fn torque_is_clamped_then_slews_at_its_rate_limit() {
+        let mut limits = Limits::default();
+        limits.damper.torque_nm = Some(Limit {
+            limit: 500.0,
+            policy: LimitPolicy::Clamp,
+        });
+        limits.damper.torque_rate_nm_s = Some(Limit {
+            limit: 1e5,
+            policy: LimitPolicy::Clamp,
+        });
+        let mut seq = 0;
+        let (out, rows, _) = run_ext(
+            Mode::Lockstep,
+            Source::Internal,
+            limits,
+            Watchdog::default(),
+            10,
+            |s| {
+                seq += 1;
+                (vec![], vec![torque(s, seq, 1e4)])
+            },
+        );
+        let t: Vec<f64> = rows.iter().map(|r| r.sample.inputs.t_a_nm).collect();
+        assert_eq!(&t[..7], &[100.0, 200.0, 300.0, 400.0, 500.0, 500.0, 500.0]);
+        assert_eq!(out.counts.damper.amplitude_clamped, 10);
+        assert_eq!(
+            out.counts.damper.rate_clamped, 4,
+            "clamped while slewing: steps 0..=3"
+        );
+        assert!(
+            rows[1].flags & sensor_flags::LIMIT != 0,
+            "flagged in the next sample"
+        );
+    }
+
+    #[test]
+    fn rejected_and_non_finite_commands_hold_the_last_valid_one() {
+        let mut limits = Limits::default();
+        limits.damper.torque_nm = Some(Limit {
+            limit: 500.0,
+            policy: LimitPolicy::Reject,
+        });
+        let mut seq = 0;
+        let values = [100.0, 900.0, f64::NAN, f64::INFINITY, -200.0, -1e300];
+        let (out, rows, _) = run_ext(
+            Mode::Lockstep,
+            Source::Internal,
+            limits,
+            Watchdog::default(),
+            6,
+            |s| {
+                seq += 1;
+                (
+                    vec![],
+                    vec![torque(s, seq, values[(s.step as usize).min(5)])],
+                )
+            },
+        );
+        let t: Vec<f64> = rows.iter().map(|r| r.sample.inputs.t_a_nm).collect();
+        assert_eq!(t, vec![100.0, 100.0, 100.0, 100.0, -200.0, -200.0]);
+        let c = out.counts.damper;
+        assert_eq!((c.accepted, c.non_finite, c.amplitude_rejected), (4, 2, 2));
+        assert_eq!(
+            out.end,
+            EndReason::Completed,
+            "rejected answers still answer: lockstep goes on"
+        );
+    }
+
+    #[test]
+    fn plate_stroke_velocity_and_acceleration_limits() {
+        let mut limits = Limits::default();
+        limits.road.stroke_m = Some(Limit {
+            limit: 0.05,
+            policy: LimitPolicy::Clamp,
+        });
+        limits.road.velocity_m_s = Some(Limit {
+            limit: 1.0,
+            policy: LimitPolicy::Reject,
+        });
+        limits.road.acceleration_m_s2 = Some(Limit {
+            limit: 100.0,
+            policy: LimitPolicy::Clamp,
+        });
+        let plate = [(0.01, 0.0), (0.2, 0.0), (0.02, 5.0), (0.03, 1.0)];
+        let mut seq = 0;
+        let (out, rows, _) = run_ext(
+            Mode::Lockstep,
+            Source::External,
+            limits,
+            Watchdog::default(),
+            4,
+            |s| {
+                seq += 1;
+                let (u, v) = plate[(s.step as usize).min(3)];
+                let road = RoadCommand {
+                    version: PROTOCOL_VERSION,
+                    flags: 0,
+                    seq,
+                    answers_step: s.step,
+                    sim_time_ns: s.sim_time_ns,
+                    sent_time_ns: s.publish_time_ns,
+                    u_m: u,
+                    u_dot_m_s: v,
+                };
+                (vec![road], vec![torque(s, seq, 0.0)])
+            },
+        );
+        let u: Vec<(f64, f64)> = rows
+            .iter()
+            .map(|r| (r.sample.inputs.u_m, r.sample.inputs.u_dot_m_s))
+            .collect();
+        assert_eq!(u[0], (0.01, 0.0));
+        assert_eq!(u[1], (0.05, 0.0), "stroke clamped");
+        // Step 2 is rejected for its velocity: the step-1 command holds.
+        assert_eq!(u[2], (0.05, 0.0));
+        // Step 3: 1 m/s in one 1 ms step is 1000 m/s^2; clamped to 100 m/s^2 -> 0.1 m/s.
+        assert!((u[3].1 - 0.1).abs() < 1e-12 && u[3].0 == 0.03, "{:?}", u[3]);
+        let c = out.counts.road;
+        assert_eq!(
+            (c.amplitude_clamped, c.rate_rejected, c.acceleration_clamped),
+            (1, 1, 1)
+        );
+    }
+
+    #[test]
+    fn a_silent_controller_falls_back_and_recovers() {
+        let mut limits = Limits::default();
+        limits.damper.timeout_ms = Some(5.0);
+        let mut seq = 0;
+        // Silent from sample 10 to 59, as a killed controller and its replacement.
+        let (out, rows, samples) = run_ext(
+            Mode::Realtime,
+            Source::Internal,
+            limits,
+            Watchdog::default(),
+            100,
+            |s| {
+                if (10..60).contains(&s.step) {
+                    return (vec![], vec![]);
+                }
+                seq += 1;
+                (vec![], vec![torque(s, seq, 50.0)])
+            },
+        );
+        assert_eq!(out.end, EndReason::Completed, "the plant never stops");
+        let c = out.counts.damper;
+        assert_eq!((c.timeouts, c.recoveries), (1, 1));
+        let fallback: Vec<u64> = samples
+            .iter()
+            .filter(|s| s.flags & sensor_flags::FALLBACK != 0)
+            .map(|s| s.step)
+            .collect();
+        // The last answer (to sample 9) is seen at step 10; more than 5 ms
+        // later, at step 16, fallback: T_a = 0 over step 16, flagged in sample 17.
+        assert_eq!(fallback.first(), Some(&17));
+        assert_eq!(rows[15].sample.inputs.t_a_nm, 50.0);
+        assert_eq!(rows[16].sample.inputs.t_a_nm, 0.0);
+        assert_eq!(fallback.last(), Some(&61));
+        assert!(rows[20].sample.inputs.t_a_nm == 0.0 && rows[70].sample.inputs.t_a_nm == 50.0);
+        assert_eq!(c.fallback_steps, 45);
+    }
+
+    #[test]
+    fn the_watchdog_trips_the_e_stop_and_the_last_sample_says_so() {
+        let w = Watchdog {
+            max_abs_beta_rad: Some(0.01),
+            max_abs_z_m: None,
+        };
+        let (out, rows, samples) = run_ext(
+            Mode::Lockstep,
+            Source::Internal,
+            Limits::default(),
+            w,
+            10,
+            |s| (vec![], vec![torque(s, s.step + 1, 0.0)]),
+        );
+        assert!(
+            matches!(
+                out.end,
+                EndReason::EStop {
+                    step: 0,
+                    cause: "|beta| beyond watchdog.max_abs_beta_rad",
+                    ..
+                }
+            ),
+            "{:?}",
+            out.end
+        );
+        assert_eq!(rows.len(), 1);
+        let last = samples.last().unwrap();
+        assert!(last.flags & sensor_flags::ESTOP != 0 && last.flags & sensor_flags::FINAL != 0);
+    }
+
+    #[test]
+    fn a_command_can_request_the_e_stop() {
+        let (out, rows, _) = run_ext(
+            Mode::Lockstep,
+            Source::Internal,
+            Limits::default(),
+            Watchdog::default(),
+            10,
+            |s| {
+                let mut c = torque(s, s.step + 1, 0.0);
+                if s.step == 5 {
+                    c.flags = crate::wire::command_flags::ESTOP_REQUEST;
+                }
+                (vec![], vec![c])
+            },
+        );
+        assert_eq!(
+            out.end,
+            EndReason::EStop {
+                step: 5,
+                cause: "e-stop requested by a command",
+                value: 6.0
+            }
+        );
+        assert_eq!(rows.len(), 5);
     }
 }

@@ -179,6 +179,8 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         lockstep_timeout_ns: (cfg.lockstep_timeout_ms * 1e6) as u64,
         stats_interval_ns: (cfg.stats_interval_ms * 1e6) as u64,
         start_delay_ns: (cfg.realtime.start_delay_ms * 1e6) as u64,
+        limits: cfg.limits,
+        watchdog: cfg.watchdog,
     };
 
     let ports = PlantPorts::create(&cfg.instance)?;

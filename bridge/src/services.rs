@@ -12,7 +12,9 @@
 //! more than these. Samples and commands have latest-value semantics: a
 //! subscriber with buffer 1 and safe overflow always holds the newest, and
 //! no publisher ever blocks. A recorder that needs every sample opens its
-//! own subscriber with a buffer up to 16.
+//! own subscriber with a buffer up to 16. The plant's own command
+//! subscribers have buffer 16 and are drained at every look: it acts on the
+//! newest command and counts every one.
 
 use std::fmt;
 
@@ -48,7 +50,7 @@ pub enum ServiceError {
     )]
     InvalidInstance(String),
     /// Another plant is running on this instance.
-    #[error("ServiceError::PlantRunning: another plant is already running on instance `{0}` (its services exist and their node is alive); stop it or choose another --instance")]
+    #[error("ServiceError::PlantRunning: another plant is already running on instance `{0}` (it holds the one publisher slot of qrm/{0}/sensors); stop it or choose another --instance")]
     PlantRunning(String),
     /// No plant is running on this instance.
     #[error("ServiceError::NoPlant: no plant is running on instance `{0}` (start `qrm plant --instance {0}` first)")]
@@ -167,13 +169,16 @@ impl PlantPorts {
 }
 
 impl PlantPorts {
-    /// Creates the services of `instance`. Stale services of a crashed plant
-    /// are cleaned on the way (iceoryx2's dead-node cleanup on node creation);
-    /// a live plant on the same instance is refused.
+    /// Creates (or takes over) the services of `instance`. A crashed plant's
+    /// node and ports are cleaned on the way (iceoryx2's dead-node cleanup on
+    /// node creation); a live plant on the same instance is refused.
     pub fn create(instance: &str) -> Result<PlantPorts, ServiceError> {
         let names = ServiceNames::new(instance)?;
         let node = node(&format!("qrm-plant-{instance}"))?;
-        let exists = |e: &dyn fmt::Debug| format!("{e:?}").contains("AlreadyExists");
+        // Open or create: the services of a killed plant live on while a
+        // client still has them open, and the new plant takes them over, so
+        // waiting clients resume without reconnecting. A live plant is
+        // detected by the single publisher slot on `sensors`.
         let sensors_svc = node
             .service_builder(&service_name(&names.sensors)?)
             .publish_subscribe::<SensorSample>()
@@ -184,14 +189,15 @@ impl PlantPorts {
             .max_publishers(1)
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
-            .create()
-            .map_err(|e| {
-                if exists(&e) {
-                    ServiceError::PlantRunning(instance.to_string())
-                } else {
-                    iox(format!("create {}", names.sensors))(e)
-                }
-            })?;
+            .open_or_create()
+            .map_err(iox(format!("create {}", names.sensors)))?;
+        let sensors = sensors_svc.publisher_builder().create().map_err(|e| {
+            if format!("{e:?}").contains("ExceedsMaxSupportedPublishers") {
+                ServiceError::PlantRunning(instance.to_string())
+            } else {
+                iox("sensors publisher")(e)
+            }
+        })?;
         let road_svc = command_service::<RoadCommand>(&node, &names.road)?;
         let damper_svc = command_service::<DamperCommand>(&node, &names.damper)?;
         let stats_svc = node
@@ -203,7 +209,7 @@ impl PlantPorts {
             .max_publishers(1)
             .max_subscribers(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
-            .create()
+            .open_or_create()
             .map_err(iox(format!("create {}", names.stats)))?;
         let tick_svc = node
             .service_builder(&service_name(&names.tick)?)
@@ -211,21 +217,20 @@ impl PlantPorts {
             .max_notifiers(2)
             .max_listeners(MAX_SUBSCRIBERS)
             .max_nodes(MAX_NODES)
-            .create()
+            .open_or_create()
             .map_err(iox(format!("create {}", names.tick)))?;
         Ok(PlantPorts {
-            sensors: sensors_svc
-                .publisher_builder()
-                .create()
-                .map_err(iox("sensors publisher"))?,
+            sensors,
+            // The plant drains its command queues completely at every look, so
+            // it still acts on the newest command, and every command is counted.
             road: road_svc
                 .subscriber_builder()
-                .buffer_size(1)
+                .buffer_size(MAX_BUFFER)
                 .create()
                 .map_err(iox("road subscriber"))?,
             damper: damper_svc
                 .subscriber_builder()
-                .buffer_size(1)
+                .buffer_size(MAX_BUFFER)
                 .create()
                 .map_err(iox("damper subscriber"))?,
             stats: stats_svc
@@ -256,7 +261,7 @@ fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
         .max_publishers(MAX_COMMAND_PUBLISHERS)
         .max_subscribers(4)
         .max_nodes(MAX_NODES)
-        .create()
+        .open_or_create()
         .map_err(iox(format!("create {name}")))
 }
 

@@ -66,6 +66,8 @@ pub enum ClientError {
 
 /// A connection to one plant instance.
 pub struct PlantClient {
+    instance: String,
+    node_name: String,
     ports: ClientPorts,
     wait: SampleWait,
     road: Option<Pub<RoadCommand>>,
@@ -88,25 +90,10 @@ impl PlantClient {
         wait: SampleWait,
         timeout: Duration,
     ) -> Result<PlantClient, ClientError> {
-        let t0 = monotonic_ns();
-        let ports = loop {
-            match ClientPorts::open(instance, node_name) {
-                Ok(p) => break p,
-                Err(ServiceError::NoPlant(_))
-                    if monotonic_ns() - t0 < timeout.as_nanos() as u64 =>
-                {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Err(ServiceError::NoPlant(_)) => {
-                    return Err(ClientError::NoPlant {
-                        instance: instance.to_string(),
-                        waited_s: timeout.as_secs_f64(),
-                    })
-                }
-                Err(e) => return Err(e.into()),
-            }
-        };
+        let ports = open_retrying(instance, node_name, timeout)?;
         Ok(PlantClient {
+            instance: instance.to_string(),
+            node_name: node_name.to_string(),
             ports,
             wait,
             road: None,
@@ -116,10 +103,28 @@ impl PlantClient {
             dt_ns: 0,
             road_seq: 0,
             damper_seq: 0,
-            sample_age: Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds"),
-            reaction: Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds"),
+            sample_age: histogram(),
+            reaction: histogram(),
             received_at_ns: 0,
         })
+    }
+
+    /// Opens the instance again after its plant went silent (killed or
+    /// restarted): waits up to `timeout` for a plant, keeps the publishers
+    /// this client had, and takes the new plant's samples from its step 0.
+    pub fn reconnect(&mut self, timeout: Duration) -> Result<(), ClientError> {
+        let had_road = self.road.take().is_some();
+        let had_damper = self.damper.take().is_some();
+        self.ports = open_retrying(&self.instance, &self.node_name, timeout)?;
+        self.last_step = None;
+        self.dt_ns = 0;
+        if had_road {
+            self.enable_road()?;
+        }
+        if had_damper {
+            self.enable_damper()?;
+        }
+        Ok(())
     }
 
     /// Publishes on `cmd/damper` from now on.
@@ -160,7 +165,9 @@ impl PlantClient {
         if s.version != PROTOCOL_VERSION {
             return Err(ClientError::WrongVersion(s.version));
         }
-        if self.last_step.is_some_and(|l| s.step <= l) {
+        // The same sample again: nothing new. An older step means a new
+        // plant took the instance over and started again from 0.
+        if self.last_step == Some(s.step) {
             return Ok(None);
         }
         let now = monotonic_ns();
@@ -246,6 +253,17 @@ impl PlantClient {
         Ok(())
     }
 
+    /// Sends a damper payload exactly as given (tests, fuzzing, other tools).
+    pub fn send_damper_raw(&mut self, cmd: DamperCommand) -> Result<(), ClientError> {
+        let Some(publisher) = &self.damper else {
+            return Err(ClientError::Send("call enable_damper first".into()));
+        };
+        publisher
+            .send_copy(cmd)
+            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        Ok(())
+    }
+
     /// Sends a plate command answering `sample`; `u_m` is the plate at sim
     /// time `sim_time_ns`.
     pub fn send_road(
@@ -275,6 +293,36 @@ impl PlantClient {
             .map_err(|e| ClientError::Send(format!("{e:?}")))?;
         self.stamp_reaction(now);
         Ok(())
+    }
+}
+
+fn histogram() -> Histogram<u64> {
+    let mut h = Histogram::new_with_bounds(1, HIGHEST_NS, 3).expect("static bounds");
+    // Touch the counters now so the resident size stays flat over a long run.
+    h.reset();
+    h
+}
+
+fn open_retrying(
+    instance: &str,
+    node_name: &str,
+    timeout: Duration,
+) -> Result<ClientPorts, ClientError> {
+    let t0 = monotonic_ns();
+    loop {
+        match ClientPorts::open(instance, node_name) {
+            Ok(p) => return Ok(p),
+            Err(ServiceError::NoPlant(_)) if monotonic_ns() - t0 < timeout.as_nanos() as u64 => {
+                std::thread::sleep(Duration::from_millis(5));
+            }
+            Err(ServiceError::NoPlant(_)) => {
+                return Err(ClientError::NoPlant {
+                    instance: instance.to_string(),
+                    waited_s: timeout.as_secs_f64(),
+                })
+            }
+            Err(e) => return Err(e.into()),
+        }
     }
 }
 

@@ -8,6 +8,8 @@ use qrm_bridge::records::{summarize, SummaryJson};
 use qrm_plant::{Controller, Params, RoadProfile};
 use serde::Serialize;
 
+use qrm_bridge::wire::SensorSample;
+
 use crate::client::{is_final, is_lockstep, state_of, ClientError, PlantClient};
 
 /// What a client loop did.
@@ -35,6 +37,33 @@ fn report(client: &PlantClient, samples: u64, last_step: u64, ended: &'static st
     }
 }
 
+/// The next sample; when the plant falls silent for `timeout` (killed or
+/// restarted), waits up to `resume` for a plant on the instance again.
+fn next(
+    client: &mut PlantClient,
+    timeout: Duration,
+    resume: Duration,
+    stop: &AtomicBool,
+) -> Result<Option<SensorSample>, ClientError> {
+    loop {
+        match client.next_sample(timeout) {
+            Ok(s) => return Ok(Some(s)),
+            Err(ClientError::Timeout(_)) if !resume.is_zero() && !stop.load(Ordering::Relaxed) => {
+                eprintln!("qrm client: no sample for {timeout:?}; waiting up to {resume:?} for a plant on the instance");
+                client.reconnect(resume)?;
+                // A plant is there; if it is a stale one, the next wait times out again.
+                match client.next_sample(timeout) {
+                    Ok(s) => return Ok(Some(s)),
+                    Err(ClientError::Timeout(_)) => continue,
+                    Err(e) => return Err(e),
+                }
+            }
+            Err(ClientError::Timeout(_)) if stop.load(Ordering::Relaxed) => return Ok(None),
+            Err(e) => return Err(e),
+        }
+    }
+}
+
 /// Answers every sample with `law`'s torque (the same law the plant runs
 /// internally, so lockstep runs match offline ones bit for bit).
 pub fn run_controller(
@@ -43,11 +72,14 @@ pub fn run_controller(
     params: &Params,
     stop: &AtomicBool,
     timeout: Duration,
+    resume: Duration,
 ) -> Result<LoopReport, ClientError> {
     client.enable_damper()?;
     let (mut n, mut last) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
-        let s = client.next_sample(timeout)?;
+        let Some(s) = next(client, timeout, resume, stop)? else {
+            break;
+        };
         let t_a = law.torque_nm(params, &state_of(&s));
         client.send_damper(&s, t_a, 0)?;
         n += 1;
@@ -67,12 +99,19 @@ pub fn run_rig(
     road: &RoadProfile,
     stop: &AtomicBool,
     timeout: Duration,
+    resume: Duration,
 ) -> Result<LoopReport, ClientError> {
     client.enable_road()?;
-    let mut sampler = None;
+    let mut sampler: Option<qrm_plant::RoadSampler> = None;
     let (mut n, mut last) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
-        let s = client.next_sample(timeout)?;
+        let Some(s) = next(client, timeout, resume, stop)? else {
+            break;
+        };
+        if s.step == 0 {
+            // A (new) plant starts: its grid starts again.
+            sampler = None;
+        }
         let dt_ns = s.dt_ns;
         let sampler = sampler.get_or_insert_with(|| road.sampler(dt_ns as f64 / 1e9));
         let target = if is_lockstep(&s) { s.step } else { s.step + 1 };

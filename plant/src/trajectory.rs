@@ -42,36 +42,7 @@ impl<W: Write> TrajectoryWriter<W> {
 
     /// Writes one row.
     pub fn write(&mut self, s: &Sample) -> io::Result<()> {
-        let x = &s.state;
-        let values = [
-            s.t_s(),
-            x.z_m,
-            x.beta_rad,
-            x.phi_rad,
-            x.z_dot_m_s,
-            x.beta_dot_rad_s,
-            x.phi_dot_rad_s,
-            x.delta_m,
-            s.outputs.z_ddot_m_s2,
-            s.outputs.fz_n,
-            s.outputs.fx_n,
-            s.inputs.u_m,
-            s.inputs.u_dot_m_s,
-            s.inputs.t_a_nm,
-        ];
-        self.line.clear();
-        let mut buf = ryu::Buffer::new();
-        for v in values {
-            self.line.push_str(format_f64(&mut buf, v));
-            self.line.push(',');
-        }
-        let mut ints = itoa_u64(s.step);
-        ints.push(',');
-        ints.push(if s.outputs.contact { '1' } else { '0' });
-        ints.push(',');
-        ints.push(if s.outputs.slip { '1' } else { '0' });
-        self.line.push_str(&ints);
-        self.line.push('\n');
+        format_row(s, &mut self.line);
         self.out.write_all(self.line.as_bytes())
     }
 
@@ -80,6 +51,39 @@ impl<W: Write> TrajectoryWriter<W> {
         self.out.flush()?;
         Ok(self.out)
     }
+}
+
+/// One trajectory row as text, newline included, into `line` (cleared first).
+pub fn format_row(s: &Sample, line: &mut String) {
+    let x = &s.state;
+    let values = [
+        s.t_s(),
+        x.z_m,
+        x.beta_rad,
+        x.phi_rad,
+        x.z_dot_m_s,
+        x.beta_dot_rad_s,
+        x.phi_dot_rad_s,
+        x.delta_m,
+        s.outputs.z_ddot_m_s2,
+        s.outputs.fz_n,
+        s.outputs.fx_n,
+        s.inputs.u_m,
+        s.inputs.u_dot_m_s,
+        s.inputs.t_a_nm,
+    ];
+    line.clear();
+    let mut buf = ryu::Buffer::new();
+    for v in values {
+        line.push_str(format_f64(&mut buf, v));
+        line.push(',');
+    }
+    line.push_str(&s.step.to_string());
+    line.push(',');
+    line.push(if s.outputs.contact { '1' } else { '0' });
+    line.push(',');
+    line.push(if s.outputs.slip { '1' } else { '0' });
+    line.push('\n');
 }
 
 /// Scratch space for [`format_f64`].
@@ -96,10 +100,6 @@ pub fn format_f64(buf: &mut ryu::Buffer, v: f64) -> &str {
     } else {
         "-inf"
     }
-}
-
-fn itoa_u64(v: u64) -> String {
-    v.to_string()
 }
 
 #[cfg(test)]

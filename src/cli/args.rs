@@ -33,6 +33,19 @@ pub enum Command {
     Rig(RigArgs),
     /// Plant, rig and skyhook controller as three processes for a few seconds.
     Demo(DemoArgs),
+    /// Re-run a recorded run offline and check its trajectory bit for bit.
+    Replay(ReplayArgs),
+}
+
+/// `qrm replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The run folder (written by `qrm plant`).
+    #[arg(value_name = "RUN_DIR")]
+    pub dir: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `qrm plant`.
@@ -124,9 +137,13 @@ pub struct ClientArgs {
     /// Longest wait for the plant to appear [s].
     #[arg(long, default_value_t = 10.0)]
     pub connect_timeout_s: f64,
-    /// Longest wait for the next sample before giving up [s].
+    /// Longest wait for the next sample; past it the plant is taken as gone [s].
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
+    /// When the plant is gone, wait this long for a plant on the instance
+    /// again (a restarted one) and go on answering it; 0: exit [s].
+    #[arg(long, default_value_t = 0.0)]
+    pub resume_s: f64,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,

@@ -18,6 +18,11 @@ fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
         c.connect_timeout_s
     );
     anyhow::ensure!(
+        c.resume_s.is_finite() && c.resume_s >= 0.0,
+        "--resume-s = {} is not allowed: must be finite and >= 0",
+        c.resume_s
+    );
+    anyhow::ensure!(
         c.timeout_s.is_finite() && c.timeout_s > 0.0,
         "--timeout-s = {} is not allowed: must be finite and > 0",
         c.timeout_s
@@ -71,6 +76,7 @@ pub fn control(a: &ControlArgs) -> Result<()> {
         &params,
         stop,
         Duration::from_secs_f64(a.client.timeout_s),
+        Duration::from_secs_f64(a.client.resume_s),
     )?;
     print_report("control", &a.client, &r)
 }
@@ -90,6 +96,7 @@ pub fn rig(a: &RigArgs) -> Result<()> {
         &road,
         stop,
         Duration::from_secs_f64(a.client.timeout_s),
+        Duration::from_secs_f64(a.client.resume_s),
     )?;
     print_report("rig", &a.client, &r)
 }

@@ -30,6 +30,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Control(a) => clients::control(&a).map(|_| 0),
         Command::Rig(a) => clients::rig(&a).map(|_| 0),
         Command::Demo(a) => demo::run(&a).map(|_| 0),
+        Command::Replay(a) => replay(&a),
     }
 }
 
@@ -50,4 +51,31 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = output::temp_path(path);
     std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn replay(a: &args::ReplayArgs) -> Result<i32> {
+    let r = qrm_bridge::replay::replay(&a.dir).context("cannot replay")?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+    } else if r.identical {
+        println!(
+            "qrm replay {}: {} steps replayed, every row identical to trajectory.csv",
+            a.dir.display(),
+            r.steps
+        );
+    } else {
+        println!(
+            "qrm replay {}: {} steps replayed of {} recorded rows: DIFFERENT",
+            a.dir.display(),
+            r.steps,
+            r.recorded_rows
+        );
+        if let Some(d) = &r.first_difference {
+            println!("first differing step {}:", d.step);
+            for c in &d.columns {
+                println!("  {c}");
+            }
+        }
+    }
+    Ok(if r.identical { 0 } else { 1 })
 }

@@ -79,6 +79,8 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         lockstep_timeout_ns: u64::MAX,
         stats_interval_ns: u64::MAX,
         start_delay_ns: 0,
+        limits: qrm_bridge::safety::Limits::default(),
+        watchdog: qrm_bridge::safety::Watchdog::default(),
     };
     let stop = qrm_bridge::signals::install();
     let outcome = runner::run(
@@ -97,8 +99,8 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     sink.writer.finish()?;
     std::fs::rename(&tmp, &a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
     match outcome.end {
-        EndReason::NonFinite { step } => bail!(
-            "the state became non-finite in step {step} (t = {} s); the trajectory up to it is in {}",
+        EndReason::EStop { step, cause, value } => bail!(
+            "e-stop in step {step} (t = {} s): {cause} ({value}); the trajectory up to it is in {}",
             step as f64 * scenario.dt_s(),
             a.out.display()
         ),

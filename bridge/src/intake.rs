@@ -1,0 +1,278 @@
+//! Command intake of one source: which payloads are taken as the source's
+//! newest command, and which are dropped and counted (DESIGN §6).
+//!
+//! A payload is dropped when its `version` is not ours (one log line per
+//! source, not one per step), when it comes from a second publisher while
+//! the first one is alive, when its `seq` repeats the previous one, when its
+//! `answers_step` goes back, or when it answers a sample not published yet.
+//! A well-formed payload with NaN or infinite values still answers its
+//! sample (lockstep goes on) but is rejected: the last valid command holds.
+
+use crate::safety::SourceCounts;
+use crate::wire::{command_flags, DamperCommand, RoadCommand, PROTOCOL_VERSION};
+
+/// The fields every command payload shares.
+pub trait Command: Copy {
+    /// `version`.
+    fn version(&self) -> u32;
+    /// `flags`.
+    fn flags(&self) -> u32;
+    /// `seq`.
+    fn seq(&self) -> u64;
+    /// `answers_step`.
+    fn answers_step(&self) -> u64;
+    /// `sent_time_ns`.
+    fn sent_time_ns(&self) -> u64;
+    /// Every value finite.
+    fn is_finite(&self) -> bool;
+}
+
+impl Command for RoadCommand {
+    fn version(&self) -> u32 {
+        self.version
+    }
+    fn flags(&self) -> u32 {
+        self.flags
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn answers_step(&self) -> u64 {
+        self.answers_step
+    }
+    fn sent_time_ns(&self) -> u64 {
+        self.sent_time_ns
+    }
+    fn is_finite(&self) -> bool {
+        self.u_m.is_finite() && self.u_dot_m_s.is_finite()
+    }
+}
+
+impl Command for DamperCommand {
+    fn version(&self) -> u32 {
+        self.version
+    }
+    fn flags(&self) -> u32 {
+        self.flags
+    }
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn answers_step(&self) -> u64 {
+        self.answers_step
+    }
+    fn sent_time_ns(&self) -> u64 {
+        self.sent_time_ns
+    }
+    fn is_finite(&self) -> bool {
+        self.t_a_nm.is_finite()
+    }
+}
+
+/// A command as the plant saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Observed<T> {
+    /// The payload.
+    pub cmd: T,
+    /// When it arrived, as well as the plant can tell \[ns\].
+    pub seen_ns: u64,
+}
+
+/// The intake state of one source.
+#[derive(Debug, Clone)]
+pub struct SourceIntake<T> {
+    /// `road` or `damper`, for messages.
+    pub name: &'static str,
+    /// The newest accepted command not yet applied.
+    pub pending: Option<Observed<T>>,
+    /// The newest `answers_step` of any well-formed command (lockstep waits on it).
+    pub answered: Option<u64>,
+    /// An e-stop was requested (seq of the request).
+    pub estop_request: Option<u64>,
+    /// When the newest accepted command arrived \[ns\].
+    pub last_fresh_ns: Option<u64>,
+    /// Counters.
+    pub counts: SourceCounts,
+    owner: Option<u128>,
+    last_seq: Option<u64>,
+    last_answers: Option<u64>,
+    warned_version: bool,
+    warned_foreign: bool,
+}
+
+impl<T: Command> SourceIntake<T> {
+    /// A source that has sent nothing yet.
+    pub fn new(name: &'static str) -> Self {
+        SourceIntake {
+            name,
+            pending: None,
+            answered: None,
+            estop_request: None,
+            last_fresh_ns: None,
+            counts: SourceCounts::default(),
+            owner: None,
+            last_seq: None,
+            last_answers: None,
+            warned_version: false,
+            warned_foreign: false,
+        }
+    }
+
+    /// Offers one payload from publisher `origin`, seen at `now`; `busy`:
+    /// the plant was polling until `now` (else the send time bounds the arrival).
+    #[inline]
+    pub fn offer(&mut self, c: T, origin: u128, now: u64, busy: bool, published_up_to: u64) {
+        self.counts.received += 1;
+        if c.version() != PROTOCOL_VERSION {
+            self.counts.wrong_version += 1;
+            if !self.warned_version {
+                self.warned_version = true;
+                eprintln!(
+                    "qrm plant: dropping {} commands of protocol version {} (this plant speaks {PROTOCOL_VERSION}); \
+                     all of them are counted in summary.json counts.{}.wrong_version",
+                    self.name,
+                    c.version(),
+                    self.name
+                );
+            }
+            return;
+        }
+        if let Some(owner) = self.owner {
+            if owner != origin {
+                self.counts.foreign_publisher += 1;
+                if !self.warned_foreign {
+                    self.warned_foreign = true;
+                    eprintln!(
+                        "qrm plant: a second {} publisher ({origin:x}) is sending while the first ({owner:x}) is \
+                         alive; its commands are dropped (counts.{}.foreign_publisher)",
+                        self.name, self.name
+                    );
+                }
+                return;
+            }
+        }
+        if self.last_seq == Some(c.seq()) {
+            self.counts.duplicate += 1;
+            return;
+        }
+        if self.last_answers.is_some_and(|a| c.answers_step() < a) {
+            self.counts.out_of_order += 1;
+            return;
+        }
+        if c.answers_step() > published_up_to {
+            self.counts.from_the_future += 1;
+            return;
+        }
+        self.owner = Some(origin);
+        self.last_seq = Some(c.seq());
+        self.last_answers = Some(c.answers_step());
+        self.answered = Some(
+            self.answered
+                .map_or(c.answers_step(), |a| a.max(c.answers_step())),
+        );
+        if c.flags() & command_flags::ESTOP_REQUEST != 0 {
+            self.counts.estop_requests += 1;
+            self.estop_request.get_or_insert(c.seq());
+        }
+        if !c.is_finite() {
+            self.counts.non_finite += 1;
+            return;
+        }
+        self.counts.accepted += 1;
+        let seen_ns = if busy { now } else { c.sent_time_ns().min(now) };
+        self.pending = Some(Observed { cmd: c, seen_ns });
+        self.last_fresh_ns = Some(now);
+    }
+
+    /// The source fell silent past its timeout: forget its publisher so a
+    /// new one (a restarted controller) is taken.
+    pub fn release(&mut self) {
+        self.owner = None;
+        self.last_seq = None;
+    }
+
+    /// Lockstep: the source has answered sample `k`.
+    pub fn has_answered(&self, k: u64) -> bool {
+        self.answered.is_some_and(|a| a >= k)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cmd(seq: u64, answers: u64, t: f64) -> DamperCommand {
+        DamperCommand {
+            version: PROTOCOL_VERSION,
+            flags: 0,
+            seq,
+            answers_step: answers,
+            sent_time_ns: 5,
+            t_a_nm: t,
+        }
+    }
+
+    #[test]
+    fn drops_and_counts_each_kind() {
+        let mut s = SourceIntake::<DamperCommand>::new("damper");
+        s.offer(cmd(1, 0, 1.0), 7, 10, true, 3);
+        assert_eq!(s.pending.unwrap().cmd.t_a_nm, 1.0);
+        s.offer(cmd(1, 1, 2.0), 7, 11, true, 3); // same seq
+        s.offer(cmd(2, 5, 2.0), 7, 11, true, 3); // from the future
+        s.offer(
+            DamperCommand {
+                version: 2,
+                ..cmd(3, 1, 2.0)
+            },
+            7,
+            11,
+            true,
+            3,
+        );
+        s.offer(cmd(4, 1, 2.0), 8, 11, true, 3); // second publisher
+        s.offer(cmd(5, 2, f64::NAN), 7, 12, true, 3); // answers, but rejected
+        assert_eq!(s.pending.unwrap().cmd.t_a_nm, 1.0);
+        assert!(s.has_answered(2));
+        s.offer(cmd(6, 1, 3.0), 7, 13, true, 3); // answers_step went back
+        let c = s.counts;
+        assert_eq!(
+            (
+                c.received,
+                c.accepted,
+                c.duplicate,
+                c.from_the_future,
+                c.wrong_version,
+                c.foreign_publisher,
+                c.non_finite,
+                c.out_of_order
+            ),
+            (7, 1, 1, 1, 1, 1, 1, 1)
+        );
+        // After a timeout a new publisher is taken, its seq starting again.
+        s.release();
+        s.offer(cmd(1, 3, 4.0), 8, 20, false, 3);
+        assert_eq!(s.pending.unwrap().cmd.t_a_nm, 4.0);
+        assert_eq!(
+            s.pending.unwrap().seen_ns,
+            5,
+            "seen after a sleep: the send time bounds the arrival"
+        );
+    }
+
+    #[test]
+    fn estop_requests_are_noted() {
+        let mut s = SourceIntake::<DamperCommand>::new("damper");
+        s.offer(
+            DamperCommand {
+                flags: command_flags::ESTOP_REQUEST,
+                ..cmd(9, 0, 0.0)
+            },
+            1,
+            1,
+            true,
+            0,
+        );
+        assert_eq!(s.estop_request, Some(9));
+        assert_eq!(s.counts.estop_requests, 1);
+    }
+}

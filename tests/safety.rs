@@ -1,0 +1,558 @@
+//! Rig safety, faults survived and bit-exact replay: end-to-end tests with
+//! real processes over real shared memory, each on its own instance.
+
+mod common;
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use common::{check, instance, scratch, signal, Proc, QRM};
+use qrm_bridge::wire::{sensor_flags, DamperCommand, PROTOCOL_VERSION};
+use qrm_clients::{is_final, PlantClient, SampleWait};
+
+fn json(out: &std::process::Output) -> serde_json::Value {
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
+        panic!(
+            "{e}: {}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        )
+    })
+}
+
+fn plant(args: &[&str]) -> Proc {
+    let mut v = vec![
+        "plant",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--json",
+        "--no-plots",
+    ];
+    v.extend_from_slice(args);
+    Proc::spawn("plant", &v)
+}
+
+#[test]
+fn a_killed_controller_falls_back_and_a_new_one_recovers() {
+    let dir = scratch("kill-ctl");
+    let inst = instance("killctl");
+    let rec = dir.join("run");
+    let p = plant(&[
+        "--instance",
+        &inst,
+        "--rate-hz",
+        "1000",
+        "--duration-s",
+        "4",
+        "--damper",
+        "external",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let a = Proc::spawn(
+        "controller A",
+        &[
+            "control",
+            "skyhook",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1200));
+    drop(a); // SIGKILL
+    std::thread::sleep(Duration::from_millis(1000));
+    let b = Proc::spawn(
+        "controller B",
+        &[
+            "control",
+            "skyhook",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+        ],
+    );
+    let out = p.finish(Duration::from_secs(30));
+    check(&b.finish(Duration::from_secs(10)), "controller B");
+    let v = json(&out);
+    assert_eq!(v["end"]["reason"], "completed", "the plant never stops");
+    let d = &v["counts"]["damper"];
+    assert!(
+        d["timeouts"].as_u64().unwrap() >= 1 && d["recoveries"] == d["timeouts"],
+        "{d}"
+    );
+    let fb = d["fallback_steps"].as_u64().unwrap();
+    assert!((500..=1500).contains(&fb), "{fb} steps in fallback");
+    // From commands.csv: fallback starts within the timeout (100 ms) of the last command of A.
+    let text = std::fs::read_to_string(rec.join("commands.csv")).unwrap();
+    let rows: Vec<Vec<u64>> = text
+        .lines()
+        .skip(1)
+        .map(|l| {
+            l.split(',')
+                .enumerate()
+                .filter(|(i, _)| ![1, 2, 3, 4].contains(i))
+                .map(|(_, v)| v.parse().unwrap())
+                .collect()
+        })
+        .collect();
+    // rows: step, road_seq, road_answers, damper_seq, damper_answers, flags
+    let first_fb = rows
+        .iter()
+        .position(|r| r[5] as u32 & sensor_flags::FALLBACK != 0)
+        .unwrap();
+    let last_seq_before = rows[first_fb][3];
+    let last_a = rows.iter().position(|r| r[3] == last_seq_before).unwrap();
+    assert!(
+        first_fb - last_a <= 100 + 5,
+        "fallback {} steps after A's last command",
+        first_fb - last_a
+    );
+    // And it ends: the last rows are out of fallback with B's commands.
+    let last = rows.last().unwrap();
+    assert!(last[5] as u32 & sensor_flags::FALLBACK == 0);
+}
+
+#[test]
+fn a_new_plant_replaces_a_killed_one_and_the_controller_resumes() {
+    let dir = scratch("kill-plant");
+    let inst = instance("killplant");
+    let a = plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "60",
+        "--damper",
+        "external",
+        "--record",
+        dir.join("a").to_str().unwrap(),
+    ]);
+    let ctl = Proc::spawn(
+        "controller",
+        &[
+            "control",
+            "passive",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+            "--timeout-s",
+            "0.5",
+            "--resume-s",
+            "20",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    drop(a); // SIGKILL: stale shared memory and a dead node stay behind
+    std::thread::sleep(Duration::from_millis(300));
+    let b = plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "1.5",
+        "--damper",
+        "external",
+        "--record",
+        dir.join("b").to_str().unwrap(),
+    ]);
+    let out = b.finish(Duration::from_secs(30));
+    let v = json(&out);
+    assert_eq!(v["end"]["reason"], "completed");
+    let applied = v["counts"]["damper_commands"].as_u64().unwrap();
+    assert!(
+        applied > 500,
+        "the controller answered the new plant: {applied} commands"
+    );
+    let c = ctl.finish(Duration::from_secs(30));
+    let text = check(&c, "controller");
+    assert!(text.contains("final sample"), "{text}");
+}
+
+/// xorshift64*: the fuzzer's own generator, so a failure replays.
+struct Rng(u64);
+
+impl Rng {
+    fn next(&mut self) -> u64 {
+        self.0 ^= self.0 >> 12;
+        self.0 ^= self.0 << 25;
+        self.0 ^= self.0 >> 27;
+        self.0.wrapping_mul(0x2545F4914F6CDD1D)
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+#[derive(Default, Debug, PartialEq)]
+struct Sent {
+    total: u64,
+    wrong_version: u64,
+    duplicate: u64,
+    out_of_order: u64,
+    non_finite: u64,
+    clamped: u64,
+    accepted: u64,
+}
+
+#[test]
+fn fuzzed_commands_leave_the_plant_finite_within_limits_and_counted() {
+    let dir = scratch("fuzz");
+    let inst = instance("fuzz");
+    let rec = dir.join("run");
+    let cfg = dir.join("plant.toml");
+    std::fs::write(
+        &cfg,
+        "[limits.damper]\ntorque_nm = { limit = 500.0, policy = \"clamp\" }\n",
+    )
+    .unwrap();
+    let steps = 90_000u64;
+    let p = plant(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
+        "--duration-s",
+        "90",
+        "--record",
+        rec.to_str().unwrap(),
+    ]);
+    let mut client =
+        PlantClient::connect(&inst, "fuzzer", SampleWait::Poll, Duration::from_secs(20)).unwrap();
+    client.enable_damper().unwrap();
+    let mut rng = Rng(0x9E3779B97F4A7C15);
+    let mut sent = Sent::default();
+    let mut seq = 0u64;
+    let mut previous: Option<DamperCommand> = None;
+    loop {
+        let s = client.next_sample(Duration::from_secs(20)).unwrap();
+        if is_final(&s) {
+            break;
+        }
+        let k = s.step;
+        let send = |c: DamperCommand, client: &mut PlantClient| {
+            client.send_damper_raw(c).unwrap();
+        };
+        let base = DamperCommand {
+            version: PROTOCOL_VERSION,
+            flags: 0,
+            seq: 0,
+            answers_step: k,
+            sent_time_ns: s.publish_time_ns,
+            t_a_nm: 0.0,
+        };
+        if rng.unit() < 0.03 {
+            seq += 1;
+            send(
+                DamperCommand {
+                    version: 1 + 1 + (rng.next() % 7) as u32,
+                    seq,
+                    ..base
+                },
+                &mut client,
+            );
+            sent.wrong_version += 1;
+        }
+        if let Some(prev) = previous.filter(|_| rng.unit() < 0.1) {
+            send(prev, &mut client);
+            sent.duplicate += 1;
+        }
+        if k >= 2 && rng.unit() < 0.1 {
+            seq += 1;
+            send(
+                DamperCommand {
+                    seq,
+                    answers_step: k - 2,
+                    t_a_nm: 1.0,
+                    ..base
+                },
+                &mut client,
+            );
+            sent.out_of_order += 1;
+        }
+        // The answer: in range, over the limit, non-finite, or any bit pattern.
+        let r = rng.unit();
+        let t = if r < 0.4 {
+            (rng.unit() - 0.5) * 800.0
+        } else if r < 0.55 {
+            (500.0 + rng.unit() * 1e6) * if rng.unit() < 0.5 { -1.0 } else { 1.0 }
+        } else if r < 0.62 {
+            1e300 * if rng.unit() < 0.5 { -1.0 } else { 1.0 }
+        } else if r < 0.8 {
+            [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, -f64::NAN][(rng.next() % 4) as usize]
+        } else {
+            f64::from_bits(rng.next())
+        };
+        if !t.is_finite() {
+            sent.non_finite += 1;
+        } else {
+            sent.accepted += 1;
+            if t.abs() > 500.0 {
+                sent.clamped += 1;
+            }
+        }
+        seq += 1;
+        let answer = DamperCommand {
+            seq,
+            t_a_nm: t,
+            ..base
+        };
+        send(answer, &mut client);
+        previous = Some(answer);
+    }
+    sent.total =
+        sent.wrong_version + sent.duplicate + sent.out_of_order + sent.non_finite + sent.accepted;
+    let out = p.finish(Duration::from_secs(60));
+    let v = json(&out);
+    assert_eq!(v["end"]["reason"], "completed");
+    assert_eq!(v["steps"].as_u64().unwrap(), steps);
+    assert!(sent.total >= 100_000, "{sent:?}");
+    let d = &v["counts"]["damper"];
+    let got = |k: &str| d[k].as_u64().unwrap();
+    assert_eq!(got("received"), sent.total, "{d}");
+    assert_eq!(got("wrong_version"), sent.wrong_version);
+    assert_eq!(got("duplicate"), sent.duplicate);
+    assert_eq!(got("out_of_order"), sent.out_of_order);
+    assert_eq!(got("non_finite"), sent.non_finite);
+    assert_eq!(got("accepted"), sent.accepted);
+    assert_eq!(got("amplitude_clamped"), sent.clamped);
+    assert_eq!(got("foreign_publisher") + got("from_the_future"), 0);
+    // One log line for the wrong versions, however many were sent.
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(err.matches("protocol version").count(), 1, "{err}");
+    // The plant stayed finite and within its torque limit at every step.
+    let text = std::fs::read_to_string(rec.join("trajectory.csv")).unwrap();
+    let mut rows = 0;
+    for line in text.lines().skip(1) {
+        let vals: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+        assert!(vals.iter().all(|x| x.is_finite()), "{line}");
+        assert!(vals[13].abs() <= 500.0, "{line}");
+        rows += 1;
+    }
+    assert_eq!(rows, steps);
+}
+
+fn run_lockstep(test: &str, scenario: &str, dir: &Path) -> std::path::PathBuf {
+    let inst = instance(test);
+    let rec = dir.join("run");
+    let p = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--road",
+            "external",
+            "--damper",
+            "external",
+            "--record",
+            rec.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let rig = Proc::spawn(
+        "rig",
+        &[
+            "rig",
+            "--instance",
+            &inst,
+            "--scenario",
+            scenario,
+            "--wait",
+            "poll",
+        ],
+    );
+    let ctl = Proc::spawn(
+        "control",
+        &["control", "passive", "--instance", &inst, "--wait", "poll"],
+    );
+    check(&p.finish(Duration::from_secs(60)), "plant");
+    check(&rig.finish(Duration::from_secs(10)), "rig");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    rec
+}
+
+fn fnv1a(bytes: &[u8]) -> u64 {
+    let mut h: u64 = 0xcbf29ce484222325;
+    for b in bytes {
+        h ^= *b as u64;
+        h = h.wrapping_mul(0x100000001b3);
+    }
+    h
+}
+
+/// The reference lockstep run: class C road by `qrm rig`, `qrm control passive`,
+/// 12 s at 1 kHz. x86_64 Linux with glibc's libm (see plant/tests/determinism.rs).
+const GOLDEN_LOCKSTEP_CLASS_C: u64 = 0x8839bb94a5da949c;
+
+#[test]
+fn the_reference_lockstep_trajectory_has_its_golden_hash() {
+    let dir = scratch("golden");
+    let rec = run_lockstep("gold", "config/scenarios/iso8608_class_c.toml", &dir);
+    let bytes = std::fs::read(rec.join("trajectory.csv")).unwrap();
+    let h = fnv1a(&bytes);
+    assert_eq!(
+        h, GOLDEN_LOCKSTEP_CLASS_C,
+        "trajectory hash changed: {h:#018x}"
+    );
+}
+
+fn replay(dir: &Path) -> (bool, String) {
+    let out = Command::new(QRM)
+        .args(["replay", dir.to_str().unwrap()])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+    )
+}
+
+#[test]
+fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
+    // Lockstep with an external rig and controller.
+    let dir = scratch("replay-lock");
+    let rec = run_lockstep("rplock", "config/scenarios/demo.toml", &dir);
+    let (ok, text) = replay(&rec);
+    assert!(ok && text.contains("every row identical"), "{text}");
+
+    // Realtime with late and missing commands: the controller starts late
+    // and is killed before the end.
+    let dir = scratch("replay-rt");
+    let inst = instance("rprt");
+    let rt = dir.join("run");
+    let p = plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "2.5",
+        "--road",
+        "external",
+        "--damper",
+        "external",
+        "--connect-timeout-s",
+        "0",
+        "--record",
+        rt.to_str().unwrap(),
+    ]);
+    std::thread::sleep(Duration::from_millis(300));
+    let rig = Proc::spawn(
+        "rig",
+        &[
+            "rig",
+            "--instance",
+            &inst,
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--wait",
+            "hybrid",
+        ],
+    );
+    let ctl = Proc::spawn(
+        "control",
+        &["control", "skyhook", "--instance", &inst, "--wait", "event"],
+    );
+    std::thread::sleep(Duration::from_millis(1500));
+    drop(ctl);
+    let v = json(&p.finish(Duration::from_secs(30)));
+    let _ = rig.finish(Duration::from_secs(10));
+    assert!(v["counts"]["steps_without_command"].as_u64().unwrap() > 0);
+    let (ok, text) = replay(&rt);
+    assert!(ok && text.contains("every row identical"), "{text}");
+
+    // A tampered command is found, at its step.
+    let cmds = rt.join("commands.csv");
+    let text = std::fs::read_to_string(&cmds).unwrap();
+    let mut lines: Vec<String> = text.lines().map(String::from).collect();
+    let mut f: Vec<String> = lines[1001].split(',').map(String::from).collect();
+    f[4] = "123.0".into();
+    lines[1001] = f.join(",");
+    std::fs::write(&cmds, lines.join("\n") + "\n").unwrap();
+    let (ok, text) = replay(&rt);
+    assert!(!ok && text.contains("first differing step 1000"), "{text}");
+}
+
+#[test]
+fn the_watchdog_e_stop_exits_1_naming_the_cause_with_the_records_kept() {
+    let dir = scratch("estop");
+    let cfg = dir.join("plant.toml");
+    // A watchdog the bumpy demo road trips within a second.
+    std::fs::write(&cfg, "[watchdog]\nmax_abs_z_m = 0.03\n").unwrap();
+    let inst = instance("estop");
+    let rec = dir.join("run");
+    let out = plant(&[
+        "--config",
+        cfg.to_str().unwrap(),
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--record",
+        rec.to_str().unwrap(),
+    ])
+    .finish(Duration::from_secs(30));
+    assert_eq!(out.status.code(), Some(1));
+    let v = json(&out);
+    assert_eq!(v["end"]["reason"], "e_stop");
+    assert_eq!(v["end"]["cause"], "|z| beyond watchdog.max_abs_z_m");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("max_abs_z_m"), "{err}");
+    let steps = v["steps"].as_u64().unwrap();
+    assert!(steps > 0 && steps < 5000);
+    let rows = std::fs::read_to_string(rec.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1;
+    assert_eq!(rows, steps);
+    let (ok, text) = replay(&rec);
+    assert!(ok, "{text}");
+}
+
+#[test]
+fn bad_plant_config_is_named_and_refused() {
+    let dir = scratch("badcfg");
+    for (text, needle) in [
+        (
+            "[limits.damper]\ntorque_nm = { limit = -5.0, policy = \"clamp\" }\n",
+            "limits.damper.torque_nm.limit",
+        ),
+        (
+            "[limits.road]\nstroke_m = { limit = 0.1, policy = \"bounce\" }\n",
+            "bounce",
+        ),
+        (
+            "[watchdog]\nmax_abs_beta_rad = nan\n",
+            "watchdog.max_abs_beta_rad",
+        ),
+        (
+            "[limits.road]\ntimeout_ms = 0.0\n",
+            "limits.road.timeout_ms",
+        ),
+    ] {
+        let cfg = dir.join("p.toml");
+        std::fs::write(&cfg, text).unwrap();
+        let out = plant(&[
+            "--config",
+            cfg.to_str().unwrap(),
+            "--instance",
+            &instance("badcfg"),
+        ])
+        .finish(Duration::from_secs(20));
+        assert_eq!(out.status.code(), Some(2));
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(needle), "{needle}: {err}");
+    }
+    let _ = signal;
+}
