@@ -55,3 +55,49 @@ pub fn seconds(default: f64) -> f64 {
         .and_then(|v| v.parse().ok())
         .unwrap_or(default)
 }
+
+/// The demo scenario's plant and internal sources at 10 kHz.
+pub fn demo_plant_10khz() -> (qrm_plant::Plant, qrm_plant::InternalInputs) {
+    let sc = qrm_plant::Scenario::load(std::path::Path::new("config/scenarios/demo.toml"))
+        .expect("demo scenario")
+        .with_dt(1e-4)
+        .expect("10 kHz");
+    let p = qrm_plant::Params::TABLE1;
+    let (x0, _) = qrm_plant::sim::initial_state(&p, &sc).expect("equilibrium");
+    let plant = qrm_plant::Plant::new(
+        qrm_plant::Model::new(p).expect("Table 1"),
+        sc.integrator,
+        100_000,
+        x0,
+    );
+    let internal = qrm_plant::InternalInputs::new(
+        &sc.road,
+        sc.controller,
+        qrm_plant::InputSampling::Sampled,
+        100_000,
+    );
+    (plant, internal)
+}
+
+/// Realtime at 10 kHz with spin, internal sources, catch-up overruns.
+pub fn spin_10khz(steps: u64, grace_steps: u64) -> qrm_bridge::runner::RunConfig {
+    use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
+    use qrm_bridge::runner::{Mode, RunConfig, Source};
+    RunConfig {
+        mode: Mode::Realtime,
+        steps,
+        road: Source::Internal,
+        damper: Source::Internal,
+        pacer: PacerConfig {
+            period_ns: 100_000,
+            wait: WaitStrategy::Spin,
+            policy: OverrunPolicy::CatchUp { max_burst: 10 },
+            grace_steps,
+        },
+        lockstep_timeout_ns: 1_000_000_000,
+        stats_interval_ns: 100_000_000,
+        start_delay_ns: 10_000_000,
+        limits: qrm_bridge::safety::Limits::default(),
+        watchdog: qrm_bridge::safety::Watchdog::default(),
+    }
+}

@@ -9,17 +9,14 @@
 #[path = "common.rs"]
 mod common;
 
-use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use hdrhistogram::Histogram;
 use qrm_bridge::clock::{monotonic_ns, Clock, MonotonicClock};
 use qrm_bridge::pacing::{OverrunPolicy, Pace, Pacer, PacerConfig, WaitStrategy};
 use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::runner::{run, Mode, RunConfig, Source};
+use qrm_bridge::runner::run;
 use qrm_bridge::services::PlantPorts;
-use qrm_plant::sim::initial_state;
-use qrm_plant::{InternalInputs, Model, Params, Plant, Scenario};
 
 /// cyclictest's loop: sleep to an absolute deadline, record the lateness.
 fn cyclictest(h: &mut Histogram<u64>, period_ns: u64, n: u64) {
@@ -90,37 +87,13 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(60.0);
-    let dt_ns = 100_000;
     let steps = (secs * 1e4) as u64;
-    let sc = Scenario::load(Path::new("config/scenarios/demo.toml"))
-        .expect("demo scenario")
-        .with_dt(1e-4)
-        .expect("10 kHz");
-    let p = Params::TABLE1;
-    let (x0, _) = initial_state(&p, &sc).expect("equilibrium");
-    let plant = Plant::new(Model::new(p).unwrap(), sc.integrator, dt_ns, x0);
-    let internal = InternalInputs::new(&sc.road, sc.controller, sc.inputs, dt_ns);
+    let (plant, internal) = common::demo_plant_10khz();
     let ports =
         PlantPorts::create(&format!("bench-pacing-{}", std::process::id())).expect("services");
     let dir = std::env::temp_dir().join(format!("qrm-bench-pacing-{}", std::process::id()));
     let mut recorder = Recorder::create(&dir, None).expect("run folder");
-    let cfg = RunConfig {
-        mode: Mode::Realtime,
-        steps,
-        road: Source::Internal,
-        damper: Source::Internal,
-        pacer: PacerConfig {
-            period_ns: dt_ns,
-            wait: WaitStrategy::Spin,
-            policy: OverrunPolicy::CatchUp { max_burst: 10 },
-            grace_steps: 0,
-        },
-        lockstep_timeout_ns: 1_000_000_000,
-        stats_interval_ns: 100_000_000,
-        start_delay_ns: 10_000_000,
-        limits: qrm_bridge::safety::Limits::default(),
-        watchdog: qrm_bridge::safety::Watchdog::default(),
-    };
+    let cfg = common::spin_10khz(steps, 0);
     let out = run(
         plant,
         internal,

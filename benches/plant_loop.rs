@@ -10,42 +10,23 @@
 #[path = "common.rs"]
 mod common;
 
-use std::path::Path;
 use std::sync::atomic::AtomicBool;
 
 use qrm_bridge::clock::{monotonic_ns, MonotonicClock};
-use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
 use qrm_bridge::records::Hist;
 use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::runner::{run, Mode, RunConfig, Source};
+use qrm_bridge::runner::run;
 use qrm_bridge::services::PlantPorts;
-use qrm_plant::sim::initial_state;
-use qrm_plant::{InternalInputs, Model, Params, Plant, Scenario, StageInputs};
+use qrm_plant::StageInputs;
 
 fn main() {
     println!("machine: {}", common::machine());
     let secs = common::seconds(5.0);
     let dt_ns = 100_000;
     let steps = (secs * 1e9 / dt_ns as f64) as u64;
-    let sc = Scenario::load(Path::new("config/scenarios/demo.toml"))
-        .expect("demo scenario")
-        .with_dt(1e-4)
-        .expect("10 kHz");
-    let p = Params::TABLE1;
-    let (x0, _) = initial_state(&p, &sc).expect("equilibrium");
-    let fresh = || Plant::new(Model::new(p).unwrap(), sc.integrator, dt_ns, x0);
-    let internal = || {
-        InternalInputs::new(
-            &sc.road,
-            sc.controller,
-            qrm_plant::InputSampling::Sampled,
-            dt_ns,
-        )
-    };
-
+    let p = qrm_plant::Params::TABLE1;
     // Integration alone, timed as the loop times itself.
-    let mut plant = fresh();
-    let mut inputs = internal();
+    let (mut plant, mut inputs) = common::demo_plant_10khz();
     let mut integrate = common::histogram();
     for k in 0..steps {
         let t0 = monotonic_ns();
@@ -62,27 +43,12 @@ fn main() {
     let ports = PlantPorts::create(&instance).expect("services");
     let dir = std::env::temp_dir().join(format!("qrm-bench-loop-{}", std::process::id()));
     let mut recorder = Recorder::create(&dir, None).expect("run folder");
-    let cfg = RunConfig {
-        mode: Mode::Realtime,
-        steps,
-        road: Source::Internal,
-        damper: Source::Internal,
-        pacer: PacerConfig {
-            period_ns: dt_ns,
-            wait: WaitStrategy::Spin,
-            policy: OverrunPolicy::CatchUp { max_burst: 10 },
-            grace_steps: 1000,
-        },
-        lockstep_timeout_ns: 1_000_000_000,
-        stats_interval_ns: 100_000_000,
-        start_delay_ns: 10_000_000,
-        limits: qrm_bridge::safety::Limits::default(),
-        watchdog: qrm_bridge::safety::Watchdog::default(),
-    };
+    let cfg = common::spin_10khz(steps, 1000);
     let stop = AtomicBool::new(false);
+    let (plant, internal) = common::demo_plant_10khz();
     let out = run(
-        fresh(),
-        internal(),
+        plant,
+        internal,
         &ports,
         &cfg,
         &MonotonicClock,

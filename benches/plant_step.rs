@@ -5,6 +5,9 @@
 //! `cargo bench --bench plant_step` (criterion prints the median as the
 //! middle figure of `time: [lo median hi]`).
 
+#[path = "common.rs"]
+mod common;
+
 use std::hint::black_box;
 use std::path::Path;
 
@@ -14,22 +17,6 @@ use qrm_plant::{
     equilibrium, InputSampling, IntegratorKind, Model, Params, Plant, RoadProfile, Scenario,
     Simulation, StageInputs,
 };
-
-fn machine() -> String {
-    let cpu = std::fs::read_to_string("/proc/cpuinfo")
-        .ok()
-        .and_then(|t| {
-            t.lines()
-                .find(|l| l.starts_with("model name"))
-                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
-        })
-        .unwrap_or_else(|| "unknown cpu".into());
-    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(0);
-    format!("{cpu}, {cores} cores, Linux {}", kernel.trim())
-}
 
 fn plant_with(kind: IntegratorKind) -> (Plant, f64) {
     let p = Params::TABLE1;
@@ -104,7 +91,7 @@ fn bench_run(c: &mut Criterion) {
 }
 
 fn main() {
-    println!("machine: {}", machine());
+    println!("machine: {}", common::machine());
     let mut c = Criterion::default().configure_from_args();
     bench_steps(&mut c);
     bench_road(&mut c);

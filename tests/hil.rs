@@ -30,50 +30,8 @@ fn simulate_sampled(scenario: &str, out: &Path) -> Vec<u8> {
 
 /// Plant in lockstep with the rig and a controller: returns trajectory.csv.
 fn lockstep_run(test: &str, scenario: &str, law: &[&str], dir: &Path) -> Vec<u8> {
-    let inst = instance(test);
-    let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            scenario,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--road",
-            "external",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-            "--json",
-        ],
-    );
-    let rig = Proc::spawn(
-        "rig",
-        &[
-            "rig",
-            "--instance",
-            &inst,
-            "--scenario",
-            scenario,
-            "--wait",
-            "poll",
-        ],
-    );
-    let mut args = vec!["control"];
-    args.extend_from_slice(law);
-    args.extend_from_slice(&["--instance", &inst, "--wait", "poll"]);
-    let ctl = Proc::spawn("control", &args);
-    let p = plant.finish(Duration::from_secs(120));
-    let summary = check(&p, "plant");
-    check(&rig.finish(Duration::from_secs(10)), "rig");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
-    let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
-    assert_eq!(v["end"]["reason"], "completed", "{summary}");
+    let (record, v) = common::lockstep_run(test, scenario, law, dir);
+    assert_eq!(v["end"]["reason"], "completed", "{v}");
     assert_eq!(v["steps"], v["steps_planned"]);
     assert_eq!(v["trajectory_rows"], v["steps"]);
     std::fs::read(record.join("trajectory.csv")).unwrap()

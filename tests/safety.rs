@@ -339,47 +339,7 @@ fn fuzzed_commands_leave_the_plant_finite_within_limits_and_counted() {
 }
 
 fn run_lockstep(test: &str, scenario: &str, dir: &Path) -> std::path::PathBuf {
-    let inst = instance(test);
-    let rec = dir.join("run");
-    let p = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            scenario,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--road",
-            "external",
-            "--damper",
-            "external",
-            "--record",
-            rec.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
-    let rig = Proc::spawn(
-        "rig",
-        &[
-            "rig",
-            "--instance",
-            &inst,
-            "--scenario",
-            scenario,
-            "--wait",
-            "poll",
-        ],
-    );
-    let ctl = Proc::spawn(
-        "control",
-        &["control", "passive", "--instance", &inst, "--wait", "poll"],
-    );
-    check(&p.finish(Duration::from_secs(60)), "plant");
-    check(&rig.finish(Duration::from_secs(10)), "rig");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
-    rec
+    common::lockstep_run(test, scenario, &["passive"], dir).0
 }
 
 fn fnv1a(bytes: &[u8]) -> u64 {

@@ -395,14 +395,33 @@ fn apply_check(c: Checked, clamped: &mut u64, rejected: &mut u64, flags: &mut u3
     }
 }
 
-/// The source has been silent past its timeout (realtime only).
+/// Puts a source silent past its timeout into fallback and releases its
+/// publisher (so a restarted one is taken). True when it just entered.
 #[inline]
-fn silent(last_fresh_ns: Option<u64>, start_ns: u64, now: u64, timeout_ms: Option<f64>) -> bool {
-    match timeout_ms {
-        Some(t) => {
-            now.saturating_sub(last_fresh_ns.unwrap_or(start_ns).max(start_ns)) as f64 > t * 1e6
-        }
-        None => false,
+fn watch_timeout<T: crate::intake::Command>(
+    in_fallback: &mut bool,
+    src: &mut SourceIntake<T>,
+    start_ns: u64,
+    now: u64,
+    timeout_ms: Option<f64>,
+) -> bool {
+    let Some(t) = timeout_ms else { return false };
+    let since = src.last_fresh_ns.unwrap_or(start_ns).max(start_ns);
+    if *in_fallback || (now.saturating_sub(since) as f64) <= t * 1e6 {
+        return false;
+    }
+    *in_fallback = true;
+    src.counts.timeouts += 1;
+    src.release();
+    true
+}
+
+/// A fresh command ends a fallback.
+#[inline]
+fn recover(in_fallback: &mut bool, counts: &mut SourceCounts) {
+    if *in_fallback {
+        *in_fallback = false;
+        counts.recoveries += 1;
     }
 }
 
@@ -631,26 +650,19 @@ pub fn run<C: Clock>(
                             sim_time_ns: t_k_ns,
                             ..o.cmd
                         });
-                        if road.in_fallback {
-                            road.in_fallback = false;
-                            intake.road.counts.recoveries += 1;
-                        }
+                        recover(&mut road.in_fallback, &mut intake.road.counts);
                     }
                 } else {
                     last_road.fresh = false;
                 }
-                if cfg.mode == Mode::Realtime
-                    && !road.in_fallback
-                    && silent(
-                        intake.road.last_fresh_ns,
+                if cfg.mode == Mode::Realtime {
+                    watch_timeout(
+                        &mut road.in_fallback,
+                        &mut intake.road,
                         start,
                         now,
                         limits.road.timeout_ms,
-                    )
-                {
-                    road.in_fallback = true;
-                    intake.road.counts.timeouts += 1;
-                    intake.road.release();
+                    );
                 }
                 let here = last_plate[2].u_m;
                 if road.in_fallback {
@@ -734,27 +746,21 @@ pub fn run<C: Clock>(
                                 fresh: true,
                             };
                             damper.target = Some(t);
-                            if damper.in_fallback {
-                                damper.in_fallback = false;
-                                intake.damper.counts.recoveries += 1;
-                            }
+                            recover(&mut damper.in_fallback, &mut intake.damper.counts);
                         }
                     }
                 } else {
                     last_damper.fresh = false;
                 }
                 if cfg.mode == Mode::Realtime
-                    && !damper.in_fallback
-                    && silent(
-                        intake.damper.last_fresh_ns,
+                    && watch_timeout(
+                        &mut damper.in_fallback,
+                        &mut intake.damper,
                         start,
                         now,
                         limits.damper.timeout_ms,
                     )
                 {
-                    damper.in_fallback = true;
-                    intake.damper.counts.timeouts += 1;
-                    intake.damper.release();
                     damper.target = None;
                 }
                 if damper.in_fallback {

@@ -50,8 +50,13 @@ pub enum ServiceError {
     )]
     InvalidInstance(String),
     /// Another plant is running on this instance.
-    #[error("ServiceError::PlantRunning: another plant is already running on instance `{0}` (it holds the one publisher slot of qrm/{0}/sensors); stop it or choose another --instance")]
-    PlantRunning(String),
+    #[error("ServiceError::PlantRunning: another plant is already running on instance `{instance}`: `{holder}` holds the one publisher slot of qrm/{instance}/sensors; stop it or choose another --instance")]
+    PlantRunning {
+        /// The instance.
+        instance: String,
+        /// The running plant's publisher name (`qrm-plant pid N`).
+        holder: String,
+    },
     /// No plant is running on this instance.
     #[error("ServiceError::NoPlant: no plant is running on instance `{0}` (start `qrm plant --instance {0}` first)")]
     NoPlant(String),
@@ -191,13 +196,31 @@ impl PlantPorts {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(iox(format!("create {}", names.sensors)))?;
-        let sensors = sensors_svc.publisher_builder().create().map_err(|e| {
-            if format!("{e:?}").contains("ExceedsMaxSupportedPublishers") {
-                ServiceError::PlantRunning(instance.to_string())
-            } else {
-                iox("sensors publisher")(e)
-            }
-        })?;
+        // The publisher is named after this process, so a second plant can say who holds it.
+        let me = iceoryx2::port::port_name::PortName::new(&format!(
+            "qrm-plant pid {}",
+            std::process::id()
+        ))
+        .map_err(iox("publisher name"))?;
+        let sensors = sensors_svc
+            .publisher_builder()
+            .name(&me)
+            .create()
+            .map_err(|e| {
+                if format!("{e:?}").contains("ExceedsMaxSupportedPublishers") {
+                    let mut holder = String::from("an unnamed publisher");
+                    sensors_svc.dynamic_config().list_publishers(|d| {
+                        holder = d.publisher_name.to_string();
+                        CallbackProgression::Stop
+                    });
+                    ServiceError::PlantRunning {
+                        instance: instance.to_string(),
+                        holder,
+                    }
+                } else {
+                    iox("sensors publisher")(e)
+                }
+            })?;
         let road_svc = command_service::<RoadCommand>(&node, &names.road)?;
         let damper_svc = command_service::<DamperCommand>(&node, &names.damper)?;
         let stats_svc = node

@@ -91,3 +91,59 @@ impl Proc {
         self.0.as_ref().map_or(0, |c| c.id())
     }
 }
+
+/// A lockstep run: the plant with `qrm rig` playing `scenario` and
+/// `qrm control <law>`, recorded under `dir/run`. Returns the run folder and
+/// the plant's summary.json.
+pub fn lockstep_run(
+    test: &str,
+    scenario: &str,
+    law: &[&str],
+    dir: &std::path::Path,
+) -> (PathBuf, serde_json::Value) {
+    let inst = instance(test);
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--road",
+            "external",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let rig = Proc::spawn(
+        "rig",
+        &[
+            "rig",
+            "--instance",
+            &inst,
+            "--scenario",
+            scenario,
+            "--wait",
+            "poll",
+        ],
+    );
+    let mut args = vec!["control"];
+    args.extend_from_slice(law);
+    args.extend_from_slice(&["--instance", &inst, "--wait", "poll"]);
+    let ctl = Proc::spawn("control", &args);
+    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
+    check(&rig.finish(Duration::from_secs(10)), "rig");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    (
+        record,
+        serde_json::from_str(&summary).expect("summary.json on stdout"),
+    )
+}
