@@ -134,6 +134,40 @@ fn realtime_records_one_entry_per_step() {
             "hybrid",
         ],
     );
+    // A monitor sees live snapshots on qrm/<instance>/stats, about 10 a second.
+    let t0 = std::time::Instant::now();
+    let ports = loop {
+        match qrm_bridge::services::ClientPorts::open(&inst, "stats-probe") {
+            Ok(p) => break p,
+            Err(_) if t0.elapsed() < Duration::from_secs(10) => {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => panic!("{e}"),
+        }
+    };
+    let stats = ports.stats_subscriber().unwrap();
+    let mut seen = Vec::new();
+    while seen.len() < 5 && t0.elapsed() < Duration::from_secs(10) {
+        if let Ok(Some(s)) = stats.receive() {
+            let snap = *s.payload();
+            if seen
+                .last()
+                .is_none_or(|l: &qrm_bridge::wire::LatencySnapshot| l.step != snap.step)
+            {
+                seen.push(snap);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(seen.len() >= 5, "{} snapshots", seen.len());
+    let last = seen.last().unwrap();
+    assert_eq!(last.version, qrm_bridge::wire::PROTOCOL_VERSION);
+    assert!(
+        last.step > 0 && last.histograms[0].count > 0 && last.rate_hz > 0.0,
+        "{last:?}"
+    );
+    drop(stats);
+    drop(ports);
     let summary = check(&plant.finish(Duration::from_secs(60)), "plant");
     check(&ctl.finish(Duration::from_secs(10)), "control");
     let v: serde_json::Value = serde_json::from_str(&summary).unwrap();

@@ -5,7 +5,6 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use qrm_bridge::config::PlantConfig;
 use qrm_bridge::pacing::OverrunPolicy;
-use qrm_bridge::records::percentile_distribution;
 use qrm_bridge::runner::{Mode, Source};
 use qrm_bridge::service::{default_record_dir, run_plant, PlantOptions, RunReport};
 use qrm_bridge::wire::HISTOGRAM_NAMES;
@@ -226,20 +225,21 @@ fn plots(r: &RunReport) -> Result<()> {
                 break;
             }
             s.x.push(1.0 / (1.0 - q));
-            s.y.push(v.value_iterated_to() as f64 / 1000.0);
+            // At least 1 ns, so the logarithmic axis can show it.
+            s.y.push((v.value_iterated_to() as f64).max(1.0) / 1000.0);
         }
         lat.push(s);
     }
     if !lat.is_empty() {
-        plot::panels(
+        plot::panels_scaled(
             &r.dir.join("latency.png"),
             "latency percentiles",
             "1/(1-p): 10 = p90, 100 = p99, 1000 = p99.9",
             &lat,
             true,
+            true,
         )?;
     }
-    let _ = percentile_distribution;
     Ok(())
 }
 

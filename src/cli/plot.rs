@@ -80,6 +80,18 @@ pub fn panels(
     series: &[Series],
     log_x: bool,
 ) -> Result<()> {
+    panels_scaled(path, title, x_label, series, log_x, false)
+}
+
+/// [`panels`] with a logarithmic y axis too when `log_y`.
+pub fn panels_scaled(
+    path: &Path,
+    title: &str,
+    x_label: &str,
+    series: &[Series],
+    log_x: bool,
+    log_y: bool,
+) -> Result<()> {
     register_font();
     let mut names: Vec<&str> = Vec::new();
     for s in series {
@@ -99,7 +111,7 @@ pub fn panels(
     let areas = root.split_evenly((rows, cols));
     for (area, name) in areas.iter().zip(&names) {
         let mine: Vec<&Series> = series.iter().filter(|s| s.panel == *name).collect();
-        draw_panel(area, name, x_label, &mine, log_x)
+        draw_panel(area, name, x_label, &mine, log_x, log_y)
             .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
     }
     root.present()
@@ -150,6 +162,7 @@ fn draw_panel(
     x_label: &str,
     mine: &[&Series],
     log_x: bool,
+    log_y: bool,
 ) -> Result<(), Box<dyn std::error::Error>> {
     let (x0, x1) = bounds(mine.iter().flat_map(|s| s.x.iter().copied()));
     let (y0, y1) = bounds(mine.iter().flat_map(|s| s.y.iter().copied()));
@@ -170,11 +183,27 @@ fn draw_panel(
             let hi = xs.iter().copied().fold(0.0, f64::max);
             (lo / 1.2, hi * 1.2)
         };
-        draw_into!(
-            builder.build_cartesian_2d((lx0..lx1).log_scale(), y0..y1)?,
-            x_label,
-            mine
-        );
+        if log_y {
+            let ys: Vec<f64> = mine
+                .iter()
+                .flat_map(|s| s.y.iter().copied())
+                .filter(|v| *v > 0.0)
+                .collect();
+            let lo = ys.iter().copied().fold(f64::INFINITY, f64::min).min(1.0);
+            let hi = ys.iter().copied().fold(0.0, f64::max).max(lo * 10.0);
+            draw_into!(
+                builder
+                    .build_cartesian_2d((lx0..lx1).log_scale(), (lo / 1.5..hi * 1.5).log_scale())?,
+                x_label,
+                mine
+            );
+        } else {
+            draw_into!(
+                builder.build_cartesian_2d((lx0..lx1).log_scale(), y0..y1)?,
+                x_label,
+                mine
+            );
+        }
     } else {
         draw_into!(builder.build_cartesian_2d(x0..x1, y0..y1)?, x_label, mine);
     }
