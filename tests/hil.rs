@@ -214,6 +214,30 @@ fn realtime_records_one_entry_per_step() {
     }
     let hgrm = std::fs::read_to_string(record.join("wakeup_latency_ns.hgrm")).unwrap();
     assert!(hgrm.contains("Total count    =         3000"), "{hgrm}");
+    // The interval log decodes with a reader of our own, not the crate that wrote it.
+    let log = std::fs::read_to_string(record.join("latency.hlog")).unwrap();
+    assert!(log.contains("#[Histogram log format version 1.3]"));
+    let entries = common::hlog::read(&log);
+    assert_eq!(entries.len(), 7);
+    let wake = entries
+        .iter()
+        .find(|e| e.tag == "wakeup_latency_ns")
+        .unwrap();
+    assert_eq!(wake.total_count, 3000);
+    assert_eq!(
+        (wake.significant_digits, wake.lowest, wake.highest),
+        (3, 1, 3_600_000_000_000)
+    );
+    assert!(wake.length_s > 2.9 && wake.start_s == 0.0);
+    let max_us = h["wakeup_latency_ns"]["max"].as_f64().unwrap();
+    assert!(
+        (wake.max - max_us).abs() <= 1e-3 * max_us.max(1.0),
+        "{} vs {max_us}",
+        wake.max
+    );
+    let compute = entries.iter().find(|e| e.tag == "compute_ns").unwrap();
+    assert_eq!(compute.total_count, 3000);
+    assert!(compute.counts.len() > 10, "a real distribution");
     // No temporary file is left behind.
     assert!(std::fs::read_dir(&record).unwrap().all(|e| !e
         .unwrap()
@@ -429,4 +453,53 @@ fn a_plant_starts_cleanly_over_the_stale_services_of_a_killed_one() {
     let v: serde_json::Value =
         serde_json::from_str(&check(&out, "plant after a killed one")).unwrap();
     assert_eq!(v["steps"], 500);
+}
+
+#[test]
+fn the_rust_example_controller_drives_the_plant_like_the_internal_skyhook() {
+    // Built by `cargo test --workspace` beside the qrm binary.
+    let example = Path::new(QRM).parent().unwrap().join("examples/skyhook");
+    assert!(example.exists(), "{} not built", example.display());
+    let dir = scratch("example");
+    let scenario = "config/scenarios/demo.toml";
+    let offline = dir.join("offline.csv");
+    let o = Command::new(QRM)
+        .args([
+            "simulate",
+            "--scenario",
+            scenario,
+            "--out",
+            offline.to_str().unwrap(),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    check(&o, "simulate");
+    let inst = instance("example");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let ctl = Command::new(&example).arg(&inst).output().unwrap();
+    let out = check(&ctl, "example");
+    assert!(out.contains("answered 5001 samples"), "{out}");
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    // Same law, same bits: the external controller equals the scenario's internal skyhook.
+    assert!(
+        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
+    );
 }

@@ -178,6 +178,39 @@ pub fn write_summary<S: Serialize>(
     Ok(())
 }
 
+/// Writes every histogram as one tagged entry of an HdrHistogram interval
+/// log (`latency.hlog`: V2 deflate-compressed, base64), which HdrHistogram's
+/// own tools (HistogramLogProcessor, the plotters) read. Values are in ns.
+pub fn write_interval_log(
+    dir: &Path,
+    records: &LatencyRecords,
+    started: std::time::SystemTime,
+    wall: std::time::Duration,
+) -> io::Result<()> {
+    use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
+    use hdrhistogram::serialization::V2DeflateSerializer;
+    let mut bytes = Vec::new();
+    let mut serializer = V2DeflateSerializer::new();
+    {
+        let mut log = IntervalLogWriterBuilder::new()
+            .add_comment("[Histogram log format version 1.3]")
+            .add_comment("qrm-hil plant latency records, values in ns, one entry per histogram for the whole run")
+            .with_start_time(started)
+            .with_base_time(started)
+            .begin_log_with(&mut bytes, &mut serializer)?;
+        for (name, h) in records.named() {
+            log.write_histogram(h, std::time::Duration::ZERO, wall, Tag::new(name))
+                .map_err(|e| io::Error::other(format!("{e}")))?;
+        }
+    }
+    // The column legend HdrHistogram's Java writer puts before the entries.
+    let text = String::from_utf8_lossy(&bytes);
+    let legend = "\"StartTimestamp\",\"Interval_Length\",\"Interval_Max\",\"Interval_Compressed_Histogram\"\n";
+    let at = text.find("\nTag=").map_or(text.len(), |i| i + 1);
+    let out = format!("{}{legend}{}", &text[..at], &text[at..]);
+    write_atomic(&dir.join("latency.hlog"), out.as_bytes())
+}
+
 /// Every histogram's summary by name, for `summary.json`.
 pub fn histogram_summaries(
     records: &LatencyRecords,

@@ -218,6 +218,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         &eq,
     );
     let mut recorder = Recorder::create(&opts.record_dir, Some(metrics)).map_err(record_err)?;
+    let started = std::time::SystemTime::now();
     let outcome = run(
         plant,
         internal,
@@ -263,6 +264,13 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         recorder_waits: waits,
     };
     write_summary(&opts.record_dir, &summary, &outcome.records).map_err(record_err)?;
+    crate::run_folder::write_interval_log(
+        &opts.record_dir,
+        &outcome.records,
+        started,
+        std::time::Duration::from_nanos(outcome.wall_ns),
+    )
+    .map_err(record_err)?;
     // Keep a copy of the inputs beside the records, for replay.
     let scenario_copy = toml::to_string(&scenario.file).unwrap_or_default();
     let _ = crate::run_folder::write_atomic(

@@ -2,6 +2,8 @@
 //! the test, unique instance names, scratch folders.
 #![allow(dead_code)] // each test binary uses part of it
 
+pub mod hlog;
+
 use std::path::PathBuf;
 use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
