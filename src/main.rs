@@ -5,6 +5,10 @@ mod cli;
 use clap::Parser;
 
 fn main() {
+    // Like any Unix tool, end quietly when the reader of our output goes
+    // away (`qrm monitor | head`), instead of panicking on a broken pipe.
+    // SAFETY: restoring the default disposition of a signal is always sound.
+    unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let args = cli::args::Cli::parse();
     match cli::run(args) {
         Ok(code) => std::process::exit(code),

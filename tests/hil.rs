@@ -503,3 +503,65 @@ fn the_rust_example_controller_drives_the_plant_like_the_internal_skyhook() {
         std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
     );
 }
+
+#[test]
+fn monitors_stream_the_stats_until_the_plant_ends() {
+    let dir = scratch("monitor");
+    let inst = instance("mon");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "1.5",
+            "--record",
+            dir.join("run").to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let monitors: Vec<Proc> = (0..3)
+        .map(|_| {
+            Proc::spawn(
+                "monitor",
+                &[
+                    "monitor",
+                    "--instance",
+                    &inst,
+                    "--json",
+                    "--interval-ms",
+                    "50",
+                ],
+            )
+        })
+        .collect();
+    check(&plant.finish(Duration::from_secs(30)), "plant");
+    for m in monitors {
+        let text = check(&m.finish(Duration::from_secs(15)), "monitor");
+        let lines: Vec<serde_json::Value> = text
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert!(lines.len() >= 5, "{} snapshots", lines.len());
+        let last = lines.last().unwrap();
+        assert!(last["flags"].as_str().unwrap().contains("final"), "{last}");
+        assert_eq!(last["step"], 1500);
+        assert_eq!(last["histograms"]["wakeup_latency_ns"]["count"], 1500);
+        // Steps only grow.
+        assert!(lines
+            .windows(2)
+            .all(|w| w[0]["step"].as_u64() <= w[1]["step"].as_u64()));
+    }
+    let err = String::from_utf8_lossy(
+        &Command::new(QRM)
+            .args(["monitor", "--instance", "nobody-here", "--timeout-s", "0.2"])
+            .output()
+            .unwrap()
+            .stderr,
+    )
+    .into_owned();
+    assert!(err.contains("no plant"), "{err}");
+}

@@ -35,6 +35,28 @@ pub enum Command {
     Demo(DemoArgs),
     /// Re-run a recorded run offline and check its trajectory bit for bit.
     Replay(ReplayArgs),
+    /// A live view of a plant's stats: rate, overruns, faults, percentiles.
+    Monitor(MonitorArgs),
+}
+
+/// `qrm monitor`.
+#[derive(Debug, Args)]
+pub struct MonitorArgs {
+    /// Instance name of the plant.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// Refresh interval [ms].
+    #[arg(long, default_value_t = 250)]
+    pub interval_ms: u64,
+    /// Stream one JSON object per new snapshot instead of the live table.
+    #[arg(long)]
+    pub json: bool,
+    /// Stop after this many snapshots (0: until the plant's last).
+    #[arg(long, default_value_t = 0)]
+    pub count: u64,
+    /// Longest wait for the plant to appear, and for a new snapshot [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub timeout_s: f64,
 }
 
 /// `qrm replay`.

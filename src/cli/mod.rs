@@ -7,6 +7,7 @@ pub mod args;
 mod clients;
 mod demo;
 mod equilibrium;
+mod monitor;
 mod output;
 mod plant;
 mod plot;
@@ -31,6 +32,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Rig(a) => clients::rig(&a).map(|_| 0),
         Command::Demo(a) => demo::run(&a).map(|_| 0),
         Command::Replay(a) => replay(&a),
+        Command::Monitor(a) => monitor::run(&a).map(|_| 0),
     }
 }
 
