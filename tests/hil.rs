@@ -137,7 +137,7 @@ fn realtime_records_one_entry_per_step() {
     // A monitor sees live snapshots on qrm/<instance>/stats, about 10 a second.
     let t0 = std::time::Instant::now();
     let ports = loop {
-        match qrm_bridge::services::ClientPorts::open(&inst, "stats-probe") {
+        match qrm_bridge::services::ClientPorts::open(&inst, "stats-probe", false) {
             Ok(p) => break p,
             Err(_) if t0.elapsed() < Duration::from_secs(10) => {
                 std::thread::sleep(Duration::from_millis(20))
@@ -564,4 +564,34 @@ fn monitors_stream_the_stats_until_the_plant_ends() {
     )
     .into_owned();
     assert!(err.contains("no plant"), "{err}");
+}
+
+#[test]
+fn bench_loop_reports_the_loop_beside_its_raw_baselines() {
+    let out = Command::new(QRM)
+        .args([
+            "bench",
+            "loop",
+            "--lockstep",
+            "--duration-s",
+            "0.5",
+            "--json",
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let text = check(&out, "bench loop");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    for k in ["loop", "raw_iceoryx2", "udp", "unix"] {
+        let count = v[k]["count"].as_u64().unwrap();
+        assert!(count >= 400, "{k}: {count}");
+        for q in [
+            "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns",
+        ] {
+            assert!(v[k][q].as_u64().unwrap() > 0, "{k}.{q}");
+        }
+        assert!(v[k]["p50_ns"].as_u64() <= v[k]["max_ns"].as_u64());
+    }
+    assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
+    assert_eq!(v["wait"], "poll");
 }

@@ -292,16 +292,22 @@ fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
 pub struct ClientPorts {
     /// Receives [`SensorSample`]s (latest value).
     pub sensors: Sub<SensorSample>,
-    /// Wakes on every sample.
-    pub tick: Listener<ipc::Service>,
+    /// Wakes on every sample; only for clients that wait on events (every
+    /// listener costs the plant a notification syscall per sample).
+    pub tick: Option<Listener<ipc::Service>>,
     /// The service names.
     pub names: ServiceNames,
     node: Node<ipc::Service>,
 }
 
 impl ClientPorts {
-    /// Opens `sensors` and `tick` of `instance` under a node named `node_name`.
-    pub fn open(instance: &str, node_name: &str) -> Result<ClientPorts, ServiceError> {
+    /// Opens `sensors` (and a `tick` listener when `listen`) of `instance`
+    /// under a node named `node_name`.
+    pub fn open(
+        instance: &str,
+        node_name: &str,
+        listen: bool,
+    ) -> Result<ClientPorts, ServiceError> {
         let names = ServiceNames::new(instance)?;
         let node = node(node_name)?;
         // The plant creates its services one after another: any of them
@@ -336,10 +342,16 @@ impl ClientPorts {
                 .buffer_size(1)
                 .create()
                 .map_err(iox("sensors subscriber"))?,
-            tick: tick_svc
-                .listener_builder()
-                .create()
-                .map_err(iox("tick listener"))?,
+            tick: if listen {
+                Some(
+                    tick_svc
+                        .listener_builder()
+                        .create()
+                        .map_err(iox("tick listener"))?,
+                )
+            } else {
+                None
+            },
             names,
             node,
         })

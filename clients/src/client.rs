@@ -90,7 +90,7 @@ impl PlantClient {
         wait: SampleWait,
         timeout: Duration,
     ) -> Result<PlantClient, ClientError> {
-        let ports = open_retrying(instance, node_name, timeout)?;
+        let ports = open_retrying(instance, node_name, wait == SampleWait::Event, timeout)?;
         Ok(PlantClient {
             instance: instance.to_string(),
             node_name: node_name.to_string(),
@@ -115,7 +115,12 @@ impl PlantClient {
     pub fn reconnect(&mut self, timeout: Duration) -> Result<(), ClientError> {
         let had_road = self.road.take().is_some();
         let had_damper = self.damper.take().is_some();
-        self.ports = open_retrying(&self.instance, &self.node_name, timeout)?;
+        self.ports = open_retrying(
+            &self.instance,
+            &self.node_name,
+            self.wait == SampleWait::Event,
+            timeout,
+        )?;
         self.last_step = None;
         self.dt_ns = 0;
         if had_road {
@@ -206,7 +211,9 @@ impl PlantClient {
             match self.wait {
                 SampleWait::Event => {
                     let left = Duration::from_nanos((deadline - now).min(50_000_000));
-                    let _ = self.ports.tick.timed_wait(|_| {}, left);
+                    if let Some(tick) = &self.ports.tick {
+                        let _ = tick.timed_wait(|_| {}, left);
+                    }
                 }
                 _ => {
                     spins += 1;
@@ -306,11 +313,12 @@ fn histogram() -> Histogram<u64> {
 fn open_retrying(
     instance: &str,
     node_name: &str,
+    listen: bool,
     timeout: Duration,
 ) -> Result<ClientPorts, ClientError> {
     let t0 = monotonic_ns();
     loop {
-        match ClientPorts::open(instance, node_name) {
+        match ClientPorts::open(instance, node_name, listen) {
             Ok(p) => return Ok(p),
             Err(ServiceError::NoPlant(_)) if monotonic_ns() - t0 < timeout.as_nanos() as u64 => {
                 std::thread::sleep(Duration::from_millis(5));

@@ -37,6 +37,52 @@ pub enum Command {
     Replay(ReplayArgs),
     /// A live view of a plant's stats: rate, overruns, faults, percentiles.
     Monitor(MonitorArgs),
+    /// Benchmarks: the control loop against raw transports.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+}
+
+/// `qrm bench ...`.
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// The full loop beside raw iceoryx2, UDP and Unix-socket ping-pongs.
+    Loop(BenchLoopArgs),
+    /// The echo side of a raw ping-pong (started by `bench loop`).
+    #[command(hide = true)]
+    Serve(BenchServeArgs),
+}
+
+/// `qrm bench loop`.
+#[derive(Debug, Args)]
+pub struct BenchLoopArgs {
+    /// Realtime step rate [Hz].
+    #[arg(long, default_value_t = 1000.0, conflicts_with = "lockstep")]
+    pub rate_hz: f64,
+    /// Lockstep instead of realtime: back-to-back round trips.
+    #[arg(long)]
+    pub lockstep: bool,
+    /// Length of the loop run [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub duration_s: f64,
+    /// How the controller and the baselines wait: poll or event.
+    #[arg(long, default_value = "poll", value_parser = ["poll", "event"])]
+    pub wait: String,
+    /// One JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qrm bench serve`.
+#[derive(Debug, Args)]
+pub struct BenchServeArgs {
+    /// iox, udp or unix.
+    pub kind: String,
+    /// Unique name of this ping-pong.
+    #[arg(long)]
+    pub name: String,
+    /// poll or event.
+    #[arg(long, default_value = "poll")]
+    pub wait: String,
 }
 
 /// `qrm monitor`.

@@ -4,6 +4,7 @@
 // there instead of rustdoc's escaped `\[s\]`.
 #[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 pub mod args;
+mod bench;
 mod clients;
 mod demo;
 mod equilibrium;
@@ -33,6 +34,8 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Demo(a) => demo::run(&a).map(|_| 0),
         Command::Replay(a) => replay(&a),
         Command::Monitor(a) => monitor::run(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Serve(a)) => bench::serve(&a).map(|_| 0),
     }
 }
 

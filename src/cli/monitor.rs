@@ -121,7 +121,7 @@ pub fn run(a: &MonitorArgs) -> Result<()> {
     let node = format!("qrm-monitor-{}", std::process::id());
     let t0 = Instant::now();
     let ports = loop {
-        match ClientPorts::open(&a.instance, &node) {
+        match ClientPorts::open(&a.instance, &node, false) {
             Ok(p) => break p,
             Err(ServiceError::NoPlant(_)) if t0.elapsed() < timeout => {
                 std::thread::sleep(Duration::from_millis(20))

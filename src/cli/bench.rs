@@ -1,0 +1,441 @@
+//! `qrm bench loop`: the full control loop (plant -> controller process ->
+//! plant) beside raw ping-pongs of the same payload sizes between two
+//! processes over iceoryx2, UDP loopback and a Unix datagram socket, in one
+//! run, with the same wait strategy. The baselines are this repo's own.
+
+use std::io::{BufRead, BufReader};
+use std::net::UdpSocket;
+use std::os::unix::net::UnixDatagram;
+use std::process::{Command, Stdio};
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use qrm_bridge::clock::monotonic_ns;
+use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
+use serde_json::{json, Value};
+
+use super::args::{BenchLoopArgs, BenchServeArgs};
+
+/// Ping: a sensor sample's size; pong: a damper command's, as in the loop.
+const PING: usize = std::mem::size_of::<SensorSample>();
+const PONG: usize = std::mem::size_of::<DamperCommand>();
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 3_600_000_000_000, 3).expect("static bounds")
+}
+
+fn stats(h: &Histogram<u64>) -> Value {
+    json!({"count": h.len(), "p50_ns": h.value_at_quantile(0.5), "p90_ns": h.value_at_quantile(0.9),
+           "p99_ns": h.value_at_quantile(0.99), "p999_ns": h.value_at_quantile(0.999),
+           "p9999_ns": h.value_at_quantile(0.9999), "max_ns": h.max()})
+}
+
+fn poll_wait(poll: bool, spins: &mut u32) {
+    if poll {
+        *spins += 1;
+        if *spins > 64 {
+            std::thread::yield_now();
+        } else {
+            std::hint::spin_loop();
+        }
+    }
+}
+
+/// Paces the pings at the loop's rate in realtime; back to back in lockstep.
+struct Pace {
+    period_ns: u64,
+    next: u64,
+}
+
+impl Pace {
+    fn wait(&mut self) {
+        if self.period_ns == 0 {
+            return;
+        }
+        if self.next == 0 {
+            self.next = monotonic_ns() + self.period_ns;
+        }
+        while monotonic_ns() < self.next {
+            std::thread::sleep(Duration::from_nanos(
+                (self.next - monotonic_ns()).min(50_000),
+            ));
+        }
+        self.next += self.period_ns;
+    }
+}
+
+fn spawn_server(kind: &str, name: &str, wait: &str) -> Result<std::process::Child> {
+    Command::new(std::env::current_exe()?)
+        .args(["bench", "serve", kind, "--name", name, "--wait", wait])
+        .stdout(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start the {kind} echo server"))
+}
+
+fn first_line(child: &mut std::process::Child) -> Result<String> {
+    let out = child.stdout.take().context("server stdout")?;
+    let mut line = String::new();
+    BufReader::new(out).read_line(&mut line)?;
+    Ok(line.trim().to_string())
+}
+
+type Factory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+/// The ping (sample-sized) and pong (command-sized) services, latest value.
+fn iox_services(
+    node: &Node<ipc::Service>,
+    name: &str,
+) -> Result<(Factory<SensorSample>, Factory<DamperCommand>)> {
+    let ping = node
+        .service_builder(&format!("qrm-bench/{name}/ping").as_str().try_into()?)
+        .publish_subscribe::<SensorSample>()
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let pong = node
+        .service_builder(&format!("qrm-bench/{name}/pong").as_str().try_into()?)
+        .publish_subscribe::<DamperCommand>()
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    Ok((ping, pong))
+}
+
+/// The echo side, in its own process.
+pub fn serve(a: &BenchServeArgs) -> Result<()> {
+    let poll = a.wait == "poll";
+    match a.kind.as_str() {
+        "iox" => {
+            let node =
+                qrm_bridge::services::node(&format!("qrm-bench-echo-{}", std::process::id()))?;
+            let (ping, pong) = iox_services(&node, &a.name)?;
+            let sub = ping
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            let publ = pong
+                .publisher_builder()
+                .create()
+                .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+            println!("ready");
+            let mut last = u64::MAX;
+            let mut spins = 0;
+            loop {
+                let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? else {
+                    poll_wait(true, &mut spins);
+                    continue;
+                };
+                let p = *s.payload();
+                if p.step == last {
+                    continue;
+                }
+                spins = 0;
+                last = p.step;
+                let c = DamperCommand {
+                    version: PROTOCOL_VERSION,
+                    answers_step: p.step,
+                    seq: p.step + 1,
+                    ..Default::default()
+                };
+                publ.send_copy(c).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                if p.flags != 0 {
+                    return Ok(());
+                }
+            }
+        }
+        "udp" => {
+            let sock = UdpSocket::bind("127.0.0.1:0")?;
+            sock.set_nonblocking(poll)?;
+            println!("{}", sock.local_addr()?);
+            let mut buf = [0u8; PING];
+            let mut spins = 0;
+            loop {
+                match sock.recv_from(&mut buf) {
+                    Ok((n, from)) => {
+                        spins = 0;
+                        sock.send_to(&buf[..PONG.min(n)], from)?;
+                        if buf[4] != 0 {
+                            return Ok(());
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        poll_wait(true, &mut spins)
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            }
+        }
+        "unix" => {
+            let path = std::env::temp_dir().join(format!("qrm-bench-{}.sock", a.name));
+            let _ = std::fs::remove_file(&path);
+            let sock = UnixDatagram::bind(&path)?;
+            sock.set_nonblocking(poll)?;
+            println!("{}", path.display());
+            let mut buf = [0u8; PING];
+            let mut spins = 0;
+            loop {
+                match sock.recv_from(&mut buf) {
+                    Ok((n, from)) => {
+                        spins = 0;
+                        if let Some(p) = from.as_pathname() {
+                            sock.send_to(&buf[..PONG.min(n)], p)?;
+                        }
+                        if buf[4] != 0 {
+                            let _ = std::fs::remove_file(&path);
+                            return Ok(());
+                        }
+                    }
+                    Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                        poll_wait(true, &mut spins)
+                    }
+                    Err(e) => return Err(e.into()),
+                }
+            }
+        }
+        other => bail!("`{other}` is not a transport: one of iox, udp, unix"),
+    }
+}
+
+fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<u64>> {
+    let node = qrm_bridge::services::node(&format!("qrm-bench-ping-{}", std::process::id()))?;
+    let (ping, pong) = iox_services(&node, name)?;
+    let publ = ping
+        .publisher_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let sub = pong
+        .subscriber_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
+    let mut server = spawn_server("iox", name, if poll { "poll" } else { "event" })?;
+    first_line(&mut server)?;
+    let mut h = histogram();
+    let mut pace = Pace { period_ns, next: 0 };
+    for i in 0..=n {
+        pace.wait();
+        let mut s = SensorSample::new();
+        s.step = i;
+        s.flags = u32::from(i == n);
+        let t0 = monotonic_ns();
+        // Resend until the echo side's subscriber is connected and answers.
+        let mut sent_at = 0;
+        let mut spins = 0;
+        loop {
+            if monotonic_ns() - sent_at > 50_000_000 {
+                publ.send_copy(s).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                sent_at = monotonic_ns();
+            }
+            match sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
+                Some(r) if r.payload().answers_step == i => break,
+                _ => poll_wait(true, &mut spins),
+            }
+        }
+        if i > 0 && i < n {
+            h.saturating_record(monotonic_ns() - t0);
+        }
+    }
+    server.wait()?;
+    Ok(h)
+}
+
+type SendFn = Box<dyn Fn(&[u8]) -> std::io::Result<usize>>;
+type RecvFn = Box<dyn Fn(&mut [u8]) -> std::io::Result<usize>>;
+
+fn ping_socket(
+    kind: &str,
+    name: &str,
+    n: u64,
+    poll: bool,
+    period_ns: u64,
+) -> Result<Histogram<u64>> {
+    let mut server = spawn_server(kind, name, if poll { "poll" } else { "event" })?;
+    let addr = first_line(&mut server)?;
+    let mut h = histogram();
+    let mut pace = Pace { period_ns, next: 0 };
+    let mut ping = [0u8; PING];
+    let mut pong = [0u8; PING];
+    let mine = std::env::temp_dir().join(format!("qrm-bench-{name}-client.sock"));
+    let udp;
+    let unix;
+    let (send, recv): (SendFn, RecvFn) = if kind == "udp" {
+        udp = std::rc::Rc::new(UdpSocket::bind("127.0.0.1:0")?);
+        udp.connect(&addr)?;
+        udp.set_nonblocking(poll)?;
+        let (a, b) = (udp.clone(), udp.clone());
+        (Box::new(move |d| a.send(d)), Box::new(move |d| b.recv(d)))
+    } else {
+        let _ = std::fs::remove_file(&mine);
+        unix = std::rc::Rc::new(UnixDatagram::bind(&mine)?);
+        unix.connect(&addr)?;
+        unix.set_nonblocking(poll)?;
+        let (a, b) = (unix.clone(), unix.clone());
+        (Box::new(move |d| a.send(d)), Box::new(move |d| b.recv(d)))
+    };
+    for i in 0..=n {
+        pace.wait();
+        ping[4] = u8::from(i == n);
+        ping[8..16].copy_from_slice(&i.to_le_bytes());
+        let t0 = monotonic_ns();
+        send(&ping)?;
+        let mut spins = 0;
+        loop {
+            match recv(&mut pong) {
+                Ok(_) => break,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => poll_wait(true, &mut spins),
+                Err(e) => return Err(e.into()),
+            }
+        }
+        if i > 0 && i < n {
+            h.saturating_record(monotonic_ns() - t0);
+        }
+    }
+    server.wait()?;
+    let _ = std::fs::remove_file(&mine);
+    Ok(h)
+}
+
+fn full_loop(a: &BenchLoopArgs, wait: &str) -> Result<Value> {
+    let exe = std::env::current_exe()?;
+    let instance = format!("bench-loop-{}", std::process::id());
+    let dir = std::env::temp_dir().join(&instance);
+    let dur = a.duration_s.to_string();
+    let rate = a.rate_hz.to_string();
+    let mut args = vec![
+        "plant",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--instance",
+        &instance,
+        "--damper",
+        "external",
+        "--duration-s",
+        &dur,
+        "--json",
+        "--no-plots",
+    ];
+    let dir_s = dir.to_string_lossy().to_string();
+    args.extend(["--record", &dir_s]);
+    if a.lockstep {
+        args.extend(["--mode", "lockstep"]);
+    } else {
+        args.extend(["--rate-hz", &rate, "--wait", "spin"]);
+    }
+    let plant = Command::new(&exe)
+        .args(&args)
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let ctl = Command::new(&exe)
+        .args([
+            "control",
+            "passive",
+            "--instance",
+            &instance,
+            "--wait",
+            wait,
+        ])
+        .stdout(Stdio::null())
+        .spawn()?;
+    let out = plant.wait_with_output()?;
+    let _ = ctl.wait_with_output();
+    let _ = std::fs::remove_dir_all(&dir);
+    if !out.status.success() {
+        bail!("the plant failed: {}", out.status);
+    }
+    let v: Value = serde_json::from_slice(&out.stdout)?;
+    let h = &v["histograms"]["round_trip_damper_ns"];
+    Ok(
+        json!({"count": h["count"], "p50_ns": h["p50"], "p90_ns": h["p90"], "p99_ns": h["p99"],
+              "p999_ns": h["p99_9"], "p9999_ns": h["p99_99"], "max_ns": h["max"],
+              "steps": v["steps"], "achieved_rate_hz": v["achieved_rate_hz"]}),
+    )
+}
+
+/// `qrm bench loop`.
+pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
+    anyhow::ensure!(
+        a.duration_s.is_finite() && a.duration_s > 0.0 && a.duration_s <= 3600.0,
+        "--duration-s must be in (0, 3600]"
+    );
+    let poll = a.wait == "poll";
+    let lp = full_loop(a, &a.wait)?;
+    let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
+    let period_ns = if a.lockstep {
+        0
+    } else {
+        (1e9 / a.rate_hz) as u64
+    };
+    let name = format!("b{}", std::process::id());
+    let raw = ping_iox(&name, n, poll, period_ns)?;
+    let udp = ping_socket("udp", &format!("{name}u"), n, poll, period_ns)?;
+    let unix = ping_socket("unix", &format!("{name}x"), n, poll, period_ns)?;
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    let r =
+        |k: &str| lp[k].as_f64().unwrap_or(f64::NAN) / stats(&raw)[k].as_f64().unwrap_or(f64::NAN);
+    let out = json!({
+        "loop": lp, "raw_iceoryx2": stats(&raw), "udp": stats(&udp), "unix": stats(&unix),
+        "machine": {"cores": cores, "kernel": kernel.trim()},
+        "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" }, "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
+        "ratio_loop_to_raw": {"p50": r("p50_ns"), "p99": r("p99_ns")},
+    });
+    if a.json {
+        println!("{out}");
+        return Ok(());
+    }
+    println!(
+        "machine: {cores} cores, Linux {}; wait {}; {}",
+        kernel.trim(),
+        a.wait,
+        if a.lockstep {
+            "lockstep".to_string()
+        } else {
+            format!("realtime {} Hz", a.rate_hz)
+        }
+    );
+    let mut rows = vec![[
+        "round trip [us]",
+        "count",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "p99.99",
+        "max",
+    ]
+    .map(String::from)
+    .to_vec()];
+    for (name, v) in [
+        ("loop (plant -> controller -> plant)", &out["loop"]),
+        ("raw iceoryx2", &out["raw_iceoryx2"]),
+        ("UDP loopback", &out["udp"]),
+        ("Unix datagram", &out["unix"]),
+    ] {
+        let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
+        rows.push(vec![
+            name.to_string(),
+            v["count"].to_string(),
+            us("p50_ns"),
+            us("p90_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("p9999_ns"),
+            us("max_ns"),
+        ]);
+    }
+    print!("{}", super::output::table(&rows));
+    println!(
+        "loop / raw iceoryx2: p50 {:.2}x (goal 1.3x), p99 {:.2}x (goal 2x)",
+        r("p50_ns"),
+        r("p99_ns")
+    );
+    Ok(())
+}
