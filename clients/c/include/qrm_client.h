@@ -1,0 +1,75 @@
+/* qrm-hil C client, protocol version 1 (docs/protocol.md).
+ * Link with -lqrm_client_c (target/release/libqrm_client_c.so). */
+#ifndef QRM_CLIENT_H
+#define QRM_CLIENT_H
+
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define QRM_PROTOCOL_VERSION 1u
+
+/* Sample flags. */
+#define QRM_CONTACT  (1u << 0)
+#define QRM_SLIP     (1u << 1)
+#define QRM_OVERRUN  (1u << 2)
+#define QRM_FALLBACK (1u << 3)
+#define QRM_LIMIT    (1u << 4)
+#define QRM_ESTOP    (1u << 5)
+#define QRM_LOCKSTEP (1u << 6)
+#define QRM_FINAL    (1u << 7)
+/* Command flags. */
+#define QRM_ESTOP_REQUEST (1u << 0)
+
+/* Status codes. */
+enum qrm_status {
+    QRM_OK = 0,
+    QRM_ERR_ARGUMENT = 1,
+    QRM_ERR_NO_PLANT = 2,
+    QRM_ERR_TIMEOUT = 3,
+    QRM_ERR_TRANSPORT = 4,
+    QRM_ERR_VERSION = 5
+};
+
+/* qrm::SensorSampleV1: the plant at the start of step `step`. SI units. */
+typedef struct qrm_sensor_sample_v1 {
+    uint32_t version, flags;
+    uint64_t step, sim_time_ns, publish_time_ns, dt_ns;
+    double z_m, beta_rad, phi_rad, z_dot_m_s, beta_dot_rad_s, phi_dot_rad_s, delta_m;
+    double z_ddot_m_s2, fz_n, fx_n, u_m, u_dot_m_s, t_a_nm;
+    uint64_t road_seq, damper_seq, overruns;
+} qrm_sensor_sample_v1;
+
+_Static_assert(sizeof(qrm_sensor_sample_v1) == 168, "SensorSampleV1 size");
+_Static_assert(offsetof(qrm_sensor_sample_v1, step) == 8, "step");
+_Static_assert(offsetof(qrm_sensor_sample_v1, dt_ns) == 32, "dt_ns");
+_Static_assert(offsetof(qrm_sensor_sample_v1, z_m) == 40, "z_m");
+_Static_assert(offsetof(qrm_sensor_sample_v1, delta_m) == 88, "delta_m");
+_Static_assert(offsetof(qrm_sensor_sample_v1, z_ddot_m_s2) == 96, "z_ddot_m_s2");
+_Static_assert(offsetof(qrm_sensor_sample_v1, u_m) == 120, "u_m");
+_Static_assert(offsetof(qrm_sensor_sample_v1, t_a_nm) == 136, "t_a_nm");
+_Static_assert(offsetof(qrm_sensor_sample_v1, road_seq) == 144, "road_seq");
+_Static_assert(offsetof(qrm_sensor_sample_v1, overruns) == 160, "overruns");
+
+typedef struct qrm_client qrm_client;
+
+/* wait_mode: 0 busy-poll, 1 tick event, 2 sleep until shortly before the next sample. */
+int qrm_connect(const char *instance, int wait_mode, double timeout_s, qrm_client **out);
+/* A sample newer than the last one returned, or QRM_ERR_TIMEOUT. */
+int qrm_wait_sample(qrm_client *client, double timeout_s, qrm_sensor_sample_v1 *out);
+/* A torque [N m] answering `answers`; flags: QRM_ESTOP_REQUEST or 0. */
+int qrm_send_damper(qrm_client *client, const qrm_sensor_sample_v1 *answers, double t_a_nm, uint32_t flags);
+/* The plate [m] at sim time sim_time_ns, and its velocity [m/s], answering `answers`. */
+int qrm_send_road(qrm_client *client, const qrm_sensor_sample_v1 *answers, uint64_t sim_time_ns, double u_m,
+                  double u_dot_m_s);
+void qrm_close(qrm_client *client);
+/* The calling thread's last error message. */
+const char *qrm_last_error(void);
+
+#ifdef __cplusplus
+}
+#endif
+#endif
