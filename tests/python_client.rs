@@ -1,0 +1,198 @@
+//! The Python client (clients/python) on the PyPI iceoryx2 package, pinned
+//! at 0.10.0 in a venv: its ctypes twins match the Rust layout, and its
+//! skyhook controller drives the plant in lockstep (bit for bit against the
+//! internal skyhook) and in realtime.
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::OnceLock;
+use std::time::Duration;
+
+use common::{check, instance, scratch, Proc, QRM};
+
+/// The venv's python: $QRM_PYTHON, or target/qrm-py-venv made on first use
+/// (`.ci/run` makes it before the tests).
+fn python() -> &'static PathBuf {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        if let Ok(p) = std::env::var("QRM_PYTHON") {
+            return PathBuf::from(p);
+        }
+        let venv = Path::new(QRM)
+            .parent()
+            .unwrap()
+            .parent()
+            .unwrap()
+            .join("qrm-py-venv");
+        let py = venv.join("bin/python");
+        if !py.exists() {
+            let ok = Command::new("python3")
+                .arg("-m")
+                .arg("venv")
+                .arg(&venv)
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok, "python3 -m venv failed");
+        }
+        let probe = Command::new(&py)
+            .args(["-c", "import iceoryx2"])
+            .status()
+            .unwrap();
+        if !probe.success() {
+            let ok = Command::new(&py)
+                .args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0"])
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok, "pip install iceoryx2==0.10.0 failed");
+        }
+        py
+    })
+}
+
+fn client_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("clients/python")
+}
+
+#[test]
+fn the_ctypes_twins_have_the_rust_layout() {
+    use qrm_bridge::wire::{DamperCommand, RoadCommand, SensorSample};
+    use std::mem::{offset_of, size_of};
+    let script = "import qrm_client as q\n\
+                  for c in (q.SensorSampleV1, q.RoadCommandV1, q.DamperCommandV1):\n\
+                  \x20   print(c.type_name(), __import__('ctypes').sizeof(c), ' '.join(f'{n}={getattr(c, n).offset}' for n, _ in c._fields_))\n";
+    let out = Command::new(python())
+        .args(["-c", script])
+        .current_dir(client_dir())
+        .output()
+        .unwrap();
+    let text = check(&out, "python layout");
+    let expect = [
+        format!(
+            "qrm::SensorSampleV1 {} version=0 flags=4 step={} sim_time_ns={} publish_time_ns={} dt_ns={} z_m={}",
+            size_of::<SensorSample>(),
+            offset_of!(SensorSample, step),
+            offset_of!(SensorSample, sim_time_ns),
+            offset_of!(SensorSample, publish_time_ns),
+            offset_of!(SensorSample, dt_ns),
+            offset_of!(SensorSample, z_m)
+        ),
+        format!(
+            "qrm::RoadCommandV1 {} version=0 flags=4 seq={} answers_step={} sim_time_ns={} sent_time_ns={} u_m={} u_dot_m_s={}",
+            size_of::<RoadCommand>(),
+            offset_of!(RoadCommand, seq),
+            offset_of!(RoadCommand, answers_step),
+            offset_of!(RoadCommand, sim_time_ns),
+            offset_of!(RoadCommand, sent_time_ns),
+            offset_of!(RoadCommand, u_m),
+            offset_of!(RoadCommand, u_dot_m_s)
+        ),
+        format!(
+            "qrm::DamperCommandV1 {} version=0 flags=4 seq={} answers_step={} sent_time_ns={} t_a_nm={}",
+            size_of::<DamperCommand>(),
+            offset_of!(DamperCommand, seq),
+            offset_of!(DamperCommand, answers_step),
+            offset_of!(DamperCommand, sent_time_ns),
+            offset_of!(DamperCommand, t_a_nm)
+        ),
+    ];
+    for e in expect {
+        assert!(
+            text.lines().any(|l| l.starts_with(&e)),
+            "expected `{e}` in:\n{text}"
+        );
+    }
+    let tail = format!(
+        "t_a_nm={} road_seq={} damper_seq={} overruns={}",
+        offset_of!(SensorSample, t_a_nm),
+        offset_of!(SensorSample, road_seq),
+        offset_of!(SensorSample, damper_seq),
+        offset_of!(SensorSample, overruns)
+    );
+    assert!(text.contains(&tail), "{text}");
+}
+
+fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> (serde_json::Value, String) {
+    let inst = instance(test);
+    let record = dir.join("run");
+    let mut args = vec![
+        "plant",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--instance",
+        &inst,
+        "--damper",
+        "external",
+        "--record",
+        record.to_str().unwrap(),
+        "--no-plots",
+        "--json",
+    ];
+    args.extend_from_slice(mode);
+    let plant = Proc::spawn("plant", &args);
+    let out = Command::new(python())
+        .arg("skyhook.py")
+        .arg(&inst)
+        .current_dir(client_dir())
+        .output()
+        .unwrap();
+    let text = check(&out, "skyhook.py");
+    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
+    (serde_json::from_str(&summary).unwrap(), text)
+}
+
+#[test]
+fn the_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
+    let dir = scratch("py-lockstep");
+    let offline = dir.join("offline.csv");
+    check(
+        &Command::new(QRM)
+            .args([
+                "simulate",
+                "--scenario",
+                "config/scenarios/demo.toml",
+                "--out",
+                offline.to_str().unwrap(),
+            ])
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap(),
+        "simulate",
+    );
+    let (v, text) = run_python_skyhook(&["--mode", "lockstep"], "pylock", &dir);
+    assert!(text.contains("answered 5001 samples"), "{text}");
+    assert_eq!(v["end"]["reason"], "completed");
+    assert!(
+        std::fs::read(offline).unwrap() == std::fs::read(dir.join("run/trajectory.csv")).unwrap()
+    );
+}
+
+#[test]
+fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
+    let dir = scratch("py-realtime");
+    let (v, _) = run_python_skyhook(
+        &[
+            "--mode",
+            "realtime",
+            "--rate-hz",
+            "1000",
+            "--duration-s",
+            "2",
+        ],
+        "pyrt",
+        &dir,
+    );
+    assert_eq!(v["end"]["reason"], "completed");
+    assert_eq!(v["steps"], 2000);
+    let applied = v["counts"]["damper_commands"].as_u64().unwrap();
+    assert!(applied > 1000, "{applied} commands applied");
+    assert!(
+        v["histograms"]["command_age_damper_steps"]["p50"]
+            .as_u64()
+            .unwrap()
+            >= 1
+    );
+}
