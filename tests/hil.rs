@@ -595,3 +595,29 @@ fn bench_loop_reports_the_loop_beside_its_raw_baselines() {
     assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
     assert_eq!(v["wait"], "poll");
 }
+
+#[test]
+fn bench_jitter_compares_every_wait_strategy_with_clock_nanosleep() {
+    let out = Command::new(QRM)
+        .args(["bench", "jitter", "--rounds", "1", "--json"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&check(&out, "bench jitter")).unwrap();
+    for (rate, n) in [("1000_hz", 1000), ("10000_hz", 10_000)] {
+        for k in [
+            "cyclictest method (clock_nanosleep)",
+            "qrm sleep",
+            "qrm hybrid",
+            "qrm spin",
+        ] {
+            assert_eq!(v[rate][k]["count"].as_u64().unwrap(), n, "{rate} {k}");
+        }
+        assert!(
+            v[rate]["hybrid_p99_over_clock_nanosleep_p99"]
+                .as_f64()
+                .unwrap()
+                > 0.0
+        );
+    }
+}

@@ -196,3 +196,23 @@ fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
             >= 1
     );
 }
+
+#[test]
+fn bench_throughput_measures_the_rust_and_python_controllers() {
+    let out = Command::new(QRM)
+        .args([
+            "bench",
+            "throughput",
+            "--duration-s",
+            "2",
+            "--json",
+            "--python",
+        ])
+        .arg(python())
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let v: serde_json::Value = serde_json::from_str(&check(&out, "bench throughput")).unwrap();
+    assert!(v["rust_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["python_steps_per_s"].as_f64().unwrap() > 0.0);
+}

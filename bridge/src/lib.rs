@@ -4,6 +4,7 @@
 pub mod clock;
 pub mod config;
 pub mod intake;
+pub mod jitter;
 pub mod pacing;
 pub mod records;
 pub mod replay;

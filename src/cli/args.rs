@@ -47,6 +47,10 @@ pub enum Command {
 pub enum BenchCommand {
     /// The full loop beside raw iceoryx2, UDP and Unix-socket ping-pongs.
     Loop(BenchLoopArgs),
+    /// Wake-up latency of each wait strategy at 1 kHz and 10 kHz against clock_nanosleep.
+    Jitter(BenchJitterArgs),
+    /// Lockstep steps per second with the Rust controller and, given a Python, the Python one.
+    Throughput(BenchThroughputArgs),
     /// The echo side of a raw ping-pong (started by `bench loop`).
     #[command(hide = true)]
     Serve(BenchServeArgs),
@@ -67,6 +71,35 @@ pub struct BenchLoopArgs {
     /// How the controller and the baselines wait: poll or event.
     #[arg(long, default_value = "poll", value_parser = ["poll", "event"])]
     pub wait: String,
+    /// Also run the loop with this many `qrm monitor` processes watching, and
+    /// report both.
+    #[arg(long, default_value_t = 0)]
+    pub monitors: u32,
+    /// One JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qrm bench jitter`.
+#[derive(Debug, Args)]
+pub struct BenchJitterArgs {
+    /// Interleaved rounds of one second per strategy and rate.
+    #[arg(long, default_value_t = 5)]
+    pub rounds: u64,
+    /// One JSON object instead of the tables.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qrm bench throughput`.
+#[derive(Debug, Args)]
+pub struct BenchThroughputArgs {
+    /// Sim time per run [s] (1 kHz steps).
+    #[arg(long, default_value_t = 20.0)]
+    pub duration_s: f64,
+    /// A python with iceoryx2==0.10.0, to measure clients/python/skyhook.py too.
+    #[arg(long, value_name = "PYTHON")]
+    pub python: Option<PathBuf>,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

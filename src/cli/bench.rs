@@ -16,7 +16,7 @@ use qrm_bridge::clock::monotonic_ns;
 use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
 use serde_json::{json, Value};
 
-use super::args::{BenchLoopArgs, BenchServeArgs};
+use super::args::{BenchJitterArgs, BenchLoopArgs, BenchServeArgs, BenchThroughputArgs};
 
 /// Ping: a sensor sample's size; pong: a damper command's, as in the loop.
 const PING: usize = std::mem::size_of::<SensorSample>();
@@ -301,7 +301,7 @@ fn ping_socket(
     Ok(h)
 }
 
-fn full_loop(a: &BenchLoopArgs, wait: &str) -> Result<Value> {
+fn full_loop(a: &BenchLoopArgs, wait: &str, monitors: u32) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let instance = format!("bench-loop-{}", std::process::id());
     let dir = std::env::temp_dir().join(&instance);
@@ -342,8 +342,26 @@ fn full_loop(a: &BenchLoopArgs, wait: &str) -> Result<Value> {
         ])
         .stdout(Stdio::null())
         .spawn()?;
+    let watchers: Vec<std::process::Child> = (0..monitors)
+        .map(|_| {
+            Command::new(&exe)
+                .args([
+                    "monitor",
+                    "--instance",
+                    &instance,
+                    "--json",
+                    "--interval-ms",
+                    "100",
+                ])
+                .stdout(Stdio::null())
+                .spawn()
+        })
+        .collect::<std::io::Result<_>>()?;
     let out = plant.wait_with_output()?;
     let _ = ctl.wait_with_output();
+    for w in watchers {
+        let _ = w.wait_with_output();
+    }
     let _ = std::fs::remove_dir_all(&dir);
     if !out.status.success() {
         bail!("the plant failed: {}", out.status);
@@ -364,7 +382,12 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "--duration-s must be in (0, 3600]"
     );
     let poll = a.wait == "poll";
-    let lp = full_loop(a, &a.wait)?;
+    let lp = full_loop(a, &a.wait, 0)?;
+    let watched = if a.monitors > 0 {
+        Some(full_loop(a, &a.wait, a.monitors)?)
+    } else {
+        None
+    };
     let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
     let period_ns = if a.lockstep {
         0
@@ -386,6 +409,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "machine": {"cores": cores, "kernel": kernel.trim()},
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" }, "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw": {"p50": r("p50_ns"), "p99": r("p99_ns")},
+        "loop_with_monitors": watched.clone().unwrap_or(Value::Null), "monitors": a.monitors,
     });
     if a.json {
         println!("{out}");
@@ -413,12 +437,17 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     ]
     .map(String::from)
     .to_vec()];
-    for (name, v) in [
-        ("loop (plant -> controller -> plant)", &out["loop"]),
+    let with = format!("loop with {} monitors", a.monitors);
+    let mut named = vec![("loop (plant -> controller -> plant)", &out["loop"])];
+    if watched.is_some() {
+        named.push((with.as_str(), &out["loop_with_monitors"]));
+    }
+    named.extend([
         ("raw iceoryx2", &out["raw_iceoryx2"]),
         ("UDP loopback", &out["udp"]),
         ("Unix datagram", &out["unix"]),
-    ] {
+    ]);
+    for (name, v) in named {
         let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
         rows.push(vec![
             name.to_string(),
@@ -437,5 +466,132 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         r("p50_ns"),
         r("p99_ns")
     );
+    Ok(())
+}
+
+/// `qrm bench jitter`.
+pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
+    anyhow::ensure!(
+        (1..=600).contains(&a.rounds),
+        "--rounds = {} is not allowed: must be in 1..=600",
+        a.rounds
+    );
+    let mut all = serde_json::Map::new();
+    for rate in [1000u64, 10_000] {
+        let results = qrm_bridge::jitter::compare(rate, a.rounds);
+        let plain_p99 = results[0].1.value_at_quantile(0.99).max(1) as f64;
+        let mut obj = serde_json::Map::new();
+        for (name, h) in &results {
+            obj.insert(name.to_string(), stats(h));
+        }
+        let ratio = results[2].1.value_at_quantile(0.99) as f64 / plain_p99;
+        obj.insert("hybrid_p99_over_clock_nanosleep_p99".into(), json!(ratio));
+        if !a.json {
+            println!(
+                "wake-up latency at {rate} Hz, {} interleaved rounds of 1 s per strategy",
+                a.rounds
+            );
+            let mut rows = vec![[
+                "[us]", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max",
+            ]
+            .map(String::from)
+            .to_vec()];
+            for (name, h) in &results {
+                let us = |q: f64| format!("{:.3}", h.value_at_quantile(q) as f64 / 1e3);
+                rows.push(vec![
+                    name.to_string(),
+                    h.len().to_string(),
+                    us(0.5),
+                    us(0.9),
+                    us(0.99),
+                    us(0.999),
+                    us(0.9999),
+                    format!("{:.3}", h.max() as f64 / 1e3),
+                ]);
+            }
+            print!("{}", super::output::table(&rows));
+            println!("hybrid p99 / clock_nanosleep p99 = {ratio:.3} (goal <= 0.5)\n");
+        }
+        all.insert(format!("{rate}_hz"), Value::Object(obj));
+    }
+    if a.json {
+        println!("{}", Value::Object(all));
+    }
+    Ok(())
+}
+
+fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64> {
+    let exe = std::env::current_exe()?;
+    let instance = format!(
+        "bench-tp-{}-{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000
+    );
+    let dir = std::env::temp_dir().join(&instance);
+    let plant = Command::new(&exe)
+        .args([
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &instance,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--json",
+            "--no-plots",
+        ])
+        .arg("--duration-s")
+        .arg(duration_s.to_string())
+        .arg("--record")
+        .arg(&dir)
+        .stdout(Stdio::piped())
+        .spawn()?;
+    let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
+    let out = plant.wait_with_output()?;
+    let _ = ctl.wait_with_output();
+    let _ = std::fs::remove_dir_all(&dir);
+    anyhow::ensure!(out.status.success(), "the plant failed: {}", out.status);
+    let v: Value = serde_json::from_slice(&out.stdout)?;
+    v["achieved_rate_hz"]
+        .as_f64()
+        .context("no achieved_rate_hz")
+}
+
+/// `qrm bench throughput`.
+pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
+    anyhow::ensure!(
+        a.duration_s.is_finite() && a.duration_s > 0.0 && a.duration_s <= 3600.0,
+        "--duration-s must be in (0, 3600]"
+    );
+    let exe = std::env::current_exe()?;
+    let rust = lockstep_steps_per_s(
+        Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
+        a.duration_s,
+    )?;
+    let python = match &a.python {
+        Some(py) => {
+            let mut c = Command::new(std::path::absolute(py)?);
+            c.arg("skyhook.py").current_dir("clients/python");
+            Some(lockstep_steps_per_s(&mut c, a.duration_s)?)
+        }
+        None => None,
+    };
+    if a.json {
+        println!(
+            "{}",
+            json!({"rust_steps_per_s": rust, "python_steps_per_s": python, "duration_s": a.duration_s})
+        );
+    } else {
+        println!(
+            "lockstep throughput, {} s of sim time per run (plant + one controller process):",
+            a.duration_s
+        );
+        println!("  Rust `qrm control passive --wait poll`: {rust:.0} steps/s (goal 300000)");
+        if let Some(p) = python {
+            println!("  Python clients/python/skyhook.py: {p:.0} steps/s (goal 100000)");
+        }
+    }
     Ok(())
 }

@@ -36,6 +36,8 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Monitor(a) => monitor::run(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Serve(a)) => bench::serve(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Jitter(a)) => bench::jitter(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Throughput(a)) => bench::throughput(&a).map(|_| 0),
     }
 }
 
