@@ -6,9 +6,8 @@ mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Duration;
 
-use common::{check, instance, scratch, Proc, QRM};
+use common::{scratch, QRM};
 
 /// target/<profile>, where cargo put the qrm binary and the C library.
 fn target_dir() -> PathBuf {
@@ -143,48 +142,7 @@ fn a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit() {
         &exe,
         &libdir,
     );
-    let scenario = "config/scenarios/demo.toml";
-    let offline = dir.join("offline.csv");
-    check(
-        &Command::new(QRM)
-            .args([
-                "simulate",
-                "--scenario",
-                scenario,
-                "--out",
-                offline.to_str().unwrap(),
-            ])
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .output()
-            .unwrap(),
-        "simulate",
-    );
-    let inst = instance("cskyhook");
-    let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            scenario,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
-    let out = Command::new(&exe).arg(&inst).output().unwrap();
-    let text = check(&out, "skyhook.c");
-    assert!(text.contains("answered 5001 samples"), "{text}");
-    check(&plant.finish(Duration::from_secs(60)), "plant");
-    assert!(
-        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
-    );
+    common::external_skyhook_matches_offline("cskyhook", &mut Command::new(&exe));
     // Errors come back as codes with a message.
     let out = Command::new(&exe)
         .arg("no-such-plant-here")

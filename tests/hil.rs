@@ -460,48 +460,7 @@ fn the_rust_example_controller_drives_the_plant_like_the_internal_skyhook() {
     // Built by `cargo test --workspace` beside the qrm binary.
     let example = Path::new(QRM).parent().unwrap().join("examples/skyhook");
     assert!(example.exists(), "{} not built", example.display());
-    let dir = scratch("example");
-    let scenario = "config/scenarios/demo.toml";
-    let offline = dir.join("offline.csv");
-    let o = Command::new(QRM)
-        .args([
-            "simulate",
-            "--scenario",
-            scenario,
-            "--out",
-            offline.to_str().unwrap(),
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap();
-    check(&o, "simulate");
-    let inst = instance("example");
-    let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            scenario,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
-    let ctl = Command::new(&example).arg(&inst).output().unwrap();
-    let out = check(&ctl, "example");
-    assert!(out.contains("answered 5001 samples"), "{out}");
-    check(&plant.finish(Duration::from_secs(60)), "plant");
-    // Same law, same bits: the external controller equals the scenario's internal skyhook.
-    assert!(
-        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
-    );
+    common::external_skyhook_matches_offline("example", &mut Command::new(&example));
 }
 
 #[test]

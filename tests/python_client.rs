@@ -115,7 +115,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
     assert!(text.contains(&tail), "{text}");
 }
 
-fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> (serde_json::Value, String) {
+fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> serde_json::Value {
     let inst = instance(test);
     let record = dir.join("run");
     let mut args = vec![
@@ -139,41 +139,21 @@ fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> (serde_json::Val
         .current_dir(client_dir())
         .output()
         .unwrap();
-    let text = check(&out, "skyhook.py");
-    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
-    (serde_json::from_str(&summary).unwrap(), text)
+    check(&out, "skyhook.py");
+    serde_json::from_str(&check(&plant.finish(Duration::from_secs(120)), "plant")).unwrap()
 }
 
 #[test]
 fn the_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
-    let dir = scratch("py-lockstep");
-    let offline = dir.join("offline.csv");
-    check(
-        &Command::new(QRM)
-            .args([
-                "simulate",
-                "--scenario",
-                "config/scenarios/demo.toml",
-                "--out",
-                offline.to_str().unwrap(),
-            ])
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
-            .output()
-            .unwrap(),
-        "simulate",
-    );
-    let (v, text) = run_python_skyhook(&["--mode", "lockstep"], "pylock", &dir);
-    assert!(text.contains("answered 5001 samples"), "{text}");
-    assert_eq!(v["end"]["reason"], "completed");
-    assert!(
-        std::fs::read(offline).unwrap() == std::fs::read(dir.join("run/trajectory.csv")).unwrap()
-    );
+    let mut py = Command::new(python());
+    py.arg("skyhook.py").current_dir(client_dir());
+    common::external_skyhook_matches_offline("pylock", &mut py);
 }
 
 #[test]
 fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
     let dir = scratch("py-realtime");
-    let (v, _) = run_python_skyhook(
+    let v = run_python_skyhook(
         &[
             "--mode",
             "realtime",

@@ -174,3 +174,53 @@ pub fn lockstep_run(
         serde_json::from_str(&summary).expect("summary.json on stdout"),
     )
 }
+
+/// Runs `controller` (given the instance as its last argument) against a
+/// lockstep plant with the demo scenario's road and an external damper, and
+/// checks the trajectory bit for bit against `qrm simulate` of the scenario,
+/// whose internal skyhook (2000 N s/m, 400 N m) is the law every shipped
+/// example implements. Returns the controller's stdout.
+pub fn external_skyhook_matches_offline(test: &str, controller: &mut Command) -> String {
+    let dir = scratch(test);
+    let scenario = "config/scenarios/demo.toml";
+    let offline = dir.join("offline.csv");
+    let o = Command::new(QRM)
+        .args([
+            "simulate",
+            "--scenario",
+            scenario,
+            "--out",
+            offline.to_str().unwrap(),
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    check(&o, "simulate");
+    let inst = instance(test);
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let out = check(&controller.arg(&inst).output().unwrap(), "controller");
+    assert!(out.contains("answered 5001 samples"), "{out}");
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    // Same law, same bits: the external controller equals the internal skyhook.
+    assert!(
+        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
+    );
+    out
+}
