@@ -1008,7 +1008,8 @@ mod tests {
         }
     }
 
-    fn run_with(policy: OverrunPolicy, mode: Mode, steps: u64) -> (RunOutcome, Vec<StepRecord>) {
+    /// The Table 1 rover at rest on a flat plate, passive, at 1 kHz.
+    fn flat_plant() -> (Plant, InternalInputs) {
         let p = Params::TABLE1;
         let plant = Plant::new(
             Model::new(p).unwrap(),
@@ -1022,11 +1023,22 @@ mod tests {
             InputSampling::Sampled,
             DT,
         );
-        let cfg = RunConfig {
+        (plant, internal)
+    }
+
+    /// A run of `steps` at 1 kHz with sleep waits, first deadline 1 ms in.
+    fn config(
+        mode: Mode,
+        steps: u64,
+        road: Source,
+        damper: Source,
+        policy: OverrunPolicy,
+    ) -> RunConfig {
+        RunConfig {
             mode,
             steps,
-            road: Source::Internal,
-            damper: Source::Internal,
+            road,
+            damper,
             pacer: PacerConfig {
                 period_ns: DT,
                 wait: WaitStrategy::Sleep,
@@ -1038,7 +1050,12 @@ mod tests {
             start_delay_ns: DT,
             limits: crate::safety::Limits::default(),
             watchdog: crate::safety::Watchdog::default(),
-        };
+        }
+    }
+
+    fn run_with(policy: OverrunPolicy, mode: Mode, steps: u64) -> (RunOutcome, Vec<StepRecord>) {
+        let (plant, internal) = flat_plant();
+        let cfg = config(mode, steps, Source::Internal, Source::Internal, policy);
         let clock = FakeClock::new(1_000_000_000);
         let mut sink = StallingSink {
             clock: &clock,
@@ -1177,35 +1194,17 @@ mod tests {
         steps: u64,
         f: F,
     ) -> (RunOutcome, Vec<StepRecord>, Vec<SensorSample>) {
-        let p = Params::TABLE1;
-        let plant = Plant::new(
-            Model::new(p).unwrap(),
-            IntegratorKind::Rk4,
-            DT,
-            equilibrium(&p, 0.0).unwrap().state(),
-        );
-        let internal = InternalInputs::new(
-            &RoadProfile::Flat { height_m: 0.0 },
-            Controller::Passive {},
-            InputSampling::Sampled,
-            DT,
-        );
+        let (plant, internal) = flat_plant();
         let cfg = RunConfig {
-            mode,
-            steps,
-            road,
-            damper: Source::External,
-            pacer: PacerConfig {
-                period_ns: DT,
-                wait: WaitStrategy::Sleep,
-                policy: OverrunPolicy::default(),
-                grace_steps: 0,
-            },
-            lockstep_timeout_ns: 1_000_000_000,
-            stats_interval_ns: 100_000_000,
-            start_delay_ns: DT,
             limits,
             watchdog,
+            ..config(
+                mode,
+                steps,
+                road,
+                Source::External,
+                OverrunPolicy::default(),
+            )
         };
         let clock = FakeClock::new(1_000_000_000);
         let t = Responder::new(f);

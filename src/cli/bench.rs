@@ -84,28 +84,30 @@ fn first_line(child: &mut std::process::Child) -> Result<String> {
 type Factory<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
-/// The ping (sample-sized) and pong (command-sized) services, latest value.
+/// A latest-value service `qrm-bench/<name>/<leg>` of `T`.
+fn latest_value<T: ZeroCopySend + std::fmt::Debug + Copy + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    leg: &str,
+) -> Result<Factory<T>> {
+    node.service_builder(&format!("qrm-bench/{name}/{leg}").as_str().try_into()?)
+        .publish_subscribe::<T>()
+        .history_size(0)
+        .subscriber_max_buffer_size(1)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))
+}
+
+/// The ping (sample-sized) and pong (command-sized) services.
 fn iox_services(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> Result<(Factory<SensorSample>, Factory<DamperCommand>)> {
-    let ping = node
-        .service_builder(&format!("qrm-bench/{name}/ping").as_str().try_into()?)
-        .publish_subscribe::<SensorSample>()
-        .history_size(0)
-        .subscriber_max_buffer_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let pong = node
-        .service_builder(&format!("qrm-bench/{name}/pong").as_str().try_into()?)
-        .publish_subscribe::<DamperCommand>()
-        .history_size(0)
-        .subscriber_max_buffer_size(1)
-        .enable_safe_overflow(true)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    Ok((ping, pong))
+    Ok((
+        latest_value(node, name, "ping")?,
+        latest_value(node, name, "pong")?,
+    ))
 }
 
 /// The echo side, in its own process.
