@@ -251,22 +251,14 @@ fn sigterm_writes_a_complete_run_folder() {
     let dir = scratch("sigterm");
     let inst = instance("term");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--duration-s",
-            "60",
-            "--record",
-            record.to_str().unwrap(),
-            "--json",
-            "--no-plots",
-        ],
-    );
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "60",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     std::thread::sleep(Duration::from_millis(800));
     let pid = plant.0.as_ref().unwrap().id();
     common::signal(pid, 15);
@@ -295,37 +287,23 @@ fn sigterm_writes_a_complete_run_folder() {
 fn a_second_plant_on_the_same_instance_is_refused() {
     let dir = scratch("second");
     let inst = instance("two");
-    let first = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--duration-s",
-            "3",
-            "--record",
-            dir.join("a").to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let first = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "3",
+        "--record",
+        dir.join("a").to_str().unwrap(),
+    ]);
     std::thread::sleep(Duration::from_millis(500));
-    let second = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--duration-s",
-            "1",
-            "--record",
-            dir.join("b").to_str().unwrap(),
-            "--no-plots",
-        ],
-    )
+    let second = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "1",
+        "--record",
+        dir.join("b").to_str().unwrap(),
+    ])
     .finish(Duration::from_secs(20));
     assert!(!second.status.success());
     let err = String::from_utf8_lossy(&second.stderr);
@@ -341,25 +319,18 @@ fn lockstep_refuses_to_start_without_its_sources() {
     let dir = scratch("timeout");
     let inst = instance("to");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--connect-timeout-s",
-            "0.3",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    )
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
+        "--connect-timeout-s",
+        "0.3",
+        "--record",
+        record.to_str().unwrap(),
+    ])
     .finish(Duration::from_secs(20));
     assert!(!plant.status.success());
     let err = String::from_utf8_lossy(&plant.stderr);
@@ -371,28 +342,20 @@ fn lockstep_controller_killed_mid_run_times_out_and_keeps_the_records() {
     let dir = scratch("killed");
     let inst = instance("kill");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--duration-s",
-            "1000",
-            "--lockstep-timeout-ms",
-            "300",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-            "--json",
-        ],
-    );
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
+        "--duration-s",
+        "1000",
+        "--lockstep-timeout-ms",
+        "300",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
     let ctl = Proc::spawn(
         "control",
         &["control", "passive", "--instance", &inst, "--wait", "poll"],
@@ -467,21 +430,14 @@ fn the_rust_example_controller_drives_the_plant_like_the_internal_skyhook() {
 fn monitors_stream_the_stats_until_the_plant_ends() {
     let dir = scratch("monitor");
     let inst = instance("mon");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--duration-s",
-            "1.5",
-            "--record",
-            dir.join("run").to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "1.5",
+        "--record",
+        dir.join("run").to_str().unwrap(),
+    ]);
     let monitors: Vec<Proc> = (0..3)
         .map(|_| {
             Proc::spawn(

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{check, instance, scratch, signal, Proc, QRM};
+use common::{check, demo_plant as plant, instance, scratch, signal, Proc, QRM};
 use qrm_bridge::wire::{sensor_flags, DamperCommand, PROTOCOL_VERSION};
 use qrm_clients::{is_final, PlantClient, SampleWait};
 
@@ -19,18 +19,6 @@ fn json(out: &std::process::Output) -> serde_json::Value {
             String::from_utf8_lossy(&out.stderr)
         )
     })
-}
-
-fn plant(args: &[&str]) -> Proc {
-    let mut v = vec![
-        "plant",
-        "--scenario",
-        "config/scenarios/demo.toml",
-        "--json",
-        "--no-plots",
-    ];
-    v.extend_from_slice(args);
-    Proc::spawn("plant", &v)
 }
 
 #[test]

@@ -224,3 +224,16 @@ pub fn external_skyhook_matches_offline(test: &str, controller: &mut Command) ->
     );
     out
 }
+
+/// `qrm plant` on the demo scenario with `--json --no-plots` and `args`.
+pub fn demo_plant(args: &[&str]) -> Proc {
+    let mut v = vec![
+        "plant",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--json",
+        "--no-plots",
+    ];
+    v.extend_from_slice(args);
+    Proc::spawn("plant", &v)
+}
