@@ -80,9 +80,9 @@ pub fn demo_plant_10khz() -> (qrm_plant::Plant, qrm_plant::InternalInputs) {
 }
 
 /// Realtime at 10 kHz with spin, internal sources, catch-up overruns.
-pub fn spin_10khz(steps: u64, grace_steps: u64) -> qrm_bridge::runner::RunConfig {
+pub fn spin_10khz(steps: u64, grace_steps: u64) -> qrm_bridge::step_loop::RunConfig {
     use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
-    use qrm_bridge::runner::{Mode, RunConfig, Source};
+    use qrm_bridge::step_loop::{Mode, RunConfig, Source};
     RunConfig {
         mode: Mode::Realtime,
         steps,

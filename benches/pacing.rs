@@ -13,8 +13,8 @@ use std::sync::atomic::AtomicBool;
 
 use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::runner::run;
-use qrm_bridge::services::PlantPorts;
+use qrm_bridge::step_loop::run;
+use qrm_bridge::ports::PlantPorts;
 
 fn main() {
     println!("machine: {}", common::machine());

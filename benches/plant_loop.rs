@@ -15,8 +15,8 @@ use std::sync::atomic::AtomicBool;
 use qrm_bridge::clock::{monotonic_ns, MonotonicClock};
 use qrm_bridge::records::Hist;
 use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::runner::run;
-use qrm_bridge::services::PlantPorts;
+use qrm_bridge::step_loop::run;
+use qrm_bridge::ports::PlantPorts;
 use qrm_plant::StageInputs;
 
 fn main() {

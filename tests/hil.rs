@@ -137,7 +137,7 @@ fn realtime_records_one_entry_per_step() {
     // A monitor sees live snapshots on qrm/<instance>/stats, about 10 a second.
     let t0 = std::time::Instant::now();
     let ports = loop {
-        match qrm_bridge::services::ClientPorts::open(&inst, "stats-probe", false) {
+        match qrm_bridge::ports::ClientPorts::open(&inst, "stats-probe", false) {
             Ok(p) => break p,
             Err(_) if t0.elapsed() < Duration::from_secs(10) => {
                 std::thread::sleep(Duration::from_millis(20))

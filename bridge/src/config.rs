@@ -7,7 +7,7 @@ use qrm_plant::FieldError;
 use serde::{Deserialize, Serialize};
 
 use crate::pacing::{OverrunPolicy, WaitStrategy};
-use crate::runner::{Mode, Source};
+use crate::step_loop::{Mode, Source};
 use crate::safety::{Limits, Watchdog};
 
 /// The `[realtime]` table.
@@ -204,7 +204,7 @@ impl PlantConfig {
                 "realtime or lockstep (offline runs are `qrm simulate`)",
             ));
         }
-        crate::services::ServiceNames::new(&self.instance).map_err(|_| {
+        crate::ports::ServiceNames::new(&self.instance).map_err(|_| {
             FieldError::text("instance", &self.instance, "1 to 64 of A-Z a-z 0-9 _ -")
         })?;
         if let Some(r) = self.rate_hz {

@@ -9,6 +9,7 @@
 //! sample (lockstep goes on) but is rejected: the last valid command holds.
 
 use crate::safety::SourceCounts;
+use crate::step_loop::SourceKind;
 use crate::wire::{command_flags, DamperCommand, RoadCommand, PROTOCOL_VERSION};
 
 /// The fields every command payload shares.
@@ -81,8 +82,8 @@ pub struct Observed<T> {
 /// The intake state of one source.
 #[derive(Debug, Clone)]
 pub struct SourceIntake<T> {
-    /// `road` or `damper`, for messages.
-    pub name: &'static str,
+    /// Which source, for messages.
+    pub kind: SourceKind,
     /// The newest accepted command not yet applied.
     pub pending: Option<Observed<T>>,
     /// The newest `answers_step` of any well-formed command (lockstep waits on it).
@@ -102,9 +103,9 @@ pub struct SourceIntake<T> {
 
 impl<T: Command> SourceIntake<T> {
     /// A source that has sent nothing yet.
-    pub fn new(name: &'static str) -> Self {
+    pub fn new(kind: SourceKind) -> Self {
         SourceIntake {
-            name,
+            kind,
             pending: None,
             answered: None,
             estop_request: None,
@@ -130,9 +131,9 @@ impl<T: Command> SourceIntake<T> {
                 eprintln!(
                     "qrm plant: dropping {} commands of protocol version {} (this plant speaks {PROTOCOL_VERSION}); \
                      all of them are counted in summary.json counts.{}.wrong_version",
-                    self.name,
+                    self.kind,
                     c.version(),
-                    self.name
+                    self.kind
                 );
             }
             return;
@@ -145,7 +146,7 @@ impl<T: Command> SourceIntake<T> {
                     eprintln!(
                         "qrm plant: a second {} publisher ({origin:x}) is sending while the first ({owner:x}) is \
                          alive; its commands are dropped (counts.{}.foreign_publisher)",
-                        self.name, self.name
+                        self.kind, self.kind
                     );
                 }
                 return;
@@ -214,7 +215,7 @@ mod tests {
 
     #[test]
     fn drops_and_counts_each_kind() {
-        let mut s = SourceIntake::<DamperCommand>::new("damper");
+        let mut s = SourceIntake::<DamperCommand>::new(SourceKind::Damper);
         s.offer(cmd(1, 0, 1.0), 7, 10, true, 3);
         assert_eq!(s.pending.unwrap().cmd.t_a_nm, 1.0);
         s.offer(cmd(1, 1, 2.0), 7, 11, true, 3); // same seq
@@ -261,7 +262,7 @@ mod tests {
 
     #[test]
     fn estop_requests_are_noted() {
-        let mut s = SourceIntake::<DamperCommand>::new("damper");
+        let mut s = SourceIntake::<DamperCommand>::new(SourceKind::Damper);
         s.offer(
             DamperCommand {
                 flags: command_flags::ESTOP_REQUEST,

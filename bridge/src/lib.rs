@@ -1,18 +1,20 @@
-//! qrm-bridge: the hard-rate plant service. Wire types, iceoryx2 services,
-//! the step loop with its pacing, and the latency records.
+//! qrm-bridge: the hard-rate plant service. Wire types, iceoryx2 ports, the
+//! step loop with its pacing, the flight log and the run folder made from it.
 
 pub mod clock;
 pub mod config;
+pub mod export;
+pub mod flight_log;
 pub mod intake;
 pub mod jitter;
 pub mod pacing;
+pub mod plant_service;
+pub mod ports;
 pub mod records;
 pub mod replay;
 pub mod rt;
 pub mod run_folder;
-pub mod runner;
 pub mod safety;
-pub mod service;
-pub mod services;
 pub mod signals;
+pub mod step_loop;
 pub mod wire;

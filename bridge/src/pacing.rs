@@ -208,6 +208,11 @@ impl Pacer {
         self.counts
     }
 
+    /// The deadline the next wait waits for \[ns\].
+    pub fn next_deadline_ns(&self) -> u64 {
+        self.deadline_ns(self.next_tick)
+    }
+
     /// The deadline of wall tick `tick` \[ns\].
     pub fn deadline_ns(&self, tick: u64) -> u64 {
         self.t0_ns + tick * self.cfg.period_ns

@@ -1,23 +1,26 @@
-//! `qrm replay RUN_DIR`: re-runs a recorded run offline from its
-//! `commands.csv` (with the copied `scenario.toml` and `rover.toml`, and
-//! `summary.json` for dt, steps and sources) and checks every trajectory row
-//! bit for bit against `trajectory.csv`.
+//! `qrm replay RUN_DIR`: re-runs a recorded run offline through the step
+//! loop, with the inputs of its `commands.csv` (and the copied
+//! `scenario.toml` and `rover.toml`; dt, sources, integrator and input
+//! sampling from the header of `steps.qlog`), and checks every trajectory
+//! row bit for bit against `trajectory.csv`.
 //!
 //! The commands file holds what was applied at each step, after limits and
 //! fallbacks, so late and missing commands of a realtime run replay as they
 //! happened: an external plate as the first-order hold of `u_m, u_dot_m_s`,
 //! the torque held over the step; an internal road from the scenario itself.
 
-use std::io::{BufRead, BufReader};
+use std::io::{BufRead, BufReader, Lines};
 use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
 
-use qrm_plant::sim::{hold_stages, initial_state};
 use qrm_plant::trajectory::format_row;
-use qrm_plant::{InternalInputs, Model, Params, Plant, Scenario, StageInputs};
+use qrm_plant::{Params, Scenario, Setup};
 use serde::Serialize;
 
-use crate::run_folder::COMMAND_COLUMNS;
-use crate::runner::Source;
+use crate::clock::MonotonicClock;
+use crate::export::COMMAND_COLUMNS;
+use crate::flight_log::{self, FlightLogReader, LogRecord, StepSink};
+use crate::step_loop::{EndReason, Offline, RunConfig, Script, ScriptRow, Source, StepLoop};
 
 /// Why a replay could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -30,6 +33,9 @@ pub enum ReplayError {
         /// The OS error.
         source: std::io::Error,
     },
+    /// The run's flight log is missing or unreadable.
+    #[error("ReplayError::Log: {0}")]
+    Log(#[from] flight_log::FlightLogError),
     /// A file is not what the plant writes.
     #[error("ReplayError::Format: {}: line {line}: {what}", path.display())]
     Format {
@@ -60,7 +66,7 @@ pub struct Difference {
 pub struct ReplayReport {
     /// Steps replayed.
     pub steps: u64,
-    /// Rows in `trajectory.csv`.
+    /// Data rows in `trajectory.csv`.
     pub recorded_rows: u64,
     /// Every row identical.
     pub identical: bool,
@@ -83,57 +89,137 @@ fn format_err(path: &Path, line: usize, what: impl Into<String>) -> ReplayError 
     }
 }
 
-/// Replays `dir` and compares.
-pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
-    let summary_path = dir.join("summary.json");
-    let text = std::fs::read_to_string(&summary_path).map_err(io_err(&summary_path))?;
-    let summary: serde_json::Value = serde_json::from_str(&text)
-        .map_err(|e| format_err(&summary_path, e.line(), e.to_string()))?;
-    let field = |k: &str| {
-        summary
-            .get(k)
-            .ok_or_else(|| format_err(&summary_path, 1, format!("no `{k}`")))
-    };
-    let dt_ns = field("dt_ns")?
-        .as_u64()
-        .ok_or_else(|| format_err(&summary_path, 1, "`dt_ns` is not a number"))?;
-    let source = |k: &str| -> Result<Source, ReplayError> {
-        serde_json::from_value(field(k)?.clone())
-            .map_err(|e| format_err(&summary_path, 1, format!("`{k}`: {e}")))
-    };
-    let road_source = source("road")?;
+type FileLines = Lines<BufReader<std::fs::File>>;
 
+fn open_lines(path: &Path) -> Result<FileLines, ReplayError> {
+    Ok(BufReader::new(std::fs::File::open(path).map_err(io_err(path))?).lines())
+}
+
+/// The rows of `commands.csv` as the loop's script.
+struct CommandsScript {
+    path: PathBuf,
+    lines: FileLines,
+    error: Option<ReplayError>,
+}
+
+impl CommandsScript {
+    fn parse(&mut self, k: u64) -> Result<Option<ScriptRow>, ReplayError> {
+        let line_no = k as usize + 2;
+        let Some(line) = self.lines.next() else {
+            return Ok(None);
+        };
+        let line = line.map_err(io_err(&self.path))?;
+        let f: Vec<&str> = line.split(',').collect();
+        let num = |j: usize| -> Result<f64, ReplayError> {
+            f.get(j).and_then(|v| v.parse::<f64>().ok()).ok_or_else(|| {
+                format_err(&self.path, line_no, format!("column {} is not a number", j + 1))
+            })
+        };
+        let step = num(0)? as u64;
+        if step != k {
+            return Err(format_err(&self.path, line_no, format!("step {step}, expected {k}")));
+        }
+        Ok(Some(ScriptRow {
+            u_m: num(2)?,
+            u_dot_m_s: num(3)?,
+            t_a_nm: num(4)?,
+        }))
+    }
+}
+
+impl Script for CommandsScript {
+    fn row(&mut self, k: u64) -> Option<ScriptRow> {
+        match self.parse(k) {
+            Ok(r) => r,
+            Err(e) => {
+                self.error = Some(e);
+                None
+            }
+        }
+    }
+}
+
+/// Compares each replayed row with the recorded one.
+struct Comparer {
+    path: PathBuf,
+    names: Vec<String>,
+    lines: FileLines,
+    line: String,
+    rows: u64,
+    first_difference: Option<Difference>,
+    error: Option<ReplayError>,
+}
+
+impl StepSink for Comparer {
+    fn begin(&mut self, rec: &LogRecord) {
+        let recorded = match self.lines.next() {
+            Some(Ok(l)) => {
+                self.rows += 1;
+                l
+            }
+            Some(Err(e)) => {
+                self.error.get_or_insert(io_err(&self.path)(e));
+                return;
+            }
+            None => String::new(),
+        };
+        format_row(&rec.sample(), &mut self.line);
+        let replayed = self.line.trim_end();
+        if replayed == recorded || self.first_difference.is_some() {
+            return;
+        }
+        let columns = replayed
+            .split(',')
+            .zip(recorded.split(','))
+            .enumerate()
+            .filter(|(_, (a, b))| a != b)
+            .map(|(j, (a, b))| {
+                format!(
+                    "{}: recorded {b}, replayed {a}",
+                    self.names.get(j).map_or("?", |s| s.as_str())
+                )
+            })
+            .collect();
+        self.first_difference = Some(Difference {
+            step: rec.step,
+            recorded,
+            replayed: replayed.to_string(),
+            columns,
+        });
+    }
+
+    fn commit(&mut self, _compute_ns: u64) {}
+}
+
+/// The scenario and rover of a run folder, at the run's dt, integrator and sampling.
+fn load_inputs(dir: &Path, log: &FlightLogReader) -> Result<(Scenario, Params), ReplayError> {
+    let run = &log.header().run;
     let scenario_path = dir.join("scenario.toml");
     let text = std::fs::read_to_string(&scenario_path).map_err(io_err(&scenario_path))?;
-    let mut scenario = Scenario::from_toml_str(&text, dir)
-        .map_err(|e| format_err(&scenario_path, 1, e.to_string()))?;
-    if let Some(i) = summary.get("integrator").and_then(|v| v.as_str()) {
-        scenario.integrator = i
-            .parse()
-            .map_err(|e: qrm_plant::FieldError| format_err(&summary_path, 1, e.to_string()))?;
+    let bad = |e: &dyn std::fmt::Display| format_err(&scenario_path, 1, e.to_string());
+    let mut scenario = Scenario::from_toml_str(&text, dir).map_err(|e| bad(&e))?;
+    if scenario.dt_ns != run.dt_ns {
+        scenario = scenario.with_dt(run.dt_ns as f64 / 1e9).map_err(|e| bad(&e))?;
     }
-    if let Some(i) = summary.get("inputs").and_then(|v| v.as_str()) {
-        scenario.inputs = i
-            .parse()
-            .map_err(|e: qrm_plant::FieldError| format_err(&summary_path, 1, e.to_string()))?;
-    }
+    let log_err = |e: qrm_plant::FieldError| format_err(log.path(), 1, e.to_string());
+    scenario.integrator = run.integrator.parse().map_err(log_err)?;
+    scenario.inputs = run.inputs.parse().map_err(log_err)?;
     let rover_path = dir.join("rover.toml");
     let params =
         Params::load(&rover_path).map_err(|e| format_err(&rover_path, 1, e.to_string()))?;
-    let (x0, _) = initial_state(&params, &scenario)
-        .map_err(|e| format_err(&scenario_path, 1, e.to_string()))?;
-    let model = Model::new(params).map_err(|e| format_err(&rover_path, 1, e.to_string()))?;
-    let mut plant = Plant::new(model, scenario.integrator, dt_ns, x0);
-    let mut internal =
-        InternalInputs::new(&scenario.road, scenario.controller, scenario.inputs, dt_ns);
-    let dt_s = plant.dt_s();
+    Ok((scenario, params))
+}
 
+/// Replays `dir` and compares.
+pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
+    let log = FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?;
+    let (scenario, params) = load_inputs(dir, &log)?;
+    let setup = Setup::new(params, &scenario)
+        .map_err(|e| format_err(&dir.join("rover.toml"), 1, e.to_string()))?;
     let cmd_path = dir.join("commands.csv");
     let traj_path = dir.join("trajectory.csv");
-    let cmds = BufReader::new(std::fs::File::open(&cmd_path).map_err(io_err(&cmd_path))?);
-    let traj = BufReader::new(std::fs::File::open(&traj_path).map_err(io_err(&traj_path))?);
-    let mut cmd_lines = cmds.lines();
-    let mut traj_lines = traj.lines();
+    let steps = open_lines(&cmd_path)?.count().saturating_sub(1) as u64;
+    let mut cmd_lines = open_lines(&cmd_path)?;
     match cmd_lines.next() {
         Some(Ok(h)) if h == COMMAND_COLUMNS => {}
         _ => {
@@ -144,73 +230,39 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
             ))
         }
     }
+    let mut traj_lines = open_lines(&traj_path)?;
     let header = match traj_lines.next() {
         Some(Ok(h)) => h,
         _ => return Err(format_err(&traj_path, 1, "no header")),
     };
-    let names: Vec<String> = header.split(',').map(String::from).collect();
-
-    let mut line = String::with_capacity(400);
-    let mut steps = 0u64;
-    let mut first_difference = None;
-    for (i, (c, t)) in cmd_lines.zip(traj_lines.by_ref()).enumerate() {
-        let c = c.map_err(io_err(&cmd_path))?;
-        let recorded = t.map_err(io_err(&traj_path))?;
-        let f: Vec<&str> = c.split(',').collect();
-        let num = |j: usize| -> Result<f64, ReplayError> {
-            f.get(j).and_then(|v| v.parse::<f64>().ok()).ok_or_else(|| {
-                format_err(
-                    &cmd_path,
-                    i + 2,
-                    format!("column {} is not a number", j + 1),
-                )
-            })
-        };
-        let k = num(0)? as u64;
-        if k != i as u64 {
-            return Err(format_err(
-                &cmd_path,
-                i + 2,
-                format!("step {k}, expected {i}"),
-            ));
-        }
-        let (u, u_dot, t_a) = (num(2)?, num(3)?, num(4)?);
-        let plate = match road_source {
-            Source::Internal => internal.road_stages(k),
-            Source::External => hold_stages(u, u_dot, dt_s),
-        };
-        let stage = StageInputs::from_road(plate, t_a);
-        let row = plant.sample(&stage.start);
-        format_row(&row, &mut line);
-        let replayed = line.trim_end();
-        if replayed != recorded && first_difference.is_none() {
-            let columns = replayed
-                .split(',')
-                .zip(recorded.split(','))
-                .enumerate()
-                .filter(|(_, (a, b))| a != b)
-                .map(|(j, (a, b))| {
-                    format!(
-                        "{}: recorded {b}, replayed {a}",
-                        names.get(j).map_or("?", |s| s.as_str())
-                    )
-                })
-                .collect();
-            first_difference = Some(Difference {
-                step: k,
-                recorded: recorded.clone(),
-                replayed: replayed.to_string(),
-                columns,
-            });
-        }
-        plant.advance(&stage);
-        steps += 1;
+    let mut script = CommandsScript {
+        path: cmd_path,
+        lines: cmd_lines,
+        error: None,
+    };
+    let comparer = Comparer {
+        path: traj_path,
+        names: header.split(',').map(String::from).collect(),
+        lines: traj_lines,
+        line: String::with_capacity(400),
+        rows: 0,
+        first_difference: None,
+        error: None,
+    };
+    let road_too = log.header().run.road == Source::External;
+    let cfg = RunConfig::offline(steps, scenario.dt_ns);
+    let (outcome, mut cmp) = StepLoop::new(setup.plant, setup.inputs, &cfg, &Offline, &MonotonicClock, comparer)
+        .replaying(&mut script, road_too)
+        .run(&AtomicBool::new(false));
+    if let Some(e) = script.error.take().or(cmp.error.take()) {
+        return Err(e);
     }
-    let extra = traj_lines.count() as u64;
+    debug_assert!(!matches!(outcome.end, EndReason::ScriptEnded { .. }));
+    let extra = cmp.lines.by_ref().count() as u64;
     Ok(ReplayReport {
-        steps,
-        recorded_rows: steps + extra,
-        identical: first_difference.is_none() && extra == 0,
-        first_difference,
+        steps: outcome.counts.steps,
+        recorded_rows: cmp.rows + extra,
+        identical: cmp.first_difference.is_none() && extra == 0,
+        first_difference: cmp.first_difference,
     })
 }

@@ -7,6 +7,8 @@ use serde::{Deserialize, Serialize};
 
 use qrm_plant::FieldError;
 
+use crate::step_loop::TripCause;
+
 /// What a limit does to a command beyond it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -145,23 +147,23 @@ impl Watchdog {
 
     /// The cause and offending value if the state trips the e-stop.
     #[inline]
-    pub fn trips(&self, s: &qrm_plant::State) -> Option<(&'static str, f64)> {
+    pub fn trips(&self, s: &qrm_plant::State) -> Option<(TripCause, f64)> {
         if !s.is_finite() {
             let bad = s
                 .to_array()
                 .into_iter()
                 .find(|v| !v.is_finite())
                 .unwrap_or(f64::NAN);
-            return Some(("non-finite state", bad));
+            return Some((TripCause::NonFiniteState, bad));
         }
         if let Some(b) = self.max_abs_beta_rad {
             if s.beta_rad.abs() > b {
-                return Some(("|beta| beyond watchdog.max_abs_beta_rad", s.beta_rad));
+                return Some((TripCause::BetaLimit, s.beta_rad));
             }
         }
         if let Some(z) = self.max_abs_z_m {
             if s.z_m.abs() > z {
-                return Some(("|z| beyond watchdog.max_abs_z_m", s.z_m));
+                return Some((TripCause::ZLimit, s.z_m));
             }
         }
         None
@@ -297,15 +299,12 @@ mod tests {
             beta_rad: -1.2,
             ..ok
         };
-        assert_eq!(
-            w.trips(&s).unwrap().0,
-            "|beta| beyond watchdog.max_abs_beta_rad"
-        );
+        assert_eq!(w.trips(&s).unwrap().0, TripCause::BetaLimit);
         let s = qrm_plant::State {
             z_m: f64::NAN,
             ..ok
         };
-        assert_eq!(w.trips(&s).unwrap().0, "non-finite state");
+        assert_eq!(w.trips(&s).unwrap().0, TripCause::NonFiniteState);
         assert_eq!(
             Watchdog::default().trips(&qrm_plant::State { z_m: 1e9, ..ok }),
             None

@@ -1,5 +1,5 @@
 //! qrm-plant: the quarter rover model with trailing-arm suspension on a
-//! hydro-pulse rig (`spec/MODEL.md`), pure and deterministic: no IPC, no
+//! hydro-pulse rig (`docs/model.md`), pure and deterministic: no IPC, no
 //! clocks, no threads, and no allocation in a step.
 //!
 //! - [`Params`] (Table 1) and [`Model`] (the equations of motion);
@@ -18,7 +18,9 @@ pub mod linearize;
 pub mod metrics;
 pub mod model;
 pub mod params;
+pub mod plant;
 pub mod road;
+pub mod sampling;
 pub mod scenario;
 pub mod sim;
 pub mod state;
@@ -35,5 +37,7 @@ pub use model::{Energy, Model, Outputs};
 pub use params::{LoadParamsError, Params, ParamsError};
 pub use road::{RoadProfile, RoadSample, RoadSampler};
 pub use scenario::{LoadScenarioError, Scenario, ScenarioError};
-pub use sim::{InputSampling, InternalInputs, Plant, Sample, Simulation, SimulationError};
+pub use plant::{Plant, Sample};
+pub use sampling::{hold_stages, InputSampling, InternalInputs};
+pub use sim::{initial_state, Setup, Simulation, SimulationError};
 pub use state::{Derivatives, Inputs, StageInputs, State};

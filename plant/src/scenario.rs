@@ -16,7 +16,7 @@ use crate::road::{
     CosineBump, DriveFileError, DriveTrace, Iso8608Road, PhasesError, RectBump, RoadClass,
     RoadProfile, SineSweep, SweepLaw,
 };
-use crate::sim::InputSampling;
+use crate::sampling::InputSampling;
 use crate::state::State;
 
 /// How the run starts.

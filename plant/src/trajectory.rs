@@ -3,7 +3,7 @@
 
 use std::io::{self, Write};
 
-use crate::sim::Sample;
+use crate::plant::Sample;
 
 /// The columns, in order.
 pub const COLUMNS: [&str; 14] = [

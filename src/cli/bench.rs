@@ -116,7 +116,7 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
     match a.kind.as_str() {
         "iox" => {
             let node =
-                qrm_bridge::services::node(&format!("qrm-bench-echo-{}", std::process::id()))?;
+                qrm_bridge::ports::node(&format!("qrm-bench-echo-{}", std::process::id()))?;
             let (ping, pong) = iox_services(&node, &a.name)?;
             let sub = ping
                 .subscriber_builder()
@@ -206,7 +206,7 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
 }
 
 fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<u64>> {
-    let node = qrm_bridge::services::node(&format!("qrm-bench-ping-{}", std::process::id()))?;
+    let node = qrm_bridge::ports::node(&format!("qrm-bench-ping-{}", std::process::id()))?;
     let (ping, pong) = iox_services(&node, name)?;
     let publ = ping
         .publisher_builder()

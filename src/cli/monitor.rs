@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::services::{ClientPorts, ServiceError};
+use qrm_bridge::ports::{ClientPorts, ServiceError};
 use qrm_bridge::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
 use serde_json::json;
 

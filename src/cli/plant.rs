@@ -5,8 +5,8 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use qrm_bridge::config::PlantConfig;
 use qrm_bridge::pacing::OverrunPolicy;
-use qrm_bridge::runner::{Mode, Source};
-use qrm_bridge::service::{default_record_dir, run_plant, PlantOptions, RunReport};
+use qrm_bridge::step_loop::{Mode, Source};
+use qrm_bridge::plant_service::{default_record_dir, run_plant, PlantOptions, RunReport};
 use qrm_bridge::wire::HISTOGRAM_NAMES;
 use qrm_plant::Scenario;
 

@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
-use qrm_bridge::runner::{
+use qrm_bridge::step_loop::{
     self, EndReason, Mode, Offline, RecordSink, RunConfig, Source, StepRecord,
 };
 use qrm_plant::road::load_phases;

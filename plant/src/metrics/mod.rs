@@ -9,7 +9,7 @@ pub use wk::WkFilter;
 use serde::Serialize;
 
 use crate::equilibrium::Equilibrium;
-use crate::sim::Sample;
+use crate::plant::Sample;
 
 /// Streaming accumulator; feed every sample from t = 0 (the weighting filter
 /// needs the history), only those inside the window count.

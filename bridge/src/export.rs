@@ -1,0 +1,160 @@
+//! The run folder made from the flight log, after the last step (or by
+//! `qrm export` for a run that was killed): `trajectory.csv`,
+//! `commands.csv`, the ride metrics and every histogram.
+
+use std::fs::File;
+use std::io::{self, BufWriter, Write};
+use std::path::{Path, PathBuf};
+
+use qrm_plant::trajectory::{format_f64, TrajectoryWriter};
+use qrm_plant::{RideMetrics, RideSummary, Sample};
+
+use crate::flight_log::{record_bits, FlightLogError, FlightLogReader, LogRecord, NONE_NS};
+use crate::records::{Hist, LatencyRecords};
+use crate::run_folder::temp_path;
+
+/// Columns of `commands.csv`.
+pub const COMMAND_COLUMNS: &str =
+    "step,t_s,u_m,u_dot_m_s,t_a_nm,road_seq,road_answers_step,damper_seq,damper_answers_step,flags";
+
+/// Why a run folder could not be exported.
+#[derive(Debug, thiserror::Error)]
+pub enum ExportError {
+    /// The log is missing or not readable.
+    #[error("ExportError::Log: {0}")]
+    Log(#[from] FlightLogError),
+    /// A file could not be written.
+    #[error("ExportError::Io: {}: {source}", path.display())]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The OS error.
+        source: io::Error,
+    },
+}
+
+/// What an export wrote.
+#[derive(Debug, Clone)]
+pub struct Exported {
+    /// Rows in each CSV (= complete records in the log).
+    pub rows: u64,
+    /// Ride metrics over the scenario's window, if asked for.
+    pub ride: Option<RideSummary>,
+}
+
+/// Writes `path` through a temporary file renamed into place at the end.
+fn write_via_temp(path: &Path, f: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> Result<(), ExportError> {
+    let err = |source| ExportError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let tmp = temp_path(path);
+    let result = (|| {
+        let mut w = BufWriter::with_capacity(1 << 20, File::create(&tmp)?);
+        f(&mut w)?;
+        w.into_inner().map_err(|e| e.into_error())?.sync_data()?;
+        std::fs::rename(&tmp, path)
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    result.map_err(err)
+}
+
+/// Writes the trajectory CSV, calling `each` with every row's sample.
+pub fn write_trajectory(
+    log: &FlightLogReader,
+    path: &Path,
+    each: &mut dyn FnMut(&Sample),
+) -> Result<u64, ExportError> {
+    write_via_temp(path, |w| {
+        let mut t = TrajectoryWriter::new(w)?;
+        for r in log.records() {
+            let s = r.sample();
+            t.write(&s)?;
+            each(&s);
+        }
+        t.finish().map(|_| ())
+    })?;
+    Ok(log.len())
+}
+
+/// One `commands.csv` row, newline included, into `line`.
+pub fn format_command_row(r: &LogRecord, buf: &mut ryu::Buffer, line: &mut String) {
+    use std::fmt::Write as _;
+    line.clear();
+    let _ = write!(line, "{}", r.step);
+    let t_s = r.t_ns as f64 / 1e9;
+    for v in [t_s, r.inputs[0], r.inputs[1], r.inputs[2]] {
+        line.push(',');
+        line.push_str(format_f64(buf, v));
+    }
+    let _ = writeln!(
+        line,
+        ",{},{},{},{},{}",
+        r.road_seq, r.road_answers_step, r.damper_seq, r.damper_answers_step, r.flags
+    );
+}
+
+/// Writes `commands.csv`: what was applied at each step, after limits and
+/// fallbacks, enough to replay the run.
+pub fn write_commands(log: &FlightLogReader, path: &Path) -> Result<u64, ExportError> {
+    write_via_temp(path, |w| {
+        writeln!(w, "{COMMAND_COLUMNS}")?;
+        let mut buf = ryu::Buffer::new();
+        let mut line = String::with_capacity(256);
+        for r in log.records() {
+            format_command_row(&r, &mut buf, &mut line);
+            w.write_all(line.as_bytes())?;
+        }
+        Ok(())
+    })?;
+    Ok(log.len())
+}
+
+/// Every histogram, rebuilt from the records' timing fields (the same
+/// values the loop recorded, so the same histograms).
+pub fn rebuild_histograms(log: &FlightLogReader) -> LatencyRecords {
+    let mut h = LatencyRecords::new();
+    let dt = log.header().dt_ns;
+    for r in log.records() {
+        if r.wakeup_latency_ns != NONE_NS {
+            h.record_wakeup(r.wakeup_latency_ns, dt);
+        }
+        if r.compute_ns != NONE_NS {
+            h.record(Hist::Compute, r.compute_ns);
+        }
+        if r.bits & record_bits::ROAD_FRESH != 0 {
+            h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
+        }
+        if r.bits & record_bits::DAMPER_FRESH != 0 {
+            h.record(Hist::AgeDamper, r.step.saturating_sub(r.damper_answers_step));
+        }
+        if r.road_round_trip_ns != NONE_NS {
+            h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
+        }
+        if r.damper_round_trip_ns != NONE_NS {
+            h.record(Hist::RoundTripDamper, r.damper_round_trip_ns);
+        }
+    }
+    h
+}
+
+/// Writes both CSVs of `dir` from its log, with the ride metrics if given.
+pub fn export_csvs(
+    log: &FlightLogReader,
+    dir: &Path,
+    metrics: Option<RideMetrics>,
+) -> Result<Exported, ExportError> {
+    let mut metrics = metrics;
+    let rows = write_trajectory(log, &dir.join("trajectory.csv"), &mut |s| {
+        if let Some(m) = metrics.as_mut() {
+            m.push(s);
+        }
+    })?;
+    write_commands(log, &dir.join("commands.csv"))?;
+    Ok(Exported {
+        rows,
+        ride: metrics.map(|m| m.summary()),
+    })
+}

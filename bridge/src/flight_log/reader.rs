@@ -1,0 +1,122 @@
+//! The reading side: a log of a finished or a killed run.
+
+use std::path::{Path, PathBuf};
+
+use memmap2::Mmap;
+
+use super::{
+    FlightLogError, LogHeader, LogRecord, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY,
+    OFF_CLOSED, OFF_COMMITTED, RECORD_BYTES,
+};
+
+/// `steps.qlog` open for reading.
+pub struct FlightLogReader {
+    path: PathBuf,
+    map: Mmap,
+    header: LogHeader,
+    data_offset: usize,
+    records: u64,
+    closed: bool,
+}
+
+fn u32_at(b: &[u8], at: usize) -> u32 {
+    u32::from_le_bytes(b[at..at + 4].try_into().unwrap_or_default())
+}
+
+fn u64_at(b: &[u8], at: usize) -> u64 {
+    u64::from_le_bytes(b[at..at + 8].try_into().unwrap_or_default())
+}
+
+impl FlightLogReader {
+    /// Opens and checks a log; takes the records its count says are complete.
+    pub fn open(path: &Path) -> Result<FlightLogReader, FlightLogError> {
+        let format = |what: String| FlightLogError::Format {
+            path: path.to_path_buf(),
+            what,
+        };
+        let file = std::fs::File::open(path).map_err(|source| FlightLogError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        // SAFETY: read-only; a writer still running only appends past the count we read.
+        let map = unsafe { Mmap::map(&file) }.map_err(|source| FlightLogError::Io {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        if map.len() < FIXED_HEADER || map[0..8] != MAGIC {
+            return Err(format("not a qrm steps log (no QRMQLOG magic)".into()));
+        }
+        let version = u32_at(&map, 8);
+        if version != FORMAT_VERSION {
+            return Err(format(format!(
+                "format version {version}; this qrm reads version {FORMAT_VERSION}"
+            )));
+        }
+        let record = u32_at(&map, 12) as usize;
+        if record != RECORD_BYTES {
+            return Err(format(format!(
+                "records of {record} bytes, expected {RECORD_BYTES}"
+            )));
+        }
+        let data_offset = u32_at(&map, 16) as usize;
+        let json_len = u32_at(&map, 20) as usize;
+        if FIXED_HEADER + json_len > data_offset || data_offset > map.len() {
+            return Err(format("header lengths do not fit the file".into()));
+        }
+        let header: LogHeader = serde_json::from_slice(&map[FIXED_HEADER..FIXED_HEADER + json_len])
+            .map_err(|e| format(format!("JSON header: {e}")))?;
+        let capacity = u64_at(&map, OFF_CAPACITY);
+        let committed = u64_at(&map, OFF_COMMITTED);
+        let fit = ((map.len() - data_offset) / RECORD_BYTES) as u64;
+        if committed > capacity || committed > fit {
+            return Err(format(format!(
+                "{committed} records counted, but room for {} only",
+                capacity.min(fit)
+            )));
+        }
+        Ok(FlightLogReader {
+            path: path.to_path_buf(),
+            closed: u64_at(&map, OFF_CLOSED) == 1,
+            map,
+            header,
+            data_offset,
+            records: committed,
+        })
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// The JSON header.
+    pub fn header(&self) -> &LogHeader {
+        &self.header
+    }
+
+    /// Complete records.
+    pub fn len(&self) -> u64 {
+        self.records
+    }
+
+    /// No complete record.
+    pub fn is_empty(&self) -> bool {
+        self.records == 0
+    }
+
+    /// The writer closed the log after its last step (false: it was killed, or still runs).
+    pub fn closed(&self) -> bool {
+        self.closed
+    }
+
+    /// Record `i` (< `len`).
+    pub fn get(&self, i: u64) -> LogRecord {
+        let at = self.data_offset + i as usize * RECORD_BYTES;
+        LogRecord::from_bytes(&self.map[at..at + RECORD_BYTES])
+    }
+
+    /// Every complete record in order.
+    pub fn records(&self) -> impl Iterator<Item = LogRecord> + '_ {
+        (0..self.records).map(|i| self.get(i))
+    }
+}

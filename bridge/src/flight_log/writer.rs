@@ -1,0 +1,248 @@
+//! The writing side: preallocate, map, copy one record per step.
+
+use std::fs::{File, OpenOptions};
+use std::os::fd::AsRawFd;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use memmap2::MmapMut;
+
+use super::{
+    file_bytes, header_bytes, FlightLogError, LogHeader, LogRecord, FIXED_HEADER, FORMAT_VERSION,
+    MAGIC, OFF_CAPACITY, OFF_CLOSED, OFF_COMMITTED, PAGE, RECORD_BYTES,
+};
+
+/// Where the step loop puts each step's record.
+pub trait StepSink {
+    /// Stores step k's record (its `compute_ns` comes with [`StepSink::commit`]).
+    fn begin(&mut self, rec: &LogRecord);
+    /// Completes the record stored last with its compute time.
+    fn commit(&mut self, compute_ns: u64);
+    /// Housekeeping is waiting for the loop's slack.
+    fn maintenance_due(&self) -> bool {
+        false
+    }
+    /// Housekeeping, run only in the loop's slack.
+    fn maintain(&mut self) {}
+}
+
+impl StepSink for Vec<LogRecord> {
+    fn begin(&mut self, rec: &LogRecord) {
+        self.push(*rec);
+    }
+    fn commit(&mut self, compute_ns: u64) {
+        if let Some(r) = self.last_mut() {
+            r.compute_ns = compute_ns;
+        }
+    }
+}
+
+/// Pages faulted in ahead of the writer, in the loop's slack, so that no
+/// step takes a page fault \[bytes\].
+const AHEAD_BYTES: usize = 256 * 1024;
+/// Written pages are unmapped (they stay in the page cache, dirty, and reach
+/// the disk as usual) once this far behind, so the resident size stays flat.
+const BEHIND_BYTES: usize = 1024 * 1024;
+
+/// `steps.qlog` open for writing.
+pub struct FlightLog {
+    path: PathBuf,
+    file: File,
+    map: MmapMut,
+    data_offset: usize,
+    capacity: u64,
+    len: u64,
+    staged: bool,
+    faulted_to: usize,
+    released_to: usize,
+    closed: bool,
+}
+
+impl FlightLog {
+    /// Creates `path` with room for `capacity` records, refusing before
+    /// anything is written when the file system has less room.
+    pub fn create(
+        path: &Path,
+        header: &LogHeader,
+        capacity: u64,
+    ) -> Result<FlightLog, FlightLogError> {
+        let io = |source| FlightLogError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
+        let json = serde_json::to_vec(header).map_err(|e| io(std::io::Error::other(e)))?;
+        let size = file_bytes(json.len(), capacity);
+        let dir = path
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
+        super::check_space(dir, size).map_err(|e| match e {
+            FlightLogError::NoSpace {
+                needed, available, ..
+            } => FlightLogError::NoSpace {
+                path: path.to_path_buf(),
+                needed,
+                available,
+            },
+            other => other,
+        })?;
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true)
+            .open(path)
+            .map_err(io)?;
+        let undo = |e: FlightLogError| {
+            let _ = std::fs::remove_file(path);
+            e
+        };
+        // SAFETY: an open descriptor; the length fits the file system's off_t.
+        let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, size as libc::off_t) };
+        if rc == libc::ENOSPC {
+            let available = super::available_bytes(dir).unwrap_or(0);
+            return Err(undo(FlightLogError::NoSpace {
+                path: path.to_path_buf(),
+                needed: size,
+                available,
+            }));
+        }
+        if rc != 0 {
+            return Err(undo(io(std::io::Error::from_raw_os_error(rc))));
+        }
+        // SAFETY: the file is ours for the run; nobody truncates it under the map.
+        let mut map = unsafe { MmapMut::map_mut(&file) }.map_err(|e| undo(io(e)))?;
+        let data_offset = header_bytes(json.len());
+        map[0..8].copy_from_slice(&MAGIC);
+        map[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+        map[12..16].copy_from_slice(&(RECORD_BYTES as u32).to_le_bytes());
+        map[16..20].copy_from_slice(&(data_offset as u32).to_le_bytes());
+        map[20..24].copy_from_slice(&(json.len() as u32).to_le_bytes());
+        map[OFF_CAPACITY..OFF_CAPACITY + 8].copy_from_slice(&capacity.to_le_bytes());
+        map[FIXED_HEADER..FIXED_HEADER + json.len()].copy_from_slice(&json);
+        let mut log = FlightLog {
+            path: path.to_path_buf(),
+            file,
+            map,
+            data_offset,
+            capacity,
+            len: 0,
+            staged: false,
+            faulted_to: data_offset,
+            released_to: data_offset,
+            closed: false,
+        };
+        log.maintain();
+        Ok(log)
+    }
+
+    /// The file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Records complete so far.
+    pub fn len(&self) -> u64 {
+        self.len
+    }
+
+    /// No record yet.
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    fn counter(&self, offset: usize) -> &AtomicU64 {
+        // SAFETY: offset is 8-aligned inside the page-aligned map, and the
+        // counter is only ever accessed atomically.
+        unsafe { &*(self.map.as_ptr().add(offset) as *const AtomicU64) }
+    }
+
+    fn slot(&mut self, i: u64) -> *mut LogRecord {
+        let at = self.data_offset + i as usize * RECORD_BYTES;
+        // SAFETY: i < capacity, so the slot lies inside the map; records are 8-aligned.
+        unsafe { self.map.as_mut_ptr().add(at) as *mut LogRecord }
+    }
+
+    /// Closes the log after the last step: marks it closed, trims the
+    /// unused preallocation and flushes. Returns the records written.
+    pub fn finish(mut self) -> Result<u64, FlightLogError> {
+        self.closed = true;
+        self.counter(OFF_CLOSED).store(1, Ordering::Release);
+        let io = |source| FlightLogError::Io {
+            path: self.path.clone(),
+            source,
+        };
+        self.map.flush().map_err(io)?;
+        let used = self.data_offset as u64 + self.len * RECORD_BYTES as u64;
+        self.file.set_len(used).map_err(io)?;
+        Ok(self.len)
+    }
+}
+
+impl StepSink for FlightLog {
+    #[inline]
+    fn begin(&mut self, rec: &LogRecord) {
+        if self.len >= self.capacity {
+            return;
+        }
+        let slot = self.slot(self.len);
+        // SAFETY: inside the map (checked above), aligned, no reference to it alive.
+        unsafe { slot.write(*rec) };
+        self.staged = true;
+    }
+
+    #[inline]
+    fn commit(&mut self, compute_ns: u64) {
+        if !self.staged {
+            return;
+        }
+        let slot = self.slot(self.len);
+        // SAFETY: the slot written by `begin`.
+        unsafe { (*slot).compute_ns = compute_ns };
+        self.len += 1;
+        self.staged = false;
+        self.counter(OFF_COMMITTED).store(self.len, Ordering::Release);
+    }
+
+    #[inline]
+    fn maintenance_due(&self) -> bool {
+        let at = self.data_offset + self.len as usize * RECORD_BYTES;
+        (self.faulted_to < self.map.len() && self.faulted_to < at + AHEAD_BYTES / 2)
+            || at > self.released_to + 2 * BEHIND_BYTES
+    }
+
+    fn maintain(&mut self) {
+        let at = self.data_offset + self.len as usize * RECORD_BYTES;
+        let target = (at + AHEAD_BYTES).min(self.map.len());
+        while self.faulted_to < target {
+            // A write, so the page is faulted in writable now rather than by a step.
+            // SAFETY: inside the map; a page not yet written by any record.
+            unsafe {
+                let p = self.map.as_mut_ptr().add(self.faulted_to);
+                p.write_volatile(p.read_volatile());
+            }
+            self.faulted_to += PAGE;
+        }
+        let release_to = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
+        if release_to > self.released_to {
+            // Shared file pages: unmapping keeps their data in the page cache.
+            // SAFETY: a page-aligned range inside the map that no record uses again.
+            unsafe {
+                libc::madvise(
+                    self.map.as_mut_ptr().add(self.released_to) as *mut libc::c_void,
+                    release_to - self.released_to,
+                    libc::MADV_DONTNEED,
+                );
+            }
+            self.released_to = release_to;
+        }
+    }
+}
+
+impl Drop for FlightLog {
+    fn drop(&mut self) {
+        if !self.closed {
+            let _ = self.map.flush_async();
+        }
+    }
+}

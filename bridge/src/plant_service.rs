@@ -1,0 +1,417 @@
+//! The plant service: one run of a scenario behind the iceoryx2 services,
+//! from configuration to the run folder.
+//!
+//! Before the first step: the services, the run folder with copies of the
+//! scenario and the rover, and the flight log preallocated for every step
+//! (refused, with nothing left behind, when the disk lacks the room). After
+//! the last one: the CSVs, the summary and the histograms, made from the log.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+
+use qrm_plant::scenario::steps_in;
+use qrm_plant::{FieldError, Params, RideMetrics, RideSummary, Scenario, Setup};
+use serde::Serialize;
+
+use crate::clock::MonotonicClock;
+use crate::config::{rate_to_dt_ns, PlantConfig};
+use crate::export::{export_csvs, ExportError};
+use crate::flight_log::{self, FlightLog, FlightLogError, FlightLogReader, LogHeader, RunIdentity};
+use crate::pacing::{PaceCounts, PacerConfig};
+use crate::ports::{PlantPorts, ServiceError};
+use crate::records::{LatencyRecords, SummaryJson};
+use crate::run_folder::{histogram_summaries, write_atomic, write_summary};
+use crate::step_loop::{
+    wait_for_sources, EndReason, Mode, RunConfig, RunCounts, Source, StepLoop,
+};
+
+/// Everything a run needs.
+#[derive(Debug, Clone)]
+pub struct PlantOptions {
+    /// The scenario (its road and controller are the internal sources).
+    pub scenario: Scenario,
+    /// Where it came from, for the summary.
+    pub scenario_path: PathBuf,
+    /// Rover parameters.
+    pub params: Params,
+    /// Where they came from, for the summary.
+    pub rover: String,
+    /// Service settings, flags already applied.
+    pub config: PlantConfig,
+    /// The run folder.
+    pub record_dir: PathBuf,
+}
+
+/// Why a run could not start or finish its records.
+#[derive(Debug, thiserror::Error)]
+pub enum PlantError {
+    /// A setting is out of range.
+    #[error("PlantError::Invalid: {0}")]
+    Invalid(#[from] FieldError),
+    /// The rover cannot be set up (parameters, equilibrium).
+    #[error("PlantError::Setup: {0}")]
+    Setup(#[from] qrm_plant::SimulationError),
+    /// The services could not be set up.
+    #[error("PlantError::Service: {0}")]
+    Service(#[from] ServiceError),
+    /// Lockstep needs every external source connected.
+    #[error("PlantError::SourcesMissing: no {0} publisher connected within connect_timeout_s; lockstep cannot start without it")]
+    SourcesMissing(String),
+    /// The flight log could not be made: no room for the run, or an OS error.
+    #[error("PlantError::Log: {0}")]
+    Log(#[from] FlightLogError),
+    /// The CSVs could not be made from the log (it is kept: `qrm export`).
+    #[error("PlantError::Export: {0}")]
+    Export(#[from] ExportError),
+    /// The run folder could not be written.
+    #[error("PlantError::Record: {}: {source}", dir.display())]
+    Record {
+        /// The folder.
+        dir: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+}
+
+/// `summary.json`.
+#[derive(Debug, Clone, Serialize)]
+pub struct RunSummary {
+    /// The instance.
+    pub instance: String,
+    /// `realtime` or `lockstep`.
+    pub mode: Mode,
+    /// The step \[ns\].
+    pub dt_ns: u64,
+    /// 1e9 / dt_ns \[Hz\].
+    pub rate_hz: f64,
+    /// Steps the run was set up for.
+    pub steps_planned: u64,
+    /// Steps integrated (= rows in trajectory.csv = entries in the wake-up histogram in realtime).
+    pub steps: u64,
+    /// Rows written to trajectory.csv.
+    pub trajectory_rows: u64,
+    /// Why the run ended.
+    pub end: EndReason,
+    /// The signal that stopped it, if any.
+    pub signal: Option<&'static str>,
+    /// Wall time of the loop \[s\].
+    pub wall_s: f64,
+    /// Steps per wall second.
+    pub achieved_rate_hz: f64,
+    /// Road source.
+    pub road: Source,
+    /// Damper source.
+    pub damper: Source,
+    /// Wait strategy (realtime).
+    pub wait: String,
+    /// Overrun policy (realtime).
+    pub overrun_policy: String,
+    /// Pacing counters.
+    pub pace: PaceCounts,
+    /// Step indices of the first 1000 overruns.
+    pub overrun_steps: Vec<u64>,
+    /// Loop counters.
+    pub counts: RunCounts,
+    /// Every histogram's percentiles.
+    pub histograms: std::collections::BTreeMap<&'static str, SummaryJson>,
+    /// Ride metrics over the scenario's window.
+    pub ride: Option<RideSummary>,
+    /// Scenario file.
+    pub scenario: PathBuf,
+    /// Rover parameters.
+    pub rover: String,
+    /// Integrator.
+    pub integrator: String,
+    /// Internal road sampling.
+    pub inputs: String,
+    /// What the OS granted of the real-time requests.
+    pub realtime_setup: Vec<String>,
+    /// Records in `steps.qlog` (= steps).
+    pub log_records: u64,
+}
+
+/// A finished run.
+#[derive(Debug, Clone)]
+pub struct RunReport {
+    /// `summary.json`'s content.
+    pub summary: RunSummary,
+    /// The histograms.
+    pub records: LatencyRecords,
+    /// The run folder.
+    pub dir: PathBuf,
+}
+
+/// A run folder name under `runs/` for `instance`, unique per start.
+pub fn default_record_dir(instance: &str) -> PathBuf {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_millis())
+        .unwrap_or(0);
+    Path::new("runs").join(format!("{instance}-{t}"))
+}
+
+/// The scenario with the config's rate and duration applied; its steps.
+fn planned(opts: &PlantOptions) -> Result<(Scenario, u64), PlantError> {
+    let cfg = &opts.config;
+    let mut scenario = opts.scenario.clone();
+    if let Some(rate) = cfg.rate_hz {
+        let dt_ns = rate_to_dt_ns(rate)?;
+        if dt_ns != scenario.dt_ns {
+            scenario = scenario.with_dt(dt_ns as f64 / 1e9).map_err(|e| {
+                FieldError::text(
+                    "rate_hz",
+                    rate.to_string(),
+                    format!("a rate that fits the scenario: {e}"),
+                )
+            })?;
+        }
+    }
+    let steps = match cfg.duration_s {
+        Some(d) => steps_in(d, scenario.dt_ns)?,
+        None => scenario.steps,
+    };
+    Ok((scenario, steps))
+}
+
+fn run_config(cfg: &PlantConfig, dt_ns: u64, steps: u64) -> Result<RunConfig, PlantError> {
+    Ok(RunConfig {
+        mode: cfg.mode,
+        steps,
+        road: cfg.road,
+        damper: cfg.damper,
+        pacer: PacerConfig {
+            period_ns: dt_ns,
+            wait: cfg.wait_strategy()?,
+            policy: cfg.realtime.overrun,
+            grace_steps: cfg.realtime.grace_steps,
+        },
+        lockstep_timeout_ns: (cfg.lockstep_timeout_ms * 1e6) as u64,
+        stats_interval_ns: (cfg.stats_interval_ms * 1e6) as u64,
+        start_delay_ns: (cfg.realtime.start_delay_ms * 1e6) as u64,
+        limits: cfg.limits,
+        watchdog: cfg.watchdog,
+    })
+}
+
+/// Bytes a run folder needs besides the log: the CSVs (rows of at most
+/// ~330 and ~160 bytes) and the summary files.
+fn export_bytes(steps: u64) -> u64 {
+    steps * 500 + (1 << 20)
+}
+
+/// The run folder made ready before the first step.
+struct RunFolder {
+    dir: PathBuf,
+    created: bool,
+}
+
+impl RunFolder {
+    /// Creates the folder, checks its room, writes the copies and the log.
+    fn prepare(
+        opts: &PlantOptions,
+        scenario: &Scenario,
+        identity: RunIdentity,
+    ) -> Result<(RunFolder, FlightLog), PlantError> {
+        let dir = opts.record_dir.clone();
+        let record_err = |source| PlantError::Record {
+            dir: dir.clone(),
+            source,
+        };
+        let created = !dir.exists();
+        std::fs::create_dir_all(&dir).map_err(record_err)?;
+        let folder = RunFolder { dir, created };
+        let steps = identity.steps_planned;
+        let header = LogHeader::new(identity);
+        let json_len = serde_json::to_vec(&header).map(|v| v.len()).unwrap_or(4096);
+        let needed = flight_log::file_bytes(json_len, steps) + export_bytes(steps);
+        let made = flight_log::check_space(&folder.dir, needed)
+            .map_err(PlantError::from)
+            .and_then(|_| folder.write_copies(scenario, &opts.params))
+            .and_then(|_| Ok(FlightLog::create(&folder.dir.join(flight_log::FILE_NAME), &header, steps)?));
+        match made {
+            Ok(log) => Ok((folder, log)),
+            Err(e) => {
+                folder.undo();
+                Err(e)
+            }
+        }
+    }
+
+    /// The inputs beside the records, for replay and export.
+    fn write_copies(&self, scenario: &Scenario, params: &Params) -> Result<(), PlantError> {
+        let err = |source| PlantError::Record {
+            dir: self.dir.clone(),
+            source,
+        };
+        let scenario_copy = toml::to_string(&scenario.file).unwrap_or_default();
+        write_atomic(&self.dir.join("scenario.toml"), scenario_copy.as_bytes()).map_err(err)?;
+        let rover_copy = toml::to_string(params).unwrap_or_default();
+        write_atomic(&self.dir.join("rover.toml"), rover_copy.as_bytes()).map_err(err)
+    }
+
+    /// A run refused at start leaves nothing behind.
+    fn undo(&self) {
+        if self.created {
+            let _ = std::fs::remove_dir_all(&self.dir);
+        } else {
+            for f in ["scenario.toml", "rover.toml", flight_log::FILE_NAME] {
+                let _ = std::fs::remove_file(self.dir.join(f));
+            }
+        }
+    }
+}
+
+fn now_unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// Runs the plant service once.
+pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
+    let cfg = &opts.config;
+    cfg.validate()?;
+    let (scenario, steps) = planned(opts)?;
+    let dt_ns = scenario.dt_ns;
+    let setup = Setup::new(opts.params, &scenario)?;
+    let run_cfg = run_config(cfg, dt_ns, steps)?;
+    let identity = RunIdentity {
+        instance: cfg.instance.clone(),
+        mode: cfg.mode,
+        dt_ns,
+        steps_planned: steps,
+        road: cfg.road,
+        damper: cfg.damper,
+        integrator: scenario.integrator.name().to_string(),
+        inputs: scenario.inputs.name().to_string(),
+        scenario: opts.scenario_path.display().to_string(),
+        rover: opts.rover.clone(),
+        pid: std::process::id(),
+        started_unix_ns: now_unix_ns(),
+    };
+    let ports = PlantPorts::create(&cfg.instance)?;
+    let (folder, log) = RunFolder::prepare(opts, &scenario, identity)?;
+    let clock = MonotonicClock;
+    let missing = wait_for_sources(
+        &ports,
+        &run_cfg,
+        &clock,
+        (cfg.connect_timeout_s * 1e9) as u64,
+        stop,
+    );
+    if !missing.is_empty()
+        && cfg.mode == Mode::Lockstep
+        && !stop.load(std::sync::atomic::Ordering::Relaxed)
+    {
+        drop(log);
+        folder.undo();
+        let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
+        return Err(PlantError::SourcesMissing(names.join(" and ")));
+    }
+    let realtime_setup = if cfg.mode == Mode::Realtime {
+        crate::rt::apply(&crate::rt::RtRequest {
+            priority: cfg.realtime.priority,
+            cpus: cfg.realtime.cpus.clone(),
+            mlock: cfg.realtime.mlock,
+        })
+    } else {
+        Vec::new()
+    };
+    let started = std::time::SystemTime::now();
+    let (outcome, log) =
+        StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log).run(stop);
+    // The loop is over: from here on nothing is in front of a deadline.
+    let log_records = log.finish()?;
+    let reader = FlightLogReader::open(&folder.dir.join(flight_log::FILE_NAME))?;
+    let metrics = RideMetrics::new(
+        scenario.metrics_window_s,
+        scenario.dt_s(),
+        opts.params.a,
+        &setup.equilibrium,
+    );
+    let exported = export_csvs(&reader, &folder.dir, Some(metrics))?;
+    let run = FinishedRun {
+        steps_planned: steps,
+        outcome,
+        rows: exported.rows,
+        ride: exported.ride,
+        log_records,
+        started,
+        realtime_setup,
+    };
+    finish_folder(opts, &scenario, &folder.dir, run)
+}
+
+/// What the loop and the export left for the summary.
+struct FinishedRun {
+    steps_planned: u64,
+    outcome: crate::step_loop::RunOutcome,
+    rows: u64,
+    ride: Option<RideSummary>,
+    log_records: u64,
+    started: std::time::SystemTime,
+    realtime_setup: Vec<String>,
+}
+
+/// `summary.json`, the `.hgrm`s and `latency.hlog`.
+fn finish_folder(
+    opts: &PlantOptions,
+    scenario: &Scenario,
+    dir: &Path,
+    run: FinishedRun,
+) -> Result<RunReport, PlantError> {
+    let cfg = &opts.config;
+    let outcome = run.outcome;
+    let wall_s = outcome.wall_ns as f64 / 1e9;
+    let dt_ns = scenario.dt_ns;
+    let summary = RunSummary {
+        instance: cfg.instance.clone(),
+        mode: cfg.mode,
+        dt_ns,
+        rate_hz: 1e9 / dt_ns as f64,
+        steps_planned: run.steps_planned,
+        steps: outcome.counts.steps,
+        trajectory_rows: run.rows,
+        end: outcome.end,
+        signal: crate::signals::received(),
+        wall_s,
+        achieved_rate_hz: if wall_s > 0.0 {
+            outcome.counts.steps as f64 / wall_s
+        } else {
+            0.0
+        },
+        road: cfg.road,
+        damper: cfg.damper,
+        wait: cfg.wait_strategy()?.to_string(),
+        overrun_policy: format!("{:?}", cfg.realtime.overrun),
+        pace: outcome.pace,
+        overrun_steps: outcome.overrun_steps.iter().copied().take(1000).collect(),
+        counts: outcome.counts,
+        histograms: histogram_summaries(&outcome.records),
+        ride: run.ride,
+        scenario: opts.scenario_path.clone(),
+        rover: opts.rover.clone(),
+        integrator: scenario.integrator.name().to_string(),
+        inputs: scenario.inputs.name().to_string(),
+        realtime_setup: run.realtime_setup,
+        log_records: run.log_records,
+    };
+    let record_err = |source| PlantError::Record {
+        dir: dir.to_path_buf(),
+        source,
+    };
+    write_summary(dir, &summary, &outcome.records).map_err(record_err)?;
+    crate::run_folder::write_interval_log(
+        dir,
+        &outcome.records,
+        run.started,
+        std::time::Duration::from_nanos(outcome.wall_ns),
+    )
+    .map_err(record_err)?;
+    Ok(RunReport {
+        summary,
+        records: outcome.records,
+        dir: dir.to_path_buf(),
+    })
+}

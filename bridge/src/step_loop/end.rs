@@ -1,0 +1,131 @@
+//! Why a run ended, with typed sources and trip causes.
+
+use std::fmt;
+
+use serde::{Deserialize, Serialize, Serializer};
+
+/// One of the plant's two command sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SourceKind {
+    /// The rig plate, `cmd/road`.
+    Road,
+    /// The active damper, `cmd/damper`.
+    Damper,
+}
+
+impl SourceKind {
+    /// `road` or `damper`, as in messages and `summary.json`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SourceKind::Road => "road",
+            SourceKind::Damper => "damper",
+        }
+    }
+}
+
+impl fmt::Display for SourceKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// What tripped the e-stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum TripCause {
+    /// A state variable became NaN or infinite.
+    NonFiniteState,
+    /// |beta| beyond `watchdog.max_abs_beta_rad`.
+    BetaLimit,
+    /// |z| beyond `watchdog.max_abs_z_m`.
+    ZLimit,
+    /// A command carried `ESTOP_REQUEST`.
+    Requested {
+        /// The source whose command asked.
+        source: SourceKind,
+    },
+}
+
+impl fmt::Display for TripCause {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            TripCause::NonFiniteState => f.write_str("non-finite state"),
+            TripCause::BetaLimit => f.write_str("|beta| beyond watchdog.max_abs_beta_rad"),
+            TripCause::ZLimit => f.write_str("|z| beyond watchdog.max_abs_z_m"),
+            TripCause::Requested { source } => write!(f, "e-stop requested by a {source} command"),
+        }
+    }
+}
+
+/// `summary.json` carries the cause as its sentence.
+impl Serialize for TripCause {
+    fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        s.collect_str(self)
+    }
+}
+
+/// Why the loop ended.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[serde(tag = "reason", rename_all = "snake_case")]
+pub enum EndReason {
+    /// Every step ran.
+    Completed,
+    /// SIGINT or SIGTERM.
+    Stopped,
+    /// The halt overrun policy stopped the run.
+    Halted {
+        /// The step.
+        step: u64,
+        /// Overruns in a row.
+        consecutive: u64,
+    },
+    /// Lockstep: a source did not answer in time.
+    LockstepTimeout {
+        /// The silent source.
+        source: SourceKind,
+        /// The sample it did not answer.
+        step: u64,
+    },
+    /// The e-stop tripped: the state watchdog or a command's request.
+    EStop {
+        /// The step at which it tripped.
+        step: u64,
+        /// Why.
+        cause: TripCause,
+        /// The offending value (the request's `seq` for a request).
+        value: f64,
+    },
+    /// A replay's recorded inputs ended before its steps did.
+    ScriptEnded {
+        /// The first step without inputs.
+        step: u64,
+    },
+}
+
+impl EndReason {
+    /// True when the run stopped by itself for a fault.
+    pub fn is_fault(&self) -> bool {
+        !matches!(self, EndReason::Completed | EndReason::Stopped)
+    }
+}
+
+impl fmt::Display for EndReason {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            EndReason::Completed => f.write_str("completed"),
+            EndReason::Stopped => f.write_str("stopped by a signal"),
+            EndReason::Halted { step, consecutive } => {
+                write!(f, "halted at step {step} after {consecutive} overruns in a row")
+            }
+            EndReason::LockstepTimeout { source, step } => {
+                write!(f, "lockstep timeout: the {source} source did not answer sample {step}")
+            }
+            EndReason::EStop { step, cause, value } => {
+                write!(f, "e-stop at step {step}: {cause} ({value})")
+            }
+            EndReason::ScriptEnded { step } => {
+                write!(f, "the recorded inputs end before step {step}")
+            }
+        }
+    }
+}

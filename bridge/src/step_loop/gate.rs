@@ -1,0 +1,214 @@
+//! The one place the modes differ: what a step waits for before it runs.
+//!
+//! Realtime waits for the deadline of step k (polling the command services
+//! while it spins); lockstep waits, after publishing sample k, for every
+//! external source's answer to it; offline waits for nothing.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use super::source::{Damper, Input, Plate};
+use super::{EndReason, SourceKind, StepLoop, StepState, Transport, MAX_OVERRUN_LOG};
+use crate::clock::Clock;
+use crate::flight_log::{StepSink, NONE_NS};
+use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
+use crate::wire::sensor_flags;
+
+/// What a step waits for.
+pub enum Gate {
+    /// The deadline `t0 + k dt` of an absolute-deadline pacer.
+    Realtime(Pacer),
+    /// Every external source's answer to the sample just published.
+    Lockstep {
+        /// Longest wait for one answer \[ns\].
+        timeout_ns: u64,
+    },
+    /// Nothing.
+    Offline,
+}
+
+impl Gate {
+    /// Realtime.
+    #[inline]
+    pub fn is_realtime(&self) -> bool {
+        matches!(self, Gate::Realtime(_))
+    }
+
+    /// Offline: no clock is read at all.
+    #[inline]
+    pub fn is_offline(&self) -> bool {
+        matches!(self, Gate::Offline)
+    }
+
+    /// The mode's bits of every sample's flags.
+    #[inline]
+    pub fn flags(&self) -> u32 {
+        match self {
+            Gate::Lockstep { .. } => sensor_flags::LOCKSTEP,
+            _ => 0,
+        }
+    }
+
+    /// The pacer's counters (zero outside realtime).
+    #[inline]
+    pub fn pace_counts(&self) -> PaceCounts {
+        match self {
+            Gate::Realtime(p) => p.counts(),
+            _ => PaceCounts::default(),
+        }
+    }
+
+    /// The realtime period \[ns\] (0 otherwise).
+    pub fn period_ns(&self) -> u64 {
+        match self {
+            Gate::Realtime(p) => p.config().period_ns,
+            _ => 0,
+        }
+    }
+
+    /// The deadline of the next step (realtime).
+    pub fn next_deadline_ns(&self) -> Option<u64> {
+        match self {
+            Gate::Realtime(p) => Some(p.next_deadline_ns()),
+            _ => None,
+        }
+    }
+}
+
+/// Drains the external sources' command queues.
+#[inline]
+fn poll<T: Transport>(
+    ports: &T,
+    road: &mut Input<Plate>,
+    damper: &mut Input<Damper>,
+    now: u64,
+    busy: bool,
+    published_up_to: u64,
+) {
+    if road.external() {
+        while let Some((c, origin)) = ports.take_road() {
+            road.intake.offer(c, origin, now, busy, published_up_to);
+        }
+    }
+    if damper.external() {
+        while let Some((c, origin)) = ports.take_damper() {
+            damper.intake.offer(c, origin, now, busy, published_up_to);
+        }
+    }
+}
+
+impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
+    /// Drains both command services.
+    #[inline]
+    pub(super) fn poll_sources(&mut self, now: u64, busy: bool, published_up_to: u64) {
+        poll(
+            self.ports,
+            &mut self.road,
+            &mut self.damper,
+            now,
+            busy,
+            published_up_to,
+        );
+    }
+
+    /// Realtime: waits for the deadline of step k, then takes what arrived
+    /// up to it (answers to sample k - 1 at the latest, so every command
+    /// acts one step after its sample, however fast the controller).
+    #[inline]
+    pub(super) fn wait_for_deadline(&mut self, k: u64) -> Result<StepState, EndReason> {
+        let mut st = StepState {
+            woke_ns: 0,
+            wakeup_latency_ns: NONE_NS,
+            flags: 0,
+            road: Default::default(),
+            damper: Default::default(),
+            road_round_trip_ns: None,
+            damper_round_trip_ns: None,
+        };
+        let Gate::Realtime(pacer) = &mut self.gate else {
+            return Ok(st);
+        };
+        let before = k.saturating_sub(1);
+        let (ports, road, damper) = (self.ports, &mut self.road, &mut self.damper);
+        let pace = pacer.wait(self.clock, &mut |now, busy| {
+            poll(ports, road, damper, now, busy, before)
+        });
+        let (wake, halt) = match pace {
+            Pace::Run(w) => (w, None),
+            Pace::Halt { wake, consecutive } => (wake, Some(consecutive)),
+        };
+        self.records
+            .record_wakeup(wake.latency_ns, pacer.config().period_ns);
+        if wake.overrun {
+            self.pending_flags |= sensor_flags::OVERRUN;
+            if self.overrun_steps.len() < MAX_OVERRUN_LOG {
+                self.overrun_steps.push(k);
+            }
+        }
+        if let Some(consecutive) = halt {
+            return Err(EndReason::Halted {
+                step: k,
+                consecutive,
+            });
+        }
+        st.woke_ns = wake.woke_ns;
+        st.wakeup_latency_ns = wake.latency_ns;
+        let now = self.clock.now_ns();
+        self.poll_sources(now, true, before);
+        Ok(st)
+    }
+
+    /// The first external source that has not answered sample `k`.
+    #[inline]
+    pub(super) fn missing_answer(&self, k: u64) -> Option<SourceKind> {
+        if self.road.external() && !self.road.intake.has_answered(k) {
+            return Some(SourceKind::Road);
+        }
+        if self.damper.external() && !self.damper.intake.has_answered(k) {
+            return Some(SourceKind::Damper);
+        }
+        None
+    }
+
+    /// Lockstep: waits for every external source's answer to sample k; a
+    /// source silent for the timeout ends the run.
+    #[inline]
+    pub(super) fn await_answers(
+        &mut self,
+        k: u64,
+        st: &mut StepState,
+        stop: &AtomicBool,
+    ) -> Result<(), EndReason> {
+        let Gate::Lockstep { timeout_ns } = self.gate else {
+            return Ok(());
+        };
+        let mut spins = 0u32;
+        loop {
+            let now = self.clock.now_ns();
+            self.poll_sources(now, true, k);
+            let Some(source) = self.missing_answer(k) else {
+                return Ok(());
+            };
+            if stop.load(Ordering::Relaxed) {
+                return Err(EndReason::Stopped);
+            }
+            if now - st.woke_ns > timeout_ns {
+                return Err(EndReason::LockstepTimeout { source, step: k });
+            }
+            spins += 1;
+            // Three processes on two cores: spin briefly, then yield.
+            if spins > 64 {
+                self.clock.yield_now();
+            } else {
+                self.clock.spin_once();
+            }
+        }
+    }
+
+    /// Realtime: the last state goes out at its own deadline.
+    pub(super) fn wait_for_final_deadline(&mut self) {
+        if let Gate::Realtime(pacer) = &self.gate {
+            let deadline = pacer.next_deadline_ns();
+            let _ = wait_until(self.clock, deadline, pacer.config().wait, &mut |_, _| {});
+        }
+    }
+}

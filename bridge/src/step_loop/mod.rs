@@ -1,0 +1,583 @@
+//! The step loop (docs/design.md): one pipeline of named stages for
+//! realtime, lockstep, offline and replay runs.
+//!
+//! Step k: [`wait_for_deadline`](StepLoop::wait_for_deadline) (realtime),
+//! [`publish_sample`](StepLoop::publish_sample) k,
+//! [`await_answers`](StepLoop::await_answers) (lockstep),
+//! [`obey_estop_requests`](StepLoop::obey_estop_requests),
+//! [`take_inputs`](StepLoop::take_inputs), [`integrate`](StepLoop::integrate),
+//! [`record`](StepLoop::record) into the flight log,
+//! [`check_watchdog`](StepLoop::check_watchdog), and in the slack before the
+//! next deadline, [`slack`](StepLoop::slack): telemetry and the log's
+//! housekeeping. Every buffer is allocated in [`StepLoop::new`]; a step
+//! neither allocates nor makes a system call beyond the transport's.
+
+mod end;
+mod gate;
+mod slack;
+mod source;
+mod transport;
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use qrm_plant::{InternalInputs, Plant, Sample, StageInputs};
+use serde::{Deserialize, Serialize};
+
+pub use end::{EndReason, SourceKind, TripCause};
+pub use gate::Gate;
+pub use source::{
+    Actuator, Applied, Damper, Input, Plate, PublishLog, Route, Script, ScriptRow, StepInputs,
+    PUBLISH_RING,
+};
+pub use transport::{Offline, Transport};
+
+use crate::clock::Clock;
+use crate::flight_log::{record_bits, LogRecord, StepSink, NONE_NS};
+use crate::pacing::{PaceCounts, Pacer, PacerConfig, WaitStrategy};
+use crate::records::{Hist, LatencyRecords};
+use crate::safety::{Limits, SourceCounts, Watchdog};
+use crate::wire::{sensor_flags, SensorSample, PROTOCOL_VERSION};
+use slack::Telemetry;
+
+/// How the plant is paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Paced by the wall clock; a command answering sample k acts over step k + 1.
+    Realtime,
+    /// No wall clock: each step waits for every external source's answer to
+    /// sample k, which then acts over step k.
+    Lockstep,
+    /// No wall clock and no IPC (`qrm simulate`, `qrm replay`): as fast as
+    /// possible, no timing recorded; the same loop as lockstep.
+    Offline,
+}
+
+/// Where an input comes from, as configured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The scenario's road or controller, inside the plant.
+    Internal,
+    /// Commands on `cmd/road` or `cmd/damper`.
+    External,
+}
+
+impl Source {
+    fn route(self) -> Route {
+        match self {
+            Source::Internal => Route::Scenario,
+            Source::External => Route::Commands,
+        }
+    }
+}
+
+/// What the loop needs to know.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RunConfig {
+    /// Pacing mode.
+    pub mode: Mode,
+    /// Steps to run.
+    pub steps: u64,
+    /// Road source.
+    pub road: Source,
+    /// Damper source.
+    pub damper: Source,
+    /// Realtime pacing (period = the plant's dt).
+    pub pacer: PacerConfig,
+    /// Lockstep: longest wait for a source's answer \[ns\].
+    pub lockstep_timeout_ns: u64,
+    /// Interval of `stats` snapshots \[ns of wall time\].
+    pub stats_interval_ns: u64,
+    /// Realtime: the first deadline is this far after the start \[ns\].
+    pub start_delay_ns: u64,
+    /// Command limits and timeouts per source.
+    pub limits: Limits,
+    /// State limits that trip the e-stop.
+    pub watchdog: Watchdog,
+}
+
+impl RunConfig {
+    /// An offline run of `steps` steps of `dt_ns`: no IPC, no limits, no timing.
+    pub fn offline(steps: u64, dt_ns: u64) -> RunConfig {
+        RunConfig {
+            mode: Mode::Offline,
+            steps,
+            road: Source::Internal,
+            damper: Source::Internal,
+            pacer: PacerConfig {
+                period_ns: dt_ns,
+                wait: WaitStrategy::Spin,
+                policy: Default::default(),
+                grace_steps: 0,
+            },
+            lockstep_timeout_ns: u64::MAX,
+            stats_interval_ns: u64::MAX,
+            start_delay_ns: 0,
+            limits: Limits::default(),
+            watchdog: Watchdog::default(),
+        }
+    }
+}
+
+/// Counters of one run.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct RunCounts {
+    /// Steps integrated.
+    pub steps: u64,
+    /// Samples published.
+    pub samples_published: u64,
+    /// Samples the transport refused (counted, never retried).
+    pub publish_errors: u64,
+    /// Road commands taken (fresh ones).
+    pub road_commands: u64,
+    /// Damper commands taken (fresh ones).
+    pub damper_commands: u64,
+    /// Steps without any command yet from an external source.
+    pub steps_without_command: u64,
+    /// Round trips not recorded because the sample answered was too old.
+    pub round_trips_unmatched: u64,
+    /// The road source's intake, limit and fallback counters.
+    pub road: SourceCounts,
+    /// The damper source's.
+    pub damper: SourceCounts,
+}
+
+/// The result of a run.
+#[derive(Debug, Clone)]
+pub struct RunOutcome {
+    /// Why it ended.
+    pub end: EndReason,
+    /// Counters.
+    pub counts: RunCounts,
+    /// Pacing counters (realtime).
+    pub pace: PaceCounts,
+    /// Step indices of overruns (the first 100 000).
+    pub overrun_steps: Vec<u64>,
+    /// Every histogram.
+    pub records: LatencyRecords,
+    /// Wall time of the loop \[ns\].
+    pub wall_ns: u64,
+}
+
+const MAX_OVERRUN_LOG: usize = 100_000;
+
+/// What a step carries from stage to stage.
+#[derive(Debug, Clone, Copy)]
+struct StepState {
+    woke_ns: u64,
+    wakeup_latency_ns: u64,
+    flags: u32,
+    road: Applied,
+    damper: Applied,
+    road_round_trip_ns: Option<u64>,
+    damper_round_trip_ns: Option<u64>,
+}
+
+/// The step loop with every buffer it uses.
+pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
+    plant: Plant,
+    feed: InternalInputs,
+    script: Option<&'a mut dyn Script>,
+    road: Input<Plate>,
+    damper: Input<Damper>,
+    gate: Gate,
+    ports: &'a T,
+    clock: &'a C,
+    sink: S,
+    records: LatencyRecords,
+    publishes: PublishLog,
+    telemetry: Telemetry,
+    counts: RunCounts,
+    overrun_steps: Vec<u64>,
+    to_publish: Sample,
+    pending_flags: u32,
+    steps: u64,
+    watchdog: Watchdog,
+    start_ns: u64,
+}
+
+impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
+    /// A loop over `plant` fed by the scenario's `feed` as `cfg` says,
+    /// recording into `sink`.
+    pub fn new(
+        plant: Plant,
+        mut feed: InternalInputs,
+        cfg: &RunConfig,
+        ports: &'a T,
+        clock: &'a C,
+        sink: S,
+    ) -> Self {
+        // The plate before any road command: the scenario's road at t = 0.
+        let start = feed.road_stages(0);
+        let to_publish = plant.sample(&StageInputs::from_road(start, 0.0).start);
+        let start_ns = if cfg.mode == Mode::Offline {
+            0
+        } else {
+            clock.now_ns()
+        };
+        let gate = match cfg.mode {
+            Mode::Realtime => Gate::Realtime(Pacer::new(cfg.pacer, start_ns + cfg.start_delay_ns)),
+            Mode::Lockstep => Gate::Lockstep {
+                timeout_ns: cfg.lockstep_timeout_ns,
+            },
+            Mode::Offline => Gate::Offline,
+        };
+        StepLoop {
+            road: Input::new(
+                cfg.road.route(),
+                Plate::new(cfg.limits.road, &start),
+                cfg.limits.road.timeout_ms,
+            ),
+            damper: Input::new(
+                cfg.damper.route(),
+                Damper::new(cfg.limits.damper),
+                cfg.limits.damper.timeout_ms,
+            ),
+            plant,
+            feed,
+            script: None,
+            gate,
+            ports,
+            clock,
+            sink,
+            records: LatencyRecords::new(),
+            publishes: PublishLog::default(),
+            telemetry: Telemetry::new(cfg.stats_interval_ns, start_ns),
+            counts: RunCounts::default(),
+            overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
+            to_publish,
+            pending_flags: 0,
+            steps: cfg.steps,
+            watchdog: cfg.watchdog,
+            start_ns,
+        }
+    }
+
+    /// Takes the damper (and, with `road_too`, the road) from recorded rows.
+    pub fn replaying(mut self, script: &'a mut dyn Script, road_too: bool) -> Self {
+        self.script = Some(script);
+        self.damper.route = Route::Script;
+        if road_too {
+            self.road.route = Route::Script;
+        }
+        self
+    }
+
+    /// Runs until every step ran, `stop` is set, or a fault. Returns the
+    /// outcome and the sink.
+    pub fn run(mut self, stop: &AtomicBool) -> (RunOutcome, S) {
+        let end = (0..self.steps)
+            .try_for_each(|k| self.step(k, stop))
+            .err()
+            .unwrap_or(EndReason::Completed);
+        self.finish(end)
+    }
+
+    /// Step k, stage by stage.
+    #[inline]
+    fn step(&mut self, k: u64, stop: &AtomicBool) -> Result<(), EndReason> {
+        if stop.load(Ordering::Relaxed) {
+            return Err(EndReason::Stopped);
+        }
+        let mut st = self.wait_for_deadline(k)?;
+        self.publish_sample(k, &mut st);
+        self.await_answers(k, &mut st, stop)?;
+        self.obey_estop_requests(k)?;
+        let stage = self.take_inputs(k, &mut st)?;
+        let row = self.integrate(&stage);
+        self.record(&row, &st);
+        self.check_watchdog(k)?;
+        self.slack(k, st.flags);
+        Ok(())
+    }
+
+    /// Publishes sample k (the state x_k) and rings `tick`.
+    #[inline]
+    fn publish_sample(&mut self, k: u64, st: &mut StepState) {
+        let fallback = if self.road.in_fallback || self.damper.in_fallback {
+            sensor_flags::FALLBACK
+        } else {
+            0
+        };
+        st.flags = self.gate.flags() | contact_flags(&self.to_publish) | self.pending_flags | fallback;
+        self.pending_flags = 0;
+        let now = self.publish(st.flags);
+        if !self.gate.is_realtime() {
+            st.woke_ns = now;
+        }
+        self.publishes.published(k, now);
+    }
+
+    fn publish(&mut self, flags: u32) -> u64 {
+        let now = if self.gate.is_offline() {
+            0
+        } else {
+            self.clock.now_ns()
+        };
+        let s = &self.to_publish;
+        let overruns = self.gate.pace_counts().overruns;
+        let wire = to_wire(
+            s,
+            self.plant.dt_ns(),
+            flags,
+            (self.road.applied.seq, self.damper.applied.seq),
+            overruns,
+            now,
+        );
+        if self.ports.publish_sample(&wire) {
+            self.counts.samples_published += 1;
+        } else {
+            self.counts.publish_errors += 1;
+        }
+        now
+    }
+
+    /// An e-stop request from any source ends the run before the step.
+    #[inline]
+    fn obey_estop_requests(&self, k: u64) -> Result<(), EndReason> {
+        let requested = [
+            (SourceKind::Road, self.road.intake.estop_request),
+            (SourceKind::Damper, self.damper.intake.estop_request),
+        ];
+        match requested.into_iter().find_map(|(s, r)| r.map(|seq| (s, seq))) {
+            Some((source, seq)) => Err(EndReason::EStop {
+                step: k,
+                cause: TripCause::Requested { source },
+                value: seq as f64,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Road and damper over step k.
+    #[inline]
+    fn take_inputs(&mut self, k: u64, st: &mut StepState) -> Result<StageInputs, EndReason> {
+        let script = match self.script.as_mut() {
+            Some(s) => s.row(k).ok_or(EndReason::ScriptEnded { step: k })?,
+            None => ScriptRow::default(),
+        };
+        let now_ns = if self.gate.is_offline() {
+            0
+        } else {
+            self.clock.now_ns()
+        };
+        let params = *self.plant.model().params();
+        let mut i = StepInputs {
+            k,
+            t_k_ns: k * self.plant.dt_ns(),
+            dt_s: self.plant.dt_s(),
+            now_ns,
+            realtime: self.gate.is_realtime(),
+            start_ns: self.start_ns,
+            feed: &mut self.feed,
+            params: &params,
+            state: self.plant.state(),
+            script,
+            flags: &mut self.pending_flags,
+            records: &mut self.records,
+            publishes: &self.publishes,
+            unmatched: &mut self.counts.round_trips_unmatched,
+        };
+        let plate = self.road.take(&mut i);
+        let torque = self.damper.take(&mut i);
+        if plate.no_command || torque.no_command {
+            self.counts.steps_without_command += 1;
+        }
+        st.road = self.road.applied;
+        st.damper = self.damper.applied;
+        st.road_round_trip_ns = plate.round_trip_ns;
+        st.damper_round_trip_ns = torque.round_trip_ns;
+        Ok(StageInputs::from_road(plate.value, torque.value))
+    }
+
+    /// Integrates step k; returns its row (x_k and the inputs at t_k).
+    #[inline]
+    fn integrate(&mut self, stage: &StageInputs) -> Sample {
+        let row = self.plant.sample(&stage.start);
+        self.plant.advance(stage);
+        self.counts.steps += 1;
+        self.to_publish = self.plant.sample(&stage.end);
+        row
+    }
+
+    /// Writes step k's record; its compute time spans wake-up (realtime) or
+    /// the inputs being complete (lockstep) to here.
+    #[inline]
+    fn record(&mut self, row: &Sample, st: &StepState) {
+        let mut rec = LogRecord::from_sample(row);
+        rec.road_seq = st.road.seq;
+        rec.road_answers_step = st.road.answers_step;
+        rec.damper_seq = st.damper.seq;
+        rec.damper_answers_step = st.damper.answers_step;
+        rec.flags = st.flags;
+        if st.road.fresh {
+            rec.bits |= record_bits::ROAD_FRESH;
+        }
+        if st.damper.fresh {
+            rec.bits |= record_bits::DAMPER_FRESH;
+        }
+        rec.woke_ns = st.woke_ns;
+        rec.wakeup_latency_ns = st.wakeup_latency_ns;
+        rec.road_round_trip_ns = st.road_round_trip_ns.unwrap_or(NONE_NS);
+        rec.damper_round_trip_ns = st.damper_round_trip_ns.unwrap_or(NONE_NS);
+        rec.overruns = self.gate.pace_counts().overruns;
+        self.sink.begin(&rec);
+        if self.gate.is_offline() {
+            self.sink.commit(NONE_NS);
+            return;
+        }
+        let compute = self.clock.now_ns().saturating_sub(st.woke_ns);
+        self.records.record(Hist::Compute, compute);
+        self.sink.commit(compute);
+    }
+
+    /// A non-finite state or one beyond the watchdog's limits trips the e-stop.
+    #[inline]
+    fn check_watchdog(&self, k: u64) -> Result<(), EndReason> {
+        match self.watchdog.trips(self.plant.state()) {
+            Some((cause, value)) => Err(EndReason::EStop {
+                step: k,
+                cause,
+                value,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    fn run_counts(&self) -> RunCounts {
+        RunCounts {
+            road_commands: self.road.commands,
+            damper_commands: self.damper.commands,
+            road: self.road.intake.counts,
+            damper: self.damper.intake.counts,
+            ..self.counts
+        }
+    }
+
+    /// After the last step: the final sample (at its own deadline in
+    /// realtime), flagged FINAL, and the last stats snapshot.
+    fn finish(mut self, end: EndReason) -> (RunOutcome, S) {
+        if end == EndReason::Completed {
+            self.wait_for_final_deadline();
+        }
+        let estop = if matches!(end, EndReason::EStop { .. }) {
+            sensor_flags::ESTOP
+        } else {
+            0
+        };
+        let flags = self.gate.flags()
+            | contact_flags(&self.to_publish)
+            | sensor_flags::FINAL
+            | self.pending_flags
+            | estop;
+        self.publish(flags);
+        let now = self.now_ns();
+        let wall_ns = now.saturating_sub(self.start_ns);
+        let steps = self.counts.steps;
+        let rate = if wall_ns > 0 {
+            steps as f64 * 1e9 / wall_ns as f64
+        } else {
+            0.0
+        };
+        self.publish_stats(steps, flags, rate, now);
+        let outcome = RunOutcome {
+            end,
+            counts: self.run_counts(),
+            pace: self.gate.pace_counts(),
+            overrun_steps: std::mem::take(&mut self.overrun_steps),
+            records: self.records,
+            wall_ns,
+        };
+        (outcome, self.sink)
+    }
+
+    fn now_ns(&self) -> u64 {
+        if self.gate.is_offline() {
+            0
+        } else {
+            self.clock.now_ns()
+        }
+    }
+}
+
+/// Fills a wire sample from the plant's sample.
+#[inline]
+fn to_wire(
+    s: &Sample,
+    dt_ns: u64,
+    flags: u32,
+    (road_seq, damper_seq): (u64, u64),
+    overruns: u64,
+    now: u64,
+) -> SensorSample {
+    let x = &s.state;
+    SensorSample {
+        version: PROTOCOL_VERSION,
+        flags,
+        step: s.step,
+        sim_time_ns: s.t_ns,
+        publish_time_ns: now,
+        dt_ns,
+        z_m: x.z_m,
+        beta_rad: x.beta_rad,
+        phi_rad: x.phi_rad,
+        z_dot_m_s: x.z_dot_m_s,
+        beta_dot_rad_s: x.beta_dot_rad_s,
+        phi_dot_rad_s: x.phi_dot_rad_s,
+        delta_m: x.delta_m,
+        z_ddot_m_s2: s.outputs.z_ddot_m_s2,
+        fz_n: s.outputs.fz_n,
+        fx_n: s.outputs.fx_n,
+        u_m: s.inputs.u_m,
+        u_dot_m_s: s.inputs.u_dot_m_s,
+        t_a_nm: s.inputs.t_a_nm,
+        road_seq,
+        damper_seq,
+        overruns,
+    }
+}
+
+fn contact_flags(s: &Sample) -> u32 {
+    let mut f = 0;
+    if s.outputs.contact {
+        f |= sensor_flags::CONTACT;
+    }
+    if s.outputs.slip {
+        f |= sensor_flags::SLIP;
+    }
+    f
+}
+
+/// Waits until every external source has a publisher, or `timeout_ns`.
+/// Returns the sources still missing.
+pub fn wait_for_sources<C: Clock>(
+    ports: &impl Transport,
+    cfg: &RunConfig,
+    clock: &C,
+    timeout_ns: u64,
+    stop: &AtomicBool,
+) -> Vec<SourceKind> {
+    let t0 = clock.now_ns();
+    loop {
+        let mut missing = Vec::new();
+        if cfg.road == Source::External && ports.road_publishers() == 0 {
+            missing.push(SourceKind::Road);
+        }
+        if cfg.damper == Source::External && ports.damper_publishers() == 0 {
+            missing.push(SourceKind::Damper);
+        }
+        if missing.is_empty() || clock.now_ns() - t0 > timeout_ns || stop.load(Ordering::Relaxed) {
+            return missing;
+        }
+        crate::pacing::wait_until(
+            clock,
+            clock.now_ns() + 1_000_000,
+            WaitStrategy::Sleep,
+            &mut |_, _| {},
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,460 @@
+
+use std::sync::atomic::AtomicBool;
+
+use super::*;
+use crate::clock::FakeClock;
+use crate::flight_log::LogRecord;
+use crate::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
+use crate::safety::{Limits, Watchdog};
+use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand};
+use qrm_plant::{
+    equilibrium, Controller, InputSampling, IntegratorKind, Model, Params, RoadProfile,
+};
+
+const DT: u64 = 1_000_000;
+
+/// Records rows and stalls the fake clock in one step, as a slow step would.
+struct StallingSink<'a> {
+    clock: &'a FakeClock,
+    stall_at: u64,
+    stall_ns: u64,
+    rows: Vec<LogRecord>,
+}
+
+impl StepSink for StallingSink<'_> {
+    fn begin(&mut self, row: &LogRecord) {
+        self.rows.push(*row);
+        self.clock.advance(if row.step == self.stall_at {
+            self.stall_ns
+        } else {
+            100_000
+        });
+    }
+    fn commit(&mut self, compute_ns: u64) {
+        self.rows.commit(compute_ns);
+    }
+}
+
+/// The Table 1 rover at rest on a flat plate, passive, at 1 kHz.
+fn flat_plant() -> (Plant, InternalInputs) {
+    let p = Params::TABLE1;
+    let plant = Plant::new(
+        Model::new(p).unwrap(),
+        IntegratorKind::Rk4,
+        DT,
+        equilibrium(&p, 0.0).unwrap().state(),
+    );
+    let internal = InternalInputs::new(
+        &RoadProfile::Flat { height_m: 0.0 },
+        Controller::Passive {},
+        InputSampling::Sampled,
+        DT,
+    );
+    (plant, internal)
+}
+
+/// A run of `steps` at 1 kHz with sleep waits, first deadline 1 ms in.
+fn config(
+    mode: Mode,
+    steps: u64,
+    road: Source,
+    damper: Source,
+    policy: OverrunPolicy,
+) -> RunConfig {
+    RunConfig {
+        mode,
+        steps,
+        road,
+        damper,
+        pacer: PacerConfig {
+            period_ns: DT,
+            wait: WaitStrategy::Sleep,
+            policy,
+            grace_steps: 0,
+        },
+        lockstep_timeout_ns: 1_000_000_000,
+        stats_interval_ns: 100_000_000,
+        start_delay_ns: DT,
+        limits: crate::safety::Limits::default(),
+        watchdog: crate::safety::Watchdog::default(),
+    }
+}
+
+fn run_with(policy: OverrunPolicy, mode: Mode, steps: u64) -> (RunOutcome, Vec<LogRecord>) {
+    let (plant, internal) = flat_plant();
+    let cfg = config(mode, steps, Source::Internal, Source::Internal, policy);
+    let clock = FakeClock::new(1_000_000_000);
+    let sink = StallingSink {
+        clock: &clock,
+        stall_at: 10,
+        stall_ns: 3 * DT + DT / 2,
+        rows: Vec::new(),
+    };
+    let (out, sink) = StepLoop::new(plant, internal, &cfg, &Offline, &clock, sink).run(&AtomicBool::new(false));
+    (out, sink.rows)
+}
+
+#[test]
+fn a_stalled_step_under_catch_up() {
+    let (out, rows) = run_with(OverrunPolicy::CatchUp { max_burst: 10 }, Mode::Realtime, 40);
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(out.counts.steps, 40);
+    assert_eq!(out.overrun_steps, vec![11, 12]);
+    assert!(
+        rows[11].flags & sensor_flags::OVERRUN != 0
+            && rows[12].flags & sensor_flags::OVERRUN != 0
+    );
+    assert!(rows[13].flags & sensor_flags::OVERRUN == 0);
+    assert_eq!(out.records.get(Hist::Wakeup).len(), 40);
+    // Coordinated omission: the late wake-ups imply the ones hidden behind them.
+    assert!(out.records.get(Hist::WakeupCorrected).len() > 40);
+    assert_eq!(out.pace.skipped_ticks, 0);
+}
+
+#[test]
+fn a_stalled_step_under_skip() {
+    let (out, rows) = run_with(OverrunPolicy::Skip {}, Mode::Realtime, 40);
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(out.counts.steps, 40, "skip drops ticks, not steps");
+    assert_eq!(out.overrun_steps, vec![11]);
+    assert_eq!(out.pace.skipped_ticks, 2);
+    // Ticks 12 and 13 were dropped: step 12 woke at the deadline of tick 14
+    // (t0 = start + start delay), and sim time now lags wall time by 2 dt.
+    let t0 = 1_000_000_000 + DT;
+    assert_eq!(rows[12].woke_ns, t0 + 14 * DT);
+    assert_eq!(rows[12].t_ns, 12 * DT);
+}
+
+#[test]
+fn a_stalled_step_under_halt() {
+    let (out, rows) = run_with(OverrunPolicy::Halt { consecutive: 2 }, Mode::Realtime, 40);
+    assert_eq!(
+        out.end,
+        EndReason::Halted {
+            step: 12,
+            consecutive: 2
+        }
+    );
+    // Steps 0..=11 ran; the records hold exactly them.
+    assert_eq!(out.counts.steps, 12);
+    assert_eq!(rows.len(), 12);
+}
+
+#[test]
+fn offline_never_sleeps_and_matches_lockstep_without_sources() {
+    let (off, a) = run_with(OverrunPolicy::default(), Mode::Offline, 30);
+    let (lock, b) = run_with(OverrunPolicy::default(), Mode::Lockstep, 30);
+    assert_eq!(off.counts.steps, 30);
+    assert_eq!(lock.counts.steps, 30);
+    assert_eq!(off.records.get(Hist::Wakeup).len(), 0);
+    let states = |r: &[LogRecord]| r.iter().map(|x| x.state).collect::<Vec<_>>();
+    assert_eq!(states(&a), states(&b));
+}
+
+/// An in-process controller and rig: answers every published sample
+/// through `f`, as a client process would over shared memory.
+struct Responder<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> {
+    f: std::cell::RefCell<F>,
+    road: std::cell::RefCell<std::collections::VecDeque<RoadCommand>>,
+    damper: std::cell::RefCell<std::collections::VecDeque<DamperCommand>>,
+    samples: std::cell::RefCell<Vec<SensorSample>>,
+}
+
+impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Responder<F> {
+    fn new(f: F) -> Self {
+        Responder {
+            f: std::cell::RefCell::new(f),
+            road: Default::default(),
+            damper: Default::default(),
+            samples: Default::default(),
+        }
+    }
+}
+
+impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Transport for Responder<F> {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        self.samples.borrow_mut().push(*s);
+        let (r, d) = (self.f.borrow_mut())(s);
+        self.road.borrow_mut().extend(r);
+        self.damper.borrow_mut().extend(d);
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        self.road.borrow_mut().pop_front().map(|c| (c, 1))
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        self.damper.borrow_mut().pop_front().map(|c| (c, 2))
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        1
+    }
+    fn damper_publishers(&self) -> usize {
+        1
+    }
+}
+
+fn torque(s: &SensorSample, seq: u64, t: f64) -> DamperCommand {
+    DamperCommand {
+        version: PROTOCOL_VERSION,
+        flags: 0,
+        seq,
+        answers_step: s.step,
+        sent_time_ns: s.publish_time_ns,
+        t_a_nm: t,
+    }
+}
+
+fn run_ext<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)>(
+    mode: Mode,
+    road: Source,
+    limits: Limits,
+    watchdog: Watchdog,
+    steps: u64,
+    f: F,
+) -> (RunOutcome, Vec<LogRecord>, Vec<SensorSample>) {
+    let (plant, internal) = flat_plant();
+    let cfg = RunConfig {
+        limits,
+        watchdog,
+        ..config(
+            mode,
+            steps,
+            road,
+            Source::External,
+            OverrunPolicy::default(),
+        )
+    };
+    let clock = FakeClock::new(1_000_000_000);
+    let t = Responder::new(f);
+    let (out, rows) =
+        StepLoop::new(plant, internal, &cfg, &t, &clock, Vec::new()).run(&AtomicBool::new(false));
+    let samples = t.samples.borrow().clone();
+    (out, rows, samples)
+}
+
+use crate::safety::{Limit, LimitPolicy};
+
+#[test]
+fn torque_is_clamped_then_slews_at_its_rate_limit() {
+    let mut limits = Limits::default();
+    limits.damper.torque_nm = Some(Limit {
+        limit: 500.0,
+        policy: LimitPolicy::Clamp,
+    });
+    limits.damper.torque_rate_nm_s = Some(Limit {
+        limit: 1e5,
+        policy: LimitPolicy::Clamp,
+    });
+    let mut seq = 0;
+    let (out, rows, _) = run_ext(
+        Mode::Lockstep,
+        Source::Internal,
+        limits,
+        Watchdog::default(),
+        10,
+        |s| {
+            seq += 1;
+            (vec![], vec![torque(s, seq, 1e4)])
+        },
+    );
+    let t: Vec<f64> = rows.iter().map(|r| r.inputs[2]).collect();
+    assert_eq!(&t[..7], &[100.0, 200.0, 300.0, 400.0, 500.0, 500.0, 500.0]);
+    assert_eq!(out.counts.damper.amplitude_clamped, 10);
+    assert_eq!(
+        out.counts.damper.rate_clamped, 4,
+        "clamped while slewing: steps 0..=3"
+    );
+    assert!(
+        rows[1].flags & sensor_flags::LIMIT != 0,
+        "flagged in the next sample"
+    );
+}
+
+#[test]
+fn rejected_and_non_finite_commands_hold_the_last_valid_one() {
+    let mut limits = Limits::default();
+    limits.damper.torque_nm = Some(Limit {
+        limit: 500.0,
+        policy: LimitPolicy::Reject,
+    });
+    let mut seq = 0;
+    let values = [100.0, 900.0, f64::NAN, f64::INFINITY, -200.0, -1e300];
+    let (out, rows, _) = run_ext(
+        Mode::Lockstep,
+        Source::Internal,
+        limits,
+        Watchdog::default(),
+        6,
+        |s| {
+            seq += 1;
+            (
+                vec![],
+                vec![torque(s, seq, values[(s.step as usize).min(5)])],
+            )
+        },
+    );
+    let t: Vec<f64> = rows.iter().map(|r| r.inputs[2]).collect();
+    assert_eq!(t, vec![100.0, 100.0, 100.0, 100.0, -200.0, -200.0]);
+    let c = out.counts.damper;
+    assert_eq!((c.accepted, c.non_finite, c.amplitude_rejected), (4, 2, 2));
+    assert_eq!(
+        out.end,
+        EndReason::Completed,
+        "rejected answers still answer: lockstep goes on"
+    );
+}
+
+#[test]
+fn plate_stroke_velocity_and_acceleration_limits() {
+    let mut limits = Limits::default();
+    limits.road.stroke_m = Some(Limit {
+        limit: 0.05,
+        policy: LimitPolicy::Clamp,
+    });
+    limits.road.velocity_m_s = Some(Limit {
+        limit: 1.0,
+        policy: LimitPolicy::Reject,
+    });
+    limits.road.acceleration_m_s2 = Some(Limit {
+        limit: 100.0,
+        policy: LimitPolicy::Clamp,
+    });
+    let plate = [(0.01, 0.0), (0.2, 0.0), (0.02, 5.0), (0.03, 1.0)];
+    let mut seq = 0;
+    let (out, rows, _) = run_ext(
+        Mode::Lockstep,
+        Source::External,
+        limits,
+        Watchdog::default(),
+        4,
+        |s| {
+            seq += 1;
+            let (u, v) = plate[(s.step as usize).min(3)];
+            let road = RoadCommand {
+                version: PROTOCOL_VERSION,
+                flags: 0,
+                seq,
+                answers_step: s.step,
+                sim_time_ns: s.sim_time_ns,
+                sent_time_ns: s.publish_time_ns,
+                u_m: u,
+                u_dot_m_s: v,
+            };
+            (vec![road], vec![torque(s, seq, 0.0)])
+        },
+    );
+    let u: Vec<(f64, f64)> = rows
+        .iter()
+        .map(|r| (r.inputs[0], r.inputs[1]))
+        .collect();
+    assert_eq!(u[0], (0.01, 0.0));
+    assert_eq!(u[1], (0.05, 0.0), "stroke clamped");
+    // Step 2 is rejected for its velocity: the step-1 command holds.
+    assert_eq!(u[2], (0.05, 0.0));
+    // Step 3: 1 m/s in one 1 ms step is 1000 m/s^2; clamped to 100 m/s^2 -> 0.1 m/s.
+    assert!((u[3].1 - 0.1).abs() < 1e-12 && u[3].0 == 0.03, "{:?}", u[3]);
+    let c = out.counts.road;
+    assert_eq!(
+        (c.amplitude_clamped, c.rate_rejected, c.acceleration_clamped),
+        (1, 1, 1)
+    );
+}
+
+#[test]
+fn a_silent_controller_falls_back_and_recovers() {
+    let mut limits = Limits::default();
+    limits.damper.timeout_ms = Some(5.0);
+    let mut seq = 0;
+    // Silent from sample 10 to 59, as a killed controller and its replacement.
+    let (out, rows, samples) = run_ext(
+        Mode::Realtime,
+        Source::Internal,
+        limits,
+        Watchdog::default(),
+        100,
+        |s| {
+            if (10..60).contains(&s.step) {
+                return (vec![], vec![]);
+            }
+            seq += 1;
+            (vec![], vec![torque(s, seq, 50.0)])
+        },
+    );
+    assert_eq!(out.end, EndReason::Completed, "the plant never stops");
+    let c = out.counts.damper;
+    assert_eq!((c.timeouts, c.recoveries), (1, 1));
+    let fallback: Vec<u64> = samples
+        .iter()
+        .filter(|s| s.flags & sensor_flags::FALLBACK != 0)
+        .map(|s| s.step)
+        .collect();
+    // The last answer (to sample 9) is seen at step 10; more than 5 ms
+    // later, at step 16, fallback: T_a = 0 over step 16, flagged in sample 17.
+    assert_eq!(fallback.first(), Some(&17));
+    assert_eq!(rows[15].inputs[2], 50.0);
+    assert_eq!(rows[16].inputs[2], 0.0);
+    assert_eq!(fallback.last(), Some(&61));
+    assert!(rows[20].inputs[2] == 0.0 && rows[70].inputs[2] == 50.0);
+    assert_eq!(c.fallback_steps, 45);
+}
+
+#[test]
+fn the_watchdog_trips_the_e_stop_and_the_last_sample_says_so() {
+    let w = Watchdog {
+        max_abs_beta_rad: Some(0.01),
+        max_abs_z_m: None,
+    };
+    let (out, rows, samples) = run_ext(
+        Mode::Lockstep,
+        Source::Internal,
+        Limits::default(),
+        w,
+        10,
+        |s| (vec![], vec![torque(s, s.step + 1, 0.0)]),
+    );
+    assert!(
+        matches!(
+            out.end,
+            EndReason::EStop {
+                step: 0,
+                cause: TripCause::BetaLimit,
+                ..
+            }
+        ),
+        "{:?}",
+        out.end
+    );
+    assert_eq!(rows.len(), 1);
+    let last = samples.last().unwrap();
+    assert!(last.flags & sensor_flags::ESTOP != 0 && last.flags & sensor_flags::FINAL != 0);
+}
+
+#[test]
+fn a_command_can_request_the_e_stop() {
+    let (out, rows, _) = run_ext(
+        Mode::Lockstep,
+        Source::Internal,
+        Limits::default(),
+        Watchdog::default(),
+        10,
+        |s| {
+            let mut c = torque(s, s.step + 1, 0.0);
+            if s.step == 5 {
+                c.flags = crate::wire::command_flags::ESTOP_REQUEST;
+            }
+            (vec![], vec![c])
+        },
+    );
+    assert_eq!(
+        out.end,
+        EndReason::EStop {
+            step: 5,
+            cause: TripCause::Requested {
+                source: SourceKind::Damper
+            },
+            value: 6.0
+        }
+    );
+    assert_eq!(rows.len(), 5);
+}

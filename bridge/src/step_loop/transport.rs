@@ -1,0 +1,77 @@
+//! The IPC side of the loop: the plant's iceoryx2 ports, or nothing offline.
+
+use crate::ports::PlantPorts;
+use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
+
+/// What the loop publishes and takes.
+pub trait Transport {
+    /// Publishes a sample and rings `tick`; false if the transport refused it.
+    fn publish_sample(&self, s: &SensorSample) -> bool;
+    /// The next queued road command and its publisher's id, if any.
+    fn take_road(&self) -> Option<(RoadCommand, u128)>;
+    /// The next queued damper command and its publisher's id, if any.
+    fn take_damper(&self) -> Option<(DamperCommand, u128)>;
+    /// Publishes a stats snapshot.
+    fn publish_stats(&self, s: &LatencySnapshot);
+    /// Publishers on `cmd/road`.
+    fn road_publishers(&self) -> usize;
+    /// Publishers on `cmd/damper`.
+    fn damper_publishers(&self) -> usize;
+}
+
+impl Transport for PlantPorts {
+    #[inline]
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        let ok = self.sensors.send_copy(*s).is_ok();
+        let _ = self.tick.notify();
+        ok
+    }
+    #[inline]
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        self.road
+            .receive()
+            .ok()
+            .flatten()
+            .map(|s| (*s.payload(), s.origin().value()))
+    }
+    #[inline]
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        self.damper
+            .receive()
+            .ok()
+            .flatten()
+            .map(|s| (*s.payload(), s.origin().value()))
+    }
+    fn publish_stats(&self, s: &LatencySnapshot) {
+        let _ = self.stats.send_copy(*s);
+    }
+    fn road_publishers(&self) -> usize {
+        PlantPorts::road_publishers(self)
+    }
+    fn damper_publishers(&self) -> usize {
+        PlantPorts::damper_publishers(self)
+    }
+}
+
+/// No IPC at all: the offline run (`qrm simulate`, `qrm replay`).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Offline;
+
+impl Transport for Offline {
+    fn publish_sample(&self, _: &SensorSample) -> bool {
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        None
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        0
+    }
+}
