@@ -56,6 +56,45 @@ pub fn seconds(default: f64) -> f64 {
         .unwrap_or(default)
 }
 
+/// A flight log for `steps` steps in a fresh temp folder (removed by [`remove_log`]).
+pub fn flight_log(
+    name: &str,
+    mode: qrm_bridge::step_loop::Mode,
+    dt_ns: u64,
+    steps: u64,
+) -> qrm_bridge::flight_log::FlightLog {
+    use qrm_bridge::flight_log::{FlightLog, LogHeader, RunIdentity};
+    use qrm_bridge::step_loop::Source;
+    let dir = log_dir(name);
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("bench folder");
+    let run = RunIdentity {
+        instance: name.into(),
+        mode,
+        dt_ns,
+        steps_planned: steps,
+        road: Source::Internal,
+        damper: Source::Internal,
+        integrator: "rk4".into(),
+        inputs: "sampled".into(),
+        scenario: "config/scenarios/demo.toml".into(),
+        rover: "Table 1".into(),
+        pid: std::process::id(),
+        started_unix_ns: 0,
+    };
+    FlightLog::create(&dir.join("steps.qlog"), &LogHeader::new(run), steps).expect("flight log")
+}
+
+/// The folder of [`flight_log`].
+pub fn log_dir(name: &str) -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("qrm-bench-{name}-{}", std::process::id()))
+}
+
+/// Removes the folder of [`flight_log`].
+pub fn remove_log(name: &str) {
+    let _ = std::fs::remove_dir_all(log_dir(name));
+}
+
 /// The demo scenario's plant and internal sources at 10 kHz.
 pub fn demo_plant_10khz() -> (qrm_plant::Plant, qrm_plant::InternalInputs) {
     let sc = qrm_plant::Scenario::load(std::path::Path::new("config/scenarios/demo.toml"))
@@ -63,7 +102,7 @@ pub fn demo_plant_10khz() -> (qrm_plant::Plant, qrm_plant::InternalInputs) {
         .with_dt(1e-4)
         .expect("10 kHz");
     let p = qrm_plant::Params::TABLE1;
-    let (x0, _) = qrm_plant::sim::initial_state(&p, &sc).expect("equilibrium");
+    let (x0, _) = qrm_plant::initial_state(&p, &sc).expect("equilibrium");
     let plant = qrm_plant::Plant::new(
         qrm_plant::Model::new(p).expect("Table 1"),
         sc.integrator,

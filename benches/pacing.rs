@@ -12,9 +12,8 @@ mod common;
 use std::sync::atomic::AtomicBool;
 
 use qrm_bridge::clock::MonotonicClock;
-use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::step_loop::run;
 use qrm_bridge::ports::PlantPorts;
+use qrm_bridge::step_loop::{Mode, StepLoop};
 
 fn main() {
     println!("machine: {}", common::machine());
@@ -32,7 +31,7 @@ fn main() {
         println!("hybrid p99 / clock_nanosleep p99 = {ratio:.3} (goal <= 0.5)");
     }
 
-    // 10 kHz, spin, the real loop with the recorder, for QRM_BENCH_10KHZ_SECONDS.
+    // 10 kHz, spin, the real loop with the flight log, for QRM_BENCH_10KHZ_SECONDS.
     let secs: f64 = std::env::var("QRM_BENCH_10KHZ_SECONDS")
         .ok()
         .and_then(|v| v.parse().ok())
@@ -41,20 +40,12 @@ fn main() {
     let (plant, internal) = common::demo_plant_10khz();
     let ports =
         PlantPorts::create(&format!("bench-pacing-{}", std::process::id())).expect("services");
-    let dir = std::env::temp_dir().join(format!("qrm-bench-pacing-{}", std::process::id()));
-    let mut recorder = Recorder::create(&dir, None).expect("run folder");
+    let log = common::flight_log("pacing", Mode::Realtime, 100_000, steps);
     let cfg = common::spin_10khz(steps, 0);
-    let out = run(
-        plant,
-        internal,
-        &ports,
-        &cfg,
-        &MonotonicClock,
-        &AtomicBool::new(false),
-        &mut recorder,
-    );
-    let _ = recorder.finish();
-    let _ = std::fs::remove_dir_all(&dir);
+    let (out, log) = StepLoop::new(plant, internal, &cfg, &ports, &MonotonicClock, log)
+        .run(&AtomicBool::new(false));
+    let _ = log.finish();
+    common::remove_log("pacing");
     println!(
         "\n10 kHz realtime, spin, {secs} s: {} steps",
         out.counts.steps

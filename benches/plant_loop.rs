@@ -13,10 +13,9 @@ mod common;
 use std::sync::atomic::AtomicBool;
 
 use qrm_bridge::clock::{monotonic_ns, MonotonicClock};
-use qrm_bridge::records::Hist;
-use qrm_bridge::run_folder::Recorder;
-use qrm_bridge::step_loop::run;
 use qrm_bridge::ports::PlantPorts;
+use qrm_bridge::records::Hist;
+use qrm_bridge::step_loop::{Mode, StepLoop};
 use qrm_plant::StageInputs;
 
 fn main() {
@@ -41,26 +40,17 @@ fn main() {
     // The loop.
     let instance = format!("bench-loop-{}", std::process::id());
     let ports = PlantPorts::create(&instance).expect("services");
-    let dir = std::env::temp_dir().join(format!("qrm-bench-loop-{}", std::process::id()));
-    let mut recorder = Recorder::create(&dir, None).expect("run folder");
+    let log = common::flight_log("loop", Mode::Realtime, 100_000, steps);
     let cfg = common::spin_10khz(steps, 1000);
     let stop = AtomicBool::new(false);
     let (plant, internal) = common::demo_plant_10khz();
-    let out = run(
-        plant,
-        internal,
-        &ports,
-        &cfg,
-        &MonotonicClock,
-        &stop,
-        &mut recorder,
-    );
-    let _ = recorder.finish();
-    let _ = std::fs::remove_dir_all(&dir);
+    let (out, log) = StepLoop::new(plant, internal, &cfg, &ports, &MonotonicClock, log).run(&stop);
+    let _ = log.finish();
+    common::remove_log("loop");
     let compute = out.records.get(Hist::Compute);
 
     println!(
-        "{} steps at 10 kHz, spin wait, internal sources, recorder on",
+        "{} steps at 10 kHz, spin wait, internal sources, flight log on",
         out.counts.steps
     );
     println!("{}", common::header());

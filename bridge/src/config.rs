@@ -7,8 +7,8 @@ use qrm_plant::FieldError;
 use serde::{Deserialize, Serialize};
 
 use crate::pacing::{OverrunPolicy, WaitStrategy};
-use crate::step_loop::{Mode, Source};
 use crate::safety::{Limits, Watchdog};
+use crate::step_loop::{Mode, Source};
 
 /// The `[realtime]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

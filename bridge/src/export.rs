@@ -43,7 +43,10 @@ pub struct Exported {
 }
 
 /// Writes `path` through a temporary file renamed into place at the end.
-fn write_via_temp(path: &Path, f: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>) -> Result<(), ExportError> {
+fn write_via_temp(
+    path: &Path,
+    f: impl FnOnce(&mut BufWriter<File>) -> io::Result<()>,
+) -> Result<(), ExportError> {
     let err = |source| ExportError::Io {
         path: path.to_path_buf(),
         source,
@@ -128,7 +131,10 @@ pub fn rebuild_histograms(log: &FlightLogReader) -> LatencyRecords {
             h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
         }
         if r.bits & record_bits::DAMPER_FRESH != 0 {
-            h.record(Hist::AgeDamper, r.step.saturating_sub(r.damper_answers_step));
+            h.record(
+                Hist::AgeDamper,
+                r.step.saturating_sub(r.damper_answers_step),
+            );
         }
         if r.road_round_trip_ns != NONE_NS {
             h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
@@ -156,5 +162,63 @@ pub fn export_csvs(
     Ok(Exported {
         rows,
         ride: metrics.map(|m| m.summary()),
+    })
+}
+
+/// What `qrm export` made of a run folder.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct ExportReport {
+    /// The folder.
+    pub dir: PathBuf,
+    /// Rows written to each CSV.
+    pub rows: u64,
+    /// Steps the run was set up for.
+    pub steps_planned: u64,
+    /// The plant closed its log after its last step (false: it was killed).
+    pub closed: bool,
+    /// Ride metrics, when the folder holds the scenario and rover copies.
+    pub ride: Option<RideSummary>,
+    /// Every histogram's percentiles, rebuilt from the records.
+    pub histograms: std::collections::BTreeMap<&'static str, crate::records::SummaryJson>,
+}
+
+/// The ride metrics of a run folder's scenario and rover copies, if they load.
+fn folder_metrics(dir: &Path, dt_ns: u64) -> Option<RideMetrics> {
+    let text = std::fs::read_to_string(dir.join("scenario.toml")).ok()?;
+    let mut scenario = qrm_plant::Scenario::from_toml_str(&text, dir).ok()?;
+    if scenario.dt_ns != dt_ns {
+        scenario = scenario.with_dt(dt_ns as f64 / 1e9).ok()?;
+    }
+    let params = qrm_plant::Params::load(&dir.join("rover.toml")).ok()?;
+    let setup = qrm_plant::Setup::new(params, &scenario).ok()?;
+    Some(RideMetrics::new(
+        scenario.metrics_window_s,
+        scenario.dt_s(),
+        params.a,
+        &setup.equilibrium,
+    ))
+}
+
+/// `qrm export RUN_DIR`: the CSVs and `.hgrm` files of a run folder from its log.
+pub fn export_run(dir: &Path) -> Result<ExportReport, ExportError> {
+    let log = FlightLogReader::open(&dir.join(crate::flight_log::FILE_NAME))?;
+    let metrics = folder_metrics(dir, log.header().dt_ns);
+    let exported = export_csvs(&log, dir, metrics)?;
+    let records = rebuild_histograms(&log);
+    for (name, h) in records.named() {
+        let path = dir.join(format!("{name}.hgrm"));
+        crate::run_folder::write_atomic(
+            &path,
+            crate::records::percentile_distribution(h, 1.0).as_bytes(),
+        )
+        .map_err(|source| ExportError::Io { path, source })?;
+    }
+    Ok(ExportReport {
+        dir: dir.to_path_buf(),
+        rows: exported.rows,
+        steps_planned: log.header().run.steps_planned,
+        closed: log.closed(),
+        ride: exported.ride,
+        histograms: crate::run_folder::histogram_summaries(&records),
     })
 }

@@ -21,9 +21,7 @@ use crate::pacing::{PaceCounts, PacerConfig};
 use crate::ports::{PlantPorts, ServiceError};
 use crate::records::{LatencyRecords, SummaryJson};
 use crate::run_folder::{histogram_summaries, write_atomic, write_summary};
-use crate::step_loop::{
-    wait_for_sources, EndReason, Mode, RunConfig, RunCounts, Source, StepLoop,
-};
+use crate::step_loop::{wait_for_sources, EndReason, Mode, RunConfig, RunCounts, Source, StepLoop};
 
 /// Everything a run needs.
 #[derive(Debug, Clone)]
@@ -227,7 +225,13 @@ impl RunFolder {
         let made = flight_log::check_space(&folder.dir, needed)
             .map_err(PlantError::from)
             .and_then(|_| folder.write_copies(scenario, &opts.params))
-            .and_then(|_| Ok(FlightLog::create(&folder.dir.join(flight_log::FILE_NAME), &header, steps)?));
+            .and_then(|_| {
+                Ok(FlightLog::create(
+                    &folder.dir.join(flight_log::FILE_NAME),
+                    &header,
+                    steps,
+                )?)
+            });
         match made {
             Ok(log) => Ok((folder, log)),
             Err(e) => {

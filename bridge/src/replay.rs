@@ -112,12 +112,20 @@ impl CommandsScript {
         let f: Vec<&str> = line.split(',').collect();
         let num = |j: usize| -> Result<f64, ReplayError> {
             f.get(j).and_then(|v| v.parse::<f64>().ok()).ok_or_else(|| {
-                format_err(&self.path, line_no, format!("column {} is not a number", j + 1))
+                format_err(
+                    &self.path,
+                    line_no,
+                    format!("column {} is not a number", j + 1),
+                )
             })
         };
         let step = num(0)? as u64;
         if step != k {
-            return Err(format_err(&self.path, line_no, format!("step {step}, expected {k}")));
+            return Err(format_err(
+                &self.path,
+                line_no,
+                format!("step {step}, expected {k}"),
+            ));
         }
         Ok(Some(ScriptRow {
             u_m: num(2)?,
@@ -199,7 +207,9 @@ fn load_inputs(dir: &Path, log: &FlightLogReader) -> Result<(Scenario, Params), 
     let bad = |e: &dyn std::fmt::Display| format_err(&scenario_path, 1, e.to_string());
     let mut scenario = Scenario::from_toml_str(&text, dir).map_err(|e| bad(&e))?;
     if scenario.dt_ns != run.dt_ns {
-        scenario = scenario.with_dt(run.dt_ns as f64 / 1e9).map_err(|e| bad(&e))?;
+        scenario = scenario
+            .with_dt(run.dt_ns as f64 / 1e9)
+            .map_err(|e| bad(&e))?;
     }
     let log_err = |e: qrm_plant::FieldError| format_err(log.path(), 1, e.to_string());
     scenario.integrator = run.integrator.parse().map_err(log_err)?;
@@ -251,9 +261,16 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
     };
     let road_too = log.header().run.road == Source::External;
     let cfg = RunConfig::offline(steps, scenario.dt_ns);
-    let (outcome, mut cmp) = StepLoop::new(setup.plant, setup.inputs, &cfg, &Offline, &MonotonicClock, comparer)
-        .replaying(&mut script, road_too)
-        .run(&AtomicBool::new(false));
+    let (outcome, mut cmp) = StepLoop::new(
+        setup.plant,
+        setup.inputs,
+        &cfg,
+        &Offline,
+        &MonotonicClock,
+        comparer,
+    )
+    .replaying(&mut script, road_too)
+    .run(&AtomicBool::new(false));
     if let Some(e) = script.error.take().or(cmp.error.take()) {
         return Err(e);
     }

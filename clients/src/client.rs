@@ -4,8 +4,8 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use qrm_bridge::clock::{monotonic_ns, Clock, MonotonicClock};
-use qrm_bridge::records::HIGHEST_NS;
 use qrm_bridge::ports::{ClientPorts, Pub, ServiceError};
+use qrm_bridge::records::HIGHEST_NS;
 use qrm_bridge::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_plant::State;
 

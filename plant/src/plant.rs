@@ -105,4 +105,3 @@ impl Plant {
         self.step += 1;
     }
 }
-

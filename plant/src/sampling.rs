@@ -126,4 +126,3 @@ pub fn hold_stages(u_m: f64, u_dot_m_s: f64, dt_s: f64) -> [RoadSample; 3] {
     };
     [at(0.0), at(0.5 * dt_s), at(dt_s)]
 }
-

@@ -17,8 +17,8 @@ use crate::metrics::RideMetrics;
 use crate::model::Model;
 use crate::params::Params;
 use crate::road::{CosineBump, Iso8608Road, Iso8608Spec, RoadClass, RoadProfile};
-use crate::scenario::{InitialKind, MetricsSpec, RoadSpec, Scenario, ScenarioFile};
 use crate::sampling::InputSampling;
+use crate::scenario::{InitialKind, MetricsSpec, RoadSpec, Scenario, ScenarioFile};
 use crate::sim::Simulation;
 use crate::state::{Inputs, State};
 

@@ -35,6 +35,9 @@ pub enum Command {
     Demo(DemoArgs),
     /// Re-run a recorded run offline and check its trajectory bit for bit.
     Replay(ReplayArgs),
+    /// Make a run folder's CSVs and histograms from its flight log (steps.qlog),
+    /// e.g. after the plant was killed.
+    Export(ExportArgs),
     /// A live view of a plant's stats: rate, overruns, faults, percentiles.
     Monitor(MonitorArgs),
     /// Benchmarks: the control loop against raw transports.
@@ -149,6 +152,58 @@ pub struct ReplayArgs {
     pub json: bool,
 }
 
+/// `qrm export`.
+#[derive(Debug, Args)]
+pub struct ExportArgs {
+    /// The run folder (holding steps.qlog).
+    #[arg(value_name = "RUN_DIR")]
+    pub dir: PathBuf,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `--mode` of `qrm plant`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum ModeArg {
+    /// Paced by the clock.
+    Realtime,
+    /// Waits for every external source's answer before each step.
+    Lockstep,
+}
+
+/// `--wait` of `qrm plant`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum WaitArg {
+    /// clock_nanosleep to the deadline.
+    Sleep,
+    /// Busy until the deadline.
+    Spin,
+    /// Sleep to the deadline minus a margin, then spin.
+    Hybrid,
+}
+
+/// `--road` and `--damper` of `qrm plant`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SourceArg {
+    /// The scenario's road or controller.
+    Internal,
+    /// Commands on cmd/road or cmd/damper.
+    External,
+}
+
+/// `--overrun` of `qrm plant`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum OverrunArg {
+    /// Run missed steps back to back, up to --max-burst of them.
+    #[value(name = "catch_up")]
+    CatchUp,
+    /// Drop missed ticks; sim time slips.
+    Skip,
+    /// Stop after --halt-after overrun steps in a row.
+    Halt,
+}
+
 /// `qrm plant`.
 #[derive(Debug, Args)]
 pub struct PlantArgs {
@@ -165,8 +220,8 @@ pub struct PlantArgs {
     #[arg(long)]
     pub instance: Option<String>,
     /// realtime (paced by the clock) or lockstep (waits for every answer).
-    #[arg(long, value_parser = ["realtime", "lockstep"])]
-    pub mode: Option<String>,
+    #[arg(long, value_enum)]
+    pub mode: Option<ModeArg>,
     /// Step rate [Hz] (overrides the scenario's dt_s).
     #[arg(long)]
     pub rate_hz: Option<f64>,
@@ -174,20 +229,28 @@ pub struct PlantArgs {
     #[arg(long)]
     pub duration_s: Option<f64>,
     /// How to wait for each deadline: sleep, spin or hybrid.
-    #[arg(long, value_parser = ["sleep", "spin", "hybrid"])]
-    pub wait: Option<String>,
+    #[arg(long, value_enum)]
+    pub wait: Option<WaitArg>,
     /// Hybrid wait: spin this long before each deadline [us].
     #[arg(long)]
     pub margin_us: Option<f64>,
     /// Road input: internal (the scenario's road) or external (cmd/road).
-    #[arg(long, value_parser = ["internal", "external"])]
-    pub road: Option<String>,
+    #[arg(long, value_enum)]
+    pub road: Option<SourceArg>,
     /// Damper torque: internal (the scenario's controller) or external (cmd/damper).
-    #[arg(long, value_parser = ["internal", "external"])]
-    pub damper: Option<String>,
-    /// Overrun policy: catch_up, skip or halt.
-    #[arg(long, value_parser = ["catch_up", "skip", "halt"])]
-    pub overrun: Option<String>,
+    #[arg(long, value_enum)]
+    pub damper: Option<SourceArg>,
+    /// Overrun policy: catch_up, skip or halt. Its bound comes from --max-burst
+    /// or --halt-after, else from the config file's policy of the same kind,
+    /// else 10.
+    #[arg(long, value_enum)]
+    pub overrun: Option<OverrunArg>,
+    /// catch_up: most missed steps run back to back after one stall.
+    #[arg(long)]
+    pub max_burst: Option<u64>,
+    /// halt: overrun steps in a row that stop the run.
+    #[arg(long)]
+    pub halt_after: Option<u64>,
     /// SCHED_FIFO priority 1..99 (0: normal scheduler).
     #[arg(long)]
     pub priority: Option<u8>,

@@ -115,8 +115,7 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
     let poll = a.wait == "poll";
     match a.kind.as_str() {
         "iox" => {
-            let node =
-                qrm_bridge::ports::node(&format!("qrm-bench-echo-{}", std::process::id()))?;
+            let node = qrm_bridge::ports::node(&format!("qrm-bench-echo-{}", std::process::id()))?;
             let (ping, pong) = iox_services(&node, &a.name)?;
             let sub = ping
                 .subscriber_builder()

@@ -14,7 +14,7 @@ pub fn run(a: &DemoArgs) -> Result<()> {
     let out = a
         .out
         .clone()
-        .unwrap_or_else(|| qrm_bridge::service::default_record_dir("demo"));
+        .unwrap_or_else(|| qrm_bridge::plant_service::default_record_dir("demo"));
     let scenario = a
         .scenario
         .to_str()

@@ -33,6 +33,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Rig(a) => clients::rig(&a).map(|_| 0),
         Command::Demo(a) => demo::run(&a).map(|_| 0),
         Command::Replay(a) => replay(&a),
+        Command::Export(a) => export(&a).map(|_| 0),
         Command::Monitor(a) => monitor::run(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Serve(a)) => bench::serve(&a).map(|_| 0),
@@ -58,6 +59,37 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     let tmp = output::temp_path(path);
     std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
     std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+}
+
+fn export(a: &args::ExportArgs) -> Result<()> {
+    let r = qrm_bridge::export::export_run(&a.dir).context("cannot export")?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&r)?);
+        return Ok(());
+    }
+    println!(
+        "qrm export {}: {} of {} planned steps into trajectory.csv and commands.csv ({})",
+        a.dir.display(),
+        r.rows,
+        r.steps_planned,
+        if r.closed {
+            "the run ended normally"
+        } else {
+            "the plant did not close its log: killed, or still running"
+        }
+    );
+    for (name, h) in &r.histograms {
+        if h.count > 0 {
+            println!(
+                "  {name}: count {}, p50 {}, p99 {}, max {}",
+                h.count, h.p50, h.p99, h.max
+            );
+        }
+    }
+    if let Some(ride) = &r.ride {
+        print!("\nRide metrics\n{}", output::ride_table(ride));
+    }
+    Ok(())
 }
 
 fn replay(a: &args::ReplayArgs) -> Result<i32> {

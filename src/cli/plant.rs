@@ -5,12 +5,12 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use qrm_bridge::config::PlantConfig;
 use qrm_bridge::pacing::OverrunPolicy;
-use qrm_bridge::step_loop::{Mode, Source};
 use qrm_bridge::plant_service::{default_record_dir, run_plant, PlantOptions, RunReport};
+use qrm_bridge::step_loop::{Mode, Source};
 use qrm_bridge::wire::HISTOGRAM_NAMES;
 use qrm_plant::Scenario;
 
-use super::args::PlantArgs;
+use super::args::{ModeArg, OverrunArg, PlantArgs, SourceArg, WaitArg};
 use super::output::{ride_table, table};
 use super::plot::{self, Series};
 
@@ -46,7 +46,7 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
     let fault = report.summary.end.is_fault();
     if fault {
         eprintln!(
-            "qrm plant: stopped for a fault: {:?} (records in {})",
+            "qrm plant: stopped for a fault: {} (records in {})",
             report.summary.end,
             report.dir.display()
         );
@@ -64,11 +64,10 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     if let Some(v) = &a.instance {
         c.instance = v.clone();
     }
-    if let Some(v) = &a.mode {
-        c.mode = if v == "lockstep" {
-            Mode::Lockstep
-        } else {
-            Mode::Realtime
+    if let Some(v) = a.mode {
+        c.mode = match v {
+            ModeArg::Realtime => Mode::Realtime,
+            ModeArg::Lockstep => Mode::Lockstep,
         };
     }
     if a.rate_hz.is_some() {
@@ -77,32 +76,28 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     if a.duration_s.is_some() {
         c.duration_s = a.duration_s;
     }
-    if let Some(v) = &a.wait {
-        c.realtime.wait = v.clone();
+    if let Some(v) = a.wait {
+        c.realtime.wait = match v {
+            WaitArg::Sleep => "sleep",
+            WaitArg::Spin => "spin",
+            WaitArg::Hybrid => "hybrid",
+        }
+        .into();
     }
     if let Some(v) = a.margin_us {
         c.realtime.hybrid_margin_us = v;
     }
-    let source = |s: &str| {
-        if s == "external" {
-            Source::External
-        } else {
-            Source::Internal
-        }
+    let source = |s: SourceArg| match s {
+        SourceArg::Internal => Source::Internal,
+        SourceArg::External => Source::External,
     };
-    if let Some(v) = &a.road {
+    if let Some(v) = a.road {
         c.road = source(v);
     }
-    if let Some(v) = &a.damper {
+    if let Some(v) = a.damper {
         c.damper = source(v);
     }
-    if let Some(v) = &a.overrun {
-        c.realtime.overrun = match v.as_str() {
-            "skip" => OverrunPolicy::Skip {},
-            "halt" => OverrunPolicy::Halt { consecutive: 10 },
-            _ => OverrunPolicy::CatchUp { max_burst: 10 },
-        };
-    }
+    c.realtime.overrun = overrun_policy(a, c.realtime.overrun)?;
     if let Some(v) = a.priority {
         c.realtime.priority = v;
     }
@@ -122,6 +117,42 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     Ok(c)
 }
 
+/// The overrun policy the flags ask for, keeping the file's bound when the
+/// flag names the file's own kind.
+fn overrun_policy(a: &PlantArgs, file: OverrunPolicy) -> Result<OverrunPolicy> {
+    let kind = a.overrun.unwrap_or(match file {
+        OverrunPolicy::CatchUp { .. } => OverrunArg::CatchUp,
+        OverrunPolicy::Skip {} => OverrunArg::Skip,
+        OverrunPolicy::Halt { .. } => OverrunArg::Halt,
+    });
+    Ok(match kind {
+        OverrunArg::CatchUp => OverrunPolicy::CatchUp {
+            max_burst: a.max_burst.unwrap_or(match file {
+                OverrunPolicy::CatchUp { max_burst } => max_burst,
+                _ => 10,
+            }),
+        },
+        OverrunArg::Skip => OverrunPolicy::Skip {},
+        OverrunArg::Halt => OverrunPolicy::Halt {
+            consecutive: a.halt_after.unwrap_or(match file {
+                OverrunPolicy::Halt { consecutive } => consecutive,
+                _ => 10,
+            }),
+        },
+    })
+    .and_then(|p| match (p, a.max_burst, a.halt_after) {
+        (OverrunPolicy::CatchUp { .. }, _, Some(_)) | (OverrunPolicy::Halt { .. }, Some(_), _) => {
+            anyhow::bail!(
+                "--max-burst goes with --overrun catch_up, --halt-after with --overrun halt"
+            )
+        }
+        (OverrunPolicy::Skip {}, Some(_), _) | (OverrunPolicy::Skip {}, _, Some(_)) => {
+            anyhow::bail!("--overrun skip takes neither --max-burst nor --halt-after")
+        }
+        (p, _, _) => Ok(p),
+    })
+}
+
 fn us(ns: u64) -> String {
     format!("{:.2}", ns as f64 / 1000.0)
 }
@@ -129,8 +160,9 @@ fn us(ns: u64) -> String {
 /// The latency table and the run's facts, as printed at the end.
 pub fn summary_text(r: &RunReport) -> String {
     let s = &r.summary;
-    let mut out = format!(
-        "qrm plant: instance {}, {:?}, {} Hz, {} of {} steps in {:.3} s ({:.0} steps/s), end: {:?}\n",
+    let mut out =
+        format!(
+        "qrm plant: instance {}, {:?}, {} Hz, {} of {} steps in {:.3} s ({:.0} steps/s), end: {}\n",
         s.instance, s.mode, s.rate_hz, s.steps, s.steps_planned, s.wall_s, s.achieved_rate_hz, s.end
     );
     out.push_str(&format!(

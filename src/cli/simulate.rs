@@ -1,19 +1,15 @@
 //! `qrm simulate`: an offline run of a scenario.
 
-use std::fs::File;
-use std::io::{BufWriter, IsTerminal};
+use std::io::IsTerminal;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
-use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
-use qrm_bridge::step_loop::{
-    self, EndReason, Mode, Offline, RecordSink, RunConfig, Source, StepRecord,
-};
+use qrm_bridge::export::write_trajectory;
+use qrm_bridge::flight_log::{FlightLog, FlightLogReader, LogHeader, RunIdentity};
+use qrm_bridge::step_loop::{EndReason, Mode, Offline, RunConfig, Source, StepLoop};
 use qrm_plant::road::load_phases;
-use qrm_plant::sim::initial_state;
-use qrm_plant::trajectory::TrajectoryWriter;
-use qrm_plant::{InternalInputs, Model, Plant, RideMetrics, Scenario};
+use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
 use serde_json::json;
 
 use super::args::SimulateArgs;
@@ -40,64 +36,57 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .replace_phases(phases)
             .context("cannot use --phases")?;
     }
-    // The plant's own step loop, with the IPC side swapped out (Mode::Offline).
-    let model = Model::new(p)?;
-    let (x0, eq) = initial_state(&p, &scenario).context("cannot start the simulation")?;
-    let plant = Plant::new(model, scenario.integrator, scenario.dt_ns, x0);
-    let internal = InternalInputs::new(
-        &scenario.road,
-        scenario.controller,
-        scenario.inputs,
-        scenario.dt_ns,
-    );
+    // The plant's own step loop, with the IPC side swapped out (Mode::Offline),
+    // into a flight log beside the output; the CSV is made from it after the last step.
+    let setup = Setup::new(p, &scenario).context("cannot start the simulation")?;
+    let eq = setup.equilibrium;
     let steps = scenario.steps;
     if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
-    let tmp = temp_path(&a.out);
-    let file = File::create(&tmp).with_context(|| format!("cannot create {}", a.out.display()))?;
-    let mut sink = Sink {
-        writer: TrajectoryWriter::new(BufWriter::with_capacity(1 << 20, file))?,
-        metrics: RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, &eq),
-        series: plot_series(),
-        stride: (steps / 20_000).max(1),
-        z_st_m: eq.z_st_m,
-        bar: progress(steps),
-        error: None,
-    };
-    let cfg = RunConfig {
+    let log_path = temp_path(&a.out.with_extension("qlog"));
+    let identity = RunIdentity {
+        instance: "offline".into(),
         mode: Mode::Offline,
-        steps,
+        dt_ns: scenario.dt_ns,
+        steps_planned: steps,
         road: Source::Internal,
         damper: Source::Internal,
-        pacer: PacerConfig {
-            period_ns: scenario.dt_ns,
-            wait: WaitStrategy::Spin,
-            policy: OverrunPolicy::default(),
-            grace_steps: 0,
-        },
-        lockstep_timeout_ns: u64::MAX,
-        stats_interval_ns: u64::MAX,
-        start_delay_ns: 0,
-        limits: qrm_bridge::safety::Limits::default(),
-        watchdog: qrm_bridge::safety::Watchdog::default(),
+        integrator: scenario.integrator.name().into(),
+        inputs: scenario.inputs.name().into(),
+        scenario: a.scenario.display().to_string(),
+        rover: rover.clone(),
+        pid: std::process::id(),
+        started_unix_ns: 0,
     };
+    let log = FlightLog::create(&log_path, &LogHeader::new(identity), steps)
+        .with_context(|| format!("cannot record the run beside {}", a.out.display()))?;
     let stop = qrm_bridge::signals::install();
-    let outcome = runner::run(
-        plant,
-        internal,
-        &Offline,
+    let cfg = RunConfig::offline(steps, scenario.dt_ns);
+    let bar = progress(steps);
+    let (outcome, log) = StepLoop::new(
+        setup.plant,
+        setup.inputs,
         &cfg,
+        &Offline,
         &MonotonicClock,
-        stop,
-        &mut sink,
-    );
-    sink.bar.finish_and_clear();
-    if let Some(e) = sink.error.take() {
-        return Err(e).with_context(|| format!("cannot write {}", a.out.display()));
-    }
-    sink.writer.finish()?;
-    std::fs::rename(&tmp, &a.out).with_context(|| format!("cannot write {}", a.out.display()))?;
+        log,
+    )
+    .run(stop);
+    bar.finish_and_clear();
+    let written = log.finish().map_err(anyhow::Error::from).and_then(|_| {
+        let reader = FlightLogReader::open(&log_path)?;
+        let mut sink = Sink {
+            metrics: RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, &eq),
+            series: plot_series(),
+            stride: (steps / 20_000).max(1),
+            z_st_m: eq.z_st_m,
+        };
+        write_trajectory(&reader, &a.out, &mut |s| sink.push(s))?;
+        Ok(sink)
+    });
+    let _ = std::fs::remove_file(&log_path);
+    let sink = written.with_context(|| format!("cannot write {}", a.out.display()))?;
     match outcome.end {
         EndReason::EStop { step, cause, value } => bail!(
             "e-stop in step {step} (t = {} s): {cause} ({value}); the trajectory up to it is in {}",
@@ -155,25 +144,16 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     Ok(())
 }
 
-/// Writes each step's row, feeds the metrics and keeps the plotted points.
+/// Feeds the metrics and keeps the plotted points of every row.
 struct Sink {
-    writer: TrajectoryWriter<BufWriter<File>>,
     metrics: RideMetrics,
     series: Vec<Series>,
     stride: u64,
     z_st_m: f64,
-    bar: ProgressBar,
-    error: Option<std::io::Error>,
 }
 
-impl RecordSink for Sink {
-    fn record(&mut self, row: &StepRecord) {
-        let s = &row.sample;
-        if self.error.is_none() {
-            if let Err(e) = self.writer.write(s) {
-                self.error = Some(e);
-            }
-        }
+impl Sink {
+    fn push(&mut self, s: &Sample) {
         self.metrics.push(s);
         if s.step % self.stride == 0 {
             let t = s.t_s();
@@ -188,9 +168,6 @@ impl RecordSink for Sink {
                 ser.x.push(t);
                 ser.y.push(v);
             }
-        }
-        if s.step % 65_536 == 0 {
-            self.bar.set_position(s.step);
         }
     }
 }

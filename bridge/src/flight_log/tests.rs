@@ -22,7 +22,15 @@ fn record(k: u64) -> LogRecord {
     LogRecord {
         step: k,
         t_ns: k * 1_000_000,
-        state: [k as f64 * 0.1, -0.03, 1.0, 0.0, f64::MIN_POSITIVE, -0.0, 1e-300],
+        state: [
+            k as f64 * 0.1,
+            -0.03,
+            1.0,
+            0.0,
+            f64::MIN_POSITIVE,
+            -0.0,
+            1e-300,
+        ],
         damper_seq: k + 1,
         ..LogRecord::default()
     }
@@ -61,7 +69,11 @@ fn records_come_back_bit_for_bit_and_the_file_is_trimmed() {
         assert_eq!(got.as_bytes(), want.as_bytes(), "record {k}");
     }
     let len = std::fs::metadata(&path).unwrap().len();
-    assert_eq!(len % 4096, 600 * 256 % 4096, "trimmed to the records written");
+    assert_eq!(
+        len % 4096,
+        600 * 256 % 4096,
+        "trimmed to the records written"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -90,7 +102,13 @@ fn no_room_is_refused_with_the_size_needed() {
     let err = check_space(&dir, u64::MAX).unwrap_err();
     let msg = err.to_string();
     assert!(
-        matches!(err, FlightLogError::NoSpace { needed: u64::MAX, .. }),
+        matches!(
+            err,
+            FlightLogError::NoSpace {
+                needed: u64::MAX,
+                ..
+            }
+        ),
         "{msg}"
     );
     assert!(msg.contains("needs 18446744073709551615 bytes"), "{msg}");

@@ -201,7 +201,8 @@ impl StepSink for FlightLog {
         unsafe { (*slot).compute_ns = compute_ns };
         self.len += 1;
         self.staged = false;
-        self.counter(OFF_COMMITTED).store(self.len, Ordering::Release);
+        self.counter(OFF_COMMITTED)
+            .store(self.len, Ordering::Release);
     }
 
     #[inline]

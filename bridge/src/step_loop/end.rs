@@ -115,10 +115,16 @@ impl fmt::Display for EndReason {
             EndReason::Completed => f.write_str("completed"),
             EndReason::Stopped => f.write_str("stopped by a signal"),
             EndReason::Halted { step, consecutive } => {
-                write!(f, "halted at step {step} after {consecutive} overruns in a row")
+                write!(
+                    f,
+                    "halted at step {step} after {consecutive} overruns in a row"
+                )
             }
             EndReason::LockstepTimeout { source, step } => {
-                write!(f, "lockstep timeout: the {source} source did not answer sample {step}")
+                write!(
+                    f,
+                    "lockstep timeout: the {source} source did not answer sample {step}"
+                )
             }
             EndReason::EStop { step, cause, value } => {
                 write!(f, "e-stop at step {step}: {cause} ({value})")

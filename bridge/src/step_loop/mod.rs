@@ -300,7 +300,8 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         } else {
             0
         };
-        st.flags = self.gate.flags() | contact_flags(&self.to_publish) | self.pending_flags | fallback;
+        st.flags =
+            self.gate.flags() | contact_flags(&self.to_publish) | self.pending_flags | fallback;
         self.pending_flags = 0;
         let now = self.publish(st.flags);
         if !self.gate.is_realtime() {
@@ -340,7 +341,10 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             (SourceKind::Road, self.road.intake.estop_request),
             (SourceKind::Damper, self.damper.intake.estop_request),
         ];
-        match requested.into_iter().find_map(|(s, r)| r.map(|seq| (s, seq))) {
+        match requested
+            .into_iter()
+            .find_map(|(s, r)| r.map(|seq| (s, seq)))
+        {
             Some((source, seq)) => Err(EndReason::EStop {
                 step: k,
                 cause: TripCause::Requested { source },

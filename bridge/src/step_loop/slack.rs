@@ -67,7 +67,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         };
         if stats_due {
             let t = &self.telemetry;
-            let rate = (k + 1 - t.last_step) as f64 * 1e9 / now.saturating_sub(t.last_ns).max(1) as f64;
+            let rate =
+                (k + 1 - t.last_step) as f64 * 1e9 / now.saturating_sub(t.last_ns).max(1) as f64;
             self.publish_stats(k + 1, flags, rate, now);
             self.telemetry.last_ns = now;
             self.telemetry.last_step = k + 1;

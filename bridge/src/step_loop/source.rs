@@ -470,7 +470,12 @@ impl Actuator for Damper {
         row.t_a_nm
     }
 
-    fn accept(&mut self, cmd: &DamperCommand, i: &mut StepInputs<'_>, c: &mut SourceCounts) -> bool {
+    fn accept(
+        &mut self,
+        cmd: &DamperCommand,
+        i: &mut StepInputs<'_>,
+        c: &mut SourceCounts,
+    ) -> bool {
         let lim = &self.limits;
         let Some(t) = apply_check(
             check_abs(cmd.t_a_nm, &lim.torque_nm),

@@ -1,4 +1,3 @@
-
 use std::sync::atomic::AtomicBool;
 
 use super::*;
@@ -90,7 +89,8 @@ fn run_with(policy: OverrunPolicy, mode: Mode, steps: u64) -> (RunOutcome, Vec<L
         stall_ns: 3 * DT + DT / 2,
         rows: Vec::new(),
     };
-    let (out, sink) = StepLoop::new(plant, internal, &cfg, &Offline, &clock, sink).run(&AtomicBool::new(false));
+    let (out, sink) =
+        StepLoop::new(plant, internal, &cfg, &Offline, &clock, sink).run(&AtomicBool::new(false));
     (out, sink.rows)
 }
 
@@ -101,8 +101,7 @@ fn a_stalled_step_under_catch_up() {
     assert_eq!(out.counts.steps, 40);
     assert_eq!(out.overrun_steps, vec![11, 12]);
     assert!(
-        rows[11].flags & sensor_flags::OVERRUN != 0
-            && rows[12].flags & sensor_flags::OVERRUN != 0
+        rows[11].flags & sensor_flags::OVERRUN != 0 && rows[12].flags & sensor_flags::OVERRUN != 0
     );
     assert!(rows[13].flags & sensor_flags::OVERRUN == 0);
     assert_eq!(out.records.get(Hist::Wakeup).len(), 40);
@@ -344,10 +343,7 @@ fn plate_stroke_velocity_and_acceleration_limits() {
             (vec![road], vec![torque(s, seq, 0.0)])
         },
     );
-    let u: Vec<(f64, f64)> = rows
-        .iter()
-        .map(|r| (r.inputs[0], r.inputs[1]))
-        .collect();
+    let u: Vec<(f64, f64)> = rows.iter().map(|r| (r.inputs[0], r.inputs[1])).collect();
     assert_eq!(u[0], (0.01, 0.0));
     assert_eq!(u[1], (0.05, 0.0), "stroke clamped");
     // Step 2 is rejected for its velocity: the step-1 command holds.
