@@ -1,6 +1,7 @@
 //! Plant step cost: one RK4 step (sampled and exact inputs), the other
 //! integrators, one ISO 8608 road evaluation (N = 200) by phasor and
-//! directly, and a 10 s run at 10 kHz.
+//! directly, a 10 s run at 10 kHz, and one step's record written into the
+//! flight log.
 //!
 //! `cargo bench --bench plant_step` (criterion prints the median as the
 //! middle figure of `time: [lo median hi]`).
@@ -90,11 +91,51 @@ fn bench_run(c: &mut Criterion) {
     group.finish();
 }
 
+/// One step's record into a memory-mapped flight log: the copy and the
+/// count, with the pages faulted in beforehand as the loop's slack does.
+fn bench_record(c: &mut Criterion) {
+    use qrm_bridge::flight_log::{LogRecord, StepSink};
+    use qrm_bridge::step_loop::Mode;
+    const CAP: u64 = 1 << 16;
+    let (mut plant, _) = plant_with(IntegratorKind::Rk4);
+    let inputs = StageInputs::hold(0.01, 0.0, 5.0, 1e-3);
+    plant.advance(&inputs);
+    let rec = LogRecord::from_sample(&plant.sample(&inputs.start));
+    c.bench_function("record/write_one_step", |b| {
+        b.iter_custom(|iters| {
+            let mut total = std::time::Duration::ZERO;
+            let mut left = iters;
+            while left > 0 {
+                let mut log = common::flight_log("record", Mode::Offline, 1_000_000, CAP);
+                let n = left.min(CAP);
+                let mut done = 0;
+                while done < n {
+                    let chunk = (n - done).min(256);
+                    let t0 = std::time::Instant::now();
+                    for _ in 0..chunk {
+                        log.begin(black_box(&rec));
+                        log.commit(black_box(7));
+                    }
+                    total += t0.elapsed();
+                    done += chunk;
+                    if log.maintenance_due() {
+                        log.maintain();
+                    }
+                }
+                left -= n;
+            }
+            common::remove_log("record");
+            total
+        })
+    });
+}
+
 fn main() {
     println!("machine: {}", common::machine());
     let mut c = Criterion::default().configure_from_args();
     bench_steps(&mut c);
     bench_road(&mut c);
     bench_run(&mut c);
+    bench_record(&mut c);
     c.final_summary();
 }

@@ -44,6 +44,9 @@ const AHEAD_BYTES: usize = 256 * 1024;
 /// the disk as usual) once this far behind, so the resident size stays flat.
 const BEHIND_BYTES: usize = 1024 * 1024;
 
+/// `madvise` advice: fault the range in, writable (Linux 5.14).
+const MADV_POPULATE_WRITE: libc::c_int = 23;
+
 /// `steps.qlog` open for writing.
 pub struct FlightLog {
     path: PathBuf,
@@ -215,6 +218,21 @@ impl StepSink for FlightLog {
     fn maintain(&mut self) {
         let at = self.data_offset + self.len as usize * RECORD_BYTES;
         let target = (at + AHEAD_BYTES).min(self.map.len());
+        if target > self.faulted_to {
+            // One call for the whole window (Linux 5.14+); faulting page by
+            // page costs about ten times as much.
+            // SAFETY: a page-aligned range inside the map.
+            let rc = unsafe {
+                libc::madvise(
+                    self.map.as_mut_ptr().add(self.faulted_to) as *mut libc::c_void,
+                    target - self.faulted_to,
+                    MADV_POPULATE_WRITE,
+                )
+            };
+            if rc == 0 {
+                self.faulted_to = target;
+            }
+        }
         while self.faulted_to < target {
             // A write, so the page is faulted in writable now rather than by a step.
             // SAFETY: inside the map; a page not yet written by any record.

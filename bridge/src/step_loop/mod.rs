@@ -311,11 +311,12 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     }
 
     fn publish(&mut self, flags: u32) -> u64 {
-        let now = if self.gate.is_offline() {
-            0
-        } else {
-            self.clock.now_ns()
-        };
+        if self.gate.is_offline() {
+            // Nobody listens offline: count the sample, build nothing.
+            self.counts.samples_published += 1;
+            return 0;
+        }
+        let now = self.clock.now_ns();
         let s = &self.to_publish;
         let overruns = self.gate.pace_counts().overruns;
         let wire = to_wire(
