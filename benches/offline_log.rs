@@ -45,8 +45,15 @@ fn main() {
             let log = common::flight_log("offline", Mode::Offline, sc.dt_ns, sc.steps);
             let cfg = RunConfig::offline(sc.steps, sc.dt_ns);
             let t0 = Instant::now();
-            let (out, log) = StepLoop::new(setup.plant, setup.inputs, &cfg, &Offline, &MonotonicClock, log)
-                .run(&AtomicBool::new(false));
+            let (out, log) = StepLoop::new(
+                setup.plant,
+                setup.inputs,
+                &cfg,
+                &Offline,
+                &MonotonicClock,
+                log,
+            )
+            .run(&AtomicBool::new(false));
             looped.push(t0.elapsed().as_secs_f64());
             assert_eq!(out.counts.steps, sc.steps);
             log.finish().unwrap();
@@ -55,14 +62,25 @@ fn main() {
         for _ in 0..rounds {
             let setup = Setup::new(Params::TABLE1, &sc).unwrap();
             let cfg = RunConfig::offline(sc.steps, sc.dt_ns);
-            let sink: Vec<qrm_bridge::flight_log::LogRecord> = Vec::with_capacity(sc.steps as usize);
+            let sink: Vec<qrm_bridge::flight_log::LogRecord> =
+                Vec::with_capacity(sc.steps as usize);
             let t0 = Instant::now();
-            let (_, sink) = StepLoop::new(setup.plant, setup.inputs, &cfg, &Offline, &MonotonicClock, sink)
-                .run(&AtomicBool::new(false));
+            let (_, sink) = StepLoop::new(
+                setup.plant,
+                setup.inputs,
+                &cfg,
+                &Offline,
+                &MonotonicClock,
+                sink,
+            )
+            .run(&AtomicBool::new(false));
             vec_sink.push(t0.elapsed().as_secs_f64());
             black_box(sink);
         }
-        println!("  (loop into a preallocated Vec: {:.2} ms)", median(vec_sink) * 1e3);
+        println!(
+            "  (loop into a preallocated Vec: {:.2} ms)",
+            median(vec_sink) * 1e3
+        );
         let (b, l) = (median(bare), median(looped));
         println!(
             "run/class_c_10s_at_10khz/{inputs}: bare Simulation {:.2} ms, loop + flight log {:.2} ms: ratio {:.3} (goal <= 1.1), {rounds} rounds, medians",

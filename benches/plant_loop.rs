@@ -1,7 +1,7 @@
 //! Plant per-step overhead besides the integration: publish, intake, records.
 //!
-//! Runs the real step loop (realtime, spin, internal sources, the real
-//! recorder writing a run folder) at 10 kHz, and in the same process times
+//! Runs the real step loop (realtime, spin, internal sources, the flight
+//! log in a temp folder) at 10 kHz, and in the same process times
 //! the integration alone (sample + advance + sample) the same way. The
 //! overhead is the difference of the medians.
 //!

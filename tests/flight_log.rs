@@ -53,7 +53,14 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
     );
     let ctl = Proc::spawn(
         "control",
-        &["control", "skyhook", "--instance", &inst, "--wait", "hybrid"],
+        &[
+            "control",
+            "skyhook",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+        ],
     );
     // Our own subscriber: the newest sample it has seen when the plant dies.
     let t0 = Instant::now();
@@ -79,11 +86,17 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
     assert_eq!(out.status.code(), None, "killed by a signal");
     drop(ctl);
     assert!(seen > 1000, "the run got going: {seen} steps seen");
-    assert!(!rec.join("trajectory.csv").exists(), "no CSV before the export");
+    assert!(
+        !rec.join("trajectory.csv").exists(),
+        "no CSV before the export"
+    );
 
     let exported = qrm(&["export", rec.to_str().unwrap(), "--json"]);
     let report: serde_json::Value = serde_json::from_str(&check(&exported, "export")).unwrap();
-    assert_eq!(report["closed"], false, "the log says its writer did not close it");
+    assert_eq!(
+        report["closed"], false,
+        "the log says its writer did not close it"
+    );
     let rows = csv_rows(&rec.join("trajectory.csv"));
     assert!(
         rows.len() as u64 >= seen,
@@ -94,8 +107,14 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
     assert_eq!(csv_rows(&rec.join("commands.csv")).len(), rows.len());
     // Rebuilt histograms: one wake-up and one compute entry per step.
     let h = &report["histograms"];
-    assert_eq!(h["wakeup_latency_ns"]["count"].as_u64().unwrap(), rows.len() as u64);
-    assert_eq!(h["compute_ns"]["count"].as_u64().unwrap(), rows.len() as u64);
+    assert_eq!(
+        h["wakeup_latency_ns"]["count"].as_u64().unwrap(),
+        rows.len() as u64
+    );
+    assert_eq!(
+        h["compute_ns"]["count"].as_u64().unwrap(),
+        rows.len() as u64
+    );
     assert!(h["round_trip_damper_ns"]["count"].as_u64().unwrap() > 500);
 
     let replayed = qrm(&["replay", rec.to_str().unwrap()]);
@@ -109,7 +128,14 @@ fn a_run_the_disk_cannot_hold_is_refused_before_it_starts() {
     let mnt = dir.join("mnt");
     std::fs::create_dir_all(&mnt).unwrap();
     let mounted = Command::new("mount")
-        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs", mnt.to_str().unwrap()])
+        .args([
+            "-t",
+            "tmpfs",
+            "-o",
+            "size=1m",
+            "tmpfs",
+            mnt.to_str().unwrap(),
+        ])
         .output();
     match mounted {
         Ok(o) if o.status.success() => {}
@@ -149,7 +175,10 @@ fn a_run_the_disk_cannot_hold_is_refused_before_it_starts() {
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("NoSpace") && err.contains("needs"), "{err}");
     assert!(err.contains(rec.to_str().unwrap()), "names where: {err}");
-    assert!(t0.elapsed() < Duration::from_secs(5), "refused at start, not after a run");
+    assert!(
+        t0.elapsed() < Duration::from_secs(5),
+        "refused at start, not after a run"
+    );
     let left: Vec<_> = std::fs::read_dir(&mnt).unwrap().collect();
     assert!(left.is_empty(), "nothing left behind: {left:?}");
 }

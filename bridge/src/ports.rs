@@ -20,9 +20,11 @@ use std::fmt;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
+use iceoryx2::service::builder::event::EventOpenError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
@@ -196,31 +198,7 @@ impl PlantPorts {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(iox(format!("create {}", names.sensors)))?;
-        // The publisher is named after this process, so a second plant can say who holds it.
-        let me = iceoryx2::port::port_name::PortName::new(&format!(
-            "qrm-plant pid {}",
-            std::process::id()
-        ))
-        .map_err(iox("publisher name"))?;
-        let sensors = sensors_svc
-            .publisher_builder()
-            .name(&me)
-            .create()
-            .map_err(|e| {
-                if format!("{e:?}").contains("ExceedsMaxSupportedPublishers") {
-                    let mut holder = String::from("an unnamed publisher");
-                    sensors_svc.dynamic_config().list_publishers(|d| {
-                        holder = d.publisher_name.to_string();
-                        CallbackProgression::Stop
-                    });
-                    ServiceError::PlantRunning {
-                        instance: instance.to_string(),
-                        holder,
-                    }
-                } else {
-                    iox("sensors publisher")(e)
-                }
-            })?;
+        let sensors = sensors_publisher(&sensors_svc, instance)?;
         let road_svc = command_service::<RoadCommand>(&node, &names.road)?;
         let damper_svc = command_service::<DamperCommand>(&node, &names.damper)?;
         let stats_svc = node
@@ -272,6 +250,38 @@ impl PlantPorts {
     }
 }
 
+/// The one publisher on `sensors`, named after this process, so a second
+/// plant can say who holds it.
+fn sensors_publisher(
+    svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        SensorSample,
+        (),
+    >,
+    instance: &str,
+) -> Result<Pub<SensorSample>, ServiceError> {
+    let me =
+        iceoryx2::port::port_name::PortName::new(&format!("qrm-plant pid {}", std::process::id()))
+            .map_err(iox("publisher name"))?;
+    svc.publisher_builder()
+        .name(&me)
+        .create()
+        .map_err(|e| match e {
+            PublisherCreateError::ExceedsMaxSupportedPublishers => {
+                let mut holder = String::from("an unnamed publisher");
+                svc.dynamic_config().list_publishers(|d| {
+                    holder = d.publisher_name.to_string();
+                    CallbackProgression::Stop
+                });
+                ServiceError::PlantRunning {
+                    instance: instance.to_string(),
+                    holder,
+                }
+            }
+            other => iox("sensors publisher")(other),
+        })
+}
+
 fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
@@ -312,30 +322,23 @@ impl ClientPorts {
         let node = node(node_name)?;
         // The plant creates its services one after another: any of them
         // missing means "no plant (yet)", which the caller may retry.
-        let missing = |what: &str| {
-            let what = what.to_string();
-            let instance = instance.to_string();
-            move |e: &dyn fmt::Debug| {
-                if format!("{e:?}").contains("DoesNotExist") {
-                    ServiceError::NoPlant(instance)
-                } else {
-                    ServiceError::Iceoryx {
-                        what: format!("open {what}"),
-                        detail: format!("{e:?}"),
-                    }
-                }
-            }
-        };
+        let no_plant = || ServiceError::NoPlant(instance.to_string());
         let tick_svc = node
             .service_builder(&service_name(&names.tick)?)
             .event()
             .open()
-            .map_err(|e| missing(&names.tick)(&e))?;
+            .map_err(|e| match e {
+                EventOpenError::DoesNotExist => no_plant(),
+                other => iox(format!("open {}", names.tick))(other),
+            })?;
         let sensors_svc = node
             .service_builder(&service_name(&names.sensors)?)
             .publish_subscribe::<SensorSample>()
             .open()
-            .map_err(|e| missing(&names.sensors)(&e))?;
+            .map_err(|e| match e {
+                PublishSubscribeOpenError::DoesNotExist => no_plant(),
+                other => iox(format!("open {}", names.sensors))(other),
+            })?;
         Ok(ClientPorts {
             sensors: sensors_svc
                 .subscriber_builder()

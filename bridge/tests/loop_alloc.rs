@@ -152,7 +152,14 @@ fn log(dir: &Path, mode: Mode) -> FlightLog {
 /// Runs the loop with counting armed on this thread only.
 fn counted<T: Transport>(cfg: &RunConfig, ports: &T, dir: &Path) -> (RunOutcome, u64, usize) {
     let s = setup();
-    let lp = StepLoop::new(s.plant, s.inputs, cfg, ports, &MonotonicClock, log(dir, cfg.mode));
+    let lp = StepLoop::new(
+        s.plant,
+        s.inputs,
+        cfg,
+        ports,
+        &MonotonicClock,
+        log(dir, cfg.mode),
+    );
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     let before_transport = TRANSPORT_ALLOCATIONS.load(Ordering::SeqCst);
     ARMED.with(|a| a.set(true));
@@ -170,7 +177,12 @@ fn counted<T: Transport>(cfg: &RunConfig, ports: &T, dir: &Path) -> (RunOutcome,
         "iceoryx2 allocated {transport} times"
     );
     let records = log.finish().unwrap();
-    assert_eq!(FlightLogReader::open(&dir.join("steps.qlog")).unwrap().len(), records);
+    assert_eq!(
+        FlightLogReader::open(&dir.join("steps.qlog"))
+            .unwrap()
+            .len(),
+        records
+    );
     (out, records, allocations)
 }
 
@@ -224,11 +236,21 @@ fn over_ports(mode: Mode, name: &str) {
     assert_eq!(out.end, EndReason::Completed, "{mode:?}");
     assert_eq!(out.counts.steps, STEPS);
     assert_eq!(records, STEPS, "one record per step");
-    assert!(answered > 0 && out.counts.damper_commands > 0, "{mode:?}: the controller answered");
+    assert!(
+        answered > 0 && out.counts.damper_commands > 0,
+        "{mode:?}: the controller answered"
+    );
     if mode == Mode::Realtime {
-        assert_eq!(out.records.get(Hist::Wakeup).len(), STEPS, "one wake-up per step");
+        assert_eq!(
+            out.records.get(Hist::Wakeup).len(),
+            STEPS,
+            "one wake-up per step"
+        );
     }
-    assert_eq!(allocations, 0, "{mode:?}: the loop allocated {allocations} times");
+    assert_eq!(
+        allocations, 0,
+        "{mode:?}: the loop allocated {allocations} times"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -245,11 +267,18 @@ fn the_lockstep_loop_does_not_allocate() {
 #[test]
 fn the_offline_loop_does_not_allocate() {
     let dir = scratch("off");
-    let (out, records, allocations) = counted(&RunConfig::offline(STEPS, 1_000_000), &Offline, &dir);
+    let (out, records, allocations) =
+        counted(&RunConfig::offline(STEPS, 1_000_000), &Offline, &dir);
     assert_eq!(out.end, EndReason::Completed);
     assert_eq!((out.counts.steps, records), (STEPS, STEPS));
-    assert_eq!(out.records.get(Hist::Wakeup).len(), 0, "offline has no wake-ups");
-    assert_eq!(allocations, 0, "offline: the loop allocated {allocations} times");
+    assert_eq!(
+        out.records.get(Hist::Wakeup).len(),
+        0,
+        "offline has no wake-ups"
+    );
+    assert_eq!(
+        allocations, 0,
+        "offline: the loop allocated {allocations} times"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
-

@@ -74,6 +74,11 @@ pub struct BenchLoopArgs {
     /// How the controller and the baselines wait: poll or event.
     #[arg(long, default_value = "poll", value_parser = ["poll", "event"])]
     pub wait: String,
+    /// Realtime: how the plant waits for its deadlines (its own default is
+    /// hybrid: sleep, then spin the last stretch). With spin, plant and
+    /// controller busy-poll two cores between them.
+    #[arg(long, value_enum, default_value = "hybrid")]
+    pub plant_wait: WaitArg,
     /// Also run the loop with this many `qrm monitor` processes watching, and
     /// report both.
     #[arg(long, default_value_t = 0)]

@@ -326,7 +326,12 @@ fn full_loop(a: &BenchLoopArgs, wait: &str, monitors: u32) -> Result<Value> {
     if a.lockstep {
         args.extend(["--mode", "lockstep"]);
     } else {
-        args.extend(["--rate-hz", &rate, "--wait", "spin"]);
+        let plant_wait = match a.plant_wait {
+            super::args::WaitArg::Sleep => "sleep",
+            super::args::WaitArg::Spin => "spin",
+            super::args::WaitArg::Hybrid => "hybrid",
+        };
+        args.extend(["--rate-hz", &rate, "--wait", plant_wait]);
     }
     let plant = Command::new(&exe)
         .args(&args)
@@ -423,7 +428,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         if a.lockstep {
             "lockstep".to_string()
         } else {
-            format!("realtime {} Hz", a.rate_hz)
+            format!("realtime {} Hz, plant wait {:?}", a.rate_hz, a.plant_wait)
         }
     );
     let mut rows = vec![[

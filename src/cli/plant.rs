@@ -211,7 +211,7 @@ pub fn summary_text(r: &RunReport) -> String {
 }
 
 fn plots(r: &RunReport) -> Result<()> {
-    // Trajectory, read back from the CSV the recorder wrote.
+    // Trajectory, read back from the CSV exported from the flight log.
     let text = std::fs::read_to_string(r.dir.join("trajectory.csv"))?;
     let rows = text.lines().count().saturating_sub(1).max(1);
     let stride = rows.div_ceil(20_000);
