@@ -167,7 +167,7 @@ impl LogRecord {
         }
     }
 
-    /// The bytes as stored (the host is little endian; see [`super::check_host`]).
+    /// The bytes as stored (the crate builds only for little-endian hosts).
     #[inline]
     pub fn as_bytes(&self) -> &[u8; RECORD_BYTES] {
         // SAFETY: repr(C), only u64/u32/f64 fields with no padding (the layout test pins it).

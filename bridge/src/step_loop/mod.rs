@@ -1,14 +1,14 @@
 //! The step loop (docs/design.md): one pipeline of named stages for
 //! realtime, lockstep, offline and replay runs.
 //!
-//! Step k: [`wait_for_deadline`](StepLoop::wait_for_deadline) (realtime),
-//! [`publish_sample`](StepLoop::publish_sample) k,
-//! [`await_answers`](StepLoop::await_answers) (lockstep),
-//! [`obey_estop_requests`](StepLoop::obey_estop_requests),
-//! [`take_inputs`](StepLoop::take_inputs), [`integrate`](StepLoop::integrate),
-//! [`record`](StepLoop::record) into the flight log,
-//! [`check_watchdog`](StepLoop::check_watchdog), and in the slack before the
-//! next deadline, [`slack`](StepLoop::slack): telemetry and the log's
+//! Step k: `wait_for_deadline` (realtime),
+//! `publish_sample` k,
+//! `await_answers` (lockstep),
+//! `obey_estop_requests`,
+//! `take_inputs`, `integrate`,
+//! `record` into the flight log,
+//! `check_watchdog`, and in the slack before the
+//! next deadline, `slack`: telemetry and the log's
 //! housekeeping. Every buffer is allocated in [`StepLoop::new`]; a step
 //! neither allocates nor makes a system call beyond the transport's.
 

@@ -175,13 +175,13 @@ impl<A: Actuator> Input<A> {
                 no_command: false,
                 round_trip_ns: None,
             },
-            Route::Commands => self.from_commands(i),
+            Route::Commands => self.take_command(i),
         };
         self.actuator.applied(&taken.value);
         taken
     }
 
-    fn from_commands(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
+    fn take_command(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
         let mut round_trip_ns = None;
         self.applied.fresh = false;
         if let Some(o) = self.intake.pending.take() {
