@@ -95,27 +95,15 @@ pub fn remove_log(name: &str) {
     let _ = std::fs::remove_dir_all(log_dir(name));
 }
 
-/// The demo scenario's plant and internal sources at 10 kHz.
+/// The demo scenario's plant and internal sources at 10 kHz, sampled inputs.
 pub fn demo_plant_10khz() -> (qrm_plant::Plant, qrm_plant::InternalInputs) {
-    let sc = qrm_plant::Scenario::load(std::path::Path::new("config/scenarios/demo.toml"))
+    let mut sc = qrm_plant::Scenario::load(std::path::Path::new("config/scenarios/demo.toml"))
         .expect("demo scenario")
         .with_dt(1e-4)
         .expect("10 kHz");
-    let p = qrm_plant::Params::TABLE1;
-    let (x0, _) = qrm_plant::initial_state(&p, &sc).expect("equilibrium");
-    let plant = qrm_plant::Plant::new(
-        qrm_plant::Model::new(p).expect("Table 1"),
-        sc.integrator,
-        100_000,
-        x0,
-    );
-    let internal = qrm_plant::InternalInputs::new(
-        &sc.road,
-        sc.controller,
-        qrm_plant::InputSampling::Sampled,
-        100_000,
-    );
-    (plant, internal)
+    sc.inputs = qrm_plant::InputSampling::Sampled;
+    let s = qrm_plant::Setup::new(qrm_plant::Params::TABLE1, &sc).expect("Table 1 at equilibrium");
+    (s.plant, s.inputs)
 }
 
 /// Realtime at 10 kHz with spin, internal sources, catch-up overruns.
