@@ -108,6 +108,9 @@ pub struct BenchThroughputArgs {
     /// A python with iceoryx2==0.10.0, to measure clients/python/skyhook.py too.
     #[arg(long, value_name = "PYTHON")]
     pub python: Option<PathBuf>,
+    /// Runs of each, interleaved with raw iceoryx2 round trips; medians are reported.
+    #[arg(long, default_value_t = 3)]
+    pub rounds: u32,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

@@ -571,31 +571,61 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         a.duration_s.is_finite() && a.duration_s > 0.0 && a.duration_s <= 3600.0,
         "--duration-s must be in (0, 3600]"
     );
+    anyhow::ensure!(
+        (1..=100).contains(&a.rounds),
+        "--rounds must be in [1, 100]"
+    );
     let exe = std::env::current_exe()?;
-    let rust = lockstep_steps_per_s(
-        Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
-        a.duration_s,
-    )?;
-    let python = match &a.python {
-        Some(py) => {
+    let median = |mut v: Vec<f64>| {
+        v.sort_by(|x, y| x.total_cmp(y));
+        v[v.len() / 2]
+    };
+    let (mut rust, mut python, mut raw) = (Vec::new(), Vec::new(), Vec::new());
+    for round in 0..a.rounds {
+        // The same busy-poll ping-pong the loop bench uses, back to back.
+        let h = ping_iox(
+            &format!("tp{}r{round}", std::process::id()),
+            20_000,
+            true,
+            0,
+        )?;
+        raw.push(h.value_at_quantile(0.5) as f64);
+        rust.push(lockstep_steps_per_s(
+            Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
+            a.duration_s,
+        )?);
+        if let Some(py) = &a.python {
             let mut c = Command::new(std::path::absolute(py)?);
             c.arg("skyhook.py").current_dir("clients/python");
-            Some(lockstep_steps_per_s(&mut c, a.duration_s)?)
+            python.push(lockstep_steps_per_s(&mut c, a.duration_s)?);
         }
-        None => None,
-    };
+    }
+    let raw_p50_ns = median(raw);
+    let goal = 0.7e9 / raw_p50_ns;
+    let rust_med = median(rust.clone());
+    let python_med = (!python.is_empty()).then(|| median(python.clone()));
     if a.json {
         println!(
             "{}",
-            json!({"rust_steps_per_s": rust, "python_steps_per_s": python, "duration_s": a.duration_s})
+            json!({"rust_steps_per_s": rust_med, "rust_runs": rust, "python_steps_per_s": python_med,
+                   "python_runs": python, "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
+                   "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds})
         );
     } else {
         println!(
-            "lockstep throughput, {} s of sim time per run (plant + one controller process):",
-            a.duration_s
+            "lockstep throughput, {} s of sim time per run, {} rounds (plant + one controller process), medians:",
+            a.duration_s, a.rounds
         );
-        println!("  Rust `qrm control passive --wait poll`: {rust:.0} steps/s (goal 300000)");
-        if let Some(p) = python {
+        println!(
+            "  raw iceoryx2 round trip p50 {:.2} us: goal 0.7 / p50 = {goal:.0} steps/s",
+            raw_p50_ns / 1e3
+        );
+        println!(
+            "  Rust `qrm control passive --wait poll`: {rust_med:.0} steps/s = {:.2} / p50 (runs: {})",
+            rust_med * raw_p50_ns / 1e9,
+            rust.iter().map(|v| format!("{v:.0}")).collect::<Vec<_>>().join(", ")
+        );
+        if let Some(p) = python_med {
             println!("  Python clients/python/skyhook.py: {p:.0} steps/s (goal 100000)");
         }
     }

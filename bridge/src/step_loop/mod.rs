@@ -20,7 +20,7 @@ mod transport;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::{InternalInputs, Plant, Sample, StageInputs};
+use qrm_plant::{InternalInputs, Plant, RoadSample, Sample, StageInputs};
 use serde::{Deserialize, Serialize};
 
 pub use end::{EndReason, SourceKind, TripCause};
@@ -191,6 +191,7 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     counts: RunCounts,
     overrun_steps: Vec<u64>,
     to_publish: Sample,
+    road_ready: Option<(u64, [RoadSample; 3])>,
     pending_flags: u32,
     steps: u64,
     watchdog: Watchdog,
@@ -247,6 +248,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             counts: RunCounts::default(),
             overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
             to_publish,
+            road_ready: None,
             pending_flags: 0,
             steps: cfg.steps,
             watchdog: cfg.watchdog,
@@ -282,13 +284,14 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
         let mut st = self.wait_for_deadline(k)?;
         self.publish_sample(k, &mut st);
+        self.prepare_scenario_road(k);
         self.await_answers(k, &mut st, stop)?;
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
         let row = self.integrate(&stage);
-        self.record(&row, &st);
+        let done = self.record(&row, &st);
         self.check_watchdog(k)?;
-        self.slack(k, st.flags);
+        self.slack(k, st.flags, done);
         Ok(())
     }
 
@@ -335,6 +338,15 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         now
     }
 
+    /// The scenario's road of step k depends on no answer: evaluated while
+    /// the answers to sample k are in flight (lockstep), off the round trip.
+    #[inline]
+    fn prepare_scenario_road(&mut self, k: u64) {
+        if self.road.route == Route::Scenario {
+            self.road_ready = Some((k, self.feed.road_stages(k)));
+        }
+    }
+
     /// An e-stop request from any source ends the run before the step.
     #[inline]
     fn obey_estop_requests(&self, k: u64) -> Result<(), EndReason> {
@@ -362,10 +374,11 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             Some(s) => s.row(k).ok_or(EndReason::ScriptEnded { step: k })?,
             None => ScriptRow::default(),
         };
-        let now_ns = if self.gate.is_offline() {
-            0
-        } else {
+        // Only realtime has timeouts to watch.
+        let now_ns = if self.gate.is_realtime() {
             self.clock.now_ns()
+        } else {
+            0
         };
         let params = *self.plant.model().params();
         let mut i = StepInputs {
@@ -379,6 +392,10 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             params: &params,
             state: self.plant.state(),
             script,
+            road_ready: match self.road_ready.take() {
+                Some((at, r)) if at == k => Some(r),
+                _ => None,
+            },
             flags: &mut self.pending_flags,
             records: &mut self.records,
             publishes: &self.publishes,
@@ -407,9 +424,10 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     }
 
     /// Writes step k's record; its compute time spans wake-up (realtime) or
-    /// the inputs being complete (lockstep) to here.
+    /// the sample's publication (lockstep) to here. Returns the time then
+    /// (0 offline).
     #[inline]
-    fn record(&mut self, row: &Sample, st: &StepState) {
+    fn record(&mut self, row: &Sample, st: &StepState) -> u64 {
         let mut rec = LogRecord::from_sample(row);
         rec.road_seq = st.road.seq;
         rec.road_answers_step = st.road.answers_step;
@@ -430,11 +448,13 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self.sink.begin(&rec);
         if self.gate.is_offline() {
             self.sink.commit(NONE_NS);
-            return;
+            return 0;
         }
-        let compute = self.clock.now_ns().saturating_sub(st.woke_ns);
+        let done = self.clock.now_ns();
+        let compute = done.saturating_sub(st.woke_ns);
         self.records.record(Hist::Compute, compute);
         self.sink.commit(compute);
+        done
     }
 
     /// A non-finite state or one beyond the watchdog's limits trips the e-stop.

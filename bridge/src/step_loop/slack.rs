@@ -45,14 +45,13 @@ impl Telemetry {
 impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// After step k: telemetry and housekeeping, if due and if there is room.
     #[inline]
-    pub(super) fn slack(&mut self, k: u64, flags: u32) {
+    pub(super) fn slack(&mut self, k: u64, flags: u32, now: u64) {
         if self.gate.is_offline() {
             if self.sink.maintenance_due() {
                 self.sink.maintain();
             }
             return;
         }
-        let now = self.clock.now_ns();
         let stats_due = self.telemetry.due(now);
         let sink_due = self.sink.maintenance_due();
         if !stats_due && !sink_due {
