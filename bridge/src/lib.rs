@@ -1,7 +1,8 @@
 //! qrm-bridge: the hard-rate plant service. Wire types, iceoryx2 ports, the
 //! step loop with its pacing, the flight log and the run folder made from it.
 
-pub mod clock;
+pub use qrm_protocol::{clock, ports, signals, wire};
+
 pub mod config;
 pub mod export;
 pub mod flight_log;
@@ -9,12 +10,9 @@ pub mod intake;
 pub mod jitter;
 pub mod pacing;
 pub mod plant_service;
-pub mod ports;
 pub mod records;
 pub mod replay;
 pub mod rt;
 pub mod run_folder;
 pub mod safety;
-pub mod signals;
 pub mod step_loop;
-pub mod wire;

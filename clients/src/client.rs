@@ -3,11 +3,13 @@
 use std::time::Duration;
 
 use hdrhistogram::Histogram;
-use qrm_bridge::clock::{monotonic_ns, Clock, MonotonicClock};
-use qrm_bridge::ports::{ClientPorts, Pub, ServiceError};
-use qrm_bridge::records::HIGHEST_NS;
-use qrm_bridge::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_plant::State;
+use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
+use qrm_protocol::histogram::HIGHEST_NS;
+use qrm_protocol::ports::{ClientPorts, Pub, ServiceError};
+use qrm_protocol::wire::{
+    sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION,
+};
 
 /// How a client waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

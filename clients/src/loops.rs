@@ -4,11 +4,11 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use qrm_bridge::records::{summarize, SummaryJson};
 use qrm_plant::{Controller, Params, RoadProfile};
+use qrm_protocol::histogram::{summarize, SummaryJson};
 use serde::Serialize;
 
-use qrm_bridge::wire::SensorSample;
+use qrm_protocol::wire::SensorSample;
 
 use crate::client::{is_final, is_lockstep, state_of, ClientError, PlantClient};
 

@@ -419,7 +419,10 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         let row = self.plant.sample(&stage.start);
         self.plant.advance(stage);
         self.counts.steps += 1;
-        self.to_publish = self.plant.sample(&stage.end);
+        // Offline nobody reads the sample published next: skip its outputs.
+        if !self.gate.is_offline() {
+            self.to_publish = self.plant.sample(&stage.end);
+        }
         row
     }
 

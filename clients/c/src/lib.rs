@@ -10,8 +10,8 @@ use std::cell::RefCell;
 use std::ffi::{c_char, c_double, c_int, CStr, CString};
 use std::time::Duration;
 
-use qrm_bridge::wire::SensorSample;
 use qrm_clients::{ClientError, PlantClient, SampleWait};
+use qrm_protocol::wire::SensorSample;
 
 /// `QRM_OK`.
 pub const QRM_OK: c_int = 0;
