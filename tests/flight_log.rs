@@ -97,9 +97,11 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
         report["closed"], false,
         "the log says its writer did not close it"
     );
+    // Sample `seen` is the state after step seen - 1, whose record goes to
+    // the log right after that sample: at worst the kill fell in between.
     let rows = csv_rows(&rec.join("trajectory.csv"));
     assert!(
-        rows.len() as u64 >= seen,
+        rows.len() as u64 >= seen - 1,
         "{} rows exported, the subscriber saw sample {seen}",
         rows.len()
     );

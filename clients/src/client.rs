@@ -11,6 +11,10 @@ use qrm_protocol::wire::{
     sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION,
 };
 
+/// How long a polling wait spins before it starts yielding \[ns\]: a
+/// lockstep round trip is a few µs, so a healthy loop never yields.
+const SPIN_BEFORE_YIELD_NS: u64 = 20_000;
+
 /// How a client waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SampleWait {
@@ -187,7 +191,8 @@ impl PlantClient {
         Ok(Some(s))
     }
 
-    /// The next sample newer than the last one returned.
+    /// The next sample newer than the last one returned (poll and hybrid:
+    /// busy; event: asleep on `tick`).
     pub fn next_sample(&mut self, timeout: Duration) -> Result<SensorSample, ClientError> {
         let clock = MonotonicClock;
         let t0 = clock.now_ns();
@@ -201,7 +206,6 @@ impl PlantClient {
                 }
             }
         }
-        let mut spins = 0u32;
         loop {
             if let Some(s) = self.try_take()? {
                 return Ok(s);
@@ -218,9 +222,10 @@ impl PlantClient {
                     }
                 }
                 _ => {
-                    spins += 1;
-                    // Sharing two cores with the plant: spin briefly, then yield.
-                    if spins > 32 {
+                    // Spin while a sample is due soon; past SPIN_BEFORE_YIELD_NS
+                    // of waiting, yield each turn so that a process sharing
+                    // our core (three on two in the demo) can run.
+                    if now - t0 > SPIN_BEFORE_YIELD_NS {
                         std::thread::yield_now();
                     } else {
                         std::hint::spin_loop();

@@ -13,6 +13,9 @@ use crate::flight_log::{StepSink, NONE_NS};
 use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::wire::sensor_flags;
 
+/// How long lockstep spins for an answer before it yields each turn \[ns\].
+const SPIN_BEFORE_YIELD_NS: u64 = 20_000;
+
 /// What a step waits for.
 pub enum Gate {
     /// The deadline `t0 + k dt` of an absolute-deadline pacer.
@@ -181,7 +184,6 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         let Gate::Lockstep { timeout_ns } = self.gate else {
             return Ok(());
         };
-        let mut spins = 0u32;
         loop {
             let now = self.clock.now_ns();
             self.poll_sources(now, true, k);
@@ -194,9 +196,9 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             if now - st.woke_ns > timeout_ns {
                 return Err(EndReason::LockstepTimeout { source, step: k });
             }
-            spins += 1;
-            // Three processes on two cores: spin briefly, then yield.
-            if spins > 64 {
+            // A round trip is a few µs: spin; waiting longer than that means
+            // the answerer shares our core (three processes on two cores), so yield.
+            if now - st.woke_ns > SPIN_BEFORE_YIELD_NS {
                 self.clock.yield_now();
             } else {
                 self.clock.spin_once();

@@ -2,15 +2,17 @@
 //! realtime, lockstep, offline and replay runs.
 //!
 //! Step k: `wait_for_deadline` (realtime),
-//! `publish_sample` k,
+//! `publish_sample` k (then the staged record of step k - 1 is written and
+//! the scenario's road of step k evaluated, while the answers are in flight),
 //! `await_answers` (lockstep),
 //! `obey_estop_requests`,
 //! `take_inputs`, `integrate`,
-//! `record` into the flight log,
+//! `record` (the compute time; the record is staged),
 //! `check_watchdog`, and in the slack before the
 //! next deadline, `slack`: telemetry and the log's
 //! housekeeping. Every buffer is allocated in [`StepLoop::new`]; a step
-//! neither allocates nor makes a system call beyond the transport's.
+//! neither allocates nor makes a system call beyond the transport's (and
+//! the waits'); the log's `madvise` housekeeping runs only in the slack.
 
 mod end;
 mod gate;
@@ -174,6 +176,15 @@ struct StepState {
     damper_round_trip_ns: Option<u64>,
 }
 
+/// A step done but not yet in the log.
+#[derive(Debug, Clone, Copy)]
+struct Staged {
+    row: Sample,
+    st: StepState,
+    compute_ns: u64,
+    overruns: u64,
+}
+
 /// The step loop with every buffer it uses.
 pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     plant: Plant,
@@ -192,6 +203,7 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     overrun_steps: Vec<u64>,
     to_publish: Sample,
     road_ready: Option<(u64, [RoadSample; 3])>,
+    staged: Option<Staged>,
     pending_flags: u32,
     steps: u64,
     watchdog: Watchdog,
@@ -249,6 +261,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
             to_publish,
             road_ready: None,
+            staged: None,
             pending_flags: 0,
             steps: cfg.steps,
             watchdog: cfg.watchdog,
@@ -284,6 +297,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
         let mut st = self.wait_for_deadline(k)?;
         self.publish_sample(k, &mut st);
+        self.write_staged();
         self.prepare_scenario_road(k);
         self.await_answers(k, &mut st, stop)?;
         self.obey_estop_requests(k)?;
@@ -426,12 +440,45 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         row
     }
 
-    /// Writes step k's record; its compute time spans wake-up (realtime) or
-    /// the sample's publication (lockstep) to here. Returns the time then
-    /// (0 offline).
+    /// Ends step k's timing: its compute time spans wake-up (realtime) or
+    /// the sample's publication (lockstep) to here. The record itself is
+    /// written by [`Self::write_staged`] once the next sample is out, off the
+    /// path to it (offline: at once). Returns the time (0 offline).
     #[inline]
     fn record(&mut self, row: &Sample, st: &StepState) -> u64 {
-        let mut rec = LogRecord::from_sample(row);
+        let (done, compute) = if self.gate.is_offline() {
+            (0, NONE_NS)
+        } else {
+            let done = self.clock.now_ns();
+            let compute = done.saturating_sub(st.woke_ns);
+            self.records.record(Hist::Compute, compute);
+            (done, compute)
+        };
+        self.staged = Some(Staged {
+            row: *row,
+            st: *st,
+            compute_ns: compute,
+            overruns: self.gate.pace_counts().overruns,
+        });
+        if self.gate.is_offline() {
+            self.write_staged();
+        }
+        done
+    }
+
+    /// Writes the staged step's record into the flight log.
+    #[inline]
+    fn write_staged(&mut self) {
+        let Some(Staged {
+            row,
+            st,
+            compute_ns,
+            overruns,
+        }) = self.staged.take()
+        else {
+            return;
+        };
+        let mut rec = LogRecord::from_sample(&row);
         rec.road_seq = st.road.seq;
         rec.road_answers_step = st.road.answers_step;
         rec.damper_seq = st.damper.seq;
@@ -447,17 +494,9 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         rec.wakeup_latency_ns = st.wakeup_latency_ns;
         rec.road_round_trip_ns = st.road_round_trip_ns.unwrap_or(NONE_NS);
         rec.damper_round_trip_ns = st.damper_round_trip_ns.unwrap_or(NONE_NS);
-        rec.overruns = self.gate.pace_counts().overruns;
+        rec.overruns = overruns;
         self.sink.begin(&rec);
-        if self.gate.is_offline() {
-            self.sink.commit(NONE_NS);
-            return 0;
-        }
-        let done = self.clock.now_ns();
-        let compute = done.saturating_sub(st.woke_ns);
-        self.records.record(Hist::Compute, compute);
-        self.sink.commit(compute);
-        done
+        self.sink.commit(compute_ns);
     }
 
     /// A non-finite state or one beyond the watchdog's limits trips the e-stop.
@@ -486,6 +525,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// After the last step: the final sample (at its own deadline in
     /// realtime), flagged FINAL, and the last stats snapshot.
     fn finish(mut self, end: EndReason) -> (RunOutcome, S) {
+        self.write_staged();
         if end == EndReason::Completed {
             self.wait_for_final_deadline();
         }

@@ -13,6 +13,8 @@ use qrm_plant::{
 const DT: u64 = 1_000_000;
 
 /// Records rows and stalls the fake clock in one step, as a slow step would.
+/// Step k's record is written during step k + 1 (after its sample is out),
+/// so stalling on row `stall_at - 1` stalls step `stall_at`.
 struct StallingSink<'a> {
     clock: &'a FakeClock,
     stall_at: u64,
@@ -23,7 +25,7 @@ struct StallingSink<'a> {
 impl StepSink for StallingSink<'_> {
     fn begin(&mut self, row: &LogRecord) {
         self.rows.push(*row);
-        self.clock.advance(if row.step == self.stall_at {
+        self.clock.advance(if row.step + 1 == self.stall_at {
             self.stall_ns
         } else {
             100_000
