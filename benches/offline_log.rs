@@ -34,7 +34,7 @@ fn main() {
     for inputs in [InputSampling::Sampled, InputSampling::Exact] {
         let mut sc = Scenario::from_toml_str(text, Path::new(".")).unwrap();
         sc.inputs = inputs;
-        let (mut bare, mut looped) = (Vec::new(), Vec::new());
+        let (mut bare, mut looped, mut created) = (Vec::new(), Vec::new(), Vec::new());
         for _ in 0..rounds {
             let sim = Simulation::new(Params::TABLE1, &sc).unwrap();
             let t0 = Instant::now();
@@ -42,7 +42,9 @@ fn main() {
             bare.push(t0.elapsed().as_secs_f64());
 
             let setup = Setup::new(Params::TABLE1, &sc).unwrap();
+            let t0 = Instant::now();
             let log = common::flight_log("offline", Mode::Offline, sc.dt_ns, sc.steps);
+            created.push(t0.elapsed().as_secs_f64());
             let cfg = RunConfig::offline(sc.steps, sc.dt_ns);
             let t0 = Instant::now();
             let (out, log) = StepLoop::new(
@@ -81,12 +83,17 @@ fn main() {
             "  (loop into a preallocated Vec: {:.2} ms)",
             median(vec_sink) * 1e3
         );
-        let (b, l) = (median(bare), median(looped));
+        let (b, l, c) = (median(bare), median(looped), median(created));
         println!(
             "run/class_c_10s_at_10khz/{inputs}: bare Simulation {:.2} ms, loop + flight log {:.2} ms: ratio {:.3} (goal <= 1.1), {rounds} rounds, medians",
             b * 1e3,
             l * 1e3,
             l / b
+        );
+        println!(
+            "  (before the run: creating the log, preallocated and its head faulted in: {:.2} ms; with it the ratio is {:.3})",
+            c * 1e3,
+            (l + c) / b
         );
     }
     // The export of the last log: trajectory.csv and commands.csv of 100 000 rows.

@@ -37,8 +37,11 @@ impl StepSink for Vec<LogRecord> {
     }
 }
 
-/// Pages faulted in ahead of the writer, in the loop's slack, so that no
-/// step takes a page fault \[bytes\].
+/// The head of the log faulted in when it is created, before the first
+/// step: a run of up to 262 144 steps takes no page work at all \[bytes\].
+const HEAD_BYTES: usize = 64 * 1024 * 1024;
+/// Beyond the head, pages faulted in ahead of the writer, in the loop's
+/// slack, so that no step takes a page fault \[bytes\].
 const AHEAD_BYTES: usize = 256 * 1024;
 /// Written pages are unmapped (they stay in the page cache, dirty, and reach
 /// the disk as usual) once this far behind, so the resident size stays flat.
@@ -135,8 +138,37 @@ impl FlightLog {
             released_to: data_offset,
             closed: false,
         };
+        log.populate((data_offset + HEAD_BYTES).min(log.map.len()));
         log.maintain();
         Ok(log)
+    }
+
+    /// Faults the map in, writable, up to byte `target`, in one call where
+    /// the kernel can (Linux 5.14+), else page by page.
+    fn populate(&mut self, target: usize) {
+        if target <= self.faulted_to {
+            return;
+        }
+        // SAFETY: a page-aligned range inside the map.
+        let rc = unsafe {
+            libc::madvise(
+                self.map.as_mut_ptr().add(self.faulted_to) as *mut libc::c_void,
+                target - self.faulted_to,
+                MADV_POPULATE_WRITE,
+            )
+        };
+        if rc == 0 {
+            self.faulted_to = target;
+        }
+        while self.faulted_to < target {
+            // A write, so the page is faulted in writable now rather than by a step.
+            // SAFETY: inside the map; a page not yet written by any record.
+            unsafe {
+                let p = self.map.as_mut_ptr().add(self.faulted_to);
+                p.write_volatile(p.read_volatile());
+            }
+            self.faulted_to += PAGE;
+        }
     }
 
     /// The file.
@@ -217,31 +249,7 @@ impl StepSink for FlightLog {
 
     fn maintain(&mut self) {
         let at = self.data_offset + self.len as usize * RECORD_BYTES;
-        let target = (at + AHEAD_BYTES).min(self.map.len());
-        if target > self.faulted_to {
-            // One call for the whole window (Linux 5.14+); faulting page by
-            // page costs about ten times as much.
-            // SAFETY: a page-aligned range inside the map.
-            let rc = unsafe {
-                libc::madvise(
-                    self.map.as_mut_ptr().add(self.faulted_to) as *mut libc::c_void,
-                    target - self.faulted_to,
-                    MADV_POPULATE_WRITE,
-                )
-            };
-            if rc == 0 {
-                self.faulted_to = target;
-            }
-        }
-        while self.faulted_to < target {
-            // A write, so the page is faulted in writable now rather than by a step.
-            // SAFETY: inside the map; a page not yet written by any record.
-            unsafe {
-                let p = self.map.as_mut_ptr().add(self.faulted_to);
-                p.write_volatile(p.read_volatile());
-            }
-            self.faulted_to += PAGE;
-        }
+        self.populate((at + AHEAD_BYTES).min(self.map.len()));
         let release_to = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
         if release_to > self.released_to {
             // Shared file pages: unmapping keeps their data in the page cache.
