@@ -64,23 +64,16 @@ pub fn flight_log(
     steps: u64,
 ) -> qrm_bridge::flight_log::FlightLog {
     use qrm_bridge::flight_log::{FlightLog, LogHeader, RunIdentity};
-    use qrm_bridge::step_loop::Source;
     let dir = log_dir(name);
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).expect("bench folder");
+    let sc = qrm_plant::Scenario::load(std::path::Path::new("config/scenarios/demo.toml"))
+        .expect("demo scenario");
     let run = RunIdentity {
         instance: name.into(),
         mode,
         dt_ns,
-        steps_planned: steps,
-        road: Source::Internal,
-        damper: Source::Internal,
-        integrator: "rk4".into(),
-        inputs: "sampled".into(),
-        scenario: "config/scenarios/demo.toml".into(),
-        rover: "Table 1".into(),
-        pid: std::process::id(),
-        started_unix_ns: 0,
+        ..RunIdentity::offline(&sc, steps, "config/scenarios/demo.toml", "Table 1")
     };
     FlightLog::create(&dir.join("steps.qlog"), &LogHeader::new(run), steps).expect("flight log")
 }

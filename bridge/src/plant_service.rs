@@ -265,13 +265,6 @@ impl RunFolder {
     }
 }
 
-fn now_unix_ns() -> u64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map(|d| d.as_nanos() as u64)
-        .unwrap_or(0)
-}
-
 /// Runs the plant service once.
 pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let cfg = &opts.config;
@@ -283,16 +276,14 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     let identity = RunIdentity {
         instance: cfg.instance.clone(),
         mode: cfg.mode,
-        dt_ns,
-        steps_planned: steps,
         road: cfg.road,
         damper: cfg.damper,
-        integrator: scenario.integrator.name().to_string(),
-        inputs: scenario.inputs.name().to_string(),
-        scenario: opts.scenario_path.display().to_string(),
-        rover: opts.rover.clone(),
-        pid: std::process::id(),
-        started_unix_ns: now_unix_ns(),
+        ..RunIdentity::offline(
+            &scenario,
+            steps,
+            &opts.scenario_path.display().to_string(),
+            &opts.rover,
+        )
     };
     let ports = PlantPorts::create(&cfg.instance)?;
     let (folder, log) = RunFolder::prepare(opts, &scenario, identity)?;

@@ -107,10 +107,13 @@ fn scratch(name: &str) -> PathBuf {
     d
 }
 
-fn setup() -> Setup {
+fn scenario() -> Scenario {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let sc = Scenario::load(&root.join("config/scenarios/skyhook_class_c.toml")).unwrap();
-    Setup::new(Params::TABLE1, &sc).unwrap()
+    Scenario::load(&root.join("config/scenarios/skyhook_class_c.toml")).unwrap()
+}
+
+fn setup() -> Setup {
+    Setup::new(Params::TABLE1, &scenario()).unwrap()
 }
 
 fn config(mode: Mode, damper: Source) -> RunConfig {
@@ -133,18 +136,8 @@ fn config(mode: Mode, damper: Source) -> RunConfig {
 
 fn log(dir: &Path, mode: Mode) -> FlightLog {
     let run = RunIdentity {
-        instance: "alloc".into(),
         mode,
-        dt_ns: 1_000_000,
-        steps_planned: STEPS,
-        road: Source::Internal,
-        damper: Source::Internal,
-        integrator: "rk4".into(),
-        inputs: "exact".into(),
-        scenario: "skyhook_class_c.toml".into(),
-        rover: "Table 1".into(),
-        pid: std::process::id(),
-        started_unix_ns: 0,
+        ..RunIdentity::offline(&scenario(), STEPS, "skyhook_class_c.toml", "Table 1")
     };
     FlightLog::create(&dir.join("steps.qlog"), &LogHeader::new(run), STEPS).unwrap()
 }

@@ -7,7 +7,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::export::write_trajectory;
 use qrm_bridge::flight_log::{FlightLog, FlightLogReader, LogHeader, RunIdentity};
-use qrm_bridge::step_loop::{EndReason, Mode, Offline, RunConfig, Source, StepLoop};
+use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
 use qrm_plant::road::load_phases;
 use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
 use serde_json::json;
@@ -45,20 +45,8 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
     }
     let log_path = temp_path(&a.out.with_extension("qlog"));
-    let identity = RunIdentity {
-        instance: "offline".into(),
-        mode: Mode::Offline,
-        dt_ns: scenario.dt_ns,
-        steps_planned: steps,
-        road: Source::Internal,
-        damper: Source::Internal,
-        integrator: scenario.integrator.name().into(),
-        inputs: scenario.inputs.name().into(),
-        scenario: a.scenario.display().to_string(),
-        rover: rover.clone(),
-        pid: std::process::id(),
-        started_unix_ns: 0,
-    };
+    let identity =
+        RunIdentity::offline(&scenario, steps, &a.scenario.display().to_string(), &rover);
     let log = FlightLog::create(&log_path, &LogHeader::new(identity), steps)
         .with_context(|| format!("cannot record the run beside {}", a.out.display()))?;
     let stop = qrm_bridge::signals::install();

@@ -80,6 +80,29 @@ pub struct RunIdentity {
     pub started_unix_ns: u64,
 }
 
+impl RunIdentity {
+    /// An offline run of `scenario` for `steps` steps, internal sources, this
+    /// process, now; other runs override the fields that differ.
+    pub fn offline(scenario: &qrm_plant::Scenario, steps: u64, source: &str, rover: &str) -> Self {
+        RunIdentity {
+            instance: "offline".into(),
+            mode: Mode::Offline,
+            dt_ns: scenario.dt_ns,
+            steps_planned: steps,
+            road: Source::Internal,
+            damper: Source::Internal,
+            integrator: scenario.integrator.name().into(),
+            inputs: scenario.inputs.name().into(),
+            scenario: source.into(),
+            rover: rover.into(),
+            pid: std::process::id(),
+            started_unix_ns: std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0, |d| d.as_nanos() as u64),
+        }
+    }
+}
+
 /// One column of the records, as the JSON header lists it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Column {
