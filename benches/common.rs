@@ -117,7 +117,7 @@ pub fn spin_10khz(steps: u64, grace_steps: u64) -> qrm_bridge::step_loop::RunCon
         lockstep_timeout_ns: 1_000_000_000,
         stats_interval_ns: 100_000_000,
         start_delay_ns: 10_000_000,
-        limits: qrm_bridge::safety::Limits::default(),
-        watchdog: qrm_bridge::safety::Watchdog::default(),
+        limits: qrm_bridge::safety::Limits::none(),
+        watchdog: qrm_bridge::safety::Watchdog::none(),
     }
 }

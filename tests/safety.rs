@@ -504,3 +504,95 @@ fn bad_plant_config_is_named_and_refused() {
     }
     let _ = signal;
 }
+
+/// `qrm plant` started from `cwd` (a folder with no config/plant.toml).
+fn plant_elsewhere(cwd: &Path, args: &[&str]) -> Proc {
+    let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/demo.toml");
+    let child = Command::new(QRM)
+        .args([
+            "plant",
+            "--scenario",
+            scenario.to_str().unwrap(),
+            "--json",
+            "--no-plots",
+        ])
+        .args(args)
+        .current_dir(cwd)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    Proc(Some(child), "plant")
+}
+
+#[test]
+fn without_a_config_file_the_rig_still_has_its_interlocks() {
+    let dir = scratch("no-config");
+    let inst = instance("nocfg");
+    let rec = dir.join("run");
+    let p = plant_elsewhere(
+        &dir,
+        &[
+            "--instance",
+            &inst,
+            "--duration-s",
+            "2",
+            "--damper",
+            "external",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    );
+    let ctl = Proc::spawn(
+        "control",
+        &[
+            "control",
+            "constant",
+            "--torque-nm",
+            "900",
+            "--instance",
+            &inst,
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    drop(ctl); // SIGKILL: its last torque must not be held
+    let out = p.finish(Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let v = json(&out);
+    assert!(
+        err.contains("interlocks in force: road: stroke 0.5 m clamp"),
+        "{err}"
+    );
+    assert_eq!(v["no_limits"], false);
+    assert_eq!(v["limits"]["damper"]["timeout_ms"], 100.0);
+    assert_eq!(v["limits"]["damper"]["torque_nm"]["limit"], 1000.0);
+    assert_eq!(v["watchdog"]["max_abs_z_m"], 0.5);
+    let d = &v["counts"]["damper"];
+    assert_eq!(d["timeouts"], 1, "{d}");
+    assert!(d["fallback_steps"].as_u64().unwrap() > 500, "{d}");
+
+    // Off takes a word: --no-limits, printed and recorded.
+    let p = plant_elsewhere(
+        &dir,
+        &[
+            "--instance",
+            &inst,
+            "--duration-s",
+            "0.2",
+            "--no-limits",
+            "--record",
+            dir.join("off").to_str().unwrap(),
+        ],
+    );
+    let out = p.finish(Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    let v = json(&out);
+    assert!(err.contains("WARNING: --no-limits"), "{err}");
+    assert!(
+        err.contains("torque OFF") && err.contains("|z| OFF"),
+        "{err}"
+    );
+    assert_eq!(v["no_limits"], true);
+    assert_eq!(v["limits"]["damper"]["torque_nm"], "off");
+    assert_eq!(v["watchdog"]["max_abs_beta_rad"], "off");
+}

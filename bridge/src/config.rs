@@ -299,6 +299,49 @@ mod tests {
     }
 
     #[test]
+    fn the_built_in_interlocks_are_the_shipped_ones() {
+        let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/plant.toml");
+        let shipped = PlantConfig::load(&p).unwrap();
+        let built_in = PlantConfig::default();
+        assert_eq!(built_in.limits, shipped.limits);
+        assert_eq!(built_in.watchdog, shipped.watchdog);
+        // A file that names none of them keeps them all.
+        let partial: PlantConfig = toml::from_str("[limits.damper]\ntimeout_ms = 50.0\n").unwrap();
+        assert_eq!(partial.limits.damper.timeout_ms, Some(50.0));
+        assert_eq!(
+            partial.limits.damper.torque_nm,
+            built_in.limits.damper.torque_nm
+        );
+        assert_eq!(partial.limits.road, built_in.limits.road);
+        assert_eq!(partial.watchdog, built_in.watchdog);
+    }
+
+    #[test]
+    fn an_interlock_is_turned_off_only_by_name() {
+        let c: PlantConfig = toml::from_str(
+            "[limits.damper]\ntorque_nm = \"off\"\ntimeout_ms = \"off\"\n[watchdog]\nmax_abs_z_m = \"off\"\n",
+        )
+        .unwrap();
+        assert_eq!(c.limits.damper.torque_nm, None);
+        assert_eq!(c.limits.damper.timeout_ms, None);
+        assert_eq!(c.watchdog.max_abs_z_m, None);
+        assert_eq!(c.watchdog.max_abs_beta_rad, Some(1.0));
+        let json = serde_json::to_value(c.limits).unwrap();
+        assert_eq!(json["damper"]["torque_nm"], "off");
+        for (text, needle) in [
+            ("[limits.damper]\ntorque_nm = \"none\"", "\"off\""),
+            (
+                "[limits.road]\nstroke_m = { limit = 0.1, policy = \"bounce\" }",
+                "bounce",
+            ),
+            ("[watchdog]\nmax_abs_z_m = \"no\"", "max_abs_z_m"),
+        ] {
+            let e = toml::from_str::<PlantConfig>(text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{text}: {e}");
+        }
+    }
+
+    #[test]
     fn bad_values_name_the_field() {
         let cases = [
             ("rate_hz = 3.0", "rate_hz"),

@@ -38,6 +38,8 @@ pub struct PlantOptions {
     pub config: PlantConfig,
     /// The run folder.
     pub record_dir: PathBuf,
+    /// The interlocks were turned off by `--no-limits`.
+    pub no_limits: bool,
 }
 
 /// Why a run could not start or finish its records.
@@ -126,6 +128,12 @@ pub struct RunSummary {
     pub realtime_setup: Vec<String>,
     /// Records in `steps.qlog` (= steps).
     pub log_records: u64,
+    /// The command limits, timeouts and fallbacks in force (`"off"`: none).
+    pub limits: crate::safety::Limits,
+    /// The state watchdog in force.
+    pub watchdog: crate::safety::Watchdog,
+    /// Every interlock was turned off by `--no-limits`.
+    pub no_limits: bool,
 }
 
 /// A finished run.
@@ -391,6 +399,9 @@ fn finish_folder(
         inputs: scenario.inputs.name().to_string(),
         realtime_setup: run.realtime_setup,
         log_records: run.log_records,
+        limits: cfg.limits,
+        watchdog: cfg.watchdog,
+        no_limits: opts.no_limits,
     };
     let record_err = |source| PlantError::Record {
         dir: dir.to_path_buf(),

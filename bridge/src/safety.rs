@@ -1,7 +1,9 @@
-//! The rig's interlocks (DESIGN §6): command limits per source with a
+//! The rig's interlocks: command limits per source with a
 //! `clamp` or `reject` policy each, command timeouts with a fallback, and
 //! the state watchdog. Configured under `[limits.road]`, `[limits.damper]`
-//! and `[watchdog]` of `plant.toml`.
+//! and `[watchdog]` of `plant.toml`. The built-in defaults are the safe
+//! ones (the same as the shipped file); turning one off takes the word
+//! `"off"` in the file, or `--no-limits` for all of them.
 
 use serde::{Deserialize, Serialize};
 
@@ -40,64 +42,186 @@ pub enum PlateFallback {
     Ramp,
 }
 
-/// `[limits.road]`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// A setting that is either a value or the word `"off"` in a file: leaving
+/// it out keeps the safe built-in default, turning it off takes the word.
+mod off_or {
+    use serde::de::{self, Deserializer};
+    use serde::{Deserialize, Serialize, Serializer};
+
+    /// `"off"` -> None, a value -> Some (its own errors kept).
+    pub fn deserialize<'de, D: Deserializer<'de>, T: serde::de::DeserializeOwned>(
+        d: D,
+    ) -> Result<Option<T>, D::Error> {
+        match toml::Value::deserialize(d)? {
+            toml::Value::String(w) if w == "off" => Ok(None),
+            toml::Value::String(w) => Err(de::Error::custom(format!(
+                "`{w}`: a value, or \"off\" to turn this interlock off"
+            ))),
+            v => T::deserialize(v).map(Some).map_err(de::Error::custom),
+        }
+    }
+
+    /// None -> `"off"`.
+    pub fn serialize<S: Serializer, T: Serialize>(v: &Option<T>, s: S) -> Result<S::Ok, S::Error> {
+        match v {
+            Some(v) => v.serialize(s),
+            None => s.serialize_str("off"),
+        }
+    }
+}
+
+/// `[limits.road]`. Left-out keys keep the safe defaults; `"off"` removes one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct RoadLimits {
     /// Plate stroke |u| \[m\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub stroke_m: Option<Limit>,
     /// Plate velocity |u_dot| \[m/s\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub velocity_m_s: Option<Limit>,
     /// Plate acceleration |u_dot_k - u_dot_k-1| / dt between applied commands \[m/s²\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub acceleration_m_s2: Option<Limit>,
     /// Realtime: no fresh command for this long puts the plate in fallback \[ms\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub timeout_ms: Option<f64>,
     /// `hold` or `ramp`.
-    #[serde(default)]
     pub fallback: PlateFallback,
 }
 
-/// `[limits.damper]`.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// `[limits.damper]`. Left-out keys keep the safe defaults; `"off"` removes one.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct DamperLimits {
     /// Torque |T_a| \[N m\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub torque_nm: Option<Limit>,
     /// Torque rate |T_k - T_k-1| / dt \[N m/s\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub torque_rate_nm_s: Option<Limit>,
     /// Realtime: no fresh command for this long sets T_a = 0 (fallback) \[ms\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub timeout_ms: Option<f64>,
 }
 
 /// `[limits]`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct Limits {
     /// The road source.
-    #[serde(default)]
     pub road: RoadLimits,
     /// The damper source.
-    #[serde(default)]
     pub damper: DamperLimits,
 }
 
 /// `[watchdog]`: state limits that trip the e-stop (non-finite state always does).
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
 pub struct Watchdog {
     /// |beta| beyond this trips the e-stop \[rad\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub max_abs_beta_rad: Option<f64>,
     /// |z| beyond this trips the e-stop \[m\].
-    #[serde(default)]
+    #[serde(with = "off_or")]
     pub max_abs_z_m: Option<f64>,
+}
+
+const fn clamp(limit: f64) -> Option<Limit> {
+    Some(Limit {
+        limit,
+        policy: LimitPolicy::Clamp,
+    })
+}
+
+/// The built-in interlocks: the same as the shipped `config/plant.toml`,
+/// in force whether or not a file is found.
+impl Default for RoadLimits {
+    fn default() -> Self {
+        RoadLimits {
+            stroke_m: clamp(0.5),
+            velocity_m_s: clamp(10.0),
+            acceleration_m_s2: clamp(20_000.0),
+            timeout_ms: Some(100.0),
+            fallback: PlateFallback::Hold,
+        }
+    }
+}
+
+impl Default for DamperLimits {
+    fn default() -> Self {
+        DamperLimits {
+            torque_nm: clamp(1000.0),
+            torque_rate_nm_s: clamp(1e6),
+            timeout_ms: Some(100.0),
+        }
+    }
+}
+
+impl Default for Watchdog {
+    fn default() -> Self {
+        Watchdog {
+            max_abs_beta_rad: Some(1.0),
+            max_abs_z_m: Some(0.5),
+        }
+    }
+}
+
+impl Limits {
+    /// No limit and no timeout at all (offline runs, `--no-limits`).
+    pub const fn none() -> Limits {
+        Limits {
+            road: RoadLimits {
+                stroke_m: None,
+                velocity_m_s: None,
+                acceleration_m_s2: None,
+                timeout_ms: None,
+                fallback: PlateFallback::Hold,
+            },
+            damper: DamperLimits {
+                torque_nm: None,
+                torque_rate_nm_s: None,
+                timeout_ms: None,
+            },
+        }
+    }
+
+    /// One line naming every interlock in force.
+    pub fn describe(&self, watchdog: &Watchdog) -> String {
+        fn lim(name: &str, unit: &str, l: &Option<Limit>) -> String {
+            match l {
+                Some(l) => format!("{name} {} {unit} {:?}", l.limit, l.policy).to_lowercase(),
+                None => format!("{name} OFF"),
+            }
+        }
+        fn opt(name: &str, unit: &str, v: Option<f64>) -> String {
+            v.map_or(format!("{name} OFF"), |v| format!("{name} {v} {unit}"))
+        }
+        let (r, d) = (&self.road, &self.damper);
+        format!(
+            "road: {}, {}, {}, {} ({:?} fallback); damper: {}, {}, {}; watchdog: {}, {}",
+            lim("stroke", "m", &r.stroke_m),
+            lim("velocity", "m/s", &r.velocity_m_s),
+            lim("acceleration", "m/s2", &r.acceleration_m_s2),
+            opt("timeout", "ms", r.timeout_ms),
+            r.fallback,
+            lim("torque", "N m", &d.torque_nm),
+            lim("torque rate", "N m/s", &d.torque_rate_nm_s),
+            opt("timeout", "ms", d.timeout_ms),
+            opt("|beta|", "rad", watchdog.max_abs_beta_rad),
+            opt("|z|", "m", watchdog.max_abs_z_m),
+        )
+    }
+}
+
+impl Watchdog {
+    /// Only a non-finite state trips the e-stop.
+    pub const fn none() -> Watchdog {
+        Watchdog {
+            max_abs_beta_rad: None,
+            max_abs_z_m: None,
+        }
+    }
 }
 
 fn check_limit(field: &str, l: &Option<Limit>) -> Result<(), FieldError> {
@@ -306,14 +430,14 @@ mod tests {
         };
         assert_eq!(w.trips(&s).unwrap().0, TripCause::NonFiniteState);
         assert_eq!(
-            Watchdog::default().trips(&qrm_plant::State { z_m: 1e9, ..ok }),
+            Watchdog::none().trips(&qrm_plant::State { z_m: 1e9, ..ok }),
             None
         );
     }
 
     #[test]
     fn bad_limits_are_named() {
-        let mut l = Limits::default();
+        let mut l = Limits::none();
         l.damper.torque_nm = Some(Limit {
             limit: -1.0,
             policy: LimitPolicy::Clamp,
@@ -322,7 +446,7 @@ mod tests {
             l.validate().unwrap_err().field,
             "limits.damper.torque_nm.limit"
         );
-        let mut l = Limits::default();
+        let mut l = Limits::none();
         l.road.timeout_ms = Some(f64::NAN);
         assert_eq!(l.validate().unwrap_err().field, "limits.road.timeout_ms");
     }

@@ -268,6 +268,11 @@ pub struct PlantArgs {
     /// Lock all pages in memory (mlockall).
     #[arg(long)]
     pub mlock: bool,
+    /// Run with no command limit, no timeout, no fallback and no state watchdog
+    /// (a non-finite state still stops the run). Printed at start, recorded in
+    /// summary.json.
+    #[arg(long)]
+    pub no_limits: bool,
     /// Lockstep: longest wait for an answer [ms].
     #[arg(long)]
     pub lockstep_timeout_ms: Option<f64>,

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use qrm_bridge::config::PlantConfig;
 use qrm_bridge::pacing::OverrunPolicy;
 use qrm_bridge::plant_service::{default_record_dir, run_plant, PlantOptions, RunReport};
+use qrm_bridge::safety::{Limits, Watchdog};
 use qrm_bridge::step_loop::{Mode, Source};
 use qrm_bridge::wire::HISTOGRAM_NAMES;
 use qrm_plant::Scenario;
@@ -23,8 +24,10 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         .record
         .clone()
         .unwrap_or_else(|| default_record_dir(&config.instance));
+    announce_interlocks(&config, a.no_limits);
     let stop = qrm_bridge::signals::install();
     let opts = PlantOptions {
+        no_limits: a.no_limits,
         scenario,
         scenario_path: a.scenario.clone(),
         params,
@@ -52,6 +55,26 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         );
     }
     Ok(if fault { 1 } else { 0 })
+}
+
+/// One line with the interlocks in force; `--no-limits` in red on a terminal.
+fn announce_interlocks(c: &PlantConfig, no_limits: bool) {
+    use std::io::IsTerminal;
+    eprintln!(
+        "qrm plant: interlocks in force: {}",
+        c.limits.describe(&c.watchdog)
+    );
+    if no_limits {
+        let (red, reset) = if std::io::stderr().is_terminal() {
+            ("\x1b[1;31m", "\x1b[0m")
+        } else {
+            ("", "")
+        };
+        eprintln!(
+            "{red}qrm plant: WARNING: --no-limits: no command limit, no timeout, no fallback, no state \
+             watchdog; only a non-finite state stops the run (recorded in summary.json){reset}"
+        );
+    }
 }
 
 fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
@@ -112,6 +135,10 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     }
     if let Some(v) = a.connect_timeout_s {
         c.connect_timeout_s = v;
+    }
+    if a.no_limits {
+        c.limits = Limits::none();
+        c.watchdog = Watchdog::none();
     }
     c.validate().context("flags")?;
     Ok(c)

@@ -116,8 +116,8 @@ impl RunConfig {
             lockstep_timeout_ns: u64::MAX,
             stats_interval_ns: u64::MAX,
             start_delay_ns: 0,
-            limits: Limits::default(),
-            watchdog: Watchdog::default(),
+            limits: Limits::none(),
+            watchdog: Watchdog::none(),
         }
     }
 }

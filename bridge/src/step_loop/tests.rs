@@ -76,8 +76,8 @@ fn config(
         lockstep_timeout_ns: 1_000_000_000,
         stats_interval_ns: 100_000_000,
         start_delay_ns: DT,
-        limits: crate::safety::Limits::default(),
-        watchdog: crate::safety::Watchdog::default(),
+        limits: crate::safety::Limits::none(),
+        watchdog: crate::safety::Watchdog::none(),
     }
 }
 
@@ -238,7 +238,7 @@ use crate::safety::{Limit, LimitPolicy};
 
 #[test]
 fn torque_is_clamped_then_slews_at_its_rate_limit() {
-    let mut limits = Limits::default();
+    let mut limits = Limits::none();
     limits.damper.torque_nm = Some(Limit {
         limit: 500.0,
         policy: LimitPolicy::Clamp,
@@ -252,7 +252,7 @@ fn torque_is_clamped_then_slews_at_its_rate_limit() {
         Mode::Lockstep,
         Source::Internal,
         limits,
-        Watchdog::default(),
+        Watchdog::none(),
         10,
         |s| {
             seq += 1;
@@ -274,7 +274,7 @@ fn torque_is_clamped_then_slews_at_its_rate_limit() {
 
 #[test]
 fn rejected_and_non_finite_commands_hold_the_last_valid_one() {
-    let mut limits = Limits::default();
+    let mut limits = Limits::none();
     limits.damper.torque_nm = Some(Limit {
         limit: 500.0,
         policy: LimitPolicy::Reject,
@@ -285,7 +285,7 @@ fn rejected_and_non_finite_commands_hold_the_last_valid_one() {
         Mode::Lockstep,
         Source::Internal,
         limits,
-        Watchdog::default(),
+        Watchdog::none(),
         6,
         |s| {
             seq += 1;
@@ -308,7 +308,7 @@ fn rejected_and_non_finite_commands_hold_the_last_valid_one() {
 
 #[test]
 fn plate_stroke_velocity_and_acceleration_limits() {
-    let mut limits = Limits::default();
+    let mut limits = Limits::none();
     limits.road.stroke_m = Some(Limit {
         limit: 0.05,
         policy: LimitPolicy::Clamp,
@@ -327,7 +327,7 @@ fn plate_stroke_velocity_and_acceleration_limits() {
         Mode::Lockstep,
         Source::External,
         limits,
-        Watchdog::default(),
+        Watchdog::none(),
         4,
         |s| {
             seq += 1;
@@ -361,7 +361,7 @@ fn plate_stroke_velocity_and_acceleration_limits() {
 
 #[test]
 fn a_silent_controller_falls_back_and_recovers() {
-    let mut limits = Limits::default();
+    let mut limits = Limits::none();
     limits.damper.timeout_ms = Some(5.0);
     let mut seq = 0;
     // Silent from sample 10 to 59, as a killed controller and its replacement.
@@ -369,7 +369,7 @@ fn a_silent_controller_falls_back_and_recovers() {
         Mode::Realtime,
         Source::Internal,
         limits,
-        Watchdog::default(),
+        Watchdog::none(),
         100,
         |s| {
             if (10..60).contains(&s.step) {
@@ -406,7 +406,7 @@ fn the_watchdog_trips_the_e_stop_and_the_last_sample_says_so() {
     let (out, rows, samples) = run_ext(
         Mode::Lockstep,
         Source::Internal,
-        Limits::default(),
+        Limits::none(),
         w,
         10,
         |s| (vec![], vec![torque(s, s.step + 1, 0.0)]),
@@ -433,8 +433,8 @@ fn a_command_can_request_the_e_stop() {
     let (out, rows, _) = run_ext(
         Mode::Lockstep,
         Source::Internal,
-        Limits::default(),
-        Watchdog::default(),
+        Limits::none(),
+        Watchdog::none(),
         10,
         |s| {
             let mut c = torque(s, s.step + 1, 0.0);
