@@ -248,8 +248,18 @@ fn realtime_records_one_entry_per_step() {
 
 #[test]
 fn sigterm_writes_a_complete_run_folder() {
-    let dir = scratch("sigterm");
-    let inst = instance("term");
+    stopped_by(15, "SIGTERM");
+}
+
+#[test]
+fn sighup_ends_a_run_like_sigterm() {
+    // A closed terminal or SSH connection: a complete run folder, exit 0.
+    stopped_by(1, "SIGHUP");
+}
+
+fn stopped_by(sig: i32, name: &str) {
+    let dir = scratch(&format!("sig{sig}"));
+    let inst = instance(&format!("sig{sig}"));
     let record = dir.join("run");
     let plant = common::demo_plant(&[
         "--instance",
@@ -261,12 +271,12 @@ fn sigterm_writes_a_complete_run_folder() {
     ]);
     std::thread::sleep(Duration::from_millis(800));
     let pid = plant.0.as_ref().unwrap().id();
-    common::signal(pid, 15);
+    common::signal(pid, sig);
     let out = plant.finish(Duration::from_secs(20));
-    let summary = check(&out, "plant after SIGTERM");
+    let summary = check(&out, &format!("plant after {name}"));
     let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(v["end"]["reason"], "stopped");
-    assert_eq!(v["signal"], "SIGTERM");
+    assert_eq!(v["signal"], name);
     let steps = v["steps"].as_u64().unwrap();
     assert!(steps > 100 && steps < 60_000, "{steps}");
     let rows = std::fs::read_to_string(record.join("trajectory.csv"))

@@ -1,5 +1,5 @@
 //! The run folder's summary files, written after every run, also after
-//! SIGINT or SIGTERM: `summary.json`, one `.hgrm` per histogram and
+//! SIGINT, SIGTERM or SIGHUP: `summary.json`, one `.hgrm` per histogram and
 //! `latency.hlog`. (The steps are in `steps.qlog`, the CSVs come from it:
 //! `flight_log`, `export`.) Every file is written under a temporary name and
 //! renamed when complete.
