@@ -596,3 +596,87 @@ fn without_a_config_file_the_rig_still_has_its_interlocks() {
     assert_eq!(v["limits"]["damper"]["torque_nm"], "off");
     assert_eq!(v["watchdog"]["max_abs_beta_rad"], "off");
 }
+
+#[test]
+fn a_run_folder_is_never_overwritten_unasked_nor_shared() {
+    let dir = scratch("record-twice");
+    let rec = dir.join("run");
+    let rec_s = rec.to_str().unwrap();
+    let first = plant(&[
+        "--instance",
+        &instance("rec1"),
+        "--duration-s",
+        "0.2",
+        "--record",
+        rec_s,
+    ])
+    .finish(Duration::from_secs(30));
+    let first = json(&first);
+    let before = std::fs::read(rec.join("trajectory.csv")).unwrap();
+    assert!(
+        !rec.join(".qrm-run.lock").exists(),
+        "the lock goes with its writer"
+    );
+
+    // A second run into the same folder is refused and changes nothing.
+    let out = plant(&[
+        "--instance",
+        &instance("rec2"),
+        "--duration-s",
+        "0.3",
+        "--record",
+        rec_s,
+    ])
+    .finish(Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("holds another run") && err.contains("--overwrite"),
+        "{err}"
+    );
+    assert_eq!(std::fs::read(rec.join("trajectory.csv")).unwrap(), before);
+    assert_eq!(first["steps"], 200);
+
+    // --overwrite replaces it, but never while another plant records there.
+    let long = plant(&[
+        "--instance",
+        &instance("rec3"),
+        "--duration-s",
+        "20",
+        "--overwrite",
+        "--record",
+        rec_s,
+    ]);
+    let t0 = std::time::Instant::now();
+    while !rec.join(".qrm-run.lock").exists() && t0.elapsed() < Duration::from_secs(10) {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = plant(&[
+        "--instance",
+        &instance("rec4"),
+        "--duration-s",
+        "0.2",
+        "--overwrite",
+        "--record",
+        rec_s,
+    ])
+    .finish(Duration::from_secs(30));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("is being recorded into by qrm-plant pid"),
+        "{err}"
+    );
+    signal(long.pid(), 15);
+    let v = json(&long.finish(Duration::from_secs(30)));
+    let rows = std::fs::read_to_string(rec.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1;
+    assert_eq!(
+        rows,
+        v["steps"].as_u64().unwrap(),
+        "the run that held the folder is whole"
+    );
+}

@@ -40,6 +40,8 @@ pub struct PlantOptions {
     pub record_dir: PathBuf,
     /// The interlocks were turned off by `--no-limits`.
     pub no_limits: bool,
+    /// Replace a run already in `record_dir`.
+    pub overwrite: bool,
 }
 
 /// Why a run could not start or finish its records.
@@ -63,6 +65,22 @@ pub enum PlantError {
     /// The CSVs could not be made from the log (it is kept: `qrm export`).
     #[error("PlantError::Export: {0}")]
     Export(#[from] ExportError),
+    /// `--record` names a folder that holds another run.
+    #[error("PlantError::RunExists: {} holds another run ({file}); choose another --record folder, or pass --overwrite to replace it", dir.display())]
+    RunExists {
+        /// The folder.
+        dir: PathBuf,
+        /// The file found.
+        file: String,
+    },
+    /// Another plant is recording into the folder.
+    #[error("PlantError::FolderInUse: {} is being recorded into by {holder}; choose another --record folder", dir.display())]
+    FolderInUse {
+        /// The folder.
+        dir: PathBuf,
+        /// Who holds its lock (`qrm-plant pid N`).
+        holder: String,
+    },
     /// The run folder could not be written.
     #[error("PlantError::Record: {}: {source}", dir.display())]
     Record {
@@ -209,6 +227,56 @@ fn export_bytes(steps: u64) -> u64 {
 struct RunFolder {
     dir: PathBuf,
     created: bool,
+    /// Held for the run: a second plant cannot write here meanwhile.
+    _lock: std::fs::File,
+}
+
+/// The lock file of a run folder in use (it names the holder).
+pub const LOCK_FILE: &str = ".qrm-run.lock";
+/// Files that say a folder holds a run.
+const RUN_FILES: [&str; 4] = [
+    flight_log::FILE_NAME,
+    "summary.json",
+    "trajectory.csv",
+    "commands.csv",
+];
+
+/// Takes the folder's lock, or says who holds it.
+fn lock_folder(dir: &Path) -> Result<std::fs::File, PlantError> {
+    use std::io::{Read, Seek, Write};
+    use std::os::fd::AsRawFd;
+    let path = dir.join(LOCK_FILE);
+    let io = |source| PlantError::Record {
+        dir: dir.to_path_buf(),
+        source,
+    };
+    let mut f = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(false)
+        .open(&path)
+        .map_err(io)?;
+    // SAFETY: an open descriptor.
+    if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
+        let mut holder = String::new();
+        let _ = f.read_to_string(&mut holder);
+        return Err(PlantError::FolderInUse {
+            dir: dir.to_path_buf(),
+            holder: holder.trim().to_string(),
+        });
+    }
+    f.set_len(0).map_err(io)?;
+    f.rewind().map_err(io)?;
+    write!(f, "qrm-plant pid {}", std::process::id()).map_err(io)?;
+    Ok(f)
+}
+
+/// The lock file goes with the writer, however the run ends.
+impl Drop for RunFolder {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(self.dir.join(LOCK_FILE));
+    }
 }
 
 impl RunFolder {
@@ -224,8 +292,21 @@ impl RunFolder {
             source,
         };
         let created = !dir.exists();
+        if !created && !opts.overwrite {
+            if let Some(f) = RUN_FILES.iter().find(|f| dir.join(f).exists()) {
+                return Err(PlantError::RunExists {
+                    dir,
+                    file: f.to_string(),
+                });
+            }
+        }
         std::fs::create_dir_all(&dir).map_err(record_err)?;
-        let folder = RunFolder { dir, created };
+        let lock = lock_folder(&dir)?;
+        let folder = RunFolder {
+            dir,
+            created,
+            _lock: lock,
+        };
         let steps = identity.steps_planned;
         let header = LogHeader::new(identity);
         let json_len = serde_json::to_vec(&header).map(|v| v.len()).unwrap_or(4096);

@@ -279,9 +279,13 @@ pub struct PlantArgs {
     /// Longest wait for external sources to connect [s].
     #[arg(long)]
     pub connect_timeout_s: Option<f64>,
-    /// Run folder (default runs/<instance>-<unix ms>).
+    /// Run folder (default runs/<instance>-<unix ms>). A folder that holds
+    /// another run is refused unless --overwrite; it is locked for the run.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
+    /// Replace the run already in the --record folder.
+    #[arg(long)]
+    pub overwrite: bool,
     /// Skip the PNG plots of the run folder.
     #[arg(long)]
     pub no_plots: bool,

@@ -28,6 +28,7 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
     let stop = qrm_bridge::signals::install();
     let opts = PlantOptions {
         no_limits: a.no_limits,
+        overwrite: a.overwrite,
         scenario,
         scenario_path: a.scenario.clone(),
         params,
