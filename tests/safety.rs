@@ -356,8 +356,13 @@ fn the_reference_lockstep_trajectory_has_its_golden_hash() {
 }
 
 fn replay(dir: &Path) -> (bool, String) {
+    replay_with(dir, &[])
+}
+
+fn replay_with(dir: &Path, flags: &[&str]) -> (bool, String) {
     let out = Command::new(QRM)
         .args(["replay", dir.to_str().unwrap()])
+        .args(flags)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
@@ -428,7 +433,36 @@ fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
     lines[1001] = f.join(",");
     std::fs::write(&cmds, lines.join("\n") + "\n").unwrap();
     let (ok, text) = replay(&rt);
+    assert!(
+        !ok && text.contains("NOT REPLAYED") && text.contains("commands.csv: "),
+        "{text}"
+    );
+    assert!(text.contains("SHA-256"), "{text}");
+    // Told to replay anyway, it finds the step.
+    let (ok, text) = replay_with(&rt, &["--ignore-digests"]);
     assert!(!ok && text.contains("first differing step 1000"), "{text}");
+}
+
+#[test]
+fn replay_refuses_truncated_records() {
+    let dir = scratch("replay-cut");
+    let rec = run_lockstep("rpcut", "config/scenarios/demo.toml", &dir);
+    let traj = rec.join("trajectory.csv");
+    let text = std::fs::read_to_string(&traj).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    for keep in [1usize, 300] {
+        // The header alone, then 299 of the rows: both refused, even without the digests.
+        std::fs::write(&traj, lines[..keep].join("\n") + "\n").unwrap();
+        for flags in [&[][..], &["--ignore-digests"][..]] {
+            let (ok, out) = replay_with(&rec, flags);
+            assert!(!ok, "{keep} lines {flags:?}: {out}");
+            let want = format!("trajectory.csv has {} data rows", keep - 1);
+            assert!(out.contains(&want), "{out}");
+        }
+    }
+    std::fs::write(&traj, text).unwrap();
+    let (ok, out) = replay(&rec);
+    assert!(ok && out.contains("every row identical"), "{out}");
 }
 
 #[test]

@@ -199,8 +199,21 @@ fn folder_metrics(dir: &Path, dt_ns: u64) -> Option<RideMetrics> {
     ))
 }
 
+/// Removes the lock file a killed plant left, if nobody holds it.
+fn clear_stale_lock(dir: &Path) {
+    use std::os::fd::AsRawFd;
+    let path = dir.join(crate::plant_service::LOCK_FILE);
+    if let Ok(f) = std::fs::File::open(&path) {
+        // SAFETY: an open descriptor.
+        if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+}
+
 /// `qrm export RUN_DIR`: the CSVs and `.hgrm` files of a run folder from its log.
 pub fn export_run(dir: &Path) -> Result<ExportReport, ExportError> {
+    clear_stale_lock(dir);
     let log = FlightLogReader::open(&dir.join(crate::flight_log::FILE_NAME))?;
     let metrics = folder_metrics(dir, log.header().dt_ns);
     let exported = export_csvs(&log, dir, metrics)?;

@@ -152,6 +152,8 @@ pub struct RunSummary {
     pub watchdog: crate::safety::Watchdog,
     /// Every interlock was turned off by `--no-limits`.
     pub no_limits: bool,
+    /// Length and SHA-256 of the run folder's data files (`qrm replay` checks them).
+    pub files: std::collections::BTreeMap<String, crate::run_folder::FileDigest>,
 }
 
 /// A finished run.
@@ -438,13 +440,44 @@ struct FinishedRun {
     realtime_setup: Vec<String>,
 }
 
-/// `summary.json`, the `.hgrm`s and `latency.hlog`.
+/// The `.hgrm`s, `latency.hlog`, and last `summary.json` with every file's
+/// length and SHA-256.
 fn finish_folder(
     opts: &PlantOptions,
     scenario: &Scenario,
     dir: &Path,
     run: FinishedRun,
 ) -> Result<RunReport, PlantError> {
+    let record_err = |source| PlantError::Record {
+        dir: dir.to_path_buf(),
+        source,
+    };
+    let records = &run.outcome.records;
+    crate::run_folder::write_histograms(dir, records).map_err(record_err)?;
+    crate::run_folder::write_interval_log(
+        dir,
+        records,
+        run.started,
+        std::time::Duration::from_nanos(run.outcome.wall_ns),
+    )
+    .map_err(record_err)?;
+    let files = crate::run_folder::digests(dir).map_err(record_err)?;
+    let (summary, records) = summarize(opts, scenario, run, files)?;
+    write_summary(dir, &summary).map_err(record_err)?;
+    Ok(RunReport {
+        summary,
+        records,
+        dir: dir.to_path_buf(),
+    })
+}
+
+/// `summary.json`'s content.
+fn summarize(
+    opts: &PlantOptions,
+    scenario: &Scenario,
+    run: FinishedRun,
+    files: std::collections::BTreeMap<String, crate::run_folder::FileDigest>,
+) -> Result<(RunSummary, LatencyRecords), PlantError> {
     let cfg = &opts.config;
     let outcome = run.outcome;
     let wall_s = outcome.wall_ns as f64 / 1e9;
@@ -483,22 +516,7 @@ fn finish_folder(
         limits: cfg.limits,
         watchdog: cfg.watchdog,
         no_limits: opts.no_limits,
+        files,
     };
-    let record_err = |source| PlantError::Record {
-        dir: dir.to_path_buf(),
-        source,
-    };
-    write_summary(dir, &summary, &outcome.records).map_err(record_err)?;
-    crate::run_folder::write_interval_log(
-        dir,
-        &outcome.records,
-        run.started,
-        std::time::Duration::from_nanos(outcome.wall_ns),
-    )
-    .map_err(record_err)?;
-    Ok(RunReport {
-        summary,
-        records: outcome.records,
-        dir: dir.to_path_buf(),
-    })
+    Ok((summary, outcome.records))
 }

@@ -64,6 +64,10 @@ pub struct Difference {
 /// What a replay found.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct ReplayReport {
+    /// What the folder check found before any comparison: row counts that
+    /// are not the run's steps, files whose length or SHA-256 is not what
+    /// `summary.json` recorded. Non-empty: nothing was compared.
+    pub problems: Vec<String>,
     /// Steps replayed.
     pub steps: u64,
     /// Data rows in `trajectory.csv`.
@@ -220,15 +224,81 @@ fn load_inputs(dir: &Path, log: &FlightLogReader) -> Result<(Scenario, Params), 
     Ok((scenario, params))
 }
 
-/// Replays `dir` and compares.
-pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
+/// Data rows of a CSV (lines after the header).
+fn data_rows(path: &Path) -> Result<u64, ReplayError> {
+    Ok(open_lines(path)?.count().saturating_sub(1) as u64)
+}
+
+/// The folder check: both CSVs hold exactly the run's steps (`summary.json`,
+/// else the log's records), and with `digests` every file `summary.json`
+/// lists has its recorded length and SHA-256.
+fn check_folder(
+    dir: &Path,
+    log: &FlightLogReader,
+    digests: bool,
+) -> Result<Vec<String>, ReplayError> {
+    let summary_path = dir.join("summary.json");
+    let summary: Option<serde_json::Value> = match std::fs::read_to_string(&summary_path) {
+        Ok(t) => Some(
+            serde_json::from_str(&t)
+                .map_err(|e| format_err(&summary_path, e.line(), e.to_string()))?,
+        ),
+        Err(_) => None,
+    };
+    let (steps, from) = match summary.as_ref().and_then(|v| v["steps"].as_u64()) {
+        Some(s) => (s, "summary.json"),
+        None => (log.len(), "steps.qlog"),
+    };
+    let mut problems = Vec::new();
+    for name in ["trajectory.csv", "commands.csv"] {
+        let rows = data_rows(&dir.join(name))?;
+        if rows != steps {
+            problems.push(format!(
+                "{name} has {rows} data rows; the run has {steps} steps ({from})"
+            ));
+        }
+    }
+    let listed = summary
+        .as_ref()
+        .and_then(|v| v.get("files"))
+        .and_then(|f| f.as_object());
+    if let (true, Some(files)) = (digests, listed) {
+        for (name, want) in files {
+            let want: crate::run_folder::FileDigest = serde_json::from_value(want.clone())
+                .map_err(|e| format_err(&summary_path, 1, format!("files.{name}: {e}")))?;
+            match crate::run_folder::digest(&dir.join(name)) {
+                Ok(got) if got == want => {}
+                Ok(got) => problems.push(format!(
+                    "{name}: {} bytes, SHA-256 {}; summary.json recorded {} bytes, SHA-256 {}",
+                    got.bytes, got.sha256, want.bytes, want.sha256
+                )),
+                Err(e) => problems.push(format!("{name}: listed in summary.json, {e}")),
+            }
+        }
+    }
+    Ok(problems)
+}
+
+/// Replays `dir` and compares, after checking the folder (`digests`: the
+/// files' SHA-256 too; without, a changed file is replayed to find where).
+pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
     let log = FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?;
+    let problems = check_folder(dir, &log, digests)?;
+    if !problems.is_empty() {
+        return Ok(ReplayReport {
+            problems,
+            steps: 0,
+            recorded_rows: data_rows(&dir.join("trajectory.csv"))?,
+            identical: false,
+            first_difference: None,
+        });
+    }
     let (scenario, params) = load_inputs(dir, &log)?;
     let setup = Setup::new(params, &scenario)
         .map_err(|e| format_err(&dir.join("rover.toml"), 1, e.to_string()))?;
     let cmd_path = dir.join("commands.csv");
     let traj_path = dir.join("trajectory.csv");
-    let steps = open_lines(&cmd_path)?.count().saturating_sub(1) as u64;
+    let steps = data_rows(&cmd_path)?;
     let mut cmd_lines = open_lines(&cmd_path)?;
     match cmd_lines.next() {
         Some(Ok(h)) if h == COMMAND_COLUMNS => {}
@@ -277,6 +347,7 @@ pub fn replay(dir: &Path) -> Result<ReplayReport, ReplayError> {
     debug_assert!(!matches!(outcome.end, EndReason::ScriptEnded { .. }));
     let extra = cmp.lines.by_ref().count() as u64;
     Ok(ReplayReport {
+        problems: Vec::new(),
         steps: outcome.counts.steps,
         recorded_rows: cmp.rows + extra,
         identical: cmp.first_difference.is_none() && extra == 0,

@@ -28,14 +28,14 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
     r
 }
 
-/// Writes `summary.json` and one `.hgrm` per histogram into `dir`.
-pub fn write_summary<S: Serialize>(
-    dir: &Path,
-    summary: &S,
-    records: &LatencyRecords,
-) -> io::Result<()> {
+/// Writes `summary.json` into `dir`.
+pub fn write_summary<S: Serialize>(dir: &Path, summary: &S) -> io::Result<()> {
     let json = serde_json::to_vec_pretty(summary).map_err(io::Error::other)?;
-    write_atomic(&dir.join("summary.json"), &json)?;
+    write_atomic(&dir.join("summary.json"), &json)
+}
+
+/// Writes one `.hgrm` per histogram into `dir`.
+pub fn write_histograms(dir: &Path, records: &LatencyRecords) -> io::Result<()> {
     for (name, h) in records.named() {
         write_atomic(
             &dir.join(format!("{name}.hgrm")),
@@ -43,6 +43,57 @@ pub fn write_summary<S: Serialize>(
         )?;
     }
     Ok(())
+}
+
+/// The files of a run folder whose length and SHA-256 `summary.json` records.
+pub const DIGESTED: [&str; 6] = [
+    "steps.qlog",
+    "trajectory.csv",
+    "commands.csv",
+    "scenario.toml",
+    "rover.toml",
+    "latency.hlog",
+];
+
+/// Length and SHA-256 of one file.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, serde::Deserialize)]
+pub struct FileDigest {
+    /// Length \[bytes\].
+    pub bytes: u64,
+    /// SHA-256, lower-case hex.
+    pub sha256: String,
+}
+
+/// The length and SHA-256 of `path`, read in 1 MiB pieces.
+pub fn digest(path: &Path) -> io::Result<FileDigest> {
+    use sha2::{Digest, Sha256};
+    use std::io::Read;
+    let mut f = std::fs::File::open(path)?;
+    let mut h = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    let mut bytes = 0u64;
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        bytes += n as u64;
+        h.update(&buf[..n]);
+    }
+    let sha256 = h.finalize().iter().map(|b| format!("{b:02x}")).collect();
+    Ok(FileDigest { bytes, sha256 })
+}
+
+/// The digests of every [`DIGESTED`] file present in `dir`.
+pub fn digests(dir: &Path) -> io::Result<std::collections::BTreeMap<String, FileDigest>> {
+    let mut out = std::collections::BTreeMap::new();
+    for name in DIGESTED {
+        let p = dir.join(name);
+        if p.exists() {
+            out.insert(name.to_string(), digest(&p)?);
+        }
+    }
+    Ok(out)
 }
 
 /// Writes every histogram as one tagged entry of an HdrHistogram interval

@@ -155,6 +155,10 @@ pub struct ReplayArgs {
     /// The run folder (written by `qrm plant`).
     #[arg(value_name = "RUN_DIR")]
     pub dir: PathBuf,
+    /// Replay even when a file's SHA-256 is not the one summary.json recorded
+    /// (to find the step a changed file differs at); row counts are still checked.
+    #[arg(long)]
+    pub ignore_digests: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,

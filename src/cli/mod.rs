@@ -93,9 +93,17 @@ fn export(a: &args::ExportArgs) -> Result<()> {
 }
 
 fn replay(a: &args::ReplayArgs) -> Result<i32> {
-    let r = qrm_bridge::replay::replay(&a.dir).context("cannot replay")?;
+    let r = qrm_bridge::replay::replay(&a.dir, !a.ignore_digests).context("cannot replay")?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
+    } else if !r.problems.is_empty() {
+        println!(
+            "qrm replay {}: NOT REPLAYED: the folder is not what the plant wrote:",
+            a.dir.display()
+        );
+        for p in &r.problems {
+            println!("  {p}");
+        }
     } else if r.identical {
         println!(
             "qrm replay {}: {} steps replayed, every row identical to trajectory.csv",
