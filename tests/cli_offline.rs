@@ -345,3 +345,107 @@ fn study_writes_table_plot_and_findings() {
     let err = fails(&["study", "nope", "--out", d]);
     assert!(err.contains("cs, ds, phi0, waviness"), "{err}");
 }
+
+#[test]
+fn an_output_path_that_is_not_a_regular_file_is_refused_untouched() {
+    use std::os::unix::fs::FileTypeExt;
+    let dir = scratch("outputs");
+    let sc = "config/scenarios/cosine_bump_5ms.toml";
+    // A FIFO, a symlink to a file, a folder; as root also /dev/null.
+    let fifo = dir.join("fifo");
+    assert!(Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap()
+        .success());
+    let target = dir.join("target.csv");
+    std::fs::write(&target, "keep me\n").unwrap();
+    let link = dir.join("link.csv");
+    std::os::unix::fs::symlink(&target, &link).unwrap();
+    let folder = dir.join("folder");
+    std::fs::create_dir_all(&folder).unwrap();
+    let mut cases = vec![
+        (fifo.clone(), "a FIFO"),
+        (link.clone(), "a symbolic link"),
+        (folder.clone(), "a folder"),
+    ];
+    // SAFETY: geteuid has no preconditions.
+    let is_root = unsafe { libc_geteuid() } == 0;
+    if is_root {
+        cases.push((PathBuf::from("/dev/null"), "a character device"));
+    }
+    for (path, found) in &cases {
+        let err = fails(&[
+            "simulate",
+            "--scenario",
+            sc,
+            "--out",
+            path.to_str().unwrap(),
+        ]);
+        assert!(
+            err.contains("--out") && err.contains(found) && err.contains("nothing was written"),
+            "{err}"
+        );
+    }
+    assert!(std::fs::symlink_metadata(&fifo)
+        .unwrap()
+        .file_type()
+        .is_fifo());
+    assert!(std::fs::symlink_metadata(&link)
+        .unwrap()
+        .file_type()
+        .is_symlink());
+    assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep me\n");
+    if is_root {
+        assert!(std::fs::metadata("/dev/null")
+            .unwrap()
+            .file_type()
+            .is_char_device());
+    }
+    let err = fails(&[
+        "study",
+        "cs",
+        "--steps",
+        "3",
+        "--out",
+        target.to_str().unwrap(),
+    ]);
+    assert!(err.contains("a regular file"), "{err}");
+    // No temporary file is left beside any of them.
+    let left: Vec<String> = std::fs::read_dir(&*dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.contains(".tmp"))
+        .collect();
+    assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn simulate_out_dash_writes_the_csv_to_standard_output() {
+    let dir = scratch("stdout");
+    let sc = "config/scenarios/cosine_bump_5ms.toml";
+    let file = dir.join("t.csv");
+    ok(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--out",
+        file.to_str().unwrap(),
+    ]);
+    let out = qrm(&["simulate", "--scenario", sc, "--out", "-"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.stdout == std::fs::read(&file).unwrap(),
+        "the same bytes as the file"
+    );
+    assert!(String::from_utf8_lossy(&out.stderr).contains("Ride metrics"));
+}
+
+extern "C" {
+    #[link_name = "geteuid"]
+    fn libc_geteuid() -> u32;
+}

@@ -64,21 +64,28 @@ fn write_via_temp(
     result.map_err(err)
 }
 
-/// Writes the trajectory CSV, calling `each` with every row's sample.
+/// Writes the trajectory CSV to `w`, calling `each` with every row's sample.
+pub fn trajectory_to<W: Write>(
+    log: &FlightLogReader,
+    w: W,
+    each: &mut dyn FnMut(&Sample),
+) -> io::Result<()> {
+    let mut t = TrajectoryWriter::new(w)?;
+    for r in log.records() {
+        let s = r.sample();
+        t.write(&s)?;
+        each(&s);
+    }
+    t.finish().map(|_| ())
+}
+
+/// Writes the trajectory CSV file, calling `each` with every row's sample.
 pub fn write_trajectory(
     log: &FlightLogReader,
     path: &Path,
     each: &mut dyn FnMut(&Sample),
 ) -> Result<u64, ExportError> {
-    write_via_temp(path, |w| {
-        let mut t = TrajectoryWriter::new(w)?;
-        for r in log.records() {
-            let s = r.sample();
-            t.write(&s)?;
-            each(&s);
-        }
-        t.finish().map(|_| ())
-    })?;
+    write_via_temp(path, |w| trajectory_to(log, w, each))?;
     Ok(log.len())
 }
 

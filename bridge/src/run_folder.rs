@@ -11,6 +11,68 @@ use serde::Serialize;
 
 use crate::records::{percentile_distribution, LatencyRecords, SummaryJson};
 
+/// What an output path must be when it already exists.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum OutputKind {
+    /// A regular file (replaced through a temporary file and a rename).
+    File,
+    /// A folder.
+    Folder,
+}
+
+/// An output path that names something else.
+#[derive(Debug, thiserror::Error)]
+#[error("OutputPathError::NotA{kind:?}: {} exists and is {found}; nothing was written (give a new path, or a {expected})", path.display(), expected = if *kind == OutputKind::File { "regular file" } else { "folder" })]
+pub struct OutputPathError {
+    /// The path.
+    pub path: PathBuf,
+    /// What it had to be.
+    pub kind: OutputKind,
+    /// What it is.
+    pub found: &'static str,
+}
+
+/// Refuses an output path that exists and is not a `kind` (a device, a
+/// FIFO, a symbolic link, a socket, or a folder for a file): writing there
+/// would replace it.
+pub fn check_output(path: &Path, kind: OutputKind) -> Result<(), OutputPathError> {
+    use std::os::unix::fs::FileTypeExt;
+    let Ok(m) = std::fs::symlink_metadata(path) else {
+        return Ok(());
+    };
+    let t = m.file_type();
+    let found = if t.is_symlink() {
+        "a symbolic link"
+    } else if t.is_dir() {
+        "a folder"
+    } else if t.is_file() {
+        "a regular file"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_char_device() {
+        "a character device"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "not a regular file"
+    };
+    let ok = match kind {
+        OutputKind::File => t.is_file(),
+        OutputKind::Folder => t.is_dir(),
+    };
+    if ok {
+        Ok(())
+    } else {
+        Err(OutputPathError {
+            path: path.to_path_buf(),
+            kind,
+            found,
+        })
+    }
+}
+
 /// A temporary name beside `path`, unique to this process.
 pub fn temp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();

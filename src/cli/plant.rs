@@ -24,6 +24,8 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         .record
         .clone()
         .unwrap_or_else(|| default_record_dir(&config.instance));
+    qrm_bridge::run_folder::check_output(&record_dir, qrm_bridge::run_folder::OutputKind::Folder)
+        .context("--record")?;
     announce_interlocks(&config, a.no_limits);
     let stop = qrm_bridge::signals::install();
     let opts = PlantOptions {

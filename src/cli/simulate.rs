@@ -1,12 +1,13 @@
 //! `qrm simulate`: an offline run of a scenario.
 
-use std::io::IsTerminal;
+use std::io::{IsTerminal, Write as _};
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
-use qrm_bridge::export::write_trajectory;
+use qrm_bridge::export::{trajectory_to, write_trajectory};
 use qrm_bridge::flight_log::{FlightLog, FlightLogReader, LogHeader, RunIdentity};
+use qrm_bridge::run_folder::{check_output, OutputKind};
 use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
 use qrm_plant::road::load_phases;
 use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
@@ -36,15 +37,28 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             .replace_phases(phases)
             .context("cannot use --phases")?;
     }
+    // `-`: the CSV goes to standard output, everything else to standard error.
+    let to_stdout = a.out.as_os_str() == "-";
+    if !to_stdout {
+        check_output(&a.out, OutputKind::File).context("--out")?;
+    }
+    if let Some(png) = &a.plot {
+        check_output(png, OutputKind::File).context("--plot")?;
+    }
     // The plant's own step loop, with the IPC side swapped out (Mode::Offline),
     // into a flight log beside the output; the CSV is made from it after the last step.
     let setup = Setup::new(p, &scenario).context("cannot start the simulation")?;
     let eq = setup.equilibrium;
     let steps = scenario.steps;
-    if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
-        std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-    }
-    let log_path = temp_path(&a.out.with_extension("qlog"));
+    let log_path = if to_stdout {
+        temp_path(&std::env::temp_dir().join("qrm-simulate.qlog"))
+    } else {
+        if let Some(dir) = a.out.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir)
+                .with_context(|| format!("cannot create {}", dir.display()))?;
+        }
+        temp_path(&a.out.with_extension("qlog"))
+    };
     let identity =
         RunIdentity::offline(&scenario, steps, &a.scenario.display().to_string(), &rover);
     let log = FlightLog::create(&log_path, &LogHeader::new(identity), steps)
@@ -70,7 +84,16 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             stride: (steps / 20_000).max(1),
             z_st_m: eq.z_st_m,
         };
-        write_trajectory(&reader, &a.out, &mut |s| sink.push(s))?;
+        if to_stdout {
+            let out = std::io::stdout().lock();
+            trajectory_to(
+                &reader,
+                std::io::BufWriter::with_capacity(1 << 20, out),
+                &mut |s| sink.push(s),
+            )?;
+        } else {
+            write_trajectory(&reader, &a.out, &mut |s| sink.push(s))?;
+        }
         Ok(sink)
     });
     let _ = std::fs::remove_file(&log_path);
@@ -102,6 +125,12 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         plot::panels(png, &title, "t [s]", &series, false)?;
     }
     let summary = metrics.summary();
+    // With the CSV on standard output, the report goes to standard error.
+    let mut report: Box<dyn std::io::Write> = if to_stdout {
+        Box::new(std::io::stderr())
+    } else {
+        Box::new(std::io::stdout())
+    };
     if a.json {
         let out = json!({
             "scenario": a.scenario,
@@ -113,21 +142,21 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
             "trajectory": a.out,
             "metrics": summary,
         });
-        println!("{}", serde_json::to_string_pretty(&out)?);
+        writeln!(report, "{}", serde_json::to_string_pretty(&out)?)?;
     } else {
-        println!(
+        writeln!(
+            report,
             "{}: {steps} steps of {} s ({}, inputs {}), rover {rover}",
             a.scenario.display(),
             scenario.dt_s(),
             scenario.integrator,
             scenario.inputs
-        );
-        println!("trajectory: {}", a.out.display());
+        )?;
+        writeln!(report, "trajectory: {}", a.out.display())?;
         if let Some(png) = &a.plot {
-            println!("plot: {}", png.display());
+            writeln!(report, "plot: {}", png.display())?;
         }
-        println!("\nRide metrics");
-        print!("{}", ride_table(&summary));
+        write!(report, "\nRide metrics\n{}", ride_table(&summary))?;
     }
     Ok(())
 }

@@ -13,6 +13,8 @@ use super::plot::{self, Series};
 use super::write_atomic;
 
 pub fn run(a: &StudyArgs) -> Result<()> {
+    qrm_bridge::run_folder::check_output(&a.out, qrm_bridge::run_folder::OutputKind::Folder)
+        .context("--out")?;
     let (p, rover) = super::load_rover(&a.rover)?;
     let mut opts = StudyOptions::defaults(a.kind);
     if let Some(v) = a.from {
