@@ -449,3 +449,78 @@ extern "C" {
     #[link_name = "geteuid"]
     fn libc_geteuid() -> u32;
 }
+
+/// config/rover.toml with one key replaced.
+fn rover_with(dir: &Path, key: &str, value: &str) -> PathBuf {
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/rover.toml"))
+            .unwrap();
+    let text: String = text
+        .lines()
+        .map(|l| {
+            if l.starts_with(&format!("{key} ")) {
+                format!("{key} = {value}")
+            } else {
+                l.to_string()
+            }
+        })
+        .collect::<Vec<_>>()
+        .join("\n");
+    let path = dir.join(format!("{key}.toml"));
+    std::fs::write(&path, text).unwrap();
+    path
+}
+
+#[test]
+fn a_rover_the_integrator_cannot_step_is_refused_with_the_numbers() {
+    let dir = scratch("unstable");
+    let sc = "config/scenarios/cosine_bump_5ms.toml";
+    let out = dir.join("t.csv");
+    // A tire so stiff that RK4 at 1 ms blows up (it ran and printed beta 2.8 rad before).
+    let stiff = rover_with(&dir, "c_z_n_m", "1e9");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--rover",
+        stiff.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("StabilityError::Unstable") && err.contains("rk4 at dt = 0.001 s"),
+        "{err}"
+    );
+    assert!(
+        err.contains("|lambda| = ") && err.contains("largest stable dt"),
+        "{err}"
+    );
+    assert!(!out.exists(), "nothing written");
+    // At a dt below the limit it runs.
+    ok(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--rover",
+        stiff.to_str().unwrap(),
+        "--dt",
+        "0.00001",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    // Absurd values are refused by range, naming it.
+    let tiny = rover_with(&dir, "theta_w_kg_m2", "1e-300");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--rover",
+        tiny.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("theta_w_kg_m2") && err.contains("[1e-5, 1e5]"),
+        "{err}"
+    );
+}

@@ -22,10 +22,14 @@ pub struct Mode {
     pub f_n_hz: f64,
     /// Damped frequency |Im lambda| / 2 pi \[Hz\]; 0 for an overdamped pair.
     pub f_damped_hz: f64,
-    /// Damping ratio -(lambda1 + lambda2) / (2 omega_n); > 1 when overdamped.
+    /// Damping ratio -(lambda1 + lambda2) / (2 omega_n); > 1 when overdamped
+    /// (meaningless for an unstable mode).
     pub zeta: f64,
     /// The mode's eigenvalues as `\[re, im\]` \[1/s\].
     pub eigenvalues: Vec<[f64; 2]>,
+    /// An eigenvalue has a positive real part: the mode grows, the
+    /// equilibrium is unstable (f_n and zeta then describe no oscillator).
+    pub unstable: bool,
 }
 
 /// The linearized rover.
@@ -155,7 +159,14 @@ fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mod
     let tau = std::f64::consts::TAU;
     let omega_n = (l1 * l2).re.abs().sqrt();
     let overdamped = l1.im == 0.0 && l2.im == 0.0;
-    let label = if overdamped && l1 != l2 {
+    let unstable = l1.re > 0.0 || l2.re > 0.0;
+    let label = if unstable {
+        let grow = l1.re.max(l2.re);
+        format!(
+            "{label}, UNSTABLE (eigenvalue {grow:+.4} 1/s: grows e-fold every {:.4} s)",
+            1.0 / grow
+        )
+    } else if overdamped && l1 != l2 {
         format!("{label}, overdamped real pair")
     } else {
         label.to_string()
@@ -169,6 +180,7 @@ fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mod
         f_damped_hz: l1.im.abs() / tau,
         zeta: -(l1.re + l2.re) / (2.0 * omega_n),
         eigenvalues,
+        unstable,
     }
 }
 
@@ -241,6 +253,24 @@ fn eigenvector(jac: &Jacobian, lambda: Complex<f64>) -> [Complex<f64>; 7] {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn a_pair_with_a_positive_root_is_named_unstable() {
+        let m = super::pair_mode(
+            "wheel_hop",
+            "wheel hop",
+            Complex::new(21.4, 0.0),
+            Complex::new(-45.4, 0.0),
+        );
+        assert!(m.unstable);
+        assert!(
+            m.label.contains("UNSTABLE") && !m.label.contains("overdamped"),
+            "{}",
+            m.label
+        );
+        let ok = super::pair_mode("x", "x", Complex::new(-21.4, 0.0), Complex::new(-45.4, 0.0));
+        assert!(!ok.unstable && ok.label.contains("overdamped"));
+    }
+
     use super::*;
     use crate::equilibrium::equilibrium;
     use crate::params::Params;

@@ -71,27 +71,21 @@ pub struct Params {
 /// The allowed range of a parameter, checked by [`Params::validate`].
 #[derive(Debug, Clone, Copy)]
 enum Range {
-    Positive,
-    NonNegative,
-    Finite,
+    /// Finite, in `[lo, hi]`: a physically meaningful span for a rover on a
+    /// rig (far beyond Table 1 both ways, short of values no integrator can
+    /// step, like an inertia of 1e-300 kg m²).
+    Between(f64, f64),
 }
 
 impl Range {
     fn holds(self, v: f64) -> bool {
-        v.is_finite()
-            && match self {
-                Range::Positive => v > 0.0,
-                Range::NonNegative => v >= 0.0,
-                Range::Finite => true,
-            }
+        let Range::Between(lo, hi) = self;
+        v.is_finite() && v >= lo && v <= hi
     }
 
-    fn text(self) -> &'static str {
-        match self {
-            Range::Positive => "finite and > 0",
-            Range::NonNegative => "finite and >= 0",
-            Range::Finite => "finite",
-        }
+    fn text(self) -> String {
+        let Range::Between(lo, hi) = self;
+        format!("finite and in [{lo:e}, {hi:e}]")
     }
 }
 
@@ -119,27 +113,30 @@ impl Params {
     };
 
     fn checks(&self) -> [(&'static str, f64, Range); 18] {
-        use Range::*;
+        use Range::Between;
+        const LENGTH: Range = Between(1e-3, 10.0);
+        const MASS: Range = Between(1e-2, 1e5);
+        const INERTIA: Range = Between(1e-5, 1e5);
         [
-            ("g_m_s2", self.g, Positive),
-            ("s_m", self.s, Positive),
-            ("a_m", self.a, Positive),
-            ("b_m", self.b, Finite),
-            ("h_m", self.h, Positive),
-            ("r0_m", self.r0, Positive),
-            ("m_c_kg", self.m_c, Positive),
-            ("m_k_kg", self.m_k, Positive),
-            ("m_w_kg", self.m_w, Positive),
-            ("theta_k_kg_m2", self.theta_k, Positive),
-            ("theta_w_kg_m2", self.theta_w, Positive),
-            ("t_s0_nm", self.t_s0, Finite),
-            ("c_s_nm_rad", self.c_s, Positive),
-            ("d_s_nm_s_rad", self.d_s, NonNegative),
-            ("c_x_n_m", self.c_x, Positive),
+            ("g_m_s2", self.g, Between(0.1, 100.0)),
+            ("s_m", self.s, LENGTH),
+            ("a_m", self.a, LENGTH),
+            ("b_m", self.b, Between(-10.0, 10.0)),
+            ("h_m", self.h, LENGTH),
+            ("r0_m", self.r0, LENGTH),
+            ("m_c_kg", self.m_c, MASS),
+            ("m_k_kg", self.m_k, MASS),
+            ("m_w_kg", self.m_w, MASS),
+            ("theta_k_kg_m2", self.theta_k, INERTIA),
+            ("theta_w_kg_m2", self.theta_w, INERTIA),
+            ("t_s0_nm", self.t_s0, Between(-1e7, 1e7)),
+            ("c_s_nm_rad", self.c_s, Between(1e-3, 1e9)),
+            ("d_s_nm_s_rad", self.d_s, Between(0.0, 1e8)),
+            ("c_x_n_m", self.c_x, Between(1.0, 1e10)),
             // d_x = 0 is allowed for conservative checks; see `Model` for slip.
-            ("d_x_n_s_m", self.d_x, NonNegative),
-            ("c_z_n_m", self.c_z, Positive),
-            ("mu", self.mu, NonNegative),
+            ("d_x_n_s_m", self.d_x, Between(0.0, 1e8)),
+            ("c_z_n_m", self.c_z, Between(1.0, 1e10)),
+            ("mu", self.mu, Between(0.0, 10.0)),
         ]
     }
 

@@ -20,6 +20,9 @@ pub enum SimulationError {
     /// No static equilibrium to start from.
     #[error("SimulationError::Equilibrium: {0}")]
     Equilibrium(#[source] EquilibriumError),
+    /// The integrator would blow up at this dt.
+    #[error("SimulationError::Unstable: {0}")]
+    Unstable(#[source] crate::stability::StabilityError),
 }
 
 /// The start state of a scenario (MODEL.md §8 for `equilibrium`).
@@ -60,10 +63,25 @@ pub struct Setup {
 }
 
 impl Setup {
-    /// Builds `scenario` on the rover `params`.
+    /// Builds `scenario` on the rover `params`, refusing a dt at which the
+    /// scenario's integrator is unstable for this rover (in contact or airborne).
     pub fn new(params: Params, scenario: &Scenario) -> Result<Setup, SimulationError> {
         let model = Model::new(params).map_err(SimulationError::Params)?;
         let (x0, eq) = initial_state(&params, scenario).map_err(SimulationError::Equilibrium)?;
+        let r0 = scenario.road.sample(0.0);
+        let at_start = crate::state::Inputs {
+            u_m: r0.u_m,
+            u_dot_m_s: r0.u_dot_m_s,
+            t_a_nm: 0.0,
+        };
+        crate::stability::check_step_stability(
+            &model,
+            scenario.integrator,
+            &x0,
+            &at_start,
+            scenario.dt_s(),
+        )
+        .map_err(SimulationError::Unstable)?;
         Ok(Setup {
             plant: Plant::new(model, scenario.integrator, scenario.dt_ns, x0),
             inputs: InternalInputs::new(

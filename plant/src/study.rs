@@ -251,6 +251,17 @@ pub enum StudyError {
         #[source]
         source: EquilibriumError,
     },
+    /// A swept value makes the rover unstable to integrate at the study's dt.
+    #[error("StudyError::Unstable: at {parameter} = {value}: {source}")]
+    Unstable {
+        /// The swept parameter.
+        parameter: &'static str,
+        /// Its value.
+        value: f64,
+        /// The numbers.
+        #[source]
+        source: crate::stability::StabilityError,
+    },
 }
 
 impl From<FieldError> for StudyError {
@@ -312,6 +323,11 @@ fn suspension_study(
         let mut sim = Simulation::new(p, &scenario).map_err(|e| match e {
             crate::sim::SimulationError::Params(f) => StudyError::Invalid(f),
             crate::sim::SimulationError::Equilibrium(source) => StudyError::Equilibrium {
+                parameter: kind.parameter(),
+                value: v,
+                source,
+            },
+            crate::sim::SimulationError::Unstable(source) => StudyError::Unstable {
                 parameter: kind.parameter(),
                 value: v,
                 source,

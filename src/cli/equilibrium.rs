@@ -99,7 +99,11 @@ pub fn run(a: &EquilibriumArgs) -> Result<()> {
             format!("  {}", m.label),
             format!("{:.4}", m.f_n_hz),
             format!("{:.4}", m.f_damped_hz),
-            format!("{:.4}", m.zeta),
+            if m.unstable {
+                "unstable".into()
+            } else {
+                format!("{:.4}", m.zeta)
+            },
             eig.join(", "),
         ]);
     }
