@@ -315,7 +315,10 @@ fn bad_input_is_named_and_nothing_panics() {
             .replace("c_z_n_m = 220000.0", "c_z_n_m = -5"),
     );
     let err = fails(&["equilibrium", "--rover", &rover]);
-    assert!(err.contains("c_z_n_m") && err.contains("> 0"), "{err}");
+    assert!(
+        err.contains("c_z_n_m") && err.contains("in [1, 1e10]"),
+        "{err}"
+    );
     let err = fails(&["equilibrium", "--torque-nm", "NaN"]);
     assert!(err.contains("--torque-nm"), "{err}");
 }

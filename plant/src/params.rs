@@ -85,7 +85,14 @@ impl Range {
 
     fn text(self) -> String {
         let Range::Between(lo, hi) = self;
-        format!("finite and in [{lo:e}, {hi:e}]")
+        let f = |v: f64| {
+            if v == 0.0 || (1e-2..1e4).contains(&v.abs()) {
+                format!("{v}")
+            } else {
+                format!("{v:e}")
+            }
+        };
+        format!("finite and in [{}, {}]", f(lo), f(hi))
     }
 }
 
