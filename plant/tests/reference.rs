@@ -1,10 +1,9 @@
-//! Checks against `shared/spec/reference_values.json` (an independent
-//! DOP853 reference) and the exact checks of MODEL.md §9: equilibrium,
+//! Checks against `spec/reference_values.json` (an independent DOP853
+//! reference, computed apart from this code) and the exact checks of MODEL.md §9: equilibrium,
 //! linear modes, energy conservation, integrator stability, bump summaries.
 
 use std::path::{Path, PathBuf};
 
-use nalgebra::SMatrix;
 use qrm_plant::road::CosineBump;
 use qrm_plant::{
     equilibrium, linearize, Inputs, Integrator, IntegratorKind, Model, Params, RideMetrics,
@@ -13,24 +12,14 @@ use qrm_plant::{
 use serde_json::Value;
 
 fn reference() -> Value {
-    // The spec lives beside the repo (../shared) in development and CI.
-    let here = Path::new(env!("CARGO_MANIFEST_DIR"));
-    let candidates: Vec<PathBuf> = vec![
-        std::env::var("QRM_SPEC_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_default(),
-        here.join("../../shared/spec"),
-        here.join("../spec"),
-    ];
-    for dir in candidates {
-        let f = dir.join("reference_values.json");
-        if let Ok(text) = std::fs::read_to_string(&f) {
-            return serde_json::from_str(&text).expect("reference_values.json parses");
-        }
-    }
-    panic!(
-        "reference_values.json not found: set QRM_SPEC_DIR or keep ../shared/spec beside the repo"
-    );
+    // The repository's copy; QRM_SPEC_DIR points at another one.
+    let dir = std::env::var("QRM_SPEC_DIR")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| Path::new(env!("CARGO_MANIFEST_DIR")).join("../spec"));
+    let f = dir.join("reference_values.json");
+    let text = std::fs::read_to_string(&f)
+        .unwrap_or_else(|e| panic!("{}: {e} (set QRM_SPEC_DIR to its folder)", f.display()));
+    serde_json::from_str(&text).expect("reference_values.json parses")
 }
 
 fn f(v: &Value, path: &str) -> f64 {
@@ -218,33 +207,11 @@ fn energy_is_conserved_without_damping() {
 }
 
 /// Spectral radius of the step map linearized at equilibrium (the cyclic
-/// phi root, amplification exactly 1, left out).
+/// phi root, amplification exactly 1, left out): the library's own.
 fn spectral_radius(kind: IntegratorKind, dt: f64, p: Params) -> f64 {
     let m = Model::new(p).unwrap();
     let eq = equilibrium(&p, 0.0).unwrap();
-    let x0 = eq.state().to_array();
-    let inputs = StageInputs::constant(Inputs::default());
-    let step = |x: [f64; 7]| {
-        let mut s = State::from_array(x);
-        kind.step(&m, &mut s, &inputs, dt);
-        s.to_array()
-    };
-    let mut jac = SMatrix::<f64, 7, 7>::zeros();
-    for j in 0..7 {
-        let h = 1e-7 * x0[j].abs().max(1.0);
-        let (mut a, mut b) = (x0, x0);
-        a[j] += h;
-        b[j] -= h;
-        let (fa, fb) = (step(a), step(b));
-        for i in 0..7 {
-            jac[(i, j)] = (fa[i] - fb[i]) / (2.0 * h);
-        }
-    }
-    jac.complex_eigenvalues()
-        .iter()
-        .map(|l| l.norm())
-        .filter(|r| (r - 1.0).abs() > 1e-9)
-        .fold(0.0, f64::max)
+    qrm_plant::stability::step_spectral_radius(&m, kind, &eq.state(), &Inputs::default(), dt)
 }
 
 #[test]
