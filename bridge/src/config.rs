@@ -237,6 +237,17 @@ impl PlantConfig {
                 "0 (off) or 1..=99",
             ));
         }
+        let online = std::thread::available_parallelism().map_or(1, |n| n.get());
+        if let Some(&c) = rt.cpus.iter().find(|&&c| c >= online) {
+            return Err(FieldError::new(
+                "realtime.cpus",
+                c as f64,
+                format!(
+                    "CPU numbers in [0, {}] (this machine has {online})",
+                    online - 1
+                ),
+            ));
+        }
         match rt.overrun {
             OverrunPolicy::CatchUp { max_burst } if max_burst > 1_000_000 => {
                 return Err(FieldError::new(

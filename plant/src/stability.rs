@@ -67,6 +67,11 @@ pub fn step_spectral_radius(
             j[(r, c)] = (fa[r] - fb[r]) / (2.0 * h);
         }
     }
+    // A state that overflows a step has no finite linearization (and an
+    // eigen solver may never converge on one): it amplifies without bound.
+    if j.iter().any(|v| !v.is_finite()) {
+        return f64::INFINITY;
+    }
     j.complex_eigenvalues()
         .iter()
         .map(|l| l.norm())
@@ -119,11 +124,15 @@ pub fn check_step_stability(
         if rho <= 1.0 + TOLERANCE {
             continue;
         }
-        let fastest = jacobian(model, x, u)
-            .complex_eigenvalues()
-            .iter()
-            .map(|l| l.norm())
-            .fold(0.0, f64::max);
+        let jac = jacobian(model, x, u);
+        let fastest = if jac.iter().all(|v| v.is_finite()) {
+            jac.complex_eigenvalues()
+                .iter()
+                .map(|l| l.norm())
+                .fold(0.0, f64::max)
+        } else {
+            f64::INFINITY
+        };
         return Err(StabilityError {
             integrator: kind,
             dt_s,

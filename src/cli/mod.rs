@@ -26,7 +26,7 @@ use args::{Cli, Command, RoverArg};
 pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Equilibrium(a) => equilibrium::run(&a).map(|_| 0),
-        Command::Simulate(a) => simulate::run(&a).map(|_| 0),
+        Command::Simulate(a) => simulate::run(&a),
         Command::Study(a) => study::run(&a).map(|_| 0),
         Command::Plant(a) => plant::run(&a),
         Command::Control(a) => clients::control(&a).map(|_| 0),

@@ -2,7 +2,7 @@
 
 use std::io::{IsTerminal, Write as _};
 
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::export::{trajectory_to, write_trajectory};
@@ -17,7 +17,8 @@ use super::args::SimulateArgs;
 use super::output::{ride_table, temp_path};
 use super::plot::{self, Series};
 
-pub fn run(a: &SimulateArgs) -> Result<()> {
+/// Exit status 0, or 1 when the run stopped for an e-stop (a fault, as in `qrm plant`).
+pub fn run(a: &SimulateArgs) -> Result<i32> {
     let (p, rover) = super::load_rover(&a.rover)?;
     let mut scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
     if let Some(dt) = a.dt {
@@ -99,11 +100,14 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
     let _ = std::fs::remove_file(&log_path);
     let sink = written.with_context(|| format!("cannot write {}", a.out.display()))?;
     match outcome.end {
-        EndReason::EStop { step, cause, value } => bail!(
-            "e-stop in step {step} (t = {} s): {cause} ({value}); the trajectory up to it is in {}",
-            step as f64 * scenario.dt_s(),
-            a.out.display()
-        ),
+        EndReason::EStop { step, cause, value } => {
+            eprintln!(
+                "qrm simulate: e-stop in step {step} (t = {} s): {cause} ({value}); the trajectory up to it is in {}",
+                step as f64 * scenario.dt_s(),
+                a.out.display()
+            );
+            return Ok(1);
+        }
         EndReason::Stopped => eprintln!(
             "qrm simulate: stopped by {} after {} of {steps} steps; the trajectory so far is in {}",
             qrm_bridge::signals::received().unwrap_or("a signal"),
@@ -158,7 +162,7 @@ pub fn run(a: &SimulateArgs) -> Result<()> {
         }
         write!(report, "\nRide metrics\n{}", ride_table(&summary))?;
     }
-    Ok(())
+    Ok(0)
 }
 
 /// Feeds the metrics and keeps the plotted points of every row.
