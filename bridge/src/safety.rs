@@ -190,8 +190,14 @@ impl Limits {
     pub fn describe(&self, watchdog: &Watchdog) -> String {
         fn lim(name: &str, unit: &str, l: &Option<Limit>) -> String {
             match l {
-                Some(l) => format!("{name} {} {unit} {:?}", l.limit, l.policy).to_lowercase(),
+                Some(l) => format!("{name} {} {unit} {}", l.limit, policy(l.policy)),
                 None => format!("{name} OFF"),
+            }
+        }
+        fn policy(p: LimitPolicy) -> &'static str {
+            match p {
+                LimitPolicy::Clamp => "clamp",
+                LimitPolicy::Reject => "reject",
             }
         }
         fn opt(name: &str, unit: &str, v: Option<f64>) -> String {
@@ -199,12 +205,15 @@ impl Limits {
         }
         let (r, d) = (&self.road, &self.damper);
         format!(
-            "road: {}, {}, {}, {} ({:?} fallback); damper: {}, {}, {}; watchdog: {}, {}",
+            "road: {}, {}, {}, {} ({} fallback); damper: {}, {}, {}; watchdog: {}, {}",
             lim("stroke", "m", &r.stroke_m),
             lim("velocity", "m/s", &r.velocity_m_s),
             lim("acceleration", "m/s2", &r.acceleration_m_s2),
             opt("timeout", "ms", r.timeout_ms),
-            r.fallback,
+            match r.fallback {
+                PlateFallback::Hold => "hold",
+                PlateFallback::Ramp => "ramp",
+            },
             lim("torque", "N m", &d.torque_nm),
             lim("torque rate", "N m/s", &d.torque_rate_nm_s),
             opt("timeout", "ms", d.timeout_ms),

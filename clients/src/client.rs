@@ -13,7 +13,7 @@ use qrm_protocol::wire::{
 
 /// How long a polling wait spins before it starts yielding \[ns\]: a
 /// lockstep round trip is a few µs, so a healthy loop never yields.
-const SPIN_BEFORE_YIELD_NS: u64 = 20_000;
+const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
 
 /// How a client waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

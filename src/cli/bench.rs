@@ -553,12 +553,18 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
         .arg("--record")
         .arg(&dir)
         .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
         .spawn()?;
     let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
     let out = plant.wait_with_output()?;
     let _ = ctl.wait_with_output();
     let _ = std::fs::remove_dir_all(&dir);
-    anyhow::ensure!(out.status.success(), "the plant failed: {}", out.status);
+    anyhow::ensure!(
+        out.status.success(),
+        "the plant failed: {}: {}",
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
     let v: Value = serde_json::from_slice(&out.stdout)?;
     v["achieved_rate_hz"]
         .as_f64()

@@ -14,7 +14,7 @@ use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::wire::sensor_flags;
 
 /// How long lockstep spins for an answer before it yields each turn \[ns\].
-const SPIN_BEFORE_YIELD_NS: u64 = 20_000;
+const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
 
 /// What a step waits for.
 pub enum Gate {
