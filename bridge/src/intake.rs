@@ -1,5 +1,5 @@
 //! Command intake of one source: which payloads are taken as the source's
-//! newest command, and which are dropped and counted (DESIGN §6).
+//! newest command, and which are dropped and counted, as `docs/protocol.md` describes.
 //!
 //! A payload is dropped when its `version` is not ours (one log line per
 //! source, not one per step), when it comes from a second publisher while

@@ -1,4 +1,4 @@
-//! Hard-rate pacing (DESIGN §4): absolute integer-ns deadlines `t0 + k dt`,
+//! Hard-rate pacing (`docs/design.md`, `docs/protocol.md`): absolute integer-ns deadlines `t0 + k dt`,
 //! three ways to wait, and what to do when a step starts late.
 
 use std::fmt;

@@ -1,4 +1,4 @@
-//! Latency records (DESIGN §5): one histogram per measured quantity, their
+//! Latency records: one histogram per measured quantity, their
 //! fixed percentiles, and HdrHistogram's percentile-distribution text.
 
 use std::fmt::Write as _;

@@ -1,4 +1,4 @@
-//! The paper's parametric studies (DESIGN §2), recomputed with MODEL.md:
+//! The paper's parametric studies, recomputed with MODEL.md:
 //! beta_st and z_st and the bump response against c_s and d_s; the
 //! random-road response against Phi0 and waviness. Each study also states,
 //! from its own numbers, where the paper's claims do not hold (MODEL.md §6, §11).

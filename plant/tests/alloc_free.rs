@@ -1,4 +1,4 @@
-//! `step()` must not allocate (DESIGN §2): counted with a global allocator.
+//! `step()` must not allocate: counted with a global allocator.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;

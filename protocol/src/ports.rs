@@ -1,4 +1,4 @@
-//! The iceoryx2 services of one plant instance (DESIGN §3) and their settings.
+//! The iceoryx2 services of one plant instance and their settings (`docs/protocol.md`).
 //!
 //! | service | pattern | payload | settings |
 //! |---|---|---|---|

@@ -1,4 +1,4 @@
-//! The wire protocol, version 1 (DESIGN §3, `docs/protocol.md`).
+//! The wire protocol, version 1 (`docs/protocol.md`).
 //!
 //! Every payload is `#[repr(C)]`, fixed size, made of `u32`/`u64`/`f64` only
 //! with explicit padding, starts with `version` and `flags`, and carries an

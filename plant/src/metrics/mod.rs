@@ -1,4 +1,4 @@
-//! Ride metrics over a time window (DESIGN §2): RMS and peak chassis
+//! Ride metrics over a time window: RMS and peak chassis
 //! acceleration, ISO 2631-1 W_k weighted RMS, dynamic tire load, suspension
 //! travel, time airborne, and the bump summaries of MODEL.md §10.
 
