@@ -527,3 +527,39 @@ fn a_rover_the_integrator_cannot_step_is_refused_with_the_numbers() {
         "{err}"
     );
 }
+
+#[test]
+fn an_e_stop_in_simulate_exits_1_like_a_plant_fault() {
+    let dir = scratch("estop");
+    // A drive file whose plate leaps 1e150 m: the state goes non-finite at once.
+    std::fs::write(
+        dir.join("d.csv"),
+        "t_s,u_m\n0.0,0.0\n0.05,0.0\n0.06,1e150\n1.0,1e150\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("s.toml"),
+        "duration_s = 0.5\n[road]\nkind = \"drive_file\"\npath = \"d.csv\"\n",
+    )
+    .unwrap();
+    let out_csv = dir.join("o.csv");
+    let out = qrm(&[
+        "simulate",
+        "--scenario",
+        dir.join("s.toml").to_str().unwrap(),
+        "--out",
+        out_csv.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("e-stop in step 50") && err.contains("non-finite state"),
+        "{err}"
+    );
+    // Header and steps 0..=50: the step whose result went non-finite is kept too.
+    assert_eq!(
+        std::fs::read_to_string(&out_csv).unwrap().lines().count(),
+        52,
+        "the rows up to it are kept"
+    );
+}

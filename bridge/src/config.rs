@@ -328,6 +328,20 @@ mod tests {
     }
 
     #[test]
+    fn cpus_the_machine_lacks_are_refused() {
+        let n = std::thread::available_parallelism().map_or(1, |n| n.get());
+        let mut c = PlantConfig::default();
+        c.realtime.cpus = vec![0, n];
+        let e = c.validate().unwrap_err().to_string();
+        assert!(
+            e.contains("realtime.cpus") && e.contains(&format!("[0, {}]", n - 1)),
+            "{e}"
+        );
+        c.realtime.cpus = vec![n - 1];
+        c.validate().unwrap();
+    }
+
+    #[test]
     fn an_interlock_is_turned_off_only_by_name() {
         let c: PlantConfig = toml::from_str(
             "[limits.damper]\ntorque_nm = \"off\"\ntimeout_ms = \"off\"\n[watchdog]\nmax_abs_z_m = \"off\"\n",
