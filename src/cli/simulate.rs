@@ -6,7 +6,9 @@ use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::export::{trajectory_to, write_trajectory};
-use qrm_bridge::flight_log::{FlightLog, FlightLogReader, LogHeader, RunIdentity};
+use qrm_bridge::flight_log::{
+    FlightLog, FlightLogReader, LogHeader, LogRecord, RunIdentity, StepSink,
+};
 use qrm_bridge::run_folder::{check_output, OutputKind};
 use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
 use qrm_plant::road::load_phases;
@@ -66,14 +68,17 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         .with_context(|| format!("cannot record the run beside {}", a.out.display()))?;
     let stop = qrm_bridge::signals::install();
     let cfg = RunConfig::offline(steps, scenario.dt_ns);
-    let bar = progress(steps);
-    let (outcome, log) = StepLoop::new(
+    let sink = Progress {
+        log,
+        bar: progress(steps),
+    };
+    let (outcome, Progress { log, bar }) = StepLoop::new(
         setup.plant,
         setup.inputs,
         &cfg,
         &Offline,
         &MonotonicClock,
-        log,
+        sink,
     )
     .run(stop);
     bar.finish_and_clear();
@@ -163,6 +168,32 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         write!(report, "\nRide metrics\n{}", ride_table(&summary))?;
     }
     Ok(0)
+}
+
+/// The flight log, with the progress bar moved along every 65 536 steps.
+struct Progress {
+    log: FlightLog,
+    bar: ProgressBar,
+}
+
+impl StepSink for Progress {
+    #[inline]
+    fn begin(&mut self, rec: &LogRecord) {
+        if rec.step % 65_536 == 0 {
+            self.bar.set_position(rec.step);
+        }
+        self.log.begin(rec);
+    }
+    #[inline]
+    fn commit(&mut self, compute_ns: u64) {
+        self.log.commit(compute_ns);
+    }
+    fn maintenance_due(&self) -> bool {
+        self.log.maintenance_due()
+    }
+    fn maintain(&mut self) {
+        self.log.maintain();
+    }
 }
 
 /// Feeds the metrics and keeps the plotted points of every row.
