@@ -229,6 +229,16 @@ fn data_rows(path: &Path) -> Result<u64, ReplayError> {
     Ok(open_lines(path)?.count().saturating_sub(1) as u64)
 }
 
+/// What the folder check found.
+struct FolderCheck {
+    /// The run's steps (= the rows of both CSVs when `problems` is empty).
+    steps: u64,
+    /// Data rows of `trajectory.csv`.
+    trajectory_rows: u64,
+    /// What is not as the plant wrote it.
+    problems: Vec<String>,
+}
+
 /// The folder check: both CSVs hold exactly the run's steps (`summary.json`,
 /// else the log's records), and with `digests` every file `summary.json`
 /// lists has its recorded length and SHA-256.
@@ -236,7 +246,7 @@ fn check_folder(
     dir: &Path,
     log: &FlightLogReader,
     digests: bool,
-) -> Result<Vec<String>, ReplayError> {
+) -> Result<FolderCheck, ReplayError> {
     let summary_path = dir.join("summary.json");
     let summary: Option<serde_json::Value> = match std::fs::read_to_string(&summary_path) {
         Ok(t) => Some(
@@ -250,8 +260,12 @@ fn check_folder(
         None => (log.len(), "steps.qlog"),
     };
     let mut problems = Vec::new();
+    let mut trajectory_rows = 0;
     for name in ["trajectory.csv", "commands.csv"] {
         let rows = data_rows(&dir.join(name))?;
+        if name == "trajectory.csv" {
+            trajectory_rows = rows;
+        }
         if rows != steps {
             problems.push(format!(
                 "{name} has {rows} data rows; the run has {steps} steps ({from})"
@@ -276,19 +290,23 @@ fn check_folder(
             }
         }
     }
-    Ok(problems)
+    Ok(FolderCheck {
+        steps,
+        trajectory_rows,
+        problems,
+    })
 }
 
 /// Replays `dir` and compares, after checking the folder (`digests`: the
 /// files' SHA-256 too; without, a changed file is replayed to find where).
 pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
     let log = FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?;
-    let problems = check_folder(dir, &log, digests)?;
-    if !problems.is_empty() {
+    let check = check_folder(dir, &log, digests)?;
+    if !check.problems.is_empty() {
         return Ok(ReplayReport {
-            problems,
+            problems: check.problems,
             steps: 0,
-            recorded_rows: data_rows(&dir.join("trajectory.csv"))?,
+            recorded_rows: check.trajectory_rows,
             identical: false,
             first_difference: None,
         });
@@ -298,7 +316,8 @@ pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
         .map_err(|e| format_err(&dir.join("rover.toml"), 1, e.to_string()))?;
     let cmd_path = dir.join("commands.csv");
     let traj_path = dir.join("trajectory.csv");
-    let steps = data_rows(&cmd_path)?;
+    // The check found commands.csv holding exactly the run's steps.
+    let steps = check.steps;
     let mut cmd_lines = open_lines(&cmd_path)?;
     match cmd_lines.next() {
         Some(Ok(h)) if h == COMMAND_COLUMNS => {}
