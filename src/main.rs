@@ -10,6 +10,14 @@ fn main() {
     // SAFETY: restoring the default disposition of a signal is always sound.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
     let args = cli::args::Cli::parse();
+    if let Some(file) = &args.iox_config {
+        // The processes this one starts (`qrm demo`, the benches) use the
+        // same iceoryx2 configuration. Set before any thread exists.
+        std::env::set_var(
+            "QRM_IOX_CONFIG",
+            std::path::absolute(file).unwrap_or(file.clone()),
+        );
+    }
     match cli::run(args) {
         Ok(code) => std::process::exit(code),
         Err(e) => {

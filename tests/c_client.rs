@@ -86,12 +86,18 @@ fn the_header_layout_is_the_rust_layout() {
         "road_seq",
         "damper_seq",
         "overruns",
+        "road_owner_lo",
+        "road_owner_hi",
+        "damper_owner_lo",
+        "damper_owner_hi",
+        "road_owner_pid",
+        "damper_owner_pid",
     ];
     let mut c = String::from("#include <stdio.h>\n#include \"qrm_client.h\"\nint main(void) {\n");
-    c.push_str("  printf(\"size %zu\\n\", sizeof(qrm_sensor_sample_v1));\n");
+    c.push_str("  printf(\"size %zu\\n\", sizeof(qrm_sensor_sample_v2));\n");
     for f in fields {
         c.push_str(&format!(
-            "  printf(\"{f} %zu\\n\", offsetof(qrm_sensor_sample_v1, {f}));\n"
+            "  printf(\"{f} %zu\\n\", offsetof(qrm_sensor_sample_v2, {f}));\n"
         ));
     }
     c.push_str("  return 0;\n}\n");
@@ -123,6 +129,15 @@ fn the_header_layout_is_the_rust_layout() {
         ("road_seq", offset_of!(SensorSample, road_seq)),
         ("damper_seq", offset_of!(SensorSample, damper_seq)),
         ("overruns", offset_of!(SensorSample, overruns)),
+        ("road_owner_lo", offset_of!(SensorSample, road_owner_lo)),
+        ("road_owner_hi", offset_of!(SensorSample, road_owner_hi)),
+        ("damper_owner_lo", offset_of!(SensorSample, damper_owner_lo)),
+        ("damper_owner_hi", offset_of!(SensorSample, damper_owner_hi)),
+        ("road_owner_pid", offset_of!(SensorSample, road_owner_pid)),
+        (
+            "damper_owner_pid",
+            offset_of!(SensorSample, damper_owner_pid),
+        ),
     ];
     for (name, off) in rust {
         assert!(

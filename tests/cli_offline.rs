@@ -529,9 +529,10 @@ fn a_rover_the_integrator_cannot_step_is_refused_with_the_numbers() {
 }
 
 #[test]
-fn an_e_stop_in_simulate_exits_1_like_a_plant_fault() {
+fn a_drive_file_no_rig_could_play_is_refused_before_the_run() {
+    // Once this plate leap of 1e150 m ran and tripped the e-stop at step 50
+    // (exit 1); a plate beyond any rig is now bad input, named with its line.
     let dir = scratch("estop");
-    // A drive file whose plate leaps 1e150 m: the state goes non-finite at once.
     std::fs::write(
         dir.join("d.csv"),
         "t_s,u_m\n0.0,0.0\n0.05,0.0\n0.06,1e150\n1.0,1e150\n",
@@ -551,15 +552,10 @@ fn an_e_stop_in_simulate_exits_1_like_a_plant_fault() {
         out_csv.to_str().unwrap(),
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
-        err.contains("e-stop in step 50") && err.contains("non-finite state"),
+        err.contains("line 4, column 2 (`u_m`): 1e150 is not allowed: must be in [-1, 1]"),
         "{err}"
     );
-    // Header and steps 0..=50: the step whose result went non-finite is kept too.
-    assert_eq!(
-        std::fs::read_to_string(&out_csv).unwrap().lines().count(),
-        52,
-        "the rows up to it are kept"
-    );
+    assert!(!out_csv.exists(), "nothing written");
 }

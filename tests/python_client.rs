@@ -62,7 +62,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
     use qrm_bridge::wire::{DamperCommand, RoadCommand, SensorSample};
     use std::mem::{offset_of, size_of};
     let script = "import qrm_client as q\n\
-                  for c in (q.SensorSampleV1, q.RoadCommandV1, q.DamperCommandV1):\n\
+                  for c in (q.SensorSampleV2, q.RoadCommandV2, q.DamperCommandV2):\n\
                   \x20   print(c.type_name(), __import__('ctypes').sizeof(c), ' '.join(f'{n}={getattr(c, n).offset}' for n, _ in c._fields_))\n";
     let out = Command::new(python())
         .args(["-c", script])
@@ -72,7 +72,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
     let text = check(&out, "python layout");
     let expect = [
         format!(
-            "qrm::SensorSampleV1 {} version=0 flags=4 step={} sim_time_ns={} publish_time_ns={} dt_ns={} z_m={}",
+            "qrm::SensorSampleV2 {} version=0 flags=4 step={} sim_time_ns={} publish_time_ns={} dt_ns={} z_m={}",
             size_of::<SensorSample>(),
             offset_of!(SensorSample, step),
             offset_of!(SensorSample, sim_time_ns),
@@ -81,7 +81,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
             offset_of!(SensorSample, z_m)
         ),
         format!(
-            "qrm::RoadCommandV1 {} version=0 flags=4 seq={} answers_step={} sim_time_ns={} sent_time_ns={} u_m={} u_dot_m_s={}",
+            "qrm::RoadCommandV2 {} version=0 flags=4 seq={} answers_step={} sim_time_ns={} sent_time_ns={} u_m={} u_dot_m_s={}",
             size_of::<RoadCommand>(),
             offset_of!(RoadCommand, seq),
             offset_of!(RoadCommand, answers_step),
@@ -91,7 +91,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
             offset_of!(RoadCommand, u_dot_m_s)
         ),
         format!(
-            "qrm::DamperCommandV1 {} version=0 flags=4 seq={} answers_step={} sent_time_ns={} t_a_nm={}",
+            "qrm::DamperCommandV2 {} version=0 flags=4 seq={} answers_step={} sent_time_ns={} t_a_nm={}",
             size_of::<DamperCommand>(),
             offset_of!(DamperCommand, seq),
             offset_of!(DamperCommand, answers_step),

@@ -239,7 +239,7 @@ fn fuzzed_commands_leave_the_plant_finite_within_limits_and_counted() {
             seq += 1;
             send(
                 DamperCommand {
-                    version: 1 + 1 + (rng.next() % 7) as u32,
+                    version: PROTOCOL_VERSION + 1 + (rng.next() % 7) as u32,
                     seq,
                     ..base
                 },

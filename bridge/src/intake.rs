@@ -7,6 +7,9 @@
 //! `answers_step` goes back, or when it answers a sample not published yet.
 //! A well-formed payload with NaN or infinite values still answers its
 //! sample (lockstep goes on) but is rejected: the last valid command holds.
+//! An e-stop request is obeyed from any publisher of the right version,
+//! owner or not, and on the service of an internal source too. A second
+//! publisher becomes the owner only with `TAKE_OVER`.
 
 use crate::safety::SourceCounts;
 use crate::step_loop::SourceKind;
@@ -79,6 +82,17 @@ pub struct Observed<T> {
     pub seen_ns: u64,
 }
 
+/// An e-stop request as the plant took it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EstopRequest {
+    /// The request's `seq`.
+    pub seq: u64,
+    /// Its publisher.
+    pub origin: u128,
+    /// It came from the source's owner (or the source had none).
+    pub from_owner: bool,
+}
+
 /// The intake state of one source.
 #[derive(Debug, Clone)]
 pub struct SourceIntake<T> {
@@ -88,17 +102,19 @@ pub struct SourceIntake<T> {
     pub pending: Option<Observed<T>>,
     /// The newest `answers_step` of any well-formed command (lockstep waits on it).
     pub answered: Option<u64>,
-    /// An e-stop was requested (seq of the request).
-    pub estop_request: Option<u64>,
+    /// The first e-stop request received.
+    pub estop_request: Option<EstopRequest>,
     /// When the newest accepted command arrived \[ns\].
     pub last_fresh_ns: Option<u64>,
     /// Counters.
     pub counts: SourceCounts,
     owner: Option<u128>,
+    owner_changed: bool,
     last_seq: Option<u64>,
     last_answers: Option<u64>,
     warned_version: bool,
     warned_foreign: bool,
+    warned_internal: bool,
 }
 
 impl<T: Command> SourceIntake<T> {
@@ -112,10 +128,12 @@ impl<T: Command> SourceIntake<T> {
             last_fresh_ns: None,
             counts: SourceCounts::default(),
             owner: None,
+            owner_changed: false,
             last_seq: None,
             last_answers: None,
             warned_version: false,
             warned_foreign: false,
+            warned_internal: false,
         }
     }
 
@@ -123,33 +141,16 @@ impl<T: Command> SourceIntake<T> {
     /// the plant was polling until `now` (else the send time bounds the arrival).
     #[inline]
     pub fn offer(&mut self, c: T, origin: u128, now: u64, busy: bool, published_up_to: u64) {
-        self.counts.received += 1;
-        if c.version() != PROTOCOL_VERSION {
-            self.counts.wrong_version += 1;
-            if !self.warned_version {
-                self.warned_version = true;
-                eprintln!(
-                    "qrm plant: dropping {} commands of protocol version {} (this plant speaks {PROTOCOL_VERSION}); \
-                     all of them are counted in summary.json counts.{}.wrong_version",
-                    self.kind,
-                    c.version(),
-                    self.kind
-                );
-            }
+        if !self.admit(&c, origin) {
             return;
         }
         if let Some(owner) = self.owner {
             if owner != origin {
-                self.counts.foreign_publisher += 1;
-                if !self.warned_foreign {
-                    self.warned_foreign = true;
-                    eprintln!(
-                        "qrm plant: a second {} publisher ({origin:x}) is sending while the first ({owner:x}) is \
-                         alive; its commands are dropped (counts.{}.foreign_publisher)",
-                        self.kind, self.kind
-                    );
+                if c.flags() & command_flags::TAKE_OVER == 0 {
+                    self.foreign(origin, owner);
+                    return;
                 }
-                return;
+                self.take_over(origin, owner);
             }
         }
         if self.last_seq == Some(c.seq()) {
@@ -164,17 +165,16 @@ impl<T: Command> SourceIntake<T> {
             self.counts.from_the_future += 1;
             return;
         }
-        self.owner = Some(origin);
+        if self.owner != Some(origin) {
+            self.owner = Some(origin);
+            self.owner_changed = true;
+        }
         self.last_seq = Some(c.seq());
         self.last_answers = Some(c.answers_step());
         self.answered = Some(
             self.answered
                 .map_or(c.answers_step(), |a| a.max(c.answers_step())),
         );
-        if c.flags() & command_flags::ESTOP_REQUEST != 0 {
-            self.counts.estop_requests += 1;
-            self.estop_request.get_or_insert(c.seq());
-        }
         if !c.is_finite() {
             self.counts.non_finite += 1;
             return;
@@ -185,10 +185,99 @@ impl<T: Command> SourceIntake<T> {
         self.last_fresh_ns = Some(now);
     }
 
+    /// A payload on the service of a source the plant runs itself (the
+    /// scenario's road, the internal controller): only an e-stop request is
+    /// acted on; everything else is counted as `to_internal_source`.
+    pub fn offer_to_internal(&mut self, c: T, origin: u128) {
+        if !self.admit(&c, origin) {
+            return;
+        }
+        self.counts.to_internal_source += 1;
+        if !self.warned_internal {
+            self.warned_internal = true;
+            qrm_protocol::note!(
+                "qrm plant: commands arrive on cmd/{} but this run's {} source is internal: they are \
+                 ignored (counts.{}.to_internal_source); an e-stop request among them is obeyed",
+                self.kind, self.kind, self.kind
+            );
+        }
+    }
+
+    /// Counts the payload, drops it if its version is not ours, and notes an
+    /// e-stop request, which is obeyed from any publisher, owner or not.
+    #[inline]
+    fn admit(&mut self, c: &T, origin: u128) -> bool {
+        self.counts.received += 1;
+        if c.version() != PROTOCOL_VERSION {
+            self.counts.wrong_version += 1;
+            if !self.warned_version {
+                self.warned_version = true;
+                qrm_protocol::note!(
+                    "qrm plant: dropping {} commands of protocol version {} (this plant speaks {PROTOCOL_VERSION}); \
+                     all of them are counted in summary.json counts.{}.wrong_version",
+                    self.kind,
+                    c.version(),
+                    self.kind
+                );
+            }
+            return false;
+        }
+        if c.flags() & command_flags::ESTOP_REQUEST != 0 {
+            self.counts.estop_requests += 1;
+            let from_owner = self.owner.is_none_or(|o| o == origin);
+            self.estop_request.get_or_insert(EstopRequest {
+                seq: c.seq(),
+                origin,
+                from_owner,
+            });
+        }
+        true
+    }
+
+    #[cold]
+    fn foreign(&mut self, origin: u128, owner: u128) {
+        self.counts.foreign_publisher += 1;
+        if !self.warned_foreign {
+            self.warned_foreign = true;
+            qrm_protocol::note!(
+                "qrm plant: a second {} publisher ({origin:x}) is sending while the first ({owner:x}) is \
+                 alive; its commands are dropped (counts.{}.foreign_publisher) and the samples name the \
+                 owner, so its client stops; `--take-over` takes a source over",
+                self.kind, self.kind
+            );
+        }
+    }
+
+    #[cold]
+    fn take_over(&mut self, origin: u128, owner: u128) {
+        self.counts.taken_over += 1;
+        qrm_protocol::note!(
+            "qrm plant: publisher {origin:x} takes the {} source over from {owner:x} (counts.{}.taken_over)",
+            self.kind, self.kind
+        );
+        self.owner = Some(origin);
+        self.owner_changed = true;
+        self.last_seq = None;
+        self.last_answers = None;
+    }
+
+    /// The publisher whose commands are applied, if any.
+    pub fn owner(&self) -> Option<u128> {
+        self.owner
+    }
+
+    /// The owner changed since the last call.
+    #[inline]
+    pub fn take_owner_change(&mut self) -> bool {
+        std::mem::take(&mut self.owner_changed)
+    }
+
     /// The source fell silent past its timeout: forget its publisher so a
     /// new one (a restarted controller) is taken.
     pub fn release(&mut self) {
-        self.owner = None;
+        if self.owner.take().is_some() {
+            self.owner_changed = true;
+        }
         self.last_seq = None;
     }
 
@@ -222,7 +311,7 @@ mod tests {
         s.offer(cmd(2, 5, 2.0), 7, 11, true, 3); // from the future
         s.offer(
             DamperCommand {
-                version: 2,
+                version: PROTOCOL_VERSION + 1,
                 ..cmd(3, 1, 2.0)
             },
             7,
@@ -273,7 +362,70 @@ mod tests {
             true,
             0,
         );
-        assert_eq!(s.estop_request, Some(9));
+        assert_eq!(s.estop_request.map(|r| r.seq), Some(9));
         assert_eq!(s.counts.estop_requests, 1);
+    }
+
+    #[test]
+    fn any_publisher_may_request_the_estop() {
+        let mut s = SourceIntake::<DamperCommand>::new(SourceKind::Damper);
+        s.offer(cmd(1, 0, 1.0), 7, 10, true, 3);
+        s.offer(
+            DamperCommand {
+                flags: command_flags::ESTOP_REQUEST,
+                ..cmd(1, 0, 0.0)
+            },
+            8,
+            11,
+            true,
+            3,
+        );
+        let r = s.estop_request.expect("a foreign request is obeyed");
+        assert_eq!((r.seq, r.origin, r.from_owner), (1, 8, false));
+        assert_eq!(s.counts.foreign_publisher, 1, "its torque is still dropped");
+        // On an internal source's service, too.
+        let mut i = SourceIntake::<DamperCommand>::new(SourceKind::Damper);
+        i.offer_to_internal(cmd(1, 0, 1.0), 9);
+        assert!(i.estop_request.is_none());
+        i.offer_to_internal(
+            DamperCommand {
+                flags: command_flags::ESTOP_REQUEST,
+                ..cmd(2, 0, 0.0)
+            },
+            9,
+        );
+        assert_eq!(i.estop_request.map(|r| r.origin), Some(9));
+        assert_eq!(i.counts.to_internal_source, 2);
+        assert!(i.pending.is_none());
+    }
+
+    #[test]
+    fn take_over_is_explicit() {
+        let mut s = SourceIntake::<DamperCommand>::new(SourceKind::Damper);
+        s.offer(cmd(1, 0, 1.0), 7, 10, true, 3);
+        assert!(s.take_owner_change());
+        assert_eq!(s.owner(), Some(7));
+        s.offer(
+            DamperCommand {
+                flags: command_flags::TAKE_OVER,
+                ..cmd(1, 1, 2.0)
+            },
+            8,
+            11,
+            true,
+            3,
+        );
+        assert_eq!(s.owner(), Some(8));
+        assert!(s.take_owner_change());
+        assert_eq!(s.pending.unwrap().cmd.t_a_nm, 2.0);
+        s.offer(cmd(2, 2, 3.0), 7, 12, true, 3);
+        assert_eq!(
+            s.pending.unwrap().cmd.t_a_nm,
+            2.0,
+            "the old owner is dropped"
+        );
+        assert_eq!((s.counts.taken_over, s.counts.foreign_publisher), (1, 1));
+        s.release();
+        assert!(s.take_owner_change() && s.owner().is_none());
     }
 }

@@ -189,11 +189,17 @@ impl Pacer {
     }
 
     /// The hybrid margin in use now \[ns\] (the configured one for other strategies).
+    ///
+    /// It widens to the recent worst oversleep, but never past a quarter
+    /// period (unless configured wider): a margin of a whole period would
+    /// spin the core away, and under SCHED_FIFO that buys the kernel's RT
+    /// throttling, a 50 ms stop every second.
     pub fn margin_ns(&self) -> u64 {
         match self.cfg.wait {
-            WaitStrategy::Hybrid { margin_ns } => margin_ns
-                .max(self.oversleep_ns + HYBRID_GUARD_NS)
-                .min(self.cfg.period_ns),
+            WaitStrategy::Hybrid { margin_ns } => {
+                let adaptive = (self.oversleep_ns + HYBRID_GUARD_NS).min(self.cfg.period_ns / 4);
+                margin_ns.max(adaptive).min(self.cfg.period_ns)
+            }
             _ => 0,
         }
     }
@@ -231,7 +237,11 @@ impl Pacer {
             other => other,
         };
         if let Some(late) = wait_until(clock, deadline, strategy, poll) {
-            self.oversleep_ns = late.max(self.oversleep_ns - self.oversleep_ns / 1024);
+            // A sleep a period or more late was a preemption (or the VM was
+            // away), not the OS's wake-up latency: no margin absorbs it.
+            if late < self.cfg.period_ns {
+                self.oversleep_ns = late.max(self.oversleep_ns - self.oversleep_ns / 1024);
+            }
         }
         let woke = clock.now_ns();
         let latency = woke.saturating_sub(deadline);
@@ -498,6 +508,25 @@ mod tests {
             rest.iter().all(|r| wake(r).latency_ns < 1_000),
             "the widened margin absorbs the oversleep"
         );
+    }
+
+    #[test]
+    fn hybrid_margin_never_spins_most_of_a_period() {
+        let clock = FakeClock::new(0);
+        let mut p = pacer(
+            OverrunPolicy::default(),
+            WaitStrategy::Hybrid { margin_ns: 50_000 },
+            0,
+        );
+        let period = p.config().period_ns;
+        // One sleep returns 50 periods late (a preemption): no widening.
+        clock.set_oversleep(50 * period);
+        let _ = run(&mut p, &clock, 1, u64::MAX, 0);
+        assert_eq!(p.margin_ns(), 50_000);
+        // Oversleeps just under a period widen it to a quarter period at most.
+        clock.set_oversleep(period * 9 / 10);
+        let _ = run(&mut p, &clock, 100, u64::MAX, 0);
+        assert_eq!(p.margin_ns(), period / 4);
     }
 
     #[test]

@@ -152,8 +152,33 @@ pub struct RunSummary {
     pub watchdog: crate::safety::Watchdog,
     /// Every interlock was turned off by `--no-limits`.
     pub no_limits: bool,
+    /// The iceoryx2 configuration the services live under.
+    pub iox_config: IoxConfigUsed,
     /// Length and SHA-256 of the run folder's data files (`qrm replay` checks them).
     pub files: std::collections::BTreeMap<String, crate::run_folder::FileDigest>,
+}
+
+/// The iceoryx2 configuration of a run, as `summary.json` records it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct IoxConfigUsed {
+    /// `built-in` or the file given with `--iox-config`.
+    pub source: String,
+    /// iceoryx2's root folder.
+    pub root_path: String,
+    /// The prefix of its files.
+    pub prefix: String,
+}
+
+impl IoxConfigUsed {
+    /// This process's.
+    pub fn now() -> IoxConfigUsed {
+        let c = crate::ports::iox_config();
+        IoxConfigUsed {
+            source: crate::ports::iox_config_source().to_string(),
+            root_path: c.global.root_path().to_string(),
+            prefix: c.global.prefix.to_string(),
+        }
+    }
 }
 
 /// A finished run.
@@ -516,6 +541,7 @@ fn summarize(
         limits: cfg.limits,
         watchdog: cfg.watchdog,
         no_limits: opts.no_limits,
+        iox_config: IoxConfigUsed::now(),
         files,
     };
     Ok((summary, outcome.records))

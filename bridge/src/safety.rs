@@ -340,8 +340,12 @@ pub struct SourceCounts {
     pub recoveries: u64,
     /// Steps run in fallback.
     pub fallback_steps: u64,
-    /// E-stop requests received.
+    /// E-stop requests received (from any publisher).
     pub estop_requests: u64,
+    /// Commands on the service of a source the plant ran internally (ignored).
+    pub to_internal_source: u64,
+    /// Times a publisher took the source over from its live owner (`TAKE_OVER`).
+    pub taken_over: u64,
 }
 
 impl SourceCounts {

@@ -8,7 +8,8 @@ use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
 use qrm_protocol::histogram::HIGHEST_NS;
 use qrm_protocol::ports::{ClientPorts, Pub, ServiceError};
 use qrm_protocol::wire::{
-    sensor_flags, DamperCommand, RoadCommand, SensorSample, PROTOCOL_VERSION,
+    command_flags, sensor_flags, DamperCommand, RoadCommand, SensorSample, OWNERSHIP_GRACE_SAMPLES,
+    PROTOCOL_VERSION,
 };
 
 /// How long a polling wait spins before it starts yielding \[ns\]: a
@@ -68,6 +69,98 @@ pub enum ClientError {
     /// Sending failed.
     #[error("ClientError::Send: {0}")]
     Send(String),
+    /// The plant does not apply this client's commands: another publisher
+    /// owns the source, or none does (the plant drops them).
+    #[error("ClientError::NotOwner: the plant has not applied this client's commands on cmd/{service} for {samples} samples: {}", not_owner_reason(*.owner_pid))]
+    NotOwner {
+        /// `road` or `damper`.
+        service: &'static str,
+        /// The owner's process (0: no owner).
+        owner_pid: u32,
+        /// Samples waited since this client's first command.
+        samples: u64,
+    },
+    /// Another publisher took the source over (`--take-over`).
+    #[error("ClientError::TakenOver: {} took cmd/{service} over from this client; its commands are applied from now on, not this client's", process(*.by_pid))]
+    TakenOver {
+        /// `road` or `damper`.
+        service: &'static str,
+        /// The new owner's process (0: not known).
+        by_pid: u32,
+    },
+}
+
+fn process(pid: u32) -> String {
+    match pid {
+        0 => "another publisher (process not known)".into(),
+        p => format!("process {p}"),
+    }
+}
+
+fn not_owner_reason(pid: u32) -> String {
+    match pid {
+        0 => "no publisher owns the source, so the plant drops them (is the source internal in this run? \
+              a wrong protocol version? see the plant's summary.json counts)"
+            .into(),
+        p => format!(
+            "process {p} owns the source; stop it, or take the source over with --take-over"
+        ),
+    }
+}
+
+/// Whether this client's commands on one source are the ones applied, as the
+/// samples' owner fields say.
+#[derive(Debug, Clone, Copy, Default)]
+struct OwnerWatch {
+    /// This client's publisher id (0: not publishing on the source).
+    me: u128,
+    /// A command was sent.
+    sent: bool,
+    /// The samples have shown this client as the owner.
+    owned: bool,
+    /// Samples since the first command (or since ownership was lost) that
+    /// did not show this client as the owner.
+    missing: u64,
+}
+
+impl OwnerWatch {
+    fn new(me: u128) -> OwnerWatch {
+        OwnerWatch {
+            me,
+            ..Default::default()
+        }
+    }
+
+    fn check(
+        &mut self,
+        source: &'static str,
+        owner: u128,
+        owner_pid: u32,
+    ) -> Result<(), ClientError> {
+        if self.me == 0 || !self.sent {
+            return Ok(());
+        }
+        if owner == self.me {
+            self.owned = true;
+            self.missing = 0;
+            return Ok(());
+        }
+        if self.owned && owner != 0 {
+            return Err(ClientError::TakenOver {
+                service: source,
+                by_pid: owner_pid,
+            });
+        }
+        self.missing += 1;
+        if self.missing > OWNERSHIP_GRACE_SAMPLES {
+            return Err(ClientError::NotOwner {
+                service: source,
+                owner_pid,
+                samples: self.missing,
+            });
+        }
+        Ok(())
+    }
 }
 
 /// A connection to one plant instance.
@@ -86,6 +179,10 @@ pub struct PlantClient {
     sample_age: Histogram<u64>,
     reaction: Histogram<u64>,
     received_at_ns: u64,
+    road_watch: OwnerWatch,
+    damper_watch: OwnerWatch,
+    take_over: bool,
+    final_seen: bool,
 }
 
 impl PlantClient {
@@ -112,6 +209,10 @@ impl PlantClient {
             sample_age: histogram(),
             reaction: histogram(),
             received_at_ns: 0,
+            road_watch: OwnerWatch::default(),
+            damper_watch: OwnerWatch::default(),
+            take_over: false,
+            final_seen: false,
         })
     }
 
@@ -128,6 +229,7 @@ impl PlantClient {
             timeout,
         )?;
         self.last_step = None;
+        self.final_seen = false;
         self.dt_ns = 0;
         if had_road {
             self.enable_road()?;
@@ -141,15 +243,40 @@ impl PlantClient {
     /// Publishes on `cmd/damper` from now on.
     pub fn enable_damper(&mut self) -> Result<(), ClientError> {
         let name = self.ports.names.damper.clone();
-        self.damper = Some(self.ports.command_publisher::<DamperCommand>(&name)?);
+        let publisher = self.ports.command_publisher::<DamperCommand>(&name)?;
+        self.damper_watch = OwnerWatch::new(publisher.id().value());
+        self.damper = Some(publisher);
         Ok(())
     }
 
     /// Publishes on `cmd/road` from now on.
     pub fn enable_road(&mut self) -> Result<(), ClientError> {
         let name = self.ports.names.road.clone();
-        self.road = Some(self.ports.command_publisher::<RoadCommand>(&name)?);
+        let publisher = self.ports.command_publisher::<RoadCommand>(&name)?;
+        self.road_watch = OwnerWatch::new(publisher.id().value());
+        self.road = Some(publisher);
         Ok(())
+    }
+
+    /// Take the sources over from a live owner: commands carry `TAKE_OVER`
+    /// until the samples show this client as the owner.
+    pub fn set_take_over(&mut self, on: bool) {
+        self.take_over = on;
+    }
+
+    /// Ownership is not checked on this source any more (a tool that sends
+    /// while another client owns the source on purpose, e.g. an e-stop button).
+    pub fn ignore_ownership(&mut self) {
+        self.road_watch.me = 0;
+        self.damper_watch.me = 0;
+    }
+
+    fn take_over_flag(&self, watch: &OwnerWatch) -> u32 {
+        if self.take_over && !watch.owned {
+            command_flags::TAKE_OVER
+        } else {
+            0
+        }
     }
 
     /// The plant's step \[ns\] (0 before the first sample).
@@ -178,9 +305,17 @@ impl PlantClient {
         }
         // The same sample again: nothing new. An older step means a new
         // plant took the instance over and started again from 0.
-        if self.last_step == Some(s.step) {
+        // After an e-stop or a signal the plant publishes the state it
+        // stopped in once more, flagged FINAL: same step, news all the same.
+        if self.last_step == Some(s.step) && (s.flags & sensor_flags::FINAL == 0 || self.final_seen)
+        {
             return Ok(None);
         }
+        self.final_seen = s.flags & sensor_flags::FINAL != 0;
+        self.road_watch
+            .check("road", s.road_owner(), s.road_owner_pid)?;
+        self.damper_watch
+            .check("damper", s.damper_owner(), s.damper_owner_pid)?;
         let now = monotonic_ns();
         self.sample_age
             .saturating_record(now.saturating_sub(s.publish_time_ns));
@@ -247,10 +382,12 @@ impl PlantClient {
         t_a_nm: f64,
         flags: u32,
     ) -> Result<(), ClientError> {
+        let flags = flags | self.take_over_flag(&self.damper_watch);
         let Some(publisher) = &self.damper else {
             return Err(ClientError::Send("call enable_damper first".into()));
         };
         self.damper_seq += 1;
+        self.damper_watch.sent = true;
         let now = monotonic_ns();
         let cmd = DamperCommand {
             version: PROTOCOL_VERSION,
@@ -264,6 +401,44 @@ impl PlantClient {
             .send_copy(cmd)
             .map_err(|e| ClientError::Send(format!("{e:?}")))?;
         self.stamp_reaction(now);
+        Ok(())
+    }
+
+    /// Asks the plant to trip its e-stop, on every command service this
+    /// client publishes on (any publisher's request is obeyed).
+    pub fn send_estop(&mut self, sample: &SensorSample) -> Result<(), ClientError> {
+        let now = monotonic_ns();
+        if let Some(p) = &self.damper {
+            self.damper_seq += 1;
+            p.send_copy(DamperCommand {
+                version: PROTOCOL_VERSION,
+                flags: command_flags::ESTOP_REQUEST,
+                seq: self.damper_seq,
+                answers_step: sample.step,
+                sent_time_ns: now,
+                t_a_nm: 0.0,
+            })
+            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        }
+        if let Some(p) = &self.road {
+            self.road_seq += 1;
+            p.send_copy(RoadCommand {
+                version: PROTOCOL_VERSION,
+                flags: command_flags::ESTOP_REQUEST,
+                seq: self.road_seq,
+                answers_step: sample.step,
+                sim_time_ns: sample.sim_time_ns,
+                sent_time_ns: now,
+                u_m: sample.u_m,
+                u_dot_m_s: 0.0,
+            })
+            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        }
+        if self.damper.is_none() && self.road.is_none() {
+            return Err(ClientError::Send(
+                "call enable_damper or enable_road first".into(),
+            ));
+        }
         Ok(())
     }
 
@@ -287,14 +462,16 @@ impl PlantClient {
         u_m: f64,
         u_dot_m_s: f64,
     ) -> Result<(), ClientError> {
+        let flags = self.take_over_flag(&self.road_watch);
         let Some(publisher) = &self.road else {
             return Err(ClientError::Send("call enable_road first".into()));
         };
         self.road_seq += 1;
+        self.road_watch.sent = true;
         let now = monotonic_ns();
         let cmd = RoadCommand {
             version: PROTOCOL_VERSION,
-            flags: 0,
+            flags,
             seq: self.road_seq,
             answers_step: sample.step,
             sim_time_ns,

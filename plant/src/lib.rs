@@ -26,6 +26,7 @@ pub mod sim;
 pub mod stability;
 pub mod state;
 pub mod study;
+pub mod toml_span;
 pub mod trajectory;
 
 pub use control::Controller;

@@ -220,6 +220,15 @@ pub enum ScenarioError {
     /// Malformed TOML, an unknown key or a missing one.
     #[error("ScenarioError::Parse: {0}")]
     Parse(#[source] Box<toml::de::Error>),
+    /// A key inside a table has a bad value or is unknown (found by
+    /// [`crate::toml_span`] where the TOML error could only name the table).
+    #[error("ScenarioError::Key: line {}, `{}`: {detail} (`{}`)", at.line, at.key, at.text)]
+    Key {
+        /// Where.
+        at: crate::toml_span::KeyAt,
+        /// The TOML error's message.
+        detail: String,
+    },
     /// A value is out of range.
     #[error("ScenarioError::Invalid: {0}")]
     Invalid(#[source] FieldError),
@@ -299,7 +308,13 @@ impl Scenario {
     /// Parses scenario text; relative paths are taken from `base_dir`.
     pub fn from_toml_str(text: &str, base_dir: &Path) -> Result<Scenario, ScenarioError> {
         let file: ScenarioFile =
-            toml::from_str(text).map_err(|e| ScenarioError::Parse(Box::new(e)))?;
+            toml::from_str(text).map_err(|e| match crate::toml_span::locate(text, &e) {
+                Some(at) => ScenarioError::Key {
+                    at,
+                    detail: e.message().to_string(),
+                },
+                None => ScenarioError::Parse(Box::new(e)),
+            })?;
         Scenario::from_file(file, base_dir)
     }
 
@@ -313,10 +328,25 @@ impl Scenario {
         let road = build_road(&mut file.road, base_dir, file.duration_s)?;
         let initial_state = match (file.initial, file.initial_state) {
             (InitialKind::State, Some(s)) => {
-                for (name, v) in crate::state::STATE_COLUMNS.iter().zip(s.to_array()) {
-                    if !v.is_finite() {
+                // Bounds of a rover that is still a rover: the arm within
+                // a quarter turn, metres and tens of m/s at most.
+                const BOUNDS: [(f64, &str); 7] = [
+                    (1.0, "in [-1, 1] m"),
+                    (std::f64::consts::FRAC_PI_2, "in [-pi/2, pi/2] rad"),
+                    (1e6, "in [-1e6, 1e6] rad"),
+                    (100.0, "in [-100, 100] m/s"),
+                    (1000.0, "in [-1000, 1000] rad/s"),
+                    (10_000.0, "in [-10000, 10000] rad/s"),
+                    (1.0, "in [-1, 1] m"),
+                ];
+                for ((name, v), (bound, range)) in crate::state::STATE_COLUMNS
+                    .iter()
+                    .zip(s.to_array())
+                    .zip(BOUNDS)
+                {
+                    if !(v.is_finite() && v.abs() <= bound) {
                         return Err(
-                            FieldError::new(format!("initial_state.{name}"), v, "finite").into(),
+                            FieldError::new(format!("initial_state.{name}"), v, range).into()
                         );
                     }
                 }
@@ -587,6 +617,20 @@ start_m = 1.0
                     "initial = \"state\"\nduration_s = 3.0\n",
                 ),
                 "initial_state",
+            ),
+            (
+                BUMP.replace(
+                    "duration_s = 3.0\n",
+                    "initial = \"state\"\nduration_s = 3.0\n",
+                ) + "\n[initial_state]\nbeta_rad = 2.0\n",
+                "initial_state.beta_rad` = 2 is not allowed: must be in [-pi/2, pi/2] rad",
+            ),
+            (
+                BUMP.replace(
+                    "duration_s = 3.0\n",
+                    "initial = \"state\"\nduration_s = 3.0\n",
+                ) + "\n[initial_state]\nz_dot_m_s = 1e9\n",
+                "initial_state.z_dot_m_s",
             ),
         ];
         for (text, needle) in cases {

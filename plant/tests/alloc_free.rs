@@ -1,25 +1,37 @@
-//! `step()` must not allocate: counted with a global allocator.
+//! `step()` must not allocate: counted with a global allocator, on the
+//! test's own thread (the test harness's threads allocate when they like).
 
 use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use qrm_plant::{InputSampling, IntegratorKind, Params, RideMetrics, Scenario, Simulation};
 
 struct Counting;
 
-static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
+thread_local! {
+    // const: touching it never allocates, so the allocator may use it.
+    static ALLOCATIONS: Cell<usize> = const { Cell::new(0) };
+}
+
+fn count() {
+    let _ = ALLOCATIONS.try_with(|c| c.set(c.get() + 1));
+}
+
+fn allocations() -> usize {
+    ALLOCATIONS.with(|c| c.get())
+}
 
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.alloc(layout) }
     }
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
         unsafe { System.dealloc(ptr, layout) }
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        ALLOCATIONS.fetch_add(1, Ordering::SeqCst);
+        count();
         unsafe { System.realloc(ptr, layout, new_size) }
     }
 }
@@ -48,13 +60,13 @@ fn stepping_does_not_allocate() {
                 let mut sim = Simulation::new(Params::TABLE1, &sc).unwrap();
                 let mut metrics = RideMetrics::new((0.0, 2.5), sc.dt_s(), 0.4, sim.equilibrium());
                 // The first step is part of the run too: no warm-up is excluded.
-                let before = ALLOCATIONS.load(Ordering::SeqCst);
+                let before = allocations();
                 let mut steps = 0;
                 while let Some(s) = sim.step() {
                     metrics.push(&s);
                     steps += 1;
                 }
-                let after = ALLOCATIONS.load(Ordering::SeqCst);
+                let after = allocations();
                 assert_eq!(steps, 2500);
                 assert_eq!(after - before, 0, "{road} {integrator} {inputs}: allocated");
                 assert!(metrics.summary().rms_z_ddot_m_s2 > 0.0);
@@ -62,7 +74,7 @@ fn stepping_does_not_allocate() {
         }
     }
     // The counter works: a Vec allocates.
-    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let before = allocations();
     let v = std::hint::black_box(vec![1u8; 64]);
-    assert!(ALLOCATIONS.load(Ordering::SeqCst) > before && v.len() == 64);
+    assert!(allocations() > before && v.len() == 64);
 }

@@ -17,6 +17,10 @@
 //! newest command and counts every one.
 
 use std::fmt;
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use iceoryx2::config::Config;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -62,6 +66,36 @@ pub enum ServiceError {
     /// No plant is running on this instance.
     #[error("ServiceError::NoPlant: no plant is running on instance `{0}` (start `qrm plant --instance {0}` first)")]
     NoPlant(String),
+    /// The iceoryx2 configuration file given could not be used.
+    #[error("ServiceError::IoxConfig: --iox-config {}: {detail}", path.display())]
+    IoxConfig {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        detail: String,
+    },
+    /// This process may not use iceoryx2's folder (another user's plant).
+    #[error("ServiceError::Permission: {what}: {detail}")]
+    Permission {
+        /// What was being done.
+        what: String,
+        /// Which path, whose, and what to do.
+        detail: String,
+    },
+    /// The plant runs as another user: iceoryx2 0.10 makes every file
+    /// owner-only, so the plant could not open this client's connection and
+    /// would wait for it (about a second per try) in its step loop.
+    #[error("ServiceError::OtherUser: the plant on instance `{instance}` (process {plant_pid}) runs as uid {plant_uid} and this client as uid {my_uid}: iceoryx2 0.10 creates every file owner-only, so the plant could not open this client's connection and would stall waiting for it; run the client as uid {plant_uid}")]
+    OtherUser {
+        /// The instance.
+        instance: String,
+        /// The plant's process.
+        plant_pid: u32,
+        /// Its user.
+        plant_uid: u32,
+        /// This process's effective user.
+        my_uid: u32,
+    },
     /// An iceoryx2 call failed.
     #[error("ServiceError::Iceoryx: {what}: {detail}")]
     Iceoryx {
@@ -74,10 +108,120 @@ pub enum ServiceError {
 
 fn iox<E: fmt::Debug>(what: impl Into<String>) -> impl FnOnce(E) -> ServiceError {
     let what = what.into();
-    move |e| ServiceError::Iceoryx {
-        what,
-        detail: format!("{e:?}"),
+    move |e| match permission_problem(iox_config()) {
+        // iceoryx2 often says only "InternalError" when the cause is a
+        // folder or file of another user: look, and say which.
+        Some(detail) => ServiceError::Permission {
+            what,
+            detail: format!("{detail} (iceoryx2 said {e:?})"),
+        },
+        None => ServiceError::Iceoryx {
+            what,
+            detail: format!("{e:?}"),
+        },
     }
+}
+
+/// The iceoryx2 configuration of this process and where it came from.
+static IOX_CONFIG: OnceLock<(Config, String)> = OnceLock::new();
+
+/// Chooses this process's iceoryx2 configuration: the built-in default
+/// (`None`), or `file`. Never a file that happens to be in the working
+/// directory or the user's folders, which iceoryx2's own global
+/// configuration would pick up. Call it before the first node; a second
+/// call with another choice is refused.
+pub fn use_iox_config(file: Option<&Path>) -> Result<(), ServiceError> {
+    let chosen = match file {
+        None => (Config::default(), "built-in".to_string()),
+        Some(path) => {
+            let fail = |detail: String| ServiceError::IoxConfig {
+                path: path.to_path_buf(),
+                detail,
+            };
+            // Read first, so a missing or unreadable file is named plainly.
+            std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
+            let config = config_file(path).map_err(fail)?;
+            (config, path.display().to_string())
+        }
+    };
+    let label = chosen.1.clone();
+    let now = IOX_CONFIG.get_or_init(|| chosen);
+    if now.1 != label {
+        return Err(ServiceError::IoxConfig {
+            path: PathBuf::from(label),
+            detail: format!(
+                "this process already uses the iceoryx2 configuration `{}`",
+                now.1
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn config_file(path: &Path) -> Result<Config, String> {
+    let file = iceoryx2::prelude::FilePath::new(path.as_os_str().as_encoded_bytes())
+        .map_err(|e| format!("not a usable path ({e:?})"))?;
+    Config::from_file(&file).map_err(|e| format!("{e:?}"))
+}
+
+/// This process's iceoryx2 configuration (the built-in one unless
+/// [`use_iox_config`] chose a file).
+pub fn iox_config() -> &'static Config {
+    &IOX_CONFIG
+        .get_or_init(|| (Config::default(), "built-in".to_string()))
+        .0
+}
+
+/// Where this process's iceoryx2 configuration came from: `built-in` or the file.
+pub fn iox_config_source() -> &'static str {
+    &IOX_CONFIG
+        .get_or_init(|| (Config::default(), "built-in".to_string()))
+        .1
+}
+
+/// iceoryx2's root folder for `config`, e.g. `/tmp/iceoryx2/`.
+pub fn iox_root(config: &Config) -> PathBuf {
+    PathBuf::from(config.global.root_path().to_string())
+}
+
+/// A folder or file of iceoryx2's that this process may not write, with
+/// its owner: the usual cause of iceoryx2's bare `InternalError`.
+pub fn permission_problem(config: &Config) -> Option<String> {
+    use std::os::unix::fs::MetadataExt;
+    let root = iox_root(config);
+    let me = unsafe { libc::geteuid() };
+    let mut paths = vec![root.clone(), root.join("nodes"), root.join("services")];
+    for dir in [root.join("services"), root.join("nodes")] {
+        if let Ok(entries) = std::fs::read_dir(&dir) {
+            paths.extend(entries.flatten().map(|e| e.path()).take(256));
+        }
+    }
+    for path in paths {
+        let Ok(meta) = std::fs::metadata(&path) else {
+            continue;
+        };
+        let mode = if meta.is_dir() {
+            libc::W_OK | libc::X_OK
+        } else {
+            libc::R_OK | libc::W_OK
+        };
+        let Ok(c) = std::ffi::CString::new(path.as_os_str().as_encoded_bytes()) else {
+            continue;
+        };
+        // SAFETY: a NUL-terminated path.
+        if unsafe { libc::access(c.as_ptr(), mode) } != 0 {
+            return Some(format!(
+                "{} belongs to uid {} (mode {:o}) and this process (uid {me}) may not {} it: every \
+                 process of one setup must run as the same user, or give this one its own iceoryx2 \
+                 root with --iox-config FILE ([global] root-path)",
+                path.display(),
+                meta.uid(),
+                meta.mode() & 0o7777,
+                if meta.is_dir() { "create files in" } else { "open" }
+            ));
+        }
+    }
+    None
 }
 
 /// The names of one instance's services.
@@ -135,6 +279,7 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, ServiceError> {
     let node_name: NodeName = name.try_into().map_err(iox(format!("node name {name}")))?;
     NodeBuilder::new()
         .name(&node_name)
+        .config(iox_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(iox("create node"))
@@ -173,6 +318,28 @@ impl PlantPorts {
     pub fn damper_publishers(&self) -> usize {
         self.damper_svc.dynamic_config().number_of_publishers()
     }
+
+    /// The process of publisher `origin` on `cmd/road` (`road`) or
+    /// `cmd/damper`, if it is alive. Read from the id itself (an ipc
+    /// publisher id is iceoryx2's `UniqueSystemId`, which holds the creator's
+    /// pid): no lookup, no allocation, one `kill(pid, 0)`.
+    pub fn command_publisher_pid(&self, _road: bool, origin: u128) -> Option<u32> {
+        Some(publisher_pid(origin)).filter(|&p| p != 0 && process_alive(p))
+    }
+}
+
+/// The process that created the ipc publisher (or node, subscriber) `id`.
+pub fn publisher_pid(id: u128) -> u32 {
+    iceoryx2_bb_posix::unique_system_id::UniqueSystemId::from(id)
+        .pid()
+        .value() as u32
+}
+
+/// The process `pid` exists (a process of another user counts).
+pub fn process_alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks that the process exists.
+    let r = unsafe { libc::kill(pid as libc::pid_t, 0) };
+    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
 }
 
 impl PlantPorts {
@@ -298,6 +465,45 @@ fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
         .map_err(iox(format!("create {name}")))
 }
 
+/// Refuses a client of another user than the plant's (see
+/// [`ServiceError::OtherUser`]).
+fn refuse_other_user(
+    svc: &iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        SensorSample,
+        (),
+    >,
+    instance: &str,
+) -> Result<(), ServiceError> {
+    use std::os::unix::fs::MetadataExt;
+    let mut plant_pid = None;
+    svc.dynamic_config().list_publishers(|d| {
+        plant_pid = d
+            .node_id
+            .pid::<ipc::Service>()
+            .ok()
+            .map(|p| p.value() as u32);
+        CallbackProgression::Stop
+    });
+    let Some(pid) = plant_pid else {
+        return Ok(());
+    };
+    let Ok(meta) = std::fs::metadata(format!("/proc/{pid}")) else {
+        return Ok(()); // gone: a stale service, as good as none
+    };
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    if meta.uid() != me {
+        return Err(ServiceError::OtherUser {
+            instance: instance.to_string(),
+            plant_pid: pid,
+            plant_uid: meta.uid(),
+            my_uid: me,
+        });
+    }
+    Ok(())
+}
+
 /// A client's side of an instance: it opens what the plant created.
 pub struct ClientPorts {
     /// Receives [`SensorSample`]s (latest value).
@@ -339,6 +545,8 @@ impl ClientPorts {
                 PublishSubscribeOpenError::DoesNotExist => no_plant(),
                 other => iox(format!("open {}", names.sensors))(other),
             })?;
+        // Before any port of ours exists, which the plant would try to open.
+        refuse_other_user(&sensors_svc, instance)?;
         Ok(ClientPorts {
             sensors: sensors_svc
                 .subscriber_builder()

@@ -1,15 +1,20 @@
-//! The wire protocol, version 1 (`docs/protocol.md`).
+//! The wire protocol, version 2 (`docs/protocol.md`).
 //!
 //! Every payload is `#[repr(C)]`, fixed size, made of `u32`/`u64`/`f64` only
 //! with explicit padding, starts with `version` and `flags`, and carries an
-//! iceoryx2 type name with the protocol version in it (`qrm::SensorSampleV1`),
+//! iceoryx2 type name with the protocol version in it (`qrm::SensorSampleV2`),
 //! which the Python and C twins declare too. iceoryx2 checks name, size and
 //! alignment, not layout: the tests pin every offset.
 
 use iceoryx2::prelude::ZeroCopySend;
 
 /// The protocol version in every payload's `version` field.
-pub const PROTOCOL_VERSION: u32 = 1;
+pub const PROTOCOL_VERSION: u32 = 2;
+
+/// Samples a client waits, after its first command on a source, for the
+/// plant to show it as the source's owner; past them, its commands are
+/// not being applied and the client fails naming the owner.
+pub const OWNERSHIP_GRACE_SAMPLES: u64 = 200;
 
 /// Bits of [`SensorSample::flags`].
 pub mod sensor_flags {
@@ -36,11 +41,14 @@ pub mod sensor_flags {
 pub mod command_flags {
     /// Ask the plant to trip its e-stop.
     pub const ESTOP_REQUEST: u32 = 1 << 0;
+    /// Take the source over from its live owner (`--take-over`): the plant
+    /// applies this publisher's commands from now on, and the samples name it.
+    pub const TAKE_OVER: u32 = 1 << 1;
 }
 
 /// One sensor sample: the plant at the start of step `step` (time `sim_time_ns`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("qrm::SensorSampleV1")]
+#[type_name("qrm::SensorSampleV2")]
 #[repr(C)]
 pub struct SensorSample {
     /// [`PROTOCOL_VERSION`].
@@ -87,11 +95,24 @@ pub struct SensorSample {
     pub damper_seq: u64,
     /// Overruns counted so far.
     pub overruns: u64,
+    /// The road source's owner: the `UniquePublisherId` (iceoryx2) of the
+    /// publisher whose commands the plant applies, low 64 bits (0 and 0: no owner).
+    pub road_owner_lo: u64,
+    /// High 64 bits of the road owner's id.
+    pub road_owner_hi: u64,
+    /// The damper source's owner, low 64 bits (as `road_owner_lo`).
+    pub damper_owner_lo: u64,
+    /// High 64 bits of the damper owner's id.
+    pub damper_owner_hi: u64,
+    /// Process id of the road owner (0: no owner or not known).
+    pub road_owner_pid: u32,
+    /// Process id of the damper owner (0: no owner or not known).
+    pub damper_owner_pid: u32,
 }
 
 /// A road (rig plate) command from the emulated hydro-pulse rig.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("qrm::RoadCommandV1")]
+#[type_name("qrm::RoadCommandV2")]
 #[repr(C)]
 pub struct RoadCommand {
     /// [`PROTOCOL_VERSION`].
@@ -115,7 +136,7 @@ pub struct RoadCommand {
 
 /// An active damping torque command from a controller.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("qrm::DamperCommandV1")]
+#[type_name("qrm::DamperCommandV2")]
 #[repr(C)]
 pub struct DamperCommand {
     /// [`PROTOCOL_VERSION`].
@@ -134,7 +155,7 @@ pub struct DamperCommand {
 
 /// Fixed percentiles of one histogram.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("qrm::HistogramSummaryV1")]
+#[type_name("qrm::HistogramSummaryV2")]
 #[repr(C)]
 pub struct HistogramSummary {
     /// Values recorded.
@@ -171,7 +192,7 @@ pub const HISTOGRAM_NAMES: [&str; HISTOGRAMS] = [
 
 /// The plant's live statistics, about 10 per second on `stats`.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("qrm::LatencySnapshotV1")]
+#[type_name("qrm::LatencySnapshotV2")]
 #[repr(C)]
 pub struct LatencySnapshot {
     /// [`PROTOCOL_VERSION`].
@@ -204,6 +225,26 @@ impl SensorSample {
             ..Default::default()
         }
     }
+
+    /// The owner of the road source (0: none).
+    pub fn road_owner(&self) -> u128 {
+        join_id(self.road_owner_lo, self.road_owner_hi)
+    }
+
+    /// The owner of the damper source (0: none).
+    pub fn damper_owner(&self) -> u128 {
+        join_id(self.damper_owner_lo, self.damper_owner_hi)
+    }
+}
+
+/// A publisher id as the two halves a sample carries (low, high).
+pub fn split_id(id: u128) -> (u64, u64) {
+    (id as u64, (id >> 64) as u64)
+}
+
+/// The publisher id of two halves (low, high).
+pub fn join_id(lo: u64, hi: u64) -> u128 {
+    (hi as u128) << 64 | lo as u128
 }
 
 #[cfg(test)]
@@ -215,7 +256,7 @@ mod tests {
     // in the Python and C twins.
     #[test]
     fn sensor_sample_layout() {
-        assert_eq!(size_of::<SensorSample>(), 168);
+        assert_eq!(size_of::<SensorSample>(), 208);
         assert_eq!(align_of::<SensorSample>(), 8);
         assert_eq!(offset_of!(SensorSample, version), 0);
         assert_eq!(offset_of!(SensorSample, flags), 4);
@@ -231,6 +272,12 @@ mod tests {
         assert_eq!(offset_of!(SensorSample, road_seq), 144);
         assert_eq!(offset_of!(SensorSample, damper_seq), 152);
         assert_eq!(offset_of!(SensorSample, overruns), 160);
+        assert_eq!(offset_of!(SensorSample, road_owner_lo), 168);
+        assert_eq!(offset_of!(SensorSample, road_owner_hi), 176);
+        assert_eq!(offset_of!(SensorSample, damper_owner_lo), 184);
+        assert_eq!(offset_of!(SensorSample, damper_owner_hi), 192);
+        assert_eq!(offset_of!(SensorSample, road_owner_pid), 200);
+        assert_eq!(offset_of!(SensorSample, damper_owner_pid), 204);
     }
 
     #[test]
@@ -257,13 +304,21 @@ mod tests {
     }
 
     #[test]
+    fn owner_ids_split_and_join() {
+        let id = 0x0123_4567_89ab_cdef_fedc_ba98_7654_3210_u128;
+        let (lo, hi) = split_id(id);
+        assert_eq!((lo, hi), (0xfedc_ba98_7654_3210, 0x0123_4567_89ab_cdef));
+        assert_eq!(join_id(lo, hi), id);
+    }
+
+    #[test]
     fn type_names_carry_the_version() {
         use iceoryx2::prelude::ZeroCopySend as _;
         unsafe {
-            assert_eq!(SensorSample::type_name(), "qrm::SensorSampleV1");
-            assert_eq!(RoadCommand::type_name(), "qrm::RoadCommandV1");
-            assert_eq!(DamperCommand::type_name(), "qrm::DamperCommandV1");
-            assert_eq!(LatencySnapshot::type_name(), "qrm::LatencySnapshotV1");
+            assert_eq!(SensorSample::type_name(), "qrm::SensorSampleV2");
+            assert_eq!(RoadCommand::type_name(), "qrm::RoadCommandV2");
+            assert_eq!(DamperCommand::type_name(), "qrm::DamperCommandV2");
+            assert_eq!(LatencySnapshot::type_name(), "qrm::LatencySnapshotV2");
         }
     }
 }

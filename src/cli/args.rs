@@ -14,6 +14,12 @@ pub struct Cli {
     /// The command.
     #[command(subcommand)]
     pub command: Command,
+    /// iceoryx2 configuration file (its root folder and prefix); default: the
+    /// built-in configuration, never a file found in the working directory.
+    /// Every process of one setup must use the same one; child processes
+    /// (`qrm demo`, benches) inherit it.
+    #[arg(long, global = true, value_name = "FILE", env = "QRM_IOX_CONFIG")]
+    pub iox_config: Option<PathBuf>,
 }
 
 /// The commands.
@@ -31,6 +37,9 @@ pub enum Command {
     Control(ControlArgs),
     /// The emulated hydro-pulse rig: plays a road as plate commands.
     Rig(RigArgs),
+    /// Trip a running plant's e-stop (obeyed from any publisher); exits 0
+    /// once the plant confirms it.
+    Estop(EstopArgs),
     /// Plant, rig and skyhook controller as three processes for a few seconds.
     Demo(DemoArgs),
     /// Re-run a recorded run offline and check its trajectory bit for bit.
@@ -329,6 +338,11 @@ pub struct ClientArgs {
     /// again (a restarted one) and go on answering it; 0: exit [s].
     #[arg(long, default_value_t = 0.0)]
     pub resume_s: f64,
+    /// Take the command source over from the client that owns it now (it is
+    /// told, and stops); without it, a source owned by a live client is
+    /// refused and this client exits 1 naming the owner's process.
+    #[arg(long)]
+    pub take_over: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -371,6 +385,30 @@ pub struct RigArgs {
     /// Play this drive file (CSV t_s,u_m[,u_dot_m_s]).
     #[arg(long, value_name = "FILE.csv")]
     pub drive: Option<PathBuf>,
+}
+
+/// `qrm estop`.
+#[derive(Debug, Args)]
+pub struct EstopArgs {
+    /// Instance name of the plant.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// The command service to send the request on (either works, whoever
+    /// owns it and whether the source is internal or external).
+    #[arg(long, value_enum, default_value = "damper")]
+    pub service: EstopService,
+    /// Longest wait for the plant to appear and to confirm [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+}
+
+/// A command service of the plant.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum EstopService {
+    /// `cmd/road`.
+    Road,
+    /// `cmd/damper`.
+    Damper,
 }
 
 /// `qrm demo`.

@@ -4,11 +4,11 @@ use std::time::Duration;
 
 use anyhow::{Context, Result};
 use qrm_clients::loops::{run_controller, run_rig, LoopReport};
-use qrm_clients::{PlantClient, SampleWait};
+use qrm_clients::{ClientError, PlantClient, SampleWait};
 use qrm_plant::road::DriveTrace;
 use qrm_plant::{Controller, RoadProfile, Scenario};
 
-use super::args::{ClientArgs, ControlArgs, Law, RigArgs};
+use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs};
 
 fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
     let wait: SampleWait = c.wait.parse().map_err(anyhow::Error::msg)?;
@@ -28,12 +28,27 @@ fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
         c.timeout_s
     );
     let node = format!("qrm-{role}-{}", std::process::id());
-    Ok(PlantClient::connect(
+    let mut client = PlantClient::connect(
         &c.instance,
         &node,
         wait,
         Duration::from_secs_f64(c.connect_timeout_s),
-    )?)
+    )?;
+    client.set_take_over(c.take_over);
+    Ok(client)
+}
+
+/// The loop's end as an exit status: losing the source to another client
+/// is a fault of the run (1), not bad input (2).
+fn finish(role: &str, c: &ClientArgs, r: Result<LoopReport, ClientError>) -> Result<i32> {
+    match r {
+        Ok(r) => print_report(role, c, &r).map(|_| 0),
+        Err(e @ (ClientError::NotOwner { .. } | ClientError::TakenOver { .. })) => {
+            eprintln!("qrm {role}: {e}");
+            Ok(1)
+        }
+        Err(e) => Err(e.into()),
+    }
 }
 
 fn print_report(role: &str, c: &ClientArgs, r: &LoopReport) -> Result<()> {
@@ -55,7 +70,7 @@ fn print_report(role: &str, c: &ClientArgs, r: &LoopReport) -> Result<()> {
     Ok(())
 }
 
-pub fn control(a: &ControlArgs) -> Result<()> {
+pub fn control(a: &ControlArgs) -> Result<i32> {
     let (params, _) = super::load_rover(&a.rover)?;
     let law = match a.law {
         Law::Passive => Controller::Passive {},
@@ -77,11 +92,11 @@ pub fn control(a: &ControlArgs) -> Result<()> {
         stop,
         Duration::from_secs_f64(a.client.timeout_s),
         Duration::from_secs_f64(a.client.resume_s),
-    )?;
-    print_report("control", &a.client, &r)
+    );
+    finish("control", &a.client, r)
 }
 
-pub fn rig(a: &RigArgs) -> Result<()> {
+pub fn rig(a: &RigArgs) -> Result<i32> {
     let road = match (&a.scenario, &a.drive) {
         (Some(s), _) => Scenario::load(s).context("cannot use the scenario")?.road,
         (None, Some(d)) => {
@@ -97,6 +112,59 @@ pub fn rig(a: &RigArgs) -> Result<()> {
         stop,
         Duration::from_secs_f64(a.client.timeout_s),
         Duration::from_secs_f64(a.client.resume_s),
-    )?;
-    print_report("rig", &a.client, &r)
+    );
+    finish("rig", &a.client, r)
+}
+
+/// Sends one e-stop request and waits for the plant's sample that says it
+/// tripped: exit 0 when it did, 1 when the plant ended otherwise or went silent.
+pub fn estop(a: &EstopArgs) -> Result<i32> {
+    anyhow::ensure!(
+        a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 86_400.0,
+        "--timeout-s = {} is not allowed: must be in (0, 86400]",
+        a.timeout_s
+    );
+    let timeout = Duration::from_secs_f64(a.timeout_s);
+    let node = format!("qrm-estop-{}", std::process::id());
+    let mut client = PlantClient::connect(&a.instance, &node, SampleWait::Poll, timeout)?;
+    match a.service {
+        EstopService::Road => client.enable_road()?,
+        EstopService::Damper => client.enable_damper()?,
+    }
+    // A request is obeyed from any publisher: this one owns nothing.
+    client.ignore_ownership();
+    let s = client.next_sample(timeout)?;
+    client.send_estop(&s)?;
+    let service = match a.service {
+        EstopService::Road => "road",
+        EstopService::Damper => "damper",
+    };
+    eprintln!(
+        "qrm estop: e-stop requested on qrm/{}/cmd/{service} at sample {}",
+        a.instance, s.step
+    );
+    loop {
+        match client.next_sample(timeout) {
+            Ok(s) if s.flags & qrm_bridge::wire::sensor_flags::ESTOP != 0 => {
+                println!(
+                    "qrm estop: the plant tripped its e-stop; its last sample is step {}",
+                    s.step
+                );
+                return Ok(0);
+            }
+            Ok(s) if qrm_clients::is_final(&s) => {
+                eprintln!(
+                    "qrm estop: the plant ended at step {} without tripping (its run was over)",
+                    s.step
+                );
+                return Ok(1);
+            }
+            Ok(_) => {}
+            Err(ClientError::Timeout(_)) => {
+                eprintln!("qrm estop: no sample within {timeout:?} and no confirmation: the plant is stalled or gone");
+                return Ok(1);
+            }
+            Err(e) => return Err(e.into()),
+        }
+    }
 }

@@ -55,6 +55,26 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         .stdout(Stdio::piped())
         .spawn()
         .context("cannot start the plant")?;
+    // The clients start once the plant's services are up: a plant that
+    // refuses its input has said why (once, on stderr), and nobody waits.
+    let t0 = std::time::Instant::now();
+    loop {
+        if let Some(st) = plant.try_wait()? {
+            bail!("the plant did not start ({st}); its error is above");
+        }
+        match qrm_bridge::ports::ClientPorts::open(&instance, "qrm-demo-probe", false) {
+            Ok(_) => break,
+            Err(qrm_bridge::ports::ServiceError::NoPlant(_))
+                if t0.elapsed() < std::time::Duration::from_secs(30) =>
+            {
+                std::thread::sleep(std::time::Duration::from_millis(10))
+            }
+            Err(e) => {
+                let _ = plant.kill();
+                return Err(e).context("the plant's services did not come up");
+            }
+        }
+    }
     let client = |role: &[&str]| -> Result<std::process::Child> {
         Command::new(&exe)
             .args(role)

@@ -24,13 +24,15 @@ use args::{Cli, Command, RoverArg};
 
 /// Runs one command; returns the process exit status.
 pub fn run(cli: Cli) -> Result<i32> {
+    qrm_bridge::ports::use_iox_config(cli.iox_config.as_deref())?;
     match cli.command {
         Command::Equilibrium(a) => equilibrium::run(&a).map(|_| 0),
         Command::Simulate(a) => simulate::run(&a),
         Command::Study(a) => study::run(&a).map(|_| 0),
         Command::Plant(a) => plant::run(&a),
-        Command::Control(a) => clients::control(&a).map(|_| 0),
-        Command::Rig(a) => clients::rig(&a).map(|_| 0),
+        Command::Control(a) => clients::control(&a),
+        Command::Rig(a) => clients::rig(&a),
+        Command::Estop(a) => clients::estop(&a),
         Command::Demo(a) => demo::run(&a).map(|_| 0),
         Command::Replay(a) => replay(&a),
         Command::Export(a) => export(&a).map(|_| 0),

@@ -26,6 +26,8 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         .unwrap_or_else(|| default_record_dir(&config.instance));
     qrm_bridge::run_folder::check_output(&record_dir, qrm_bridge::run_folder::OutputKind::Folder)
         .context("--record")?;
+    // From here on the run finishes whoever reads (or stops reading) its output.
+    qrm_bridge::signals::ignore_sigpipe();
     announce_interlocks(&config, a.no_limits);
     let stop = qrm_bridge::signals::install();
     let opts = PlantOptions {
@@ -41,17 +43,17 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
     let report = run_plant(&opts, stop).context("the plant could not run")?;
     if !a.no_plots {
         if let Err(e) = plots(&report) {
-            eprintln!("qrm plant: warning: plots not drawn: {e:#}");
+            qrm_bridge::note!("qrm plant: warning: plots not drawn: {e:#}");
         }
     }
     if a.json {
-        println!("{}", serde_json::to_string_pretty(&report.summary)?);
+        qrm_bridge::out!("{}\n", serde_json::to_string_pretty(&report.summary)?);
     } else {
-        print!("{}", summary_text(&report));
+        qrm_bridge::out!("{}", summary_text(&report));
     }
     let fault = report.summary.end.is_fault();
     if fault {
-        eprintln!(
+        qrm_bridge::note!(
             "qrm plant: stopped for a fault: {} (records in {})",
             report.summary.end,
             report.dir.display()
@@ -63,7 +65,7 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
 /// One line with the interlocks in force; `--no-limits` in red on a terminal.
 fn announce_interlocks(c: &PlantConfig, no_limits: bool) {
     use std::io::IsTerminal;
-    eprintln!(
+    qrm_bridge::note!(
         "qrm plant: interlocks in force: {}",
         c.limits.describe(&c.watchdog)
     );
@@ -73,7 +75,7 @@ fn announce_interlocks(c: &PlantConfig, no_limits: bool) {
         } else {
             ("", "")
         };
-        eprintln!(
+        qrm_bridge::note!(
             "{red}qrm plant: WARNING: --no-limits: no command limit, no timeout, no fallback, no state \
              watchdog; only a non-finite state stops the run (recorded in summary.json){reset}"
         );

@@ -60,8 +60,11 @@ pub struct LogRecord {
     pub damper_round_trip_ns: u64,
     /// Overruns counted up to this step.
     pub overruns: u64,
+    /// Housekeeping the step thread did in the slack after this step (the
+    /// `stats` snapshot, the log's upkeep, the owners' liveness) \[ns\]; 0: none.
+    pub slack_ns: u64,
     /// Zero; room for a later version.
-    pub reserved: [u64; 2],
+    pub reserved: u64,
 }
 
 /// Size of one record on disk.
@@ -100,8 +103,8 @@ pub const COLUMNS: [(&str, &str, &str); 33] = [
     ("road_round_trip_ns", "u64", "ns"),
     ("damper_round_trip_ns", "u64", "ns"),
     ("overruns", "u64", "1"),
-    ("reserved0", "u64", "1"),
-    ("reserved1", "u64", "1"),
+    ("slack_ns", "u64", "ns"),
+    ("reserved", "u64", "1"),
 ];
 
 impl LogRecord {
@@ -207,6 +210,7 @@ mod tests {
         assert_eq!(offset_of!(LogRecord, woke_ns), 192);
         assert_eq!(offset_of!(LogRecord, compute_ns), 208);
         assert_eq!(offset_of!(LogRecord, overruns), 232);
+        assert_eq!(offset_of!(LogRecord, slack_ns), 240);
         let named: usize = COLUMNS
             .iter()
             .map(|(_, t, _)| if *t == "u32" { 4 } else { 8 })

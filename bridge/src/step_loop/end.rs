@@ -41,8 +41,13 @@ pub enum TripCause {
     ZLimit,
     /// A command carried `ESTOP_REQUEST`.
     Requested {
-        /// The source whose command asked.
+        /// The command service it came on.
         source: SourceKind,
+        /// The requesting publisher's process (0: not known any more).
+        pid: u32,
+        /// It came from the source's owner (false: another publisher, or a
+        /// source the plant ran internally).
+        from_owner: bool,
     },
 }
 
@@ -52,7 +57,21 @@ impl fmt::Display for TripCause {
             TripCause::NonFiniteState => f.write_str("non-finite state"),
             TripCause::BetaLimit => f.write_str("|beta| beyond watchdog.max_abs_beta_rad"),
             TripCause::ZLimit => f.write_str("|z| beyond watchdog.max_abs_z_m"),
-            TripCause::Requested { source } => write!(f, "e-stop requested by a {source} command"),
+            TripCause::Requested {
+                source,
+                pid,
+                from_owner,
+            } => {
+                write!(f, "e-stop requested on cmd/{source} by ")?;
+                match pid {
+                    0 => f.write_str("a publisher that has gone")?,
+                    p => write!(f, "process {p}")?,
+                }
+                if !from_owner {
+                    f.write_str(", not the source's owner")?;
+                }
+                Ok(())
+            }
         }
     }
 }

@@ -87,14 +87,22 @@ fn poll<T: Transport>(
     busy: bool,
     published_up_to: u64,
 ) {
-    if road.external() {
-        while let Some((c, origin)) = ports.take_road() {
+    // An internal source's service is drained too: an e-stop request on it
+    // is obeyed like any other.
+    let road_external = road.external();
+    while let Some((c, origin)) = ports.take_road() {
+        if road_external {
             road.intake.offer(c, origin, now, busy, published_up_to);
+        } else {
+            road.intake.offer_to_internal(c, origin);
         }
     }
-    if damper.external() {
-        while let Some((c, origin)) = ports.take_damper() {
+    let damper_external = damper.external();
+    while let Some((c, origin)) = ports.take_damper() {
+        if damper_external {
             damper.intake.offer(c, origin, now, busy, published_up_to);
+        } else {
+            damper.intake.offer_to_internal(c, origin);
         }
     }
 }

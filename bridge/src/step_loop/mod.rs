@@ -16,6 +16,7 @@
 
 mod end;
 mod gate;
+mod owners;
 mod slack;
 mod source;
 mod transport;
@@ -39,6 +40,7 @@ use crate::pacing::{PaceCounts, Pacer, PacerConfig, WaitStrategy};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{Limits, SourceCounts, Watchdog};
 use crate::wire::{sensor_flags, SensorSample, PROTOCOL_VERSION};
+use owners::Owners;
 use slack::Telemetry;
 
 /// How the plant is paced.
@@ -208,6 +210,9 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     steps: u64,
     watchdog: Watchdog,
     start_ns: u64,
+    owners: Owners,
+    /// The slack work after the last step \[ns\] (0: none).
+    slack_ns: u64,
 }
 
 impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
@@ -266,6 +271,8 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             steps: cfg.steps,
             watchdog: cfg.watchdog,
             start_ns,
+            owners: Owners::default(),
+            slack_ns: 0,
         }
     }
 
@@ -300,6 +307,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self.write_staged();
         self.prepare_scenario_road(k);
         self.await_answers(k, &mut st, stop)?;
+        self.note_owners();
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
         let row = self.integrate(&stage);
@@ -336,7 +344,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         let now = self.clock.now_ns();
         let s = &self.to_publish;
         let overruns = self.gate.pace_counts().overruns;
-        let wire = to_wire(
+        let mut wire = to_wire(
             s,
             self.plant.dt_ns(),
             flags,
@@ -344,6 +352,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             overruns,
             now,
         );
+        self.owners.stamp(&mut wire);
         if self.ports.publish_sample(&wire) {
             self.counts.samples_published += 1;
         } else {
@@ -361,21 +370,27 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
     }
 
-    /// An e-stop request from any source ends the run before the step.
+    /// An e-stop request from any publisher on either command service ends
+    /// the run before the step.
     #[inline]
     fn obey_estop_requests(&self, k: u64) -> Result<(), EndReason> {
         let requested = [
             (SourceKind::Road, self.road.intake.estop_request),
             (SourceKind::Damper, self.damper.intake.estop_request),
         ];
-        match requested
-            .into_iter()
-            .find_map(|(s, r)| r.map(|seq| (s, seq)))
-        {
-            Some((source, seq)) => Err(EndReason::EStop {
+        match requested.into_iter().find_map(|(s, r)| r.map(|r| (s, r))) {
+            Some((source, r)) => Err(EndReason::EStop {
                 step: k,
-                cause: TripCause::Requested { source },
-                value: seq as f64,
+                cause: TripCause::Requested {
+                    source,
+                    pid: self.ports.publisher_pid(source, r.origin).unwrap_or(0),
+                    from_owner: r.from_owner
+                        && match source {
+                            SourceKind::Road => self.road.external(),
+                            SourceKind::Damper => self.damper.external(),
+                        },
+                },
+                value: r.seq as f64,
             }),
             None => Ok(()),
         }
@@ -484,6 +499,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         rec.damper_seq = st.damper.seq;
         rec.damper_answers_step = st.damper.answers_step;
         rec.flags = st.flags;
+        rec.slack_ns = self.slack_ns;
         if st.road.fresh {
             rec.bits |= record_bits::ROAD_FRESH;
         }
@@ -603,6 +619,7 @@ fn to_wire(
         road_seq,
         damper_seq,
         overruns,
+        ..Default::default()
     }
 }
 

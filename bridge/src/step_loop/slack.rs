@@ -1,5 +1,5 @@
-//! Work that is not the step's: the `stats` snapshot and the flight log's
-//! housekeeping, run by the step thread in the slack after a step, never in
+//! Work that is not the step's: the `stats` snapshot, the flight log's
+//! housekeeping and the owners' liveness, run by the step thread in the slack after a step, never in
 //! front of a deadline and never while a controller's answer is in flight
 //! (the plant would see it late and count its own work as round trip).
 
@@ -46,6 +46,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// After step k: telemetry and housekeeping, if due and if there is room.
     #[inline]
     pub(super) fn slack(&mut self, k: u64, flags: u32, now: u64) {
+        self.slack_ns = 0;
         if self.gate.is_offline() {
             if self.sink.maintenance_due() {
                 self.sink.maintain();
@@ -54,7 +55,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         }
         let stats_due = self.telemetry.due(now);
         let sink_due = self.sink.maintenance_due();
-        if !stats_due && !sink_due {
+        let owners_due = self.owners_check_due(now);
+        if !stats_due && !sink_due && !owners_due {
             return;
         }
         let now = match self.gate.next_deadline_ns() {
@@ -75,7 +77,11 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         if sink_due {
             self.sink.maintain();
         }
+        if owners_due {
+            self.check_owners_alive(now);
+        }
         let cost = self.clock.now_ns().saturating_sub(now);
+        self.slack_ns = cost.max(1);
         let t = &mut self.telemetry;
         t.worst_ns = cost.max(t.worst_ns - t.worst_ns / 64);
     }

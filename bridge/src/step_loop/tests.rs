@@ -193,6 +193,9 @@ impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Transpor
     fn damper_publishers(&self) -> usize {
         1
     }
+    fn publisher_pid(&self, _: SourceKind, _: u128) -> Option<u32> {
+        Some(4242)
+    }
 }
 
 fn torque(s: &SensorSample, seq: u64, t: f64) -> DamperCommand {
@@ -449,7 +452,9 @@ fn a_command_can_request_the_e_stop() {
         EndReason::EStop {
             step: 5,
             cause: TripCause::Requested {
-                source: SourceKind::Damper
+                source: SourceKind::Damper,
+                pid: 4242,
+                from_owner: true,
             },
             value: 6.0
         }

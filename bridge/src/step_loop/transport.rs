@@ -1,5 +1,6 @@
 //! The IPC side of the loop: the plant's iceoryx2 ports, or nothing offline.
 
+use super::SourceKind;
 use crate::ports::PlantPorts;
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
@@ -17,6 +18,9 @@ pub trait Transport {
     fn road_publishers(&self) -> usize;
     /// Publishers on `cmd/damper`.
     fn damper_publishers(&self) -> usize;
+    /// The process of publisher `origin` on the command service of `kind`
+    /// (`None`: not connected any more).
+    fn publisher_pid(&self, kind: SourceKind, origin: u128) -> Option<u32>;
 }
 
 impl Transport for PlantPorts {
@@ -51,6 +55,9 @@ impl Transport for PlantPorts {
     fn damper_publishers(&self) -> usize {
         PlantPorts::damper_publishers(self)
     }
+    fn publisher_pid(&self, kind: SourceKind, origin: u128) -> Option<u32> {
+        self.command_publisher_pid(kind == SourceKind::Road, origin)
+    }
 }
 
 /// No IPC at all: the offline run (`qrm simulate`, `qrm replay`).
@@ -73,5 +80,8 @@ impl Transport for Offline {
     }
     fn damper_publishers(&self) -> usize {
         0
+    }
+    fn publisher_pid(&self, _: SourceKind, _: u128) -> Option<u32> {
+        None
     }
 }

@@ -21,7 +21,7 @@ int main(int argc, char **argv) {
     }
     unsigned long answered = 0;
     for (;;) {
-        qrm_sensor_sample_v1 s;
+        qrm_sensor_sample_v2 s;
         int rc = qrm_wait_sample(plant, 5.0, &s);
         if (rc != QRM_OK) {
             fprintf(stderr, "skyhook.c: %s\n", qrm_last_error());

@@ -1,4 +1,4 @@
-/* qrm-hil C client, protocol version 1 (docs/protocol.md).
+/* qrm-hil C client, protocol version 2 (docs/protocol.md).
  * Link with -lqrm_client_c (target/release/libqrm_client_c.so). */
 #ifndef QRM_CLIENT_H
 #define QRM_CLIENT_H
@@ -10,7 +10,9 @@
 extern "C" {
 #endif
 
-#define QRM_PROTOCOL_VERSION 1u
+#define QRM_PROTOCOL_VERSION 2u
+/* Samples a client waits after its first command to be shown as the source's owner. */
+#define QRM_OWNERSHIP_GRACE_SAMPLES 200u
 
 /* Sample flags. */
 #define QRM_CONTACT  (1u << 0)
@@ -23,6 +25,7 @@ extern "C" {
 #define QRM_FINAL    (1u << 7)
 /* Command flags. */
 #define QRM_ESTOP_REQUEST (1u << 0)
+#define QRM_TAKE_OVER     (1u << 1)
 
 /* Status codes. */
 enum qrm_status {
@@ -31,39 +34,55 @@ enum qrm_status {
     QRM_ERR_NO_PLANT = 2,
     QRM_ERR_TIMEOUT = 3,
     QRM_ERR_TRANSPORT = 4,
-    QRM_ERR_VERSION = 5
+    QRM_ERR_VERSION = 5,
+    /* Another client owns the source (or none does): this client's commands are not applied. */
+    QRM_ERR_NOT_OWNER = 6,
+    /* Another client took the source over (--take-over). */
+    QRM_ERR_TAKEN_OVER = 7
 };
 
-/* qrm::SensorSampleV1: the plant at the start of step `step`. SI units. */
-typedef struct qrm_sensor_sample_v1 {
+/* qrm::SensorSampleV2: the plant at the start of step `step`. SI units.
+ * *_owner_lo/hi: the iceoryx2 UniquePublisherId of the publisher whose commands the plant applies
+ * (0 and 0: none); *_owner_pid its process. */
+typedef struct qrm_sensor_sample_v2 {
     uint32_t version, flags;
     uint64_t step, sim_time_ns, publish_time_ns, dt_ns;
     double z_m, beta_rad, phi_rad, z_dot_m_s, beta_dot_rad_s, phi_dot_rad_s, delta_m;
     double z_ddot_m_s2, fz_n, fx_n, u_m, u_dot_m_s, t_a_nm;
     uint64_t road_seq, damper_seq, overruns;
-} qrm_sensor_sample_v1;
+    uint64_t road_owner_lo, road_owner_hi, damper_owner_lo, damper_owner_hi;
+    uint32_t road_owner_pid, damper_owner_pid;
+} qrm_sensor_sample_v2;
 
-_Static_assert(sizeof(qrm_sensor_sample_v1) == 168, "SensorSampleV1 size");
-_Static_assert(offsetof(qrm_sensor_sample_v1, step) == 8, "step");
-_Static_assert(offsetof(qrm_sensor_sample_v1, dt_ns) == 32, "dt_ns");
-_Static_assert(offsetof(qrm_sensor_sample_v1, z_m) == 40, "z_m");
-_Static_assert(offsetof(qrm_sensor_sample_v1, delta_m) == 88, "delta_m");
-_Static_assert(offsetof(qrm_sensor_sample_v1, z_ddot_m_s2) == 96, "z_ddot_m_s2");
-_Static_assert(offsetof(qrm_sensor_sample_v1, u_m) == 120, "u_m");
-_Static_assert(offsetof(qrm_sensor_sample_v1, t_a_nm) == 136, "t_a_nm");
-_Static_assert(offsetof(qrm_sensor_sample_v1, road_seq) == 144, "road_seq");
-_Static_assert(offsetof(qrm_sensor_sample_v1, overruns) == 160, "overruns");
+_Static_assert(sizeof(qrm_sensor_sample_v2) == 208, "SensorSampleV2 size");
+_Static_assert(offsetof(qrm_sensor_sample_v2, step) == 8, "step");
+_Static_assert(offsetof(qrm_sensor_sample_v2, dt_ns) == 32, "dt_ns");
+_Static_assert(offsetof(qrm_sensor_sample_v2, z_m) == 40, "z_m");
+_Static_assert(offsetof(qrm_sensor_sample_v2, delta_m) == 88, "delta_m");
+_Static_assert(offsetof(qrm_sensor_sample_v2, z_ddot_m_s2) == 96, "z_ddot_m_s2");
+_Static_assert(offsetof(qrm_sensor_sample_v2, u_m) == 120, "u_m");
+_Static_assert(offsetof(qrm_sensor_sample_v2, t_a_nm) == 136, "t_a_nm");
+_Static_assert(offsetof(qrm_sensor_sample_v2, road_seq) == 144, "road_seq");
+_Static_assert(offsetof(qrm_sensor_sample_v2, overruns) == 160, "overruns");
+_Static_assert(offsetof(qrm_sensor_sample_v2, road_owner_lo) == 168, "road_owner_lo");
+_Static_assert(offsetof(qrm_sensor_sample_v2, damper_owner_lo) == 184, "damper_owner_lo");
+_Static_assert(offsetof(qrm_sensor_sample_v2, road_owner_pid) == 200, "road_owner_pid");
+_Static_assert(offsetof(qrm_sensor_sample_v2, damper_owner_pid) == 204, "damper_owner_pid");
 
 typedef struct qrm_client qrm_client;
 
 /* wait_mode: 0 busy-poll, 1 tick event, 2 sleep until shortly before the next sample. */
 int qrm_connect(const char *instance, int wait_mode, double timeout_s, qrm_client **out);
-/* A sample newer than the last one returned, or QRM_ERR_TIMEOUT. */
-int qrm_wait_sample(qrm_client *client, double timeout_s, qrm_sensor_sample_v1 *out);
+/* From now on commands carry QRM_TAKE_OVER until the samples show this client as the owner
+ * (take_over 1), or not (0, the default). */
+int qrm_set_take_over(qrm_client *client, int take_over);
+/* A sample newer than the last one returned, or QRM_ERR_TIMEOUT; QRM_ERR_NOT_OWNER or
+ * QRM_ERR_TAKEN_OVER when this client's commands are not applied (qrm_last_error names the owner). */
+int qrm_wait_sample(qrm_client *client, double timeout_s, qrm_sensor_sample_v2 *out);
 /* A torque [N m] answering `answers`; flags: QRM_ESTOP_REQUEST or 0. */
-int qrm_send_damper(qrm_client *client, const qrm_sensor_sample_v1 *answers, double t_a_nm, uint32_t flags);
+int qrm_send_damper(qrm_client *client, const qrm_sensor_sample_v2 *answers, double t_a_nm, uint32_t flags);
 /* The plate [m] at sim time sim_time_ns, and its velocity [m/s], answering `answers`. */
-int qrm_send_road(qrm_client *client, const qrm_sensor_sample_v1 *answers, uint64_t sim_time_ns, double u_m,
+int qrm_send_road(qrm_client *client, const qrm_sensor_sample_v2 *answers, uint64_t sim_time_ns, double u_m,
                   double u_dot_m_s);
 void qrm_close(qrm_client *client);
 /* The calling thread's last error message. */

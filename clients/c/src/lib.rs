@@ -25,6 +25,10 @@ pub const QRM_ERR_TIMEOUT: c_int = 3;
 pub const QRM_ERR_TRANSPORT: c_int = 4;
 /// The plant speaks another protocol version.
 pub const QRM_ERR_VERSION: c_int = 5;
+/// Another client owns the source, or none does: this client's commands are not applied.
+pub const QRM_ERR_NOT_OWNER: c_int = 6;
+/// Another client took the source over.
+pub const QRM_ERR_TAKEN_OVER: c_int = 7;
 
 thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
@@ -41,6 +45,8 @@ fn from_client(e: ClientError) -> c_int {
         ClientError::NoPlant { .. } => QRM_ERR_NO_PLANT,
         ClientError::Timeout(_) => QRM_ERR_TIMEOUT,
         ClientError::WrongVersion(_) => QRM_ERR_VERSION,
+        ClientError::NotOwner { .. } => QRM_ERR_NOT_OWNER,
+        ClientError::TakenOver { .. } => QRM_ERR_TAKEN_OVER,
         _ => QRM_ERR_TRANSPORT,
     };
     fail(code, e)
@@ -107,10 +113,25 @@ pub unsafe extern "C" fn qrm_connect(
     QRM_OK
 }
 
+/// Commands carry `TAKE_OVER` until the samples show this client as the
+/// owner (`take_over` non-zero), or not (0).
+///
+/// # Safety
+/// `client` comes from `qrm_connect`.
+#[no_mangle]
+pub unsafe extern "C" fn qrm_set_take_over(client: *mut QrmClient, take_over: c_int) -> c_int {
+    if client.is_null() {
+        return fail(QRM_ERR_ARGUMENT, "client must not be NULL");
+    }
+    // SAFETY: checked non-null; the caller owns the client.
+    unsafe { &mut *client }.0.set_take_over(take_over != 0);
+    QRM_OK
+}
+
 /// Waits up to `timeout_s` for a sample newer than the last one returned.
 ///
 /// # Safety
-/// `client` comes from `qrm_connect`; `out` points to a `qrm_sensor_sample_v1`.
+/// `client` comes from `qrm_connect`; `out` points to a `qrm_sensor_sample_v2`.
 #[no_mangle]
 pub unsafe extern "C" fn qrm_wait_sample(
     client: *mut QrmClient,

@@ -11,6 +11,20 @@ use std::path::{Path, PathBuf};
 use super::RoadSample;
 
 /// A plate trace.
+/// A number as a person reads it: 1e300, not 301 digits.
+fn show(v: f64) -> String {
+    if v.abs() >= 1e6 {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
+
+/// Largest |u_m| a drive file may hold \[m\].
+pub const MAX_ABS_U_M: f64 = 1.0;
+/// Largest |u_dot_m_s| a drive file may hold \[m/s\].
+pub const MAX_ABS_U_DOT_M_S: f64 = 100.0;
+
 #[derive(Debug, Clone, PartialEq)]
 pub struct DriveTrace {
     t_s: Vec<f64>,
@@ -54,6 +68,20 @@ pub enum DriveFileError {
         name: &'static str,
         /// The value.
         value: f64,
+    },
+    /// A value is outside what a rig plate can do.
+    #[error("DriveFileError::OutOfRange: line {line}, column {column} (`{name}`): {} is not allowed: must be in [-{limit}, {limit}]", show(*.value))]
+    OutOfRange {
+        /// Line number.
+        line: usize,
+        /// Column number (1-based).
+        column: usize,
+        /// Column name.
+        name: &'static str,
+        /// The value.
+        value: f64,
+        /// The bound on |value|.
+        limit: f64,
     },
     /// Time does not strictly increase.
     #[error("DriveFileError::NonMonotonicTime: line {line}: t_s = {t_s} does not exceed the previous row's {previous_t_s}")]
@@ -150,6 +178,18 @@ impl DriveTrace {
                         column: c + 1,
                         name: NAMES[c],
                         value: v,
+                    });
+                }
+                // Time is bounded by the run; a plate by physics: metres of
+                // stroke and 100 m/s are far beyond any hydro-pulse rig.
+                let limit = [f64::MAX, MAX_ABS_U_M, MAX_ABS_U_DOT_M_S][c];
+                if v.abs() > limit {
+                    return Err(DriveFileError::OutOfRange {
+                        line,
+                        column: c + 1,
+                        name: NAMES[c],
+                        value: v,
+                        limit,
                     });
                 }
                 row[c] = v;
@@ -256,7 +296,15 @@ mod tests {
             ("t_s,u_m\n0,0\n1,x\n", "line 3, column 2"),
             ("0,0\n1,NaN\n", "line 2"),
             ("0,0\n1,inf\n", "not finite"),
-            ("0,0\n1,1\n1,2\n", "line 3: t_s = 1"),
+            (
+                "0,0\n1,1e300\n",
+                "line 2, column 2 (`u_m`): 1e300 is not allowed: must be in [-1, 1]",
+            ),
+            (
+                "0,0,0\n1,0,-150\n",
+                "(`u_dot_m_s`): -150 is not allowed: must be in [-100, 100]",
+            ),
+            ("0,0\n1,0.1\n1,0.2\n", "line 3: t_s = 1"),
             ("0,0\n0.5,0,0\n", "line 2: 3 fields, expected 2"),
             ("0\n", "line 1: 1 fields"),
             ("t_s,u_m\n0,0\n", "TooShort"),

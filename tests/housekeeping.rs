@@ -1,0 +1,186 @@
+//! The realtime loop never waits on another process's iceoryx2 node or
+//! service housekeeping: 20 monitors start and go during a 1 kHz run (killed
+//! with SIGKILL, stopped with SIGTERM, and ones that cannot connect because
+//! they run as another user than the plant, the case that once stopped the
+//! loop for a second per connection), and no step, with the housekeeping in
+//! its slack, takes 2 periods.
+//!
+//! The plant runs as `nobody` with SCHED_FIFO (ambient CAP_SYS_NICE) so that
+//! the 20 process start-ups, which take CPU on a 2-core machine, cannot
+//! preempt it, and under its own iceoryx2 root (`--iox-config`). It needs
+//! root and `setpriv` (the CI has both); elsewhere the test says why it skips.
+
+mod common;
+
+use std::path::Path;
+use std::process::{Command, Output, Stdio};
+use std::time::Duration;
+
+use common::{instance, scratch, QRM};
+use qrm_bridge::flight_log::FlightLogReader;
+
+const PERIOD_NS: u64 = 1_000_000;
+
+fn usable() -> Result<(), &'static str> {
+    // SAFETY: geteuid cannot fail.
+    if unsafe { libc::geteuid() } != 0 {
+        return Err("needs root (to run the plant as another user with SCHED_FIFO)");
+    }
+    if Command::new("setpriv").arg("--version").output().is_err() {
+        return Err("needs setpriv (util-linux)");
+    }
+    Ok(())
+}
+
+/// `qrm ARGS` as `nobody`, keeping the capabilities real-time scheduling needs.
+fn as_nobody(iox: &Path, args: &[&str]) -> Command {
+    let mut c = Command::new("setpriv");
+    c.args([
+        "--reuid=nobody",
+        "--regid=nogroup",
+        "--clear-groups",
+        "--inh-caps=+sys_nice,+ipc_lock",
+        "--ambient-caps=+sys_nice,+ipc_lock",
+        QRM,
+        "--iox-config",
+    ])
+    .arg(iox)
+    .args(args)
+    .current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn finish(mut c: std::process::Child, limit: Duration) -> Output {
+    let t0 = std::time::Instant::now();
+    while c.try_wait().unwrap().is_none() {
+        if t0.elapsed() > limit {
+            let _ = c.kill();
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    c.wait_with_output().unwrap()
+}
+
+#[test]
+fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
+    if let Err(why) = usable() {
+        eprintln!("skipped: {why}");
+        return;
+    }
+    use std::os::unix::fs::PermissionsExt;
+    let dir = scratch("housekeeping");
+    std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let root = dir.join("iox");
+    std::fs::create_dir(&root).unwrap();
+    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
+    let iox = dir.join("iceoryx2.toml");
+    std::fs::write(
+        &iox,
+        format!(
+            "[global]\nroot-path = \"{}/\"\nprefix = \"hk_\"\n",
+            root.display()
+        ),
+    )
+    .unwrap();
+    let inst = instance("housekeeping");
+    let record = dir.join("run");
+    let plant = as_nobody(
+        &iox,
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "7",
+            "--priority",
+            "50",
+            "--mlock",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    )
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    std::thread::sleep(Duration::from_millis(700));
+    let monitor = [
+        "monitor",
+        "--instance",
+        &inst,
+        "--json",
+        "--interval-ms",
+        "10",
+    ];
+    let mut refused = Vec::new();
+    for i in 0..20 {
+        if i % 4 == 3 {
+            // Root's monitor: the plant could never open its files.
+            let out = Command::new(QRM)
+                .arg("--iox-config")
+                .arg(&iox)
+                .args(monitor)
+                .args(["--count", "1"])
+                .output()
+                .unwrap();
+            refused.push((
+                out.status.code(),
+                String::from_utf8_lossy(&out.stderr).into_owned(),
+            ));
+        } else {
+            let mut m = as_nobody(&iox, &monitor)
+                .stdout(Stdio::null())
+                .stderr(Stdio::null())
+                .spawn()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(120));
+            let sig = if i % 2 == 0 {
+                libc::SIGKILL
+            } else {
+                libc::SIGTERM
+            };
+            // SAFETY: a child of ours.
+            unsafe { libc::kill(m.id() as i32, sig) };
+            let _ = m.wait();
+        }
+        std::thread::sleep(Duration::from_millis(80));
+    }
+    let out = finish(plant, Duration::from_secs(30));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    for (code, err) in &refused {
+        assert_eq!(*code, Some(2), "{err}");
+        assert!(err.contains("ServiceError::OtherUser"), "{err}");
+    }
+    assert_eq!(refused.len(), 5);
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let setup = summary["realtime_setup"].to_string();
+    assert!(setup.contains("SCHED_FIFO priority 50: granted"), "{setup}");
+    assert_eq!(summary["iox_config"]["source"], iox.display().to_string());
+    let log = FlightLogReader::open(&record.join("steps.qlog")).unwrap();
+    assert_eq!(log.len(), 7000);
+    // A wait in iceoryx2 shows in the step (publish, intake) or in its slack
+    // (the stats snapshot); the sleep before a step is the OS's and the VM's.
+    let (k, worst) = log
+        .records()
+        .map(|r| (r.step, r.compute_ns + r.slack_ns))
+        .max_by_key(|&(_, t)| t)
+        .unwrap();
+    eprintln!(
+        "longest step with its slack: {:.1} us (step {k})",
+        worst as f64 / 1e3
+    );
+    assert!(
+        worst < 2 * PERIOD_NS,
+        "step {k} took {:.3} ms with its slack work (2 periods or more)",
+        worst as f64 / 1e6
+    );
+}
