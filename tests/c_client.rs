@@ -170,4 +170,7 @@ fn a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // A second controller on an owned source is told, and exits 1.
+    let err = common::a_second_controller_is_told_the_owner("c-second", &mut Command::new(&exe));
+    assert!(err.contains("ClientError::NotOwner"), "{err}");
 }

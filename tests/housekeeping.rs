@@ -169,6 +169,33 @@ fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
     assert_eq!(log.len(), 7000);
     // A wait in iceoryx2 shows in the step (publish, intake) or in its slack
     // (the stats snapshot); the sleep before a step is the OS's and the VM's.
+    // And a user who may not write iceoryx2's folder is told which folder
+    // and whose, instead of iceoryx2's bare InternalError.
+    let locked = dir.join("root-only");
+    std::fs::create_dir(&locked).unwrap();
+    std::fs::set_permissions(&locked, std::fs::Permissions::from_mode(0o750)).unwrap();
+    let locked_cfg = dir.join("root-only.toml");
+    std::fs::write(
+        &locked_cfg,
+        format!("[global]\nroot-path = \"{}/\"\n", locked.display()),
+    )
+    .unwrap();
+    let out = as_nobody(
+        &locked_cfg,
+        &["monitor", "--instance", &inst, "--count", "1"],
+    )
+    .output()
+    .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("ServiceError::Permission")
+            && err.contains(&format!(
+                "{}/ belongs to uid 0 (mode 750)",
+                locked.display()
+            )),
+        "{err}"
+    );
     let (k, worst) = log
         .records()
         .map(|r| (r.step, r.compute_ns + r.slack_ns))

@@ -178,6 +178,14 @@ fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
 }
 
 #[test]
+fn a_second_python_controller_is_told_the_owner() {
+    let mut c = Command::new(python());
+    c.arg(client_dir().join("skyhook.py"));
+    let err = common::a_second_controller_is_told_the_owner("py-second", &mut c);
+    assert!(err.contains("NotOwner"), "{err}");
+}
+
+#[test]
 fn bench_throughput_measures_the_rust_and_python_controllers() {
     let out = Command::new(QRM)
         .args([

@@ -237,3 +237,58 @@ pub fn demo_plant(args: &[&str]) -> Proc {
     v.extend_from_slice(args);
     Proc::spawn("plant", &v)
 }
+
+/// Runs `controller` (given the instance as its last argument) against a
+/// realtime plant whose damper source `qrm control` already owns: the
+/// controller must stop with exit status 1 and an error naming the owner's
+/// process. Returns its stderr.
+pub fn a_second_controller_is_told_the_owner(test: &str, controller: &mut Command) -> String {
+    let dir = scratch(test);
+    let inst = instance(test);
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--damper",
+            "external",
+            "--duration-s",
+            "3",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let owner = Proc::spawn(
+        "owner",
+        &[
+            "control",
+            "constant",
+            "--torque-nm",
+            "5",
+            "--instance",
+            &inst,
+            "--wait",
+            "poll",
+        ],
+    );
+    std::thread::sleep(Duration::from_millis(400));
+    let out = controller
+        .arg(&inst)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains(&format!("process {} owns", owner.pid())),
+        "the owner is named: {err}"
+    );
+    check(&owner.finish(Duration::from_secs(10)), "owner");
+    check(&plant.finish(Duration::from_secs(10)), "plant");
+    err
+}
