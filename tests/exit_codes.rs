@@ -93,6 +93,12 @@ fn a_reader_that_goes_away_costs_the_plant_its_output_not_its_run() {
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(rec.join("summary.json")).unwrap()).unwrap();
     assert_eq!(summary["steps"], 500);
+    // The ride metrics cover the run, not the scenario's longer length.
+    assert_eq!(summary["ride"]["window_end_s"], 0.5, "{}", summary["ride"]);
+    assert_eq!(
+        summary["inputs"], "exact",
+        "the internal road as the scenario says"
+    );
     assert!(rec.join("trajectory.csv").exists());
 }
 

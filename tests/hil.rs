@@ -34,6 +34,7 @@ fn lockstep_run(test: &str, scenario: &str, law: &[&str], dir: &Path) -> Vec<u8>
     assert_eq!(v["end"]["reason"], "completed", "{v}");
     assert_eq!(v["steps"], v["steps_planned"]);
     assert_eq!(v["trajectory_rows"], v["steps"]);
+    assert_eq!(v["inputs"], "sampled", "an external road arrives sampled");
     std::fs::read(record.join("trajectory.csv")).unwrap()
 }
 

@@ -224,6 +224,23 @@ fn planned(opts: &PlantOptions) -> Result<(Scenario, u64), PlantError> {
     Ok((scenario, steps))
 }
 
+/// The input sampling the run applied: an external road arrives sampled
+/// (first-order hold of each command), whatever the scenario says.
+fn inputs_applied(cfg: &PlantConfig, scenario: &Scenario) -> &'static str {
+    match cfg.road {
+        Source::External => qrm_plant::InputSampling::Sampled.name(),
+        Source::Internal => scenario.inputs.name(),
+    }
+}
+
+/// The ride-metric window cut to the run's length (`--duration-s` may be
+/// shorter than the scenario); a run that ends before the window starts is
+/// measured whole. `summary.json` `ride` records the window used.
+fn window_within((start, end): (f64, f64), run_s: f64) -> (f64, f64) {
+    let end = end.min(run_s);
+    (if start < end { start } else { 0.0 }, end)
+}
+
 fn run_config(cfg: &PlantConfig, dt_ns: u64, steps: u64) -> Result<RunConfig, PlantError> {
     Ok(RunConfig {
         mode: cfg.mode,
@@ -394,6 +411,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         mode: cfg.mode,
         road: cfg.road,
         damper: cfg.damper,
+        inputs: inputs_applied(cfg, &scenario).to_string(),
         ..RunIdentity::offline(
             &scenario,
             steps,
@@ -436,7 +454,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     let log_records = log.finish()?;
     let reader = FlightLogReader::open(&folder.dir.join(flight_log::FILE_NAME))?;
     let metrics = RideMetrics::new(
-        scenario.metrics_window_s,
+        window_within(scenario.metrics_window_s, steps as f64 * scenario.dt_s()),
         scenario.dt_s(),
         opts.params.a,
         &setup.equilibrium,
@@ -535,7 +553,7 @@ fn summarize(
         scenario: opts.scenario_path.clone(),
         rover: opts.rover.clone(),
         integrator: scenario.integrator.name().to_string(),
-        inputs: scenario.inputs.name().to_string(),
+        inputs: inputs_applied(cfg, scenario).to_string(),
         realtime_setup: run.realtime_setup,
         log_records: run.log_records,
         limits: cfg.limits,

@@ -24,7 +24,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut answered = 0u64;
     loop {
         let s = plant.next_sample(Duration::from_secs(5))?;
-        // Push the chassis with F = -c z_dot: T_a = -F a cos(beta) (MODEL.md §4).
+        // Push the chassis with F = -c z_dot: T_a = -F a cos(beta) (docs/model.md §5).
         let t_a = C_SKY_N_S_M * s.z_dot_m_s * ARM_M * s.beta_rad.cos();
         plant.send_damper(&s, t_a.clamp(-MAX_TORQUE_NM, MAX_TORQUE_NM), 0)?;
         answered += 1;

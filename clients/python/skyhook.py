@@ -28,7 +28,7 @@ def main() -> int:
         except (NotOwner, TakenOver) as e:
             print(f"skyhook.py: {type(e).__name__}: {e}", file=sys.stderr)
             return 1
-        # Push the chassis with F = -c z_dot: T_a = -F a cos(beta) (MODEL.md §4).
+        # Push the chassis with F = -c z_dot: T_a = -F a cos(beta) (docs/model.md §5).
         t_a = C_SKY_N_S_M * s.z_dot_m_s * ARM_M * math.cos(s.beta_rad)
         plant.send_damper(s, max(-MAX_TORQUE_NM, min(MAX_TORQUE_NM, t_a)))
         answered += 1

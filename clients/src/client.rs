@@ -23,8 +23,9 @@ pub enum SampleWait {
     Poll,
     /// Sleep on the `tick` event (no CPU while waiting; the OS's wake-up latency).
     Event,
-    /// Sleep until `margin_ns` before the next sample is due (the plant's rate
-    /// is known), then poll.
+    /// Realtime: sleep until `margin_ns` before the next sample is due (the
+    /// plant's rate is known), then poll. Lockstep (the sample's `LOCKSTEP`
+    /// flag): poll, since the next sample follows the answer at once.
     Hybrid {
         /// How long before the due time to start polling \[ns\].
         margin_ns: u64,
@@ -183,6 +184,7 @@ pub struct PlantClient {
     damper_watch: OwnerWatch,
     take_over: bool,
     final_seen: bool,
+    last_lockstep: bool,
 }
 
 impl PlantClient {
@@ -213,6 +215,7 @@ impl PlantClient {
             damper_watch: OwnerWatch::default(),
             take_over: false,
             final_seen: false,
+            last_lockstep: false,
         })
     }
 
@@ -321,6 +324,7 @@ impl PlantClient {
             .saturating_record(now.saturating_sub(s.publish_time_ns));
         self.received_at_ns = now;
         self.last_step = Some(s.step);
+        self.last_lockstep = s.flags & sensor_flags::LOCKSTEP != 0;
         self.last_publish_ns = s.publish_time_ns;
         self.dt_ns = s.dt_ns;
         Ok(Some(s))
@@ -332,8 +336,10 @@ impl PlantClient {
         let clock = MonotonicClock;
         let t0 = clock.now_ns();
         let deadline = t0 + timeout.as_nanos() as u64;
+        // In lockstep the next sample follows our answer at once: nothing
+        // to sleep for, so hybrid polls (the LOCKSTEP flag of the last sample).
         if let SampleWait::Hybrid { margin_ns } = self.wait {
-            if self.dt_ns > 0 && self.last_step.is_some() {
+            if self.dt_ns > 0 && self.last_step.is_some() && !self.last_lockstep {
                 let due = self.last_publish_ns + self.dt_ns;
                 let wake = due.saturating_sub(margin_ns);
                 if wake > clock.now_ns() {

@@ -15,7 +15,7 @@ pub enum Controller {
     Passive {},
     /// Skyhook damper on the chassis: the actuator pushes the chassis with
     /// F_a = -c_sky z_dot, i.e. T_a = -F_a a cos(beta) = c_sky z_dot a cos(beta)
-    /// (MODEL.md §4), saturated at +-max_torque_nm.
+    /// (docs/model.md §5), saturated at +-max_torque_nm.
     Skyhook {
         /// Skyhook damping \[N s/m\].
         c_sky_n_s_m: f64,

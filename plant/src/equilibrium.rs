@@ -1,4 +1,4 @@
-//! Static equilibrium (MODEL.md §6) by Newton's method.
+//! Static equilibrium (docs/model.md §7) by Newton's method.
 
 use serde::Serialize;
 

@@ -1,4 +1,4 @@
-//! Fixed-step integrators (MODEL.md §9). `step` is infallible and does not
+//! Fixed-step integrators (docs/model.md §12). `step` is infallible and does not
 //! allocate; non-finite states are the caller's to detect.
 
 use std::fmt;

@@ -1,4 +1,4 @@
-//! Linearization about a state (MODEL.md §7): the 7x7 Jacobian, its
+//! Linearization about a state (docs/model.md §8): the 7x7 Jacobian, its
 //! eigenvalues, and the modes they form (natural frequency and damping ratio).
 
 use nalgebra::{Complex, SMatrix};
@@ -185,7 +185,7 @@ fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mod
 }
 
 /// d(state derivative)/du: how the plate displacement drives the linearized
-/// rover (u_dot enters no force, MODEL.md §5).
+/// rover (u_dot enters no force, docs/model.md §6).
 pub fn plate_input_column(model: &Model, x: &State, inputs: &Inputs) -> [f64; 7] {
     let h = 1e-6;
     let at = |du: f64| {
@@ -218,7 +218,7 @@ pub fn z_ddot_gain(jac: &Jacobian, b: &[f64; 7], omega_rad_s: f64) -> f64 {
 }
 
 /// RMS chassis acceleration of the linearized rover on a random road: the
-/// discrete sum `sqrt(sum A_i^2/2 |H(j Omega_i v)|^2)` (MODEL.md §10).
+/// discrete sum `sqrt(sum A_i^2/2 |H(j Omega_i v)|^2)` (spec/reference_values.json).
 pub fn linear_rms_z_ddot(model: &Model, x: &State, road: &crate::road::Iso8608Road) -> f64 {
     let inputs = Inputs::default();
     let jac = jacobian(model, x, &inputs);

@@ -1,4 +1,4 @@
-//! The equations of motion (MODEL.md §2-§5): kinematics, unilateral tire,
+//! The equations of motion (docs/model.md §3-§5): kinematics, unilateral tire,
 //! bristle longitudinal force with friction limit, suspension torque, and
 //! the explicit solve of the 3x3 mass matrix.
 
@@ -106,7 +106,7 @@ impl Model {
         self.i_b
     }
 
-    /// State derivative (MODEL.md §5).
+    /// State derivative (docs/model.md §6).
     #[inline(always)]
     pub fn derivatives(&self, x: &State, inp: &Inputs) -> Derivatives {
         self.evaluate(x, inp).0
@@ -127,12 +127,12 @@ impl Model {
         let betad = x.beta_dot_rad_s;
         let phid = x.phi_dot_rad_s;
 
-        // MODEL.md §2: wheel-centre height above the plate.
+        // docs/model.md §3: wheel-centre height above the plate.
         let r_s = self.h_minus_b + x.z_m + p.a * sb - inp.u_m;
         let contact = r_s < p.r0;
         let fz = if contact { p.c_z * (p.r0 - r_s) } else { 0.0 };
 
-        // MODEL.md §3: bristle in series with a Coulomb slider.
+        // docs/model.md §4: bristle in series with a Coulomb slider.
         let v_p = p.a * sb * betad - r_s * phid;
         let f_s = -p.c_x * x.delta_m - p.d_x * v_p;
         let limit = p.mu * fz;
@@ -259,7 +259,7 @@ mod tests {
         assert!(!o.contact);
         assert_eq!(o.fz_n, 0.0);
         assert_eq!(o.fx_n, 0.0);
-        // In flight the centre of mass falls at g (MODEL.md §3):
+        // In flight the centre of mass falls at g (docs/model.md §4):
         // m_t z_dd + m_k (cos(b) beta_dd - sin(b) beta_dot^2) = -m_t g.
         let (sb, cb) = x.beta_rad.sin_cos();
         let lhs = m.total_mass() * d.z_ddot

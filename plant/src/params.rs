@@ -1,4 +1,4 @@
-//! Rover parameters (MODEL.md §0, the paper's Table 1) and their validation.
+//! Rover parameters (docs/model.md §1, the paper's Table 1) and their validation.
 
 use std::path::{Path, PathBuf};
 
@@ -9,7 +9,7 @@ use crate::error::FieldError;
 /// Physical parameters of the quarter rover, SI units.
 ///
 /// The TOML keys carry the unit (`c_s_nm_rad`); the Rust fields keep the
-/// model's symbols so the equations read like MODEL.md.
+/// model's symbols so the equations read like docs/model.md.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Params {
@@ -97,7 +97,7 @@ impl Range {
 }
 
 impl Params {
-    /// The paper's Table 1 (MODEL.md §0).
+    /// The paper's Table 1 (docs/model.md §1).
     pub const TABLE1: Params = Params {
         g: 9.81,
         s: 0.25,

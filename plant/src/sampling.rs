@@ -18,7 +18,7 @@ use crate::state::{StageInputs, State};
 #[serde(rename_all = "snake_case")]
 pub enum InputSampling {
     /// The road is evaluated at the RK stage times t, t + dt/2, t + dt
-    /// (accuracy studies; MODEL.md's error table assumes this).
+    /// (accuracy studies; the error figures of docs/model.md §12 assume this).
     #[default]
     Exact,
     /// The road is taken once per step as `u_k`, `u_dot_k` and held to first

@@ -23,7 +23,7 @@ use crate::state::State;
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum InitialKind {
-    /// Quasi-static on the road (MODEL.md §8): `z = z_st + u(0)`,
+    /// Quasi-static on the road (docs/model.md §10): `z = z_st + u(0)`,
     /// `z_dot = u_dot(0)`, `beta = beta_st`, all else 0. With a constant
     /// controller the equilibrium includes its torque.
     #[default]

@@ -25,7 +25,7 @@ pub enum SimulationError {
     Unstable(#[source] crate::stability::StabilityError),
 }
 
-/// The start state of a scenario (MODEL.md §8 for `equilibrium`).
+/// The start state of a scenario (docs/model.md §10 for `equilibrium`).
 pub fn initial_state(
     params: &Params,
     scenario: &Scenario,

@@ -1,8 +1,8 @@
-//! State, inputs and derivatives of the quarter rover (MODEL.md §1).
+//! State, inputs and derivatives of the quarter rover (docs/model.md §2).
 
 use serde::{Deserialize, Serialize};
 
-/// The 7 states `\[z, beta, phi, z_dot, beta_dot, phi_dot, delta\]` (MODEL.md §1).
+/// The 7 states `\[z, beta, phi, z_dot, beta_dot, phi_dot, delta\]` (docs/model.md §2).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct State {
@@ -129,7 +129,7 @@ impl Derivatives {
 pub struct Inputs {
     /// Rig plate (road) displacement u \[m\].
     pub u_m: f64,
-    /// Rig plate velocity u_dot \[m/s\] (enters no force; see MODEL.md §5).
+    /// Rig plate velocity u_dot \[m/s\] (enters no force; see docs/model.md §6).
     pub u_dot_m_s: f64,
     /// Active torque on the trailing arm, +beta sense \[N m\].
     pub t_a_nm: f64,

@@ -1,7 +1,7 @@
-//! The paper's parametric studies, recomputed with MODEL.md:
+//! The paper's parametric studies, recomputed with the model of docs/model.md:
 //! beta_st and z_st and the bump response against c_s and d_s; the
 //! random-road response against Phi0 and waviness. Each study also states,
-//! from its own numbers, where the paper's claims do not hold (MODEL.md §6, §11).
+//! from its own numbers, where the paper's claims do not hold (docs/model.md §7, §11).
 
 use std::fmt;
 use std::str::FromStr;
@@ -115,7 +115,7 @@ pub struct StudyOptions {
     pub waviness: f64,
     /// Random-road realisations averaged per point (seeds 1..=seeds).
     pub seeds: u64,
-    /// Random-road run length \[s\]; RMS over \[2 s, end\] (MODEL.md §8).
+    /// Random-road run length \[s\]; RMS over \[2 s, end\] (docs/model.md §10).
     pub road_duration_s: f64,
 }
 
@@ -734,7 +734,7 @@ mod tests {
         let c = t.column("c_s_nm_rad").unwrap();
         let beta = t.column("beta_st_rad").unwrap();
         let at = |x: f64| beta[c.iter().position(|&v| v == x).unwrap()];
-        // MODEL.md §6: -0.4452 at 1000, -0.0364 at 1e4, -0.0182 at 2e4.
+        // docs/model.md §7: -0.4452 at 1000, -0.0364 at 1e4, -0.0182 at 2e4.
         assert!((at(1000.0) + 0.4452).abs() < 1e-4);
         assert!((at(10000.0) + 0.0364).abs() < 1e-4);
         assert!((at(20000.0) + 0.0182).abs() < 1e-4);

@@ -1,4 +1,4 @@
-//! The ISO 8608 road generator: variance (MODEL.md §8), Welch PSD against
+//! The ISO 8608 road generator: variance (docs/model.md §10), Welch PSD against
 //! Phi0 Omega^-w per octave band, and same-seed bit identity.
 
 use std::f64::consts::TAU;

@@ -1,5 +1,5 @@
 //! Checks against `spec/reference_values.json` (an independent DOP853
-//! reference, computed apart from this code) and the exact checks of MODEL.md §9: equilibrium,
+//! reference, computed apart from this code) and the exact checks of docs/model.md §12: equilibrium,
 //! linear modes, energy conservation, integrator stability, bump summaries.
 
 use std::path::{Path, PathBuf};
@@ -254,7 +254,7 @@ fn cosine_bump_summaries_within_rk4_error_band() {
         let ours = bump_run(v, 0.001, IntegratorKind::Rk4);
         let refs = &r["cosine_bump"][key]["summary_grid_1e-3"];
         let err = &r["cosine_bump"][key]["fixed_step_max_error_vs_dop853"]["rk4_dt=0.001"];
-        // "within about 2x the errors of the table" (MODEL.md §9).
+        // "within about 2x the errors of the table" (docs/model.md §12).
         let band_zdd = 2.0 * f(err, "zdd");
         let band_beta = 2.0 * f(err, "beta");
         let band_z = 2.0 * f(err, "z");
@@ -305,7 +305,7 @@ fn cosine_bump_converges_at_1e_4() {
 
 #[test]
 fn heun_and_semi_implicit_euler_are_less_accurate_than_rk4() {
-    // MODEL.md §9: at 1 ms on the 22 m/s bump Heun is 40-100x RK4's error.
+    // docs/model.md §12: at 1 ms on the 22 m/s bump Heun is 40-100x RK4's error.
     let r = reference();
     let want = f(&r, "cosine_bump/v=22.222/summary_grid_1e-3/max_beta");
     let err = |k| (bump_run(22.222, 0.001, k).max_beta_rad - want).abs();

@@ -324,8 +324,8 @@ pub struct ClientArgs {
     /// Instance name of the plant.
     #[arg(long, default_value = "default")]
     pub instance: String,
-    /// poll (busy), event (sleep on tick) or hybrid (sleep until shortly before
-    /// the next sample is due, then poll).
+    /// poll (busy), event (sleep on tick) or hybrid (realtime: sleep until
+    /// shortly before the next sample is due, then poll; lockstep: poll).
     #[arg(long, default_value = "hybrid", value_parser = ["poll", "event", "hybrid"])]
     pub wait: String,
     /// Longest wait for the plant to appear [s].

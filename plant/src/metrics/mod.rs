@@ -1,6 +1,6 @@
 //! Ride metrics over a time window: RMS and peak chassis
 //! acceleration, ISO 2631-1 W_k weighted RMS, dynamic tire load, suspension
-//! travel, time airborne, and the bump summaries of MODEL.md §10.
+//! travel, time airborne, and the bump summaries of spec/reference_values.json.
 
 mod wk;
 

@@ -1,4 +1,4 @@
-//! Single bumps driven over at constant speed: x = v t (MODEL.md §8).
+//! Single bumps driven over at constant speed: x = v t (docs/model.md §10).
 
 use std::f64::consts::TAU;
 
@@ -84,7 +84,7 @@ impl CosineBump {
         Bump::new(speed_m_s, height_m, length_m, start_m).map(CosineBump)
     }
 
-    /// The reference bump of MODEL.md §8: H = 5 cm, l = 0.5 m, s0 = 1 m.
+    /// The reference bump of docs/model.md §10: H = 5 cm, l = 0.5 m, s0 = 1 m.
     pub fn reference(speed_m_s: f64) -> Result<Self, FieldError> {
         CosineBump::new(speed_m_s, 0.05, 0.5, 1.0)
     }

@@ -1,4 +1,4 @@
-//! ISO 8608 random road as a sum of harmonics (MODEL.md §8, eqs 20-26).
+//! ISO 8608 random road as a sum of harmonics (docs/model.md §10, eqs 20-26).
 //!
 //! `Phi(Omega) = Phi0 (Omega/Omega0)^-w`, `Omega0 = 1 rad/m`, one-sided;
 //! `Omega_i = linspace(Omega_min, Omega_max, N)`, `A_i = sqrt(2 Phi(Omega_i) dOmega)`,
@@ -96,7 +96,7 @@ pub struct Iso8608Spec {
 }
 
 impl Iso8608Spec {
-    /// The reference discretization of MODEL.md §8 (N = 200, 100 m to 0.1 m).
+    /// The reference discretization of docs/model.md §10 (N = 200, 100 m to 0.1 m).
     pub fn reference(speed_m_s: f64, phi0: f64) -> Self {
         Iso8608Spec {
             speed_m_s,

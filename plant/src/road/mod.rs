@@ -1,4 +1,4 @@
-//! Road inputs u(t) for the rig plate (MODEL.md §8).
+//! Road inputs u(t) for the rig plate (docs/model.md §10).
 //!
 //! A [`RoadProfile`] answers `u` and `u_dot` at any time. A [`RoadSampler`]
 //! answers them on a fixed time grid (the integration's stage times) and is
