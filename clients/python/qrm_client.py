@@ -138,50 +138,103 @@ class PlantClient:
         self.road = road.publisher_builder().create()
         self.last_step = None
         self.final_seen = False
-        self.seq = 0
+        self.last = None
+        self.damper_seq = 0
+        self.road_seq = 0
         self.damper_watch = _OwnerWatch("damper", self.damper.id.value)
         self.road_watch = _OwnerWatch("road", self.road.id.value)
 
     def next_sample(self, timeout_s: float = 5.0) -> SensorSampleV2:
-        """The newest sample with a step not returned before (busy-poll, yielding)."""
-        deadline = time.monotonic() + timeout_s
+        """The newest sample with a step not returned before, as a copy (busy-poll; it yields the
+        core only after about a thousand empty polls, so a lockstep loop never sleeps)."""
+        receive = self.sensors.receive
+        deadline = None
+        polls = 0
         while True:
-            newest = None
-            while True:
-                s = self.sensors.receive()
-                if s is None:
-                    break
-                newest = SensorSampleV2.from_buffer_copy(s.payload().contents)
-                s.delete()
-            # The state a plant stopped in comes once more, flagged FINAL.
-            if newest is not None and (newest.step != self.last_step
-                                       or (newest.flags & FINAL and not self.final_seen)):
-                if newest.version != PROTOCOL_VERSION:
-                    raise RuntimeError(f"the plant speaks protocol version {newest.version}, not {PROTOCOL_VERSION}")
-                self.damper_watch.check(newest.damper_owner_hi << 64 | newest.damper_owner_lo, newest.damper_owner_pid)
-                self.road_watch.check(newest.road_owner_hi << 64 | newest.road_owner_lo, newest.road_owner_pid)
-                self.last_step = newest.step
-                self.final_seen = bool(newest.flags & FINAL)
-                return newest
-            if time.monotonic() > deadline:
-                raise Timeout(f"no new sample within {timeout_s} s")
-            time.sleep(0)
+            s = receive()
+            if s is not None:
+                while True:  # drain: the newest one counts
+                    t = receive()
+                    if t is None:
+                        break
+                    s = t
+                p = SensorSampleV2.from_buffer_copy(s.payload().contents)
+                del s
+                step = p.step
+                # The state a plant stopped in comes once more, flagged FINAL.
+                if step != self.last_step or (p.flags & FINAL and not self.final_seen):
+                    if p.version != PROTOCOL_VERSION:
+                        raise RuntimeError(f"the plant speaks protocol version {p.version}, not {PROTOCOL_VERSION}")
+                    if self.damper_watch.sent:
+                        self.damper_watch.check(p.damper_owner_hi << 64 | p.damper_owner_lo, p.damper_owner_pid)
+                    if self.road_watch.sent:
+                        self.road_watch.check(p.road_owner_hi << 64 | p.road_owner_lo, p.road_owner_pid)
+                    self.last_step = step
+                    self.final_seen = bool(p.flags & FINAL)
+                    self.last = p
+                    return p
+            polls += 1
+            if polls & 1023 == 0:
+                now = time.monotonic()
+                if deadline is None:
+                    deadline = now + timeout_s
+                elif now > deadline:
+                    raise Timeout(f"no new sample within {timeout_s} s")
+                time.sleep(0)
+
+    def samples(self, timeout_s: float = 5.0):
+        """Every new sample until the plant's last (`FINAL`) one:
+        `for s in client.samples(): client.send(torque_nm=...)`."""
+        while True:
+            s = self.next_sample(timeout_s)
+            yield s
+            if s.flags & FINAL:
+                return
+
+    def send(self, torque_nm: float = None, u_m: float = None, u_dot_m_s: float = 0.0,
+             sim_time_ns: int = None, flags: int = 0) -> None:
+        """Answers the last sample returned: a damper torque [N m], and/or a plate position [m] and
+        velocity [m/s] at `sim_time_ns` (default: the step the answer acts over, the sample's own in
+        lockstep, the next in realtime)."""
+        s = self.last
+        if s is None:
+            raise RuntimeError("no sample to answer yet: call next_sample() or iterate samples() first")
+        if torque_nm is not None:
+            self.send_damper(s, torque_nm, flags)
+        if u_m is not None:
+            if sim_time_ns is None:
+                sim_time_ns = s.sim_time_ns if s.flags & LOCKSTEP else s.sim_time_ns + s.dt_ns
+            self.send_road(s, sim_time_ns, u_m, u_dot_m_s)
 
     def send_damper(self, answers: SensorSampleV2, t_a_nm: float, flags: int = 0) -> None:
-        """A torque answering `answers`."""
-        self.seq += 1
+        """A torque answering `answers`, written in place into a loaned sample."""
+        self.damper_seq += 1
         if self.take_over and not self.damper_watch.owned:
             flags |= TAKE_OVER
         self.damper_watch.sent = True
-        self.damper.send_copy(DamperCommandV2(
-            version=PROTOCOL_VERSION, flags=flags, seq=self.seq, answers_step=answers.step,
-            sent_time_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC), t_a_nm=t_a_nm))
+        u = self.damper.loan_uninit()
+        c = u.payload().contents
+        c.version = PROTOCOL_VERSION
+        c.flags = flags
+        c.seq = self.damper_seq
+        c.answers_step = answers.step
+        c.sent_time_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        c.t_a_nm = t_a_nm
+        u.assume_init().send()
 
     def send_road(self, answers: SensorSampleV2, sim_time_ns: int, u_m: float, u_dot_m_s: float) -> None:
         """A plate command answering `answers`: u_m at sim time sim_time_ns."""
-        self.seq += 1
+        self.road_seq += 1
         flags = TAKE_OVER if self.take_over and not self.road_watch.owned else 0
         self.road_watch.sent = True
-        self.road.send_copy(RoadCommandV2(
-            version=PROTOCOL_VERSION, flags=flags, seq=self.seq, answers_step=answers.step, sim_time_ns=sim_time_ns,
-            sent_time_ns=time.clock_gettime_ns(time.CLOCK_MONOTONIC), u_m=u_m, u_dot_m_s=u_dot_m_s))
+        u = self.road.loan_uninit()
+        c = u.payload().contents
+        c.version = PROTOCOL_VERSION
+        c.flags = flags
+        c.seq = self.road_seq
+        c.answers_step = answers.step
+        c.sim_time_ns = sim_time_ns
+        c.sent_time_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+        c.u_m = u_m
+        c.u_dot_m_s = u_dot_m_s
+        u.assume_init().send()
