@@ -38,16 +38,16 @@ fn python() -> &'static PathBuf {
             assert!(ok, "python3 -m venv failed");
         }
         let probe = Command::new(&py)
-            .args(["-c", "import iceoryx2"])
+            .args(["-c", "import iceoryx2, numpy"])
             .status()
             .unwrap();
         if !probe.success() {
             let ok = Command::new(&py)
-                .args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0"])
+                .args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0", "numpy"])
                 .status()
                 .unwrap()
                 .success();
-            assert!(ok, "pip install iceoryx2==0.10.0 failed");
+            assert!(ok, "pip install iceoryx2==0.10.0 numpy failed");
         }
         py
     })
@@ -175,6 +175,76 @@ fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
             .unwrap()
             >= 1
     );
+}
+
+#[test]
+fn the_python_recorder_yields_numpy_batches_of_every_sample() {
+    let dir = scratch("py-recorder");
+    let inst = instance("pyrec");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--duration-s",
+            "2",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let script = "import sys\n\
+                  from qrm_client import PlantClient\n\
+                  c = PlantClient(sys.argv[1], 'qrm-py-recorder')\n\
+                  for a in c.samples(batch=250):\n\
+                  \x20   assert a.dtype.itemsize == 208 and len(a) <= 250\n\
+                  \x20   for r in a:\n\
+                  \x20       print(int(r['step']), repr(float(r['z_m'])), repr(float(r['beta_rad'])), len(a))\n";
+    let out = Command::new(python())
+        .args(["-c", script, &inst])
+        .current_dir(client_dir())
+        .output()
+        .unwrap();
+    let text = check(&out, "recorder");
+    check(&plant.finish(Duration::from_secs(20)), "plant");
+    let rows: Vec<(u64, f64, f64, usize)> = text
+        .lines()
+        .map(|l| {
+            let f: Vec<&str> = l.split(' ').collect();
+            (
+                f[0].parse().unwrap(),
+                f[1].parse().unwrap(),
+                f[2].parse().unwrap(),
+                f[3].parse().unwrap(),
+            )
+        })
+        .collect();
+    assert!(rows.len() > 1000, "{} samples", rows.len());
+    let last_batch = rows.last().unwrap().3;
+    assert!(
+        rows[..rows.len() - last_batch].iter().all(|r| r.3 == 250),
+        "every batch but the last is full"
+    );
+    // Every sample from the first one seen to the plant's last, none skipped.
+    for w in rows.windows(2) {
+        assert_eq!(w[1].0, w[0].0 + 1, "a gap after step {}", w[0].0);
+    }
+    assert_eq!(rows.last().unwrap().0, 2000);
+    // And each is the recorded state at its step, bit for bit.
+    let csv = std::fs::read_to_string(record.join("trajectory.csv")).unwrap();
+    let traj: Vec<Vec<f64>> = csv
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+        .collect();
+    for (step, z, beta, _) in &rows[..rows.len() - 1] {
+        let row = &traj[*step as usize];
+        assert_eq!((row[1], row[2]), (*z, *beta), "step {step}");
+    }
 }
 
 #[test]

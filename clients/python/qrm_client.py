@@ -73,6 +73,13 @@ assert ctypes.sizeof(RoadCommandV2) == 56 and RoadCommandV2.u_dot_m_s.offset == 
 assert ctypes.sizeof(DamperCommandV2) == 40 and DamperCommandV2.t_a_nm.offset == 32
 
 
+def sample_dtype():
+    """The NumPy dtype of SensorSampleV2 (208 bytes, the same field names and offsets)."""
+    import numpy as np
+
+    return np.dtype(SensorSampleV2)
+
+
 class Timeout(Exception):
     """No new sample within the timeout."""
 
@@ -133,7 +140,9 @@ class PlantClient:
                 if time.monotonic() > deadline:
                     raise RuntimeError(f"no plant on instance {instance!r} within {connect_timeout_s} s: {e}")
                 time.sleep(0.01)
+        self.sensors_service = sensors
         self.sensors = sensors.subscriber_builder().buffer_size(1).create()
+        self.recorder = None
         self.damper = damper.publisher_builder().create()
         self.road = road.publisher_builder().create()
         self.last_step = None
@@ -182,13 +191,58 @@ class PlantClient:
                     raise Timeout(f"no new sample within {timeout_s} s")
                 time.sleep(0)
 
-    def samples(self, timeout_s: float = 5.0):
+    def samples(self, timeout_s: float = 5.0, batch: int = 0):
         """Every new sample until the plant's last (`FINAL`) one:
-        `for s in client.samples(): client.send(torque_nm=...)`."""
+        `for s in client.samples(): client.send(torque_nm=...)`.
+
+        With `batch=N` (a recorder, for data work): NumPy structured arrays of N consecutive
+        samples each (dtype `sample_dtype()`, fields as in SensorSampleV2), the last one shorter,
+        read from a subscriber of its own with the largest buffer (16), so none is skipped as long
+        as the recorder keeps up; a gap in `step` means it did not."""
+        if batch:
+            yield from self._batches(batch, timeout_s)
+            return
         while True:
             s = self.next_sample(timeout_s)
             yield s
             if s.flags & FINAL:
+                return
+
+    def _batches(self, n: int, timeout_s: float):
+        import numpy as np  # only recorders need it
+
+        if n < 1:
+            raise ValueError(f"batch = {n} is not allowed: must be >= 1")
+        if self.recorder is None:
+            self.recorder = self.sensors_service.subscriber_builder().buffer_size(16).create()
+        receive = self.recorder.receive
+        size = ctypes.sizeof(SensorSampleV2)
+        memmove = ctypes.memmove
+        while True:
+            out = np.empty(n, dtype=sample_dtype())
+            base = out.ctypes.data
+            i, polls, deadline = 0, 0, None
+            done = False
+            while i < n and not done:
+                s = receive()
+                if s is None:
+                    polls += 1
+                    if polls & 1023 == 0:
+                        now = time.monotonic()
+                        if deadline is None:
+                            deadline = now + timeout_s
+                        elif now > deadline:
+                            raise Timeout(f"no new sample within {timeout_s} s")
+                        time.sleep(0)
+                    continue
+                polls, deadline = 0, None
+                p = s.payload().contents
+                memmove(base + i * size, ctypes.addressof(p), size)
+                done = bool(p.flags & FINAL)
+                del p, s
+                i += 1
+            yield out[:i]
+            if done:
                 return
 
     def send(self, torque_nm: float = None, u_m: float = None, u_dot_m_s: float = 0.0,
