@@ -219,26 +219,37 @@ fn realtime_records_one_entry_per_step() {
     let log = std::fs::read_to_string(record.join("latency.hlog")).unwrap();
     assert!(log.contains("#[Histogram log format version 1.3]"));
     let entries = common::hlog::read(&log);
-    assert_eq!(entries.len(), 7);
-    let wake = entries
+    // One entry per histogram per second of the run.
+    assert_eq!(entries.len() % 7, 0);
+    let intervals = entries.len() / 7;
+    assert!((3..=4).contains(&intervals), "{intervals} intervals");
+    let wake: Vec<_> = entries
         .iter()
-        .find(|e| e.tag == "wakeup_latency_ns")
-        .unwrap();
-    assert_eq!(wake.total_count, 3000);
-    assert_eq!(
-        (wake.significant_digits, wake.lowest, wake.highest),
-        (3, 1, 3_600_000_000_000)
-    );
-    assert!(wake.length_s > 2.9 && wake.start_s == 0.0);
+        .filter(|e| e.tag == "wakeup_latency_ns")
+        .collect();
+    assert_eq!(wake.iter().map(|e| e.total_count).sum::<u64>(), 3000);
+    for (i, e) in wake.iter().enumerate() {
+        assert_eq!(
+            (e.significant_digits, e.lowest, e.highest),
+            (3, 1, 3_600_000_000_000)
+        );
+        assert_eq!(e.start_s, i as f64, "entry {i} starts at its second");
+        assert!(e.length_s <= 1.0 && (i + 1 == wake.len() || e.length_s == 1.0));
+        assert!(
+            i + 1 == wake.len() || e.total_count >= 900,
+            "{} in second {i}",
+            e.total_count
+        );
+    }
     let max_us = h["wakeup_latency_ns"]["max"].as_f64().unwrap();
+    let worst = wake.iter().map(|e| e.max).fold(0.0, f64::max);
     assert!(
-        (wake.max - max_us).abs() <= 1e-3 * max_us.max(1.0),
-        "{} vs {max_us}",
-        wake.max
+        (worst - max_us).abs() <= 1e-3 * max_us.max(1.0),
+        "{worst} vs {max_us}"
     );
-    let compute = entries.iter().find(|e| e.tag == "compute_ns").unwrap();
-    assert_eq!(compute.total_count, 3000);
-    assert!(compute.counts.len() > 10, "a real distribution");
+    let compute: Vec<_> = entries.iter().filter(|e| e.tag == "compute_ns").collect();
+    assert_eq!(compute.iter().map(|e| e.total_count).sum::<u64>(), 3000);
+    assert!(compute[0].counts.len() > 10, "a real distribution");
     // No temporary file is left behind.
     assert!(std::fs::read_dir(&record).unwrap().all(|e| !e
         .unwrap()

@@ -128,29 +128,34 @@ pub fn rebuild_histograms(log: &FlightLogReader) -> LatencyRecords {
     let mut h = LatencyRecords::new();
     let dt = log.header().dt_ns;
     for r in log.records() {
-        if r.wakeup_latency_ns != NONE_NS {
-            h.record_wakeup(r.wakeup_latency_ns, dt);
-        }
-        if r.compute_ns != NONE_NS {
-            h.record(Hist::Compute, r.compute_ns);
-        }
-        if r.bits & record_bits::ROAD_FRESH != 0 {
-            h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
-        }
-        if r.bits & record_bits::DAMPER_FRESH != 0 {
-            h.record(
-                Hist::AgeDamper,
-                r.step.saturating_sub(r.damper_answers_step),
-            );
-        }
-        if r.road_round_trip_ns != NONE_NS {
-            h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
-        }
-        if r.damper_round_trip_ns != NONE_NS {
-            h.record(Hist::RoundTripDamper, r.damper_round_trip_ns);
-        }
+        record_step(&mut h, &r, dt);
     }
     h
+}
+
+/// Adds one step's timing to the histograms, as the step loop recorded it.
+pub fn record_step(h: &mut LatencyRecords, r: &LogRecord, dt_ns: u64) {
+    if r.wakeup_latency_ns != NONE_NS {
+        h.record_wakeup(r.wakeup_latency_ns, dt_ns);
+    }
+    if r.compute_ns != NONE_NS {
+        h.record(Hist::Compute, r.compute_ns);
+    }
+    if r.bits & record_bits::ROAD_FRESH != 0 {
+        h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
+    }
+    if r.bits & record_bits::DAMPER_FRESH != 0 {
+        h.record(
+            Hist::AgeDamper,
+            r.step.saturating_sub(r.damper_answers_step),
+        );
+    }
+    if r.road_round_trip_ns != NONE_NS {
+        h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
+    }
+    if r.damper_round_trip_ns != NONE_NS {
+        h.record(Hist::RoundTripDamper, r.damper_round_trip_ns);
+    }
 }
 
 /// Writes both CSVs of `dir` from its log, with the ride metrics if given.
@@ -218,7 +223,7 @@ fn clear_stale_lock(dir: &Path) {
     }
 }
 
-/// `qrm export RUN_DIR`: the CSVs and `.hgrm` files of a run folder from its log.
+/// `qrm export RUN_DIR`: the CSVs, `.hgrm` files and `latency.hlog` of a run folder from its log.
 pub fn export_run(dir: &Path) -> Result<ExportReport, ExportError> {
     clear_stale_lock(dir);
     let log = FlightLogReader::open(&dir.join(crate::flight_log::FILE_NAME))?;
@@ -232,6 +237,20 @@ pub fn export_run(dir: &Path) -> Result<ExportReport, ExportError> {
             crate::records::percentile_distribution(h, 1.0).as_bytes(),
         )
         .map_err(|source| ExportError::Io { path, source })?;
+    }
+    if log.header().run.mode != crate::step_loop::Mode::Offline {
+        let started = std::time::UNIX_EPOCH
+            + std::time::Duration::from_nanos(log.header().run.started_unix_ns);
+        crate::run_folder::write_interval_log(
+            dir,
+            &log,
+            started,
+            std::time::Duration::from_secs(1),
+        )
+        .map_err(|source| ExportError::Io {
+            path: dir.join("latency.hlog"),
+            source,
+        })?;
     }
     Ok(ExportReport {
         dir: dir.to_path_buf(),

@@ -224,6 +224,9 @@ fn planned(opts: &PlantOptions) -> Result<(Scenario, u64), PlantError> {
     Ok((scenario, steps))
 }
 
+/// The interval of `latency.hlog`'s entries.
+const HLOG_INTERVAL: std::time::Duration = std::time::Duration::from_secs(1);
+
 /// The input sampling the run applied: an external road arrives sampled
 /// (first-order hold of each command), whatever the scenario says.
 fn inputs_applied(cfg: &PlantConfig, scenario: &Scenario) -> &'static str {
@@ -497,13 +500,10 @@ fn finish_folder(
     };
     let records = &run.outcome.records;
     crate::run_folder::write_histograms(dir, records).map_err(record_err)?;
-    crate::run_folder::write_interval_log(
-        dir,
-        records,
-        run.started,
-        std::time::Duration::from_nanos(run.outcome.wall_ns),
-    )
-    .map_err(record_err)?;
+    let log = FlightLogReader::open(&dir.join(flight_log::FILE_NAME))
+        .map_err(|e| record_err(std::io::Error::other(e.to_string())))?;
+    crate::run_folder::write_interval_log(dir, &log, run.started, HLOG_INTERVAL)
+        .map_err(record_err)?;
     let files = crate::run_folder::digests(dir).map_err(record_err)?;
     let (summary, records) = summarize(opts, scenario, run, files)?;
     write_summary(dir, &summary).map_err(record_err)?;

@@ -93,6 +93,13 @@ impl LatencyRecords {
         out
     }
 
+    /// Empties every histogram (keeping its memory).
+    pub fn reset(&mut self) {
+        for h in &mut self.h {
+            h.reset();
+        }
+    }
+
     /// `(name, histogram)` pairs in wire order.
     pub fn named(&self) -> impl Iterator<Item = (&'static str, &Histogram<u64>)> {
         HISTOGRAM_NAMES.iter().copied().zip(self.h.iter())

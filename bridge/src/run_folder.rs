@@ -158,29 +158,62 @@ pub fn digests(dir: &Path) -> io::Result<std::collections::BTreeMap<String, File
     Ok(out)
 }
 
-/// Writes every histogram as one tagged entry of an HdrHistogram interval
-/// log (`latency.hlog`: V2 deflate-compressed, base64), which HdrHistogram's
-/// own tools (HistogramLogProcessor, the plotters) read. Values are in ns.
+/// Writes `latency.hlog`, an HdrHistogram interval log: for every
+/// `interval` of the run's wall time, one entry per histogram (tagged with
+/// its name) of the steps that woke in it, rebuilt from the flight log after
+/// the run, so the loop spends nothing on it.
 pub fn write_interval_log(
     dir: &Path,
-    records: &LatencyRecords,
+    log: &crate::flight_log::FlightLogReader,
     started: std::time::SystemTime,
-    wall: std::time::Duration,
+    interval: std::time::Duration,
 ) -> io::Result<()> {
     use hdrhistogram::serialization::interval_log::{IntervalLogWriterBuilder, Tag};
     use hdrhistogram::serialization::V2DeflateSerializer;
+    use std::time::Duration;
+    let interval_ns = (interval.as_nanos() as u64).max(1);
+    let dt = log.header().dt_ns;
     let mut bytes = Vec::new();
     let mut serializer = V2DeflateSerializer::new();
     {
-        let mut log = IntervalLogWriterBuilder::new()
+        let mut out = IntervalLogWriterBuilder::new()
             .add_comment("[Histogram log format version 1.3]")
-            .add_comment("qrm-hil plant latency records, values in ns, one entry per histogram for the whole run")
+            .add_comment(&format!(
+                "qrm-hil plant latency records, values in ns (ages in steps), one entry per histogram per {} s of wall time",
+                interval.as_secs_f64()
+            ))
             .with_start_time(started)
             .with_base_time(started)
             .begin_log_with(&mut bytes, &mut serializer)?;
-        for (name, h) in records.named() {
-            log.write_histogram(h, std::time::Duration::ZERO, wall, Tag::new(name))
+        let mut h = crate::records::LatencyRecords::new();
+        let mut write = |h: &crate::records::LatencyRecords, index: u64, length_ns: u64| {
+            for (name, hist) in h.named() {
+                out.write_histogram(
+                    hist,
+                    Duration::from_nanos(index * interval_ns),
+                    Duration::from_nanos(length_ns),
+                    Tag::new(name),
+                )
                 .map_err(|e| io::Error::other(format!("{e}")))?;
+            }
+            Ok::<(), io::Error>(())
+        };
+        let mut t0 = None;
+        let mut current = 0;
+        let mut last_ns = 0;
+        for r in log.records() {
+            let t0 = *t0.get_or_insert(r.woke_ns);
+            let index = r.woke_ns.saturating_sub(t0) / interval_ns;
+            if index != current {
+                write(&h, current, interval_ns)?;
+                h.reset();
+                current = index;
+            }
+            crate::export::record_step(&mut h, &r, dt);
+            last_ns = r.woke_ns.saturating_sub(t0);
+        }
+        if t0.is_some() {
+            write(&h, current, (last_ns - current * interval_ns).max(1))?;
         }
     }
     // The column legend HdrHistogram's Java writer puts before the entries.
