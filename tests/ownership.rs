@@ -10,24 +10,17 @@ use std::time::Duration;
 use common::{instance, scratch, Proc};
 
 fn plant(inst: &str, record: &std::path::Path, damper: &str, seconds: &str) -> Proc {
-    Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            inst,
-            "--damper",
-            damper,
-            "--duration-s",
-            seconds,
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-            "--json",
-        ],
-    )
+    let rec = record.to_str().unwrap();
+    common::demo_plant(&[
+        "--instance",
+        inst,
+        "--record",
+        rec,
+        "--damper",
+        damper,
+        "--duration-s",
+        seconds,
+    ])
 }
 
 fn control(inst: &str, extra: &[&str]) -> Proc {

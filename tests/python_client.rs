@@ -182,21 +182,8 @@ fn the_python_recorder_yields_numpy_batches_of_every_sample() {
     let dir = scratch("py-recorder");
     let inst = instance("pyrec");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--duration-s",
-            "2",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let rec = record.to_str().unwrap();
+    let plant = common::demo_plant(&["--instance", &inst, "--record", rec, "--duration-s", "2"]);
     let script = "import sys\n\
                   from qrm_client import PlantClient\n\
                   c = PlantClient(sys.argv[1], 'qrm-py-recorder')\n\

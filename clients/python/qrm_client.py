@@ -92,6 +92,18 @@ class TakenOver(RuntimeError):
     """Another client took the source over (TAKE_OVER)."""
 
 
+def _starved(deadline, timeout_s: float):
+    """Called every ~1000 empty polls: starts the timeout, or raises Timeout past it, and yields the
+    core once (a lockstep loop never gets here; a waiting one shares its core)."""
+    now = time.monotonic()
+    if deadline is None:
+        return now + timeout_s
+    if now > deadline:
+        raise Timeout(f"no new sample within {timeout_s} s")
+    time.sleep(0)
+    return deadline
+
+
 class _OwnerWatch:
     """Whether this client's commands on one source are the ones applied, as the samples say."""
 
@@ -184,12 +196,7 @@ class PlantClient:
                     return p
             polls += 1
             if polls & 1023 == 0:
-                now = time.monotonic()
-                if deadline is None:
-                    deadline = now + timeout_s
-                elif now > deadline:
-                    raise Timeout(f"no new sample within {timeout_s} s")
-                time.sleep(0)
+                deadline = _starved(deadline, timeout_s)
 
     def samples(self, timeout_s: float = 5.0, batch: int = 0):
         """Every new sample until the plant's last (`FINAL`) one:
@@ -228,12 +235,7 @@ class PlantClient:
                 if s is None:
                     polls += 1
                     if polls & 1023 == 0:
-                        now = time.monotonic()
-                        if deadline is None:
-                            deadline = now + timeout_s
-                        elif now > deadline:
-                            raise Timeout(f"no new sample within {timeout_s} s")
-                        time.sleep(0)
+                        deadline = _starved(deadline, timeout_s)
                     continue
                 polls, deadline = 0, None
                 p = s.payload().contents

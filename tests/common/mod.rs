@@ -246,23 +246,17 @@ pub fn a_second_controller_is_told_the_owner(test: &str, controller: &mut Comman
     let dir = scratch(test);
     let inst = instance(test);
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--damper",
-            "external",
-            "--duration-s",
-            "3",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let rec = record.to_str().unwrap();
+    let plant = demo_plant(&[
+        "--instance",
+        &inst,
+        "--record",
+        rec,
+        "--damper",
+        "external",
+        "--duration-s",
+        "3",
+    ]);
     let owner = Proc::spawn(
         "owner",
         &[
