@@ -11,6 +11,7 @@
 //! owner or not, and on the service of an internal source too. A second
 //! publisher becomes the owner only with `TAKE_OVER`.
 
+use crate::ports::publisher_pid;
 use crate::safety::SourceCounts;
 use crate::step_loop::SourceKind;
 use crate::wire::{command_flags, DamperCommand, RoadCommand, PROTOCOL_VERSION};
@@ -240,10 +241,13 @@ impl<T: Command> SourceIntake<T> {
         if !self.warned_foreign {
             self.warned_foreign = true;
             qrm_protocol::note!(
-                "qrm plant: a second {} publisher ({origin:x}) is sending while the first ({owner:x}) is \
+                "qrm plant: a second {} publisher (process {}) is sending while the owner (process {}) is \
                  alive; its commands are dropped (counts.{}.foreign_publisher) and the samples name the \
                  owner, so its client stops; `--take-over` takes a source over",
-                self.kind, self.kind
+                self.kind,
+                publisher_pid(origin),
+                publisher_pid(owner),
+                self.kind
             );
         }
     }
@@ -252,8 +256,11 @@ impl<T: Command> SourceIntake<T> {
     fn take_over(&mut self, origin: u128, owner: u128) {
         self.counts.taken_over += 1;
         qrm_protocol::note!(
-            "qrm plant: publisher {origin:x} takes the {} source over from {owner:x} (counts.{}.taken_over)",
-            self.kind, self.kind
+            "qrm plant: process {} takes the {} source over from process {} (counts.{}.taken_over)",
+            publisher_pid(origin),
+            self.kind,
+            publisher_pid(owner),
+            self.kind
         );
         self.owner = Some(origin);
         self.owner_changed = true;
