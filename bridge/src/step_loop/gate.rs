@@ -87,28 +87,43 @@ fn poll<T: Transport>(
     busy: bool,
     published_up_to: u64,
 ) {
-    // An internal source's service is drained too: an e-stop request on it
-    // is obeyed like any other.
-    let road_external = road.external();
-    while let Some((c, origin)) = ports.take_road() {
-        if road_external {
+    if road.external() {
+        while let Some((c, origin)) = ports.take_road() {
             road.intake.offer(c, origin, now, busy, published_up_to);
-        } else {
+        }
+    }
+    if damper.external() {
+        while let Some((c, origin)) = ports.take_damper() {
+            damper.intake.offer(c, origin, now, busy, published_up_to);
+        }
+    }
+}
+
+/// Drains the services of the sources the plant runs itself, once a step
+/// (not in the polling loops, where it would slow the sight of an answer):
+/// an e-stop request there is obeyed like any other.
+#[inline]
+fn drain_internal<T: Transport>(ports: &T, road: &mut Input<Plate>, damper: &mut Input<Damper>) {
+    if !road.external() {
+        while let Some((c, origin)) = ports.take_road() {
             road.intake.offer_to_internal(c, origin);
         }
     }
-    let damper_external = damper.external();
-    while let Some((c, origin)) = ports.take_damper() {
-        if damper_external {
-            damper.intake.offer(c, origin, now, busy, published_up_to);
-        } else {
+    if !damper.external() {
+        while let Some((c, origin)) = ports.take_damper() {
             damper.intake.offer_to_internal(c, origin);
         }
     }
 }
 
 impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
-    /// Drains both command services.
+    /// Drains the services of internal sources (for e-stop requests).
+    #[inline]
+    pub(super) fn drain_internal_sources(&mut self) {
+        drain_internal(self.ports, &mut self.road, &mut self.damper);
+    }
+
+    /// Drains the external sources' command services.
     #[inline]
     pub(super) fn poll_sources(&mut self, now: u64, busy: bool, published_up_to: u64) {
         poll(

@@ -308,6 +308,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self.prepare_scenario_road(k);
         self.await_answers(k, &mut st, stop)?;
         self.note_owners();
+        self.drain_internal_sources();
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
         let row = self.integrate(&stage);
