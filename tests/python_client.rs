@@ -251,6 +251,10 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
             "--duration-s",
             "2",
             "--json",
+            "--python-realtime-hz",
+            "1000",
+            "--python-realtime-s",
+            "1",
             "--python",
         ])
         .arg(python())
@@ -260,4 +264,9 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
     let v: serde_json::Value = serde_json::from_str(&check(&out, "bench throughput")).unwrap();
     assert!(v["rust_steps_per_s"].as_f64().unwrap() > 0.0);
     assert!(v["python_steps_per_s"].as_f64().unwrap() > 0.0);
+    let rt = &v["python_realtime"];
+    assert_eq!(rt["steps"], 1000, "{rt}");
+    let age_one = rt["age_one_steps"].as_u64().unwrap();
+    assert!(age_one > 0 && age_one <= 1000, "{rt}");
+    assert!(rt["round_trip_p99_ns"].as_f64().unwrap() >= rt["round_trip_p50_ns"].as_f64().unwrap());
 }

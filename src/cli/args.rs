@@ -120,6 +120,13 @@ pub struct BenchThroughputArgs {
     /// Runs of each, interleaved with raw iceoryx2 round trips; medians are reported.
     #[arg(long, default_value_t = 3)]
     pub rounds: u32,
+    /// Also run the Python skyhook against a realtime plant at this rate [Hz] (0: not) and report
+    /// the share of steps whose torque came fresh with age 1 and the round trip percentiles.
+    #[arg(long, default_value_t = 0.0, value_name = "HZ")]
+    pub python_realtime_hz: f64,
+    /// Length of that realtime run [s].
+    #[arg(long, default_value_t = 10.0)]
+    pub python_realtime_s: f64,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

@@ -571,6 +571,75 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
         .context("no achieved_rate_hz")
 }
 
+/// What a realtime run with an external damper controller achieved.
+struct RealtimeControl {
+    steps: u64,
+    /// Steps whose torque was a fresh command answering the sample before (age 1).
+    age_one: u64,
+    round_trip_p50_ns: f64,
+    round_trip_p99_ns: f64,
+}
+
+fn realtime_control(
+    controller: &mut Command,
+    rate_hz: f64,
+    duration_s: f64,
+) -> Result<RealtimeControl> {
+    use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
+    let exe = std::env::current_exe()?;
+    let instance = format!(
+        "bench-rt-{}-{}",
+        std::process::id(),
+        monotonic_ns() % 1_000_000
+    );
+    let dir = std::env::temp_dir().join(&instance);
+    let plant = Command::new(&exe)
+        .args([
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &instance,
+        ])
+        .args(["--damper", "external", "--json", "--no-plots", "--rate-hz"])
+        .arg(rate_hz.to_string())
+        .arg("--duration-s")
+        .arg(duration_s.to_string())
+        .arg("--record")
+        .arg(&dir)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()?;
+    let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
+    let out = plant.wait_with_output()?;
+    let _ = ctl.wait_with_output();
+    let result = (|| {
+        anyhow::ensure!(
+            out.status.success(),
+            "the plant failed: {}: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout)?;
+        let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
+        let age_one = log
+            .records()
+            .filter(|r| {
+                r.bits & record_bits::DAMPER_FRESH != 0 && r.step == r.damper_answers_step + 1
+            })
+            .count() as u64;
+        let rt = &v["histograms"]["round_trip_damper_ns"];
+        Ok(RealtimeControl {
+            steps: log.len(),
+            age_one,
+            round_trip_p50_ns: rt["p50"].as_f64().unwrap_or(f64::NAN),
+            round_trip_p99_ns: rt["p99"].as_f64().unwrap_or(f64::NAN),
+        })
+    })();
+    let _ = std::fs::remove_dir_all(&dir);
+    result
+}
+
 /// `qrm bench throughput`.
 pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
     anyhow::ensure!(
@@ -606,6 +675,33 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             python.push(lockstep_steps_per_s(&mut c, a.duration_s)?);
         }
     }
+    anyhow::ensure!(
+        a.python_realtime_hz == 0.0
+            || (a.python_realtime_hz.is_finite()
+                && (10.0..=100_000.0).contains(&a.python_realtime_hz)),
+        "--python-realtime-hz = {} is not allowed: 0 (off) or in [10, 100000] Hz",
+        a.python_realtime_hz
+    );
+    anyhow::ensure!(
+        a.python_realtime_s.is_finite()
+            && a.python_realtime_s > 0.0
+            && a.python_realtime_s <= 3600.0,
+        "--python-realtime-s = {} is not allowed: must be in (0, 3600] s",
+        a.python_realtime_s
+    );
+    let realtime = match (&a.python, a.python_realtime_hz > 0.0) {
+        (Some(py), true) => {
+            let mut c = Command::new(std::path::absolute(py)?);
+            c.arg("skyhook.py").current_dir("clients/python");
+            Some(realtime_control(
+                &mut c,
+                a.python_realtime_hz,
+                a.python_realtime_s,
+            )?)
+        }
+        (None, true) => anyhow::bail!("--python-realtime-hz needs --python PYTHON"),
+        _ => None,
+    };
     let raw_p50_ns = median(raw);
     let goal = 0.7e9 / raw_p50_ns;
     let rust_med = median(rust.clone());
@@ -615,7 +711,10 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             "{}",
             json!({"rust_steps_per_s": rust_med, "rust_runs": rust, "python_steps_per_s": python_med,
                    "python_runs": python, "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
-                   "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds})
+                   "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds,
+                   "python_realtime": realtime.as_ref().map(|r| json!({"rate_hz": a.python_realtime_hz,
+                       "duration_s": a.python_realtime_s, "steps": r.steps, "age_one_steps": r.age_one,
+                       "round_trip_p50_ns": r.round_trip_p50_ns, "round_trip_p99_ns": r.round_trip_p99_ns}))})
         );
     } else {
         println!(
@@ -634,6 +733,18 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         if let Some(p) = python_med {
             println!("  Python clients/python/skyhook.py: {p:.0} steps/s (goal 100000)");
         }
+    }
+    if let Some(r) = realtime.as_ref().filter(|_| !a.json) {
+        let share = 100.0 * r.age_one as f64 / r.steps.max(1) as f64;
+        println!(
+            "realtime {} Hz, {} s, Python skyhook: {share:.2} % of {} steps with a fresh torque of age 1 (goal 99.9 %); \
+             round trip (publish to its answer at the plant, the Python step included) p50 {:.1} us p99 {:.1} us",
+            a.python_realtime_hz,
+            a.python_realtime_s,
+            r.steps,
+            r.round_trip_p50_ns / 1e3,
+            r.round_trip_p99_ns / 1e3
+        );
     }
     Ok(())
 }
