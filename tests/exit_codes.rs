@@ -8,15 +8,7 @@ mod common;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{instance, scratch, QRM};
-
-fn qrm(args: &[&str]) -> std::process::Output {
-    Command::new(QRM)
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap()
-}
+use common::{instance, qrm, scratch, QRM};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()

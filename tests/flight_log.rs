@@ -7,15 +7,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-use common::{check, instance, scratch, signal, Proc, QRM};
-
-fn qrm(args: &[&str]) -> std::process::Output {
-    Command::new(QRM)
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .unwrap()
-}
+use common::{check, instance, qrm, scratch, signal, Proc};
 
 fn csv_rows(path: &Path) -> Vec<String> {
     std::fs::read_to_string(path)

@@ -13,10 +13,10 @@
 mod common;
 
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use common::{instance, scratch, QRM};
+use common::{instance, scratch, Proc, QRM};
 use qrm_bridge::flight_log::FlightLogReader;
 
 const PERIOD_NS: u64 = 1_000_000;
@@ -48,18 +48,6 @@ fn as_nobody(iox: &Path, args: &[&str]) -> Command {
     .args(args)
     .current_dir(env!("CARGO_MANIFEST_DIR"));
     c
-}
-
-fn finish(mut c: std::process::Child, limit: Duration) -> Output {
-    let t0 = std::time::Instant::now();
-    while c.try_wait().unwrap().is_none() {
-        if t0.elapsed() > limit {
-            let _ = c.kill();
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    c.wait_with_output().unwrap()
 }
 
 #[test]
@@ -150,7 +138,7 @@ fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
         }
         std::thread::sleep(Duration::from_millis(80));
     }
-    let out = finish(plant, Duration::from_secs(30));
+    let out = Proc(Some(plant), "plant").finish(Duration::from_secs(30));
     assert!(
         out.status.success(),
         "{}",
@@ -196,14 +184,16 @@ fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
             )),
         "{err}"
     );
-    let (k, worst) = log
+    let (k, worst, compute, slack) = log
         .records()
-        .map(|r| (r.step, r.compute_ns + r.slack_ns))
-        .max_by_key(|&(_, t)| t)
+        .map(|r| (r.step, r.compute_ns + r.slack_ns, r.compute_ns, r.slack_ns))
+        .max_by_key(|&(_, t, _, _)| t)
         .unwrap();
     eprintln!(
-        "longest step with its slack: {:.1} us (step {k})",
-        worst as f64 / 1e3
+        "longest step with its slack: {:.1} us (step {k}: compute {:.1} us, slack {:.1} us)",
+        worst as f64 / 1e3,
+        compute as f64 / 1e3,
+        slack as f64 / 1e3
     );
     assert!(
         worst < 2 * PERIOD_NS,

@@ -463,13 +463,18 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         &setup.equilibrium,
     );
     let exported = export_csvs(&reader, &folder.dir, Some(metrics))?;
+    crate::run_folder::write_interval_log(&folder.dir, &reader, started, HLOG_INTERVAL).map_err(
+        |source| PlantError::Record {
+            dir: folder.dir.clone(),
+            source,
+        },
+    )?;
     let run = FinishedRun {
         steps_planned: steps,
         outcome,
         rows: exported.rows,
         ride: exported.ride,
         log_records,
-        started,
         realtime_setup,
     };
     finish_folder(opts, &scenario, &folder.dir, run)
@@ -482,12 +487,11 @@ struct FinishedRun {
     rows: u64,
     ride: Option<RideSummary>,
     log_records: u64,
-    started: std::time::SystemTime,
     realtime_setup: Vec<String>,
 }
 
-/// The `.hgrm`s, `latency.hlog`, and last `summary.json` with every file's
-/// length and SHA-256.
+/// The `.hgrm`s, and last `summary.json` with every file's length and
+/// SHA-256.
 fn finish_folder(
     opts: &PlantOptions,
     scenario: &Scenario,
@@ -500,10 +504,6 @@ fn finish_folder(
     };
     let records = &run.outcome.records;
     crate::run_folder::write_histograms(dir, records).map_err(record_err)?;
-    let log = FlightLogReader::open(&dir.join(flight_log::FILE_NAME))
-        .map_err(|e| record_err(std::io::Error::other(e.to_string())))?;
-    crate::run_folder::write_interval_log(dir, &log, run.started, HLOG_INTERVAL)
-        .map_err(record_err)?;
     let files = crate::run_folder::digests(dir).map_err(record_err)?;
     let (summary, records) = summarize(opts, scenario, run, files)?;
     write_summary(dir, &summary).map_err(record_err)?;

@@ -21,8 +21,7 @@ use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
 use qrm_bridge::ports::{ClientPorts, PlantPorts};
 use qrm_bridge::records::Hist;
 use qrm_bridge::step_loop::{
-    wait_for_sources, EndReason, Mode, Offline, RunConfig, RunOutcome, Source, SourceKind,
-    StepLoop, Transport,
+    wait_for_sources, EndReason, Mode, Offline, RunConfig, RunOutcome, Source, StepLoop, Transport,
 };
 use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_plant::{Params, Scenario, Setup};
@@ -81,8 +80,8 @@ impl Transport for Attributed<'_> {
         inside(|| self.0.damper_publishers())
     }
     // Not attributed: the owner lookup is the plant's code and must not allocate.
-    fn publisher_pid(&self, kind: SourceKind, origin: u128) -> Option<u32> {
-        self.0.publisher_pid(kind, origin)
+    fn publisher_pid(&self, origin: u128) -> Option<u32> {
+        self.0.publisher_pid(origin)
     }
 }
 

@@ -318,14 +318,13 @@ impl PlantPorts {
     pub fn damper_publishers(&self) -> usize {
         self.damper_svc.dynamic_config().number_of_publishers()
     }
+}
 
-    /// The process of publisher `origin` on `cmd/road` (`road`) or
-    /// `cmd/damper`, if it is alive. Read from the id itself (an ipc
-    /// publisher id is iceoryx2's `UniqueSystemId`, which holds the creator's
-    /// pid): no lookup, no allocation, one `kill(pid, 0)`.
-    pub fn command_publisher_pid(&self, _road: bool, origin: u128) -> Option<u32> {
-        Some(publisher_pid(origin)).filter(|&p| p != 0 && process_alive(p))
-    }
+/// The process of publisher `id`, if it is alive. Read from the id itself
+/// (an ipc publisher id is iceoryx2's `UniqueSystemId`, which holds the
+/// creator's pid): no lookup, no allocation, one `kill(pid, 0)`.
+pub fn live_publisher_pid(id: u128) -> Option<u32> {
+    Some(publisher_pid(id)).filter(|&p| p != 0 && process_alive(p))
 }
 
 /// The process that created the ipc publisher (or node, subscriber) `id`.
@@ -504,26 +503,20 @@ fn refuse_other_user(
     Ok(())
 }
 
-/// A client's side of an instance: it opens what the plant created.
-pub struct ClientPorts {
-    /// Receives [`SensorSample`]s (latest value).
-    pub sensors: Sub<SensorSample>,
-    /// Wakes on every sample; only for clients that wait on events (every
-    /// listener costs the plant a notification syscall per sample).
-    pub tick: Option<Listener<ipc::Service>>,
-    /// The service names.
-    pub names: ServiceNames,
+/// An instance's services opened, no port of ours on them yet.
+struct Opened {
+    names: ServiceNames,
     node: Node<ipc::Service>,
+    tick_svc: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+    sensors_svc: iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        ipc::Service,
+        SensorSample,
+        (),
+    >,
 }
 
-impl ClientPorts {
-    /// Opens `sensors` (and a `tick` listener when `listen`) of `instance`
-    /// under a node named `node_name`.
-    pub fn open(
-        instance: &str,
-        node_name: &str,
-        listen: bool,
-    ) -> Result<ClientPorts, ServiceError> {
+impl Opened {
+    fn services(instance: &str, node_name: &str) -> Result<Opened, ServiceError> {
         let names = ServiceNames::new(instance)?;
         let node = node(node_name)?;
         // The plant creates its services one after another: any of them
@@ -547,6 +540,79 @@ impl ClientPorts {
             })?;
         // Before any port of ours exists, which the plant would try to open.
         refuse_other_user(&sensors_svc, instance)?;
+        Ok(Opened {
+            names,
+            node,
+            tick_svc,
+            sensors_svc,
+        })
+    }
+}
+
+/// Whether a plant runs on `instance` (its services exist, of this user),
+/// without a port the plant would have to connect to.
+pub fn probe_plant(instance: &str, node_name: &str) -> Result<(), ServiceError> {
+    Opened::services(instance, node_name).map(|_| ())
+}
+
+/// A monitor's side of an instance: a subscriber on `stats` only. A
+/// subscriber on `sensors` would cost the plant, in its step, the setting up
+/// of one more connection (a fraction of a millisecond, measured up to
+/// several on a loaded VM); `stats` is published in the plant's slack.
+pub struct StatsPort {
+    /// The newest snapshot (buffer 1).
+    pub stats: Sub<LatencySnapshot>,
+    // Declared last: the port drops before its node.
+    _node: Node<ipc::Service>,
+}
+
+impl StatsPort {
+    /// Opens `stats` of `instance` under a node named `node_name`.
+    pub fn open(instance: &str, node_name: &str) -> Result<StatsPort, ServiceError> {
+        let o = Opened::services(instance, node_name)?;
+        let stats = o
+            .node
+            .service_builder(&service_name(&o.names.stats)?)
+            .publish_subscribe::<LatencySnapshot>()
+            .open()
+            .map_err(iox(format!("open {}", o.names.stats)))?
+            .subscriber_builder()
+            .buffer_size(1)
+            .create()
+            .map_err(iox("stats subscriber"))?;
+        Ok(StatsPort {
+            stats,
+            _node: o.node,
+        })
+    }
+}
+
+/// A client's side of an instance: it opens what the plant created.
+pub struct ClientPorts {
+    /// Receives [`SensorSample`]s (latest value).
+    pub sensors: Sub<SensorSample>,
+    /// Wakes on every sample; only for clients that wait on events (every
+    /// listener costs the plant a notification syscall per sample).
+    pub tick: Option<Listener<ipc::Service>>,
+    /// The service names.
+    pub names: ServiceNames,
+    node: Node<ipc::Service>,
+}
+
+impl ClientPorts {
+    /// Opens `sensors` (and a `tick` listener when `listen`) of `instance`
+    /// under a node named `node_name`.
+    pub fn open(
+        instance: &str,
+        node_name: &str,
+        listen: bool,
+    ) -> Result<ClientPorts, ServiceError> {
+        let Opened {
+            names,
+            node,
+            tick_svc,
+            sensors_svc,
+        } = Opened::services(instance, node_name)?;
         Ok(ClientPorts {
             sensors: sensors_svc
                 .subscriber_builder()

@@ -526,7 +526,15 @@ pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
     Ok(())
 }
 
-fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64> {
+/// Runs a plant of the demo scenario with an external damper and `extra`
+/// flags, recording into a scratch folder, against `controller` (given the
+/// instance as its last argument); `read` takes the plant's summary and the
+/// run folder, which is removed afterwards.
+fn plant_with_controller<R>(
+    controller: &mut Command,
+    extra: &[String],
+    read: impl FnOnce(&Value, &std::path::Path) -> Result<R>,
+) -> Result<R> {
     let exe = std::env::current_exe()?;
     let instance = format!(
         "bench-tp-{}-{}",
@@ -541,15 +549,12 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
             "config/scenarios/demo.toml",
             "--instance",
             &instance,
-            "--mode",
-            "lockstep",
             "--damper",
             "external",
             "--json",
             "--no-plots",
         ])
-        .arg("--duration-s")
-        .arg(duration_s.to_string())
+        .args(extra)
         .arg("--record")
         .arg(&dir)
         .stdout(Stdio::piped())
@@ -558,17 +563,32 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
     let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
     let out = plant.wait_with_output()?;
     let _ = ctl.wait_with_output();
+    let result = (|| {
+        anyhow::ensure!(
+            out.status.success(),
+            "the plant failed: {}: {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let v: Value = serde_json::from_slice(&out.stdout)?;
+        read(&v, &dir)
+    })();
     let _ = std::fs::remove_dir_all(&dir);
-    anyhow::ensure!(
-        out.status.success(),
-        "the plant failed: {}: {}",
-        out.status,
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let v: Value = serde_json::from_slice(&out.stdout)?;
-    v["achieved_rate_hz"]
-        .as_f64()
-        .context("no achieved_rate_hz")
+    result
+}
+
+fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64> {
+    let extra = [
+        "--mode".into(),
+        "lockstep".into(),
+        "--duration-s".into(),
+        duration_s.to_string(),
+    ];
+    plant_with_controller(controller, &extra, |v, _| {
+        v["achieved_rate_hz"]
+            .as_f64()
+            .context("no achieved_rate_hz")
+    })
 }
 
 /// What a realtime run with an external damper controller achieved.
@@ -586,41 +606,13 @@ fn realtime_control(
     duration_s: f64,
 ) -> Result<RealtimeControl> {
     use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
-    let exe = std::env::current_exe()?;
-    let instance = format!(
-        "bench-rt-{}-{}",
-        std::process::id(),
-        monotonic_ns() % 1_000_000
-    );
-    let dir = std::env::temp_dir().join(&instance);
-    let plant = Command::new(&exe)
-        .args([
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &instance,
-        ])
-        .args(["--damper", "external", "--json", "--no-plots", "--rate-hz"])
-        .arg(rate_hz.to_string())
-        .arg("--duration-s")
-        .arg(duration_s.to_string())
-        .arg("--record")
-        .arg(&dir)
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
-    let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
-    let out = plant.wait_with_output()?;
-    let _ = ctl.wait_with_output();
-    let result = (|| {
-        anyhow::ensure!(
-            out.status.success(),
-            "the plant failed: {}: {}",
-            out.status,
-            String::from_utf8_lossy(&out.stderr)
-        );
-        let v: Value = serde_json::from_slice(&out.stdout)?;
+    let extra = [
+        "--rate-hz".into(),
+        rate_hz.to_string(),
+        "--duration-s".into(),
+        duration_s.to_string(),
+    ];
+    plant_with_controller(controller, &extra, |v, dir| {
         let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
         let age_one = log
             .records()
@@ -635,9 +627,7 @@ fn realtime_control(
             round_trip_p50_ns: rt["p50"].as_f64().unwrap_or(f64::NAN),
             round_trip_p99_ns: rt["p99"].as_f64().unwrap_or(f64::NAN),
         })
-    })();
-    let _ = std::fs::remove_dir_all(&dir);
-    result
+    })
 }
 
 /// `qrm bench throughput`.

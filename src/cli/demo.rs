@@ -62,8 +62,8 @@ pub fn run(a: &DemoArgs) -> Result<()> {
         if let Some(st) = plant.try_wait()? {
             bail!("the plant did not start ({st}); its error is above");
         }
-        match qrm_bridge::ports::ClientPorts::open(&instance, "qrm-demo-probe", false) {
-            Ok(_) => break,
+        match qrm_bridge::ports::probe_plant(&instance, "qrm-demo-probe") {
+            Ok(()) => break,
             Err(qrm_bridge::ports::ServiceError::NoPlant(_))
                 if t0.elapsed() < std::time::Duration::from_secs(30) =>
             {

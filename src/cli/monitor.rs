@@ -5,7 +5,7 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::ports::{ClientPorts, ServiceError};
+use qrm_bridge::ports::{ServiceError, StatsPort};
 use qrm_bridge::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
 use serde_json::json;
 
@@ -120,8 +120,8 @@ pub fn run(a: &MonitorArgs) -> Result<()> {
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-monitor-{}", std::process::id());
     let t0 = Instant::now();
-    let ports = loop {
-        match ClientPorts::open(&a.instance, &node, false) {
+    let port = loop {
+        match StatsPort::open(&a.instance, &node) {
             Ok(p) => break p,
             Err(ServiceError::NoPlant(_)) if t0.elapsed() < timeout => {
                 std::thread::sleep(Duration::from_millis(20))
@@ -129,9 +129,7 @@ pub fn run(a: &MonitorArgs) -> Result<()> {
             Err(e) => return Err(e).context("cannot open the plant's services"),
         }
     };
-    let stats = ports
-        .stats_subscriber()
-        .context("cannot subscribe to stats")?;
+    let stats = &port.stats;
     let stop = qrm_bridge::signals::install();
     let live = !a.json && std::io::stdout().is_terminal();
     let (mut shown, mut last_publish, mut last_new) = (0u64, 0u64, Instant::now());

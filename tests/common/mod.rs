@@ -92,6 +92,15 @@ impl Drop for Proc {
     }
 }
 
+/// `qrm ARGS` from the repository root, to completion.
+pub fn qrm(args: &[&str]) -> Output {
+    Command::new(QRM)
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .unwrap()
+}
+
 pub fn check(out: &Output, what: &str) -> String {
     assert!(
         out.status.success(),

@@ -384,7 +384,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
                 step: k,
                 cause: TripCause::Requested {
                     source,
-                    pid: self.ports.publisher_pid(source, r.origin).unwrap_or(0),
+                    pid: self.ports.publisher_pid(r.origin).unwrap_or(0),
                     from_owner: r.from_owner
                         && match source {
                             SourceKind::Road => self.road.external(),

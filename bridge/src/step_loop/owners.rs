@@ -6,7 +6,6 @@
 use super::{StepLoop, Transport};
 use crate::clock::Clock;
 use crate::flight_log::StepSink;
-use crate::step_loop::SourceKind;
 use crate::wire::{split_id, SensorSample};
 
 /// How often the slack checks that each owner is still alive \[ns\].
@@ -48,19 +47,19 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     #[inline]
     pub(super) fn note_owners(&mut self) {
         if self.road.intake.take_owner_change() {
-            self.owners.road = self.resolve(SourceKind::Road, self.road.intake.owner());
+            self.owners.road = self.resolve(self.road.intake.owner());
         }
         if self.damper.intake.take_owner_change() {
-            self.owners.damper = self.resolve(SourceKind::Damper, self.damper.intake.owner());
+            self.owners.damper = self.resolve(self.damper.intake.owner());
         }
     }
 
     #[cold]
-    fn resolve(&self, kind: SourceKind, id: Option<u128>) -> Owner {
+    fn resolve(&self, id: Option<u128>) -> Owner {
         match id {
             Some(id) => Owner {
                 id,
-                pid: self.ports.publisher_pid(kind, id).unwrap_or(0),
+                pid: self.ports.publisher_pid(id).unwrap_or(0),
             },
             None => Owner::default(),
         }
@@ -75,17 +74,11 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// Releases owners that are gone.
     pub(super) fn check_owners_alive(&mut self, now_ns: u64) {
         self.owners.next_check_ns = now_ns + LIVENESS_INTERVAL_NS;
-        let road = self.owners.road.id;
-        if road != 0 && self.ports.publisher_pid(SourceKind::Road, road).is_none() {
+        let gone = |id: u128| id != 0 && self.ports.publisher_pid(id).is_none();
+        if gone(self.owners.road.id) {
             self.road.intake.release();
         }
-        let damper = self.owners.damper.id;
-        if damper != 0
-            && self
-                .ports
-                .publisher_pid(SourceKind::Damper, damper)
-                .is_none()
-        {
+        if gone(self.owners.damper.id) {
             self.damper.intake.release();
         }
         self.note_owners();

@@ -193,7 +193,7 @@ impl<F: FnMut(&SensorSample) -> (Vec<RoadCommand>, Vec<DamperCommand>)> Transpor
     fn damper_publishers(&self) -> usize {
         1
     }
-    fn publisher_pid(&self, _: SourceKind, _: u128) -> Option<u32> {
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
         Some(4242)
     }
 }

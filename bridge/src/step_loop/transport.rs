@@ -1,6 +1,5 @@
 //! The IPC side of the loop: the plant's iceoryx2 ports, or nothing offline.
 
-use super::SourceKind;
 use crate::ports::PlantPorts;
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
@@ -18,9 +17,8 @@ pub trait Transport {
     fn road_publishers(&self) -> usize;
     /// Publishers on `cmd/damper`.
     fn damper_publishers(&self) -> usize;
-    /// The process of publisher `origin` on the command service of `kind`
-    /// (`None`: not connected any more).
-    fn publisher_pid(&self, kind: SourceKind, origin: u128) -> Option<u32>;
+    /// The process of command publisher `origin`, if it is alive.
+    fn publisher_pid(&self, origin: u128) -> Option<u32>;
 }
 
 impl Transport for PlantPorts {
@@ -55,8 +53,8 @@ impl Transport for PlantPorts {
     fn damper_publishers(&self) -> usize {
         PlantPorts::damper_publishers(self)
     }
-    fn publisher_pid(&self, kind: SourceKind, origin: u128) -> Option<u32> {
-        self.command_publisher_pid(kind == SourceKind::Road, origin)
+    fn publisher_pid(&self, origin: u128) -> Option<u32> {
+        crate::ports::live_publisher_pid(origin)
     }
 }
 
@@ -81,7 +79,7 @@ impl Transport for Offline {
     fn damper_publishers(&self) -> usize {
         0
     }
-    fn publisher_pid(&self, _: SourceKind, _: u128) -> Option<u32> {
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
         None
     }
 }
