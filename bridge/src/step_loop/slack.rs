@@ -36,9 +36,17 @@ impl Telemetry {
         now_ns.saturating_sub(self.last_ns) >= self.interval_ns
     }
 
-    /// Room before a deadline that slack work needs now \[ns\].
-    fn budget_ns(&self) -> u64 {
-        (2 * self.worst_ns).max(MIN_BUDGET_NS)
+    /// Room before a deadline that slack work needs now \[ns\]: twice
+    /// its recent worst, but never more than half a period, so that one
+    /// slow call (an iceoryx2 connection set up inside a send, a
+    /// preemption) cannot postpone the work for ever.
+    fn budget_ns(&self, period_ns: u64) -> u64 {
+        (2 * self.worst_ns).min(period_ns / 2).max(MIN_BUDGET_NS)
+    }
+
+    /// The work was postponed: its recent worst fades all the same.
+    fn postponed(&mut self) {
+        self.worst_ns -= self.worst_ns / 16;
     }
 }
 
@@ -62,7 +70,10 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         let now = match self.gate.next_deadline_ns() {
             Some(deadline) => match self.room_before(k, now, deadline) {
                 Some(now) => now,
-                None => return,
+                None => {
+                    self.telemetry.postponed();
+                    return;
+                }
             },
             None => now,
         };
@@ -96,7 +107,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             now = self.clock.now_ns();
             self.poll_sources(now, true, k);
         }
-        (deadline.saturating_sub(now) > self.telemetry.budget_ns()).then_some(now)
+        let budget = self.telemetry.budget_ns(self.gate.period_ns());
+        (deadline.saturating_sub(now) > budget).then_some(now)
     }
 
     /// Publishes a `stats` snapshot.

@@ -461,3 +461,60 @@ fn a_command_can_request_the_e_stop() {
     );
     assert_eq!(rows.len(), 5);
 }
+
+/// A transport whose first `stats` send takes 5 ms, as iceoryx2's setup of
+/// a new subscriber's connection inside a send can on a loaded machine.
+struct SlowFirstStats<'a> {
+    clock: &'a FakeClock,
+    stats: std::cell::Cell<u32>,
+}
+
+impl Transport for SlowFirstStats<'_> {
+    fn publish_sample(&self, _: &SensorSample) -> bool {
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        None
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {
+        if self.stats.get() == 0 {
+            self.clock.advance(5 * DT);
+        }
+        self.stats.set(self.stats.get() + 1);
+    }
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        0
+    }
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
+        None
+    }
+}
+
+#[test]
+fn one_slow_stats_send_does_not_stop_the_stats() {
+    let (plant, internal) = flat_plant();
+    let cfg = config(
+        Mode::Realtime,
+        2_000,
+        Source::Internal,
+        Source::Internal,
+        OverrunPolicy::Skip {},
+    );
+    let clock = FakeClock::new(1_000_000_000);
+    let t = SlowFirstStats {
+        clock: &clock,
+        stats: Default::default(),
+    };
+    let (out, _) =
+        StepLoop::new(plant, internal, &cfg, &t, &clock, Vec::new()).run(&AtomicBool::new(false));
+    assert_eq!(out.end, EndReason::Completed);
+    // 2 s at one snapshot per 100 ms: 20, less the ones the slow one cost.
+    let sent = t.stats.get();
+    assert!(sent >= 17, "{sent} snapshots in 2 s");
+}
