@@ -1,7 +1,9 @@
-//! The Python client (clients/python) on the PyPI iceoryx2 package, pinned
-//! at 0.10.0 in a venv: its ctypes twins match the Rust layout, and its
-//! skyhook controller drives the plant in lockstep (bit for bit against the
-//! internal skyhook) and in realtime.
+//! The Python client (clients/python) on both of its backends: the native
+//! module (the Rust client through PyO3, `pip install ./clients/python`) and
+//! the pure-Python one on the PyPI iceoryx2 package, pinned at 0.10.0, used
+//! from the source folder as a machine without a Rust toolchain would. Its
+//! ctypes twins match the Rust layout, and its skyhook controller drives the
+//! plant in lockstep (bit for bit against the internal skyhook) and in realtime.
 
 mod common;
 
@@ -12,20 +14,18 @@ use std::time::Duration;
 
 use common::{check, instance, scratch, Proc, QRM};
 
-/// The venv's python: $QRM_PYTHON, or target/qrm-py-venv made on first use
-/// (`.ci/run` makes it before the tests).
+/// The venv's python: $QRM_PYTHON, or target/qrm-py-venv made on first use,
+/// with iceoryx2==0.10.0, numpy and this repository's `qrm_client` package
+/// (`.ci/run` makes it before the tests; here the package is built into a
+/// target folder of its own, so as not to wait on this test run's cargo).
 fn python() -> &'static PathBuf {
     static PY: OnceLock<PathBuf> = OnceLock::new();
     PY.get_or_init(|| {
         if let Ok(p) = std::env::var("QRM_PYTHON") {
             return PathBuf::from(p);
         }
-        let venv = Path::new(QRM)
-            .parent()
-            .unwrap()
-            .parent()
-            .unwrap()
-            .join("qrm-py-venv");
+        let target = Path::new(QRM).parent().unwrap().parent().unwrap();
+        let venv = target.join("qrm-py-venv");
         let py = venv.join("bin/python");
         if !py.exists() {
             let ok = Command::new("python3")
@@ -37,11 +37,15 @@ fn python() -> &'static PathBuf {
                 .success();
             assert!(ok, "python3 -m venv failed");
         }
-        let probe = Command::new(&py)
-            .args(["-c", "import iceoryx2, numpy"])
-            .status()
-            .unwrap();
-        if !probe.success() {
+        let has = |module: &str| {
+            Command::new(&py)
+                .args(["-c", &format!("import {module}")])
+                .current_dir(target)
+                .status()
+                .unwrap()
+                .success()
+        };
+        if !has("iceoryx2, numpy") {
             let ok = Command::new(&py)
                 .args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0", "numpy"])
                 .status()
@@ -49,8 +53,46 @@ fn python() -> &'static PathBuf {
                 .success();
             assert!(ok, "pip install iceoryx2==0.10.0 numpy failed");
         }
+        if !has("qrm_client._native") {
+            eprintln!("building the qrm_client package into {}", venv.display());
+            let ok = Command::new(&py)
+                .args(["-m", "pip", "install", "-q"])
+                .arg(repo().join("clients/python"))
+                .env("CARGO_TARGET_DIR", target.join("qrm-py-build"))
+                .status()
+                .unwrap()
+                .success();
+            assert!(ok, "pip install ./clients/python failed");
+        }
         py
     })
+}
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// Which `qrm_client` a Python process imports.
+#[derive(Debug, Clone, Copy)]
+enum Backend {
+    /// The installed package, native module required.
+    Native,
+    /// The source folder on PYTHONPATH, no native module there: the
+    /// pure-Python backend, as without a Rust toolchain.
+    PureFromSource,
+}
+
+/// `python ARGS` in clients/python, importing `backend`.
+fn py(backend: Backend) -> Command {
+    let mut c = Command::new(python());
+    c.current_dir(client_dir());
+    match backend {
+        Backend::Native => c.env("QRM_CLIENT_BACKEND", "native"),
+        Backend::PureFromSource => c
+            .env_remove("QRM_CLIENT_BACKEND")
+            .env("PYTHONPATH", client_dir().join("python")),
+    };
+    c
 }
 
 fn client_dir() -> PathBuf {
@@ -62,11 +104,11 @@ fn the_ctypes_twins_have_the_rust_layout() {
     use qrm_bridge::wire::{DamperCommand, RoadCommand, SensorSample};
     use std::mem::{offset_of, size_of};
     let script = "import qrm_client as q\n\
+                  assert q.BACKEND == 'pure', q.BACKEND\n\
                   for c in (q.SensorSampleV2, q.RoadCommandV2, q.DamperCommandV2):\n\
                   \x20   print(c.type_name(), __import__('ctypes').sizeof(c), ' '.join(f'{n}={getattr(c, n).offset}' for n, _ in c._fields_))\n";
-    let out = Command::new(python())
+    let out = py(Backend::PureFromSource)
         .args(["-c", script])
-        .current_dir(client_dir())
         .output()
         .unwrap();
     let text = check(&out, "python layout");
@@ -113,6 +155,19 @@ fn the_ctypes_twins_have_the_rust_layout() {
         offset_of!(SensorSample, overruns)
     );
     assert!(text.contains(&tail), "{text}");
+    // The native module's samples have the twins' fields, in wire order.
+    let out = py(Backend::Native)
+        .args([
+            "-c",
+            "import qrm_client as q, qrm_client._native as n\n\
+             assert q.BACKEND == 'native', q.BACKEND\n\
+             assert list(n.SAMPLE_FIELDS) == [f for f, _ in q.SensorSampleV2._fields_], n.SAMPLE_FIELDS\n\
+             assert n.SAMPLE_BYTES == 208 and n.PROTOCOL_VERSION == q.PROTOCOL_VERSION\n\
+             assert all(hasattr(n.Sample, f) for f in n.SAMPLE_FIELDS)\n",
+        ])
+        .output()
+        .unwrap();
+    check(&out, "native fields");
 }
 
 fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> serde_json::Value {
@@ -133,21 +188,28 @@ fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> serde_json::Valu
     ];
     args.extend_from_slice(mode);
     let plant = Proc::spawn("plant", &args);
-    let out = Command::new(python())
+    let out = py(Backend::Native)
         .arg("skyhook.py")
         .arg(&inst)
-        .current_dir(client_dir())
         .output()
         .unwrap();
-    check(&out, "skyhook.py");
+    let text = check(&out, "skyhook.py");
+    assert!(text.contains("step cost p50"), "{text}");
     serde_json::from_str(&check(&plant.finish(Duration::from_secs(120)), "plant")).unwrap()
 }
 
 #[test]
-fn the_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
-    let mut py = Command::new(python());
-    py.arg("skyhook.py").current_dir(client_dir());
-    common::external_skyhook_matches_offline("pylock", &mut py);
+fn the_native_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
+    let mut c = py(Backend::Native);
+    c.arg("skyhook.py");
+    common::external_skyhook_matches_offline("pylock-native", &mut c);
+}
+
+#[test]
+fn the_pure_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
+    let mut c = py(Backend::PureFromSource);
+    c.arg("skyhook.py");
+    common::external_skyhook_matches_offline("pylock-pure", &mut c);
 }
 
 #[test]
@@ -178,9 +240,18 @@ fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
 }
 
 #[test]
-fn the_python_recorder_yields_numpy_batches_of_every_sample() {
-    let dir = scratch("py-recorder");
-    let inst = instance("pyrec");
+fn the_native_python_recorder_yields_numpy_batches_of_every_sample() {
+    recorder_yields_every_sample(Backend::Native, "pyrec-native");
+}
+
+#[test]
+fn the_pure_python_recorder_yields_numpy_batches_of_every_sample() {
+    recorder_yields_every_sample(Backend::PureFromSource, "pyrec-pure");
+}
+
+fn recorder_yields_every_sample(backend: Backend, test: &str) {
+    let dir = scratch(test);
+    let inst = instance(test);
     let record = dir.join("run");
     let rec = record.to_str().unwrap();
     let plant = common::demo_plant(&["--instance", &inst, "--record", rec, "--duration-s", "2"]);
@@ -191,11 +262,7 @@ fn the_python_recorder_yields_numpy_batches_of_every_sample() {
                   \x20   assert a.dtype.itemsize == 208 and len(a) <= 250\n\
                   \x20   for r in a:\n\
                   \x20       print(int(r['step']), repr(float(r['z_m'])), repr(float(r['beta_rad'])), len(a))\n";
-    let out = Command::new(python())
-        .args(["-c", script, &inst])
-        .current_dir(client_dir())
-        .output()
-        .unwrap();
+    let out = py(backend).args(["-c", script, &inst]).output().unwrap();
     let text = check(&out, "recorder");
     check(&plant.finish(Duration::from_secs(20)), "plant");
     let rows: Vec<(u64, f64, f64, usize)> = text
@@ -236,10 +303,137 @@ fn the_python_recorder_yields_numpy_batches_of_every_sample() {
 
 #[test]
 fn a_second_python_controller_is_told_the_owner() {
-    let mut c = Command::new(python());
-    c.arg(client_dir().join("skyhook.py"));
-    let err = common::a_second_controller_is_told_the_owner("py-second", &mut c);
-    assert!(err.contains("NotOwner"), "{err}");
+    for (backend, test) in [
+        (Backend::Native, "py-second-native"),
+        (Backend::PureFromSource, "py-second-pure"),
+    ] {
+        let mut c = py(backend);
+        c.arg(client_dir().join("skyhook.py"));
+        let err = common::a_second_controller_is_told_the_owner(test, &mut c);
+        assert!(err.contains("NotOwner"), "{backend:?}: {err}");
+    }
+}
+
+#[test]
+fn the_backend_choice_is_checked() {
+    let out = py(Backend::PureFromSource)
+        .env("QRM_CLIENT_BACKEND", "native")
+        .args(["-c", "import qrm_client"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("QRM_CLIENT_BACKEND=native") && err.contains("pip install ./clients/python"),
+        "{err}"
+    );
+    let out = py(Backend::Native)
+        .env("QRM_CLIENT_BACKEND", "fast")
+        .args(["-c", "import qrm_client"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("QRM_CLIENT_BACKEND='fast' is not allowed"),
+        "{err}"
+    );
+}
+
+#[test]
+fn the_native_module_refuses_bad_arguments_by_name() {
+    let inst = instance("py-bad-args");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "2",
+        "--mode",
+        "realtime",
+    ]);
+    let script = "import sys, qrm_client as q\n\
+                  def refused(f, *words):\n\
+                  \x20   try:\n\
+                  \x20       f()\n\
+                  \x20   except (ValueError, RuntimeError) as e:\n\
+                  \x20       assert all(w in str(e) for w in words), str(e)\n\
+                  \x20       return\n\
+                  \x20   raise AssertionError(f'{words} accepted')\n\
+                  refused(lambda: q.PlantClient(sys.argv[1], wait='fast'), 'wait', 'poll, event, hybrid')\n\
+                  refused(lambda: q.PlantClient(sys.argv[1], connect_timeout_s=float('nan')), 'connect_timeout_s')\n\
+                  try:\n\
+                  \x20   q.PlantClient('nobody-' + sys.argv[1], connect_timeout_s=0.2)\n\
+                  \x20   raise AssertionError('no NoPlant')\n\
+                  except q.NoPlant as e:\n\
+                  \x20   assert 'nobody-' in str(e)\n\
+                  c = q.PlantClient(sys.argv[1], damper=False)\n\
+                  refused(lambda: c.send(torque_nm=1.0), 'no sample to answer yet')\n\
+                  refused(lambda: c.next_sample(timeout_s=-1), 'timeout_s = -1', '> 0')\n\
+                  refused(lambda: c.samples(batch=-3), 'batch = -3', '>= 1')\n\
+                  s = c.next_sample()\n\
+                  refused(lambda: c.reaction_ns(1.5), 'q = 1.5')\n\
+                  b = bytes(s)\n\
+                  assert len(b) == 208 and int.from_bytes(b[8:16], 'little') == s.step\n\
+                  for s in c.samples():\n\
+                  \x20   pass\n\
+                  assert s.flags & q.FINAL\n\
+                  try:\n\
+                  \x20   c.next_sample(timeout_s=0.3)\n\
+                  \x20   raise AssertionError('no Timeout')\n\
+                  except q.Timeout as e:\n\
+                  \x20   assert 'no new sample' in str(e)\n\
+                  print('ok')\n";
+    let out = py(Backend::Native)
+        .args(["-c", script, &inst])
+        .output()
+        .unwrap();
+    assert!(check(&out, "native arguments").contains("ok"));
+    check(&plant.finish(Duration::from_secs(20)), "plant");
+}
+
+#[test]
+fn a_waiting_native_client_obeys_ctrl_c() {
+    // A lockstep plant waiting for an answer that never comes: the client
+    // waits for the next sample in Rust, with the GIL released.
+    let inst = instance("py-sigint");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
+    ]);
+    let script = "import sys, time, qrm_client as q\n\
+                  c = q.PlantClient(sys.argv[1])\n\
+                  c.next_sample()\n\
+                  print('waiting', flush=True)\n\
+                  t0 = time.monotonic()\n\
+                  try:\n\
+                  \x20   while True:\n\
+                  \x20       c.next_sample(timeout_s=30)\n\
+                  except KeyboardInterrupt:\n\
+                  \x20   print(f'interrupted after {time.monotonic() - t0:.3f} s', flush=True)\n";
+    let mut child = py(Backend::Native)
+        .args(["-c", script, &inst])
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    std::io::BufRead::read_line(&mut stdout, &mut line).unwrap();
+    assert_eq!(line.trim(), "waiting");
+    std::thread::sleep(Duration::from_millis(700));
+    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
+    let t0 = std::time::Instant::now();
+    let status = child.wait().unwrap();
+    let waited = t0.elapsed();
+    line.clear();
+    std::io::Read::read_to_string(&mut stdout, &mut line).unwrap();
+    assert!(status.success(), "{status}: {line}");
+    assert!(line.contains("interrupted after"), "{line}");
+    // Seen within a signal check (50 ms), far before the 30 s timeout.
+    assert!(waited < Duration::from_secs(5), "{waited:?}");
+    let _ = plant.finish(Duration::from_secs(20));
 }
 
 #[test]
@@ -263,10 +457,18 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
         .unwrap();
     let v: serde_json::Value = serde_json::from_str(&check(&out, "bench throughput")).unwrap();
     assert!(v["rust_steps_per_s"].as_f64().unwrap() > 0.0);
-    assert!(v["python_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["python_native_steps_per_s"].as_f64().unwrap() > 0.0);
+    assert!(v["python_pure_steps_per_s"].as_f64().unwrap() > 0.0);
     let rt = &v["python_realtime"];
     assert_eq!(rt["steps"], 1000, "{rt}");
     let age_one = rt["age_one_steps"].as_u64().unwrap();
     assert!(age_one > 0 && age_one <= 1000, "{rt}");
     assert!(rt["round_trip_p99_ns"].as_f64().unwrap() >= rt["round_trip_p50_ns"].as_f64().unwrap());
+    let (p50, p99) = (
+        rt["step_cost_p50_ns"].as_u64().unwrap(),
+        rt["step_cost_p99_ns"].as_u64().unwrap(),
+    );
+    assert!(p50 > 0 && p99 >= p50, "{rt}");
+    let floor = rt["lone_spinner_stalled_period_share"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&floor), "{rt}");
 }

@@ -28,6 +28,8 @@ def main() -> int:
         print(f"skyhook.py: {type(e).__name__}: {e}", file=sys.stderr)
         return 1
     print(f"skyhook.py: answered {answered} samples ({answered / (time.monotonic() - t0):.0f} per second)")
+    if plant.backend == "native":  # its own cost per step, sample taken to torque sent
+        print(f"skyhook.py: step cost p50 {plant.reaction_ns(0.5)} ns p99 {plant.reaction_ns(0.99)} ns")
     return 0
 
 

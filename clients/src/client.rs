@@ -6,7 +6,7 @@ use hdrhistogram::Histogram;
 use qrm_plant::State;
 use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
 use qrm_protocol::histogram::HIGHEST_NS;
-use qrm_protocol::ports::{ClientPorts, Pub, ServiceError};
+use qrm_protocol::ports::{ClientPorts, Pub, ServiceError, Sub};
 use qrm_protocol::wire::{
     command_flags, sensor_flags, DamperCommand, RoadCommand, SensorSample, OWNERSHIP_GRACE_SAMPLES,
     PROTOCOL_VERSION,
@@ -169,6 +169,7 @@ pub struct PlantClient {
     instance: String,
     node_name: String,
     ports: ClientPorts,
+    recorder: Option<Sub<SensorSample>>,
     wait: SampleWait,
     road: Option<Pub<RoadCommand>>,
     damper: Option<Pub<DamperCommand>>,
@@ -200,6 +201,7 @@ impl PlantClient {
             instance: instance.to_string(),
             node_name: node_name.to_string(),
             ports,
+            recorder: None,
             wait,
             road: None,
             damper: None,
@@ -231,6 +233,7 @@ impl PlantClient {
             self.wait == SampleWait::Event,
             timeout,
         )?;
+        self.recorder = None;
         self.last_step = None;
         self.final_seen = false;
         self.dt_ns = 0;
@@ -295,6 +298,69 @@ impl PlantClient {
     /// Receipt of a sample to the command answering it sent \[ns\], one entry per command.
     pub fn reaction(&self) -> &Histogram<u64> {
         &self.reaction
+    }
+
+    /// The newest sample if one newer than the last returned is there now,
+    /// without waiting (a caller with its own wait loop, e.g. the Python module).
+    #[inline]
+    pub fn try_next_sample(&mut self) -> Result<Option<SensorSample>, ClientError> {
+        self.try_take()
+    }
+
+    /// Whether the last sample returned came from a lockstep plant (its
+    /// next sample follows this client's answer at once).
+    pub fn last_was_lockstep(&self) -> bool {
+        self.last_lockstep
+    }
+
+    /// How this client waits for samples.
+    pub fn wait(&self) -> SampleWait {
+        self.wait
+    }
+
+    /// Recorder mode, for data work: fills `out` with consecutive samples
+    /// (every one the plant publishes, from a subscriber of its own with
+    /// the largest buffer, not only the newest) until it is full or the
+    /// plant's last (`FINAL`) sample; returns how many were written and
+    /// whether the last one was final. A gap in `step` means the caller
+    /// did not keep up. Polls, yielding the core when nothing comes.
+    pub fn record_into(
+        &mut self,
+        out: &mut [SensorSample],
+        timeout: Duration,
+    ) -> Result<(usize, bool), ClientError> {
+        if self.recorder.is_none() {
+            self.recorder = Some(self.ports.recorder_subscriber()?);
+        }
+        let recorder = self.recorder.as_ref().expect("made above");
+        let timeout_ns = timeout.as_nanos() as u64;
+        let mut n = 0;
+        let mut idle_since = None;
+        while n < out.len() {
+            match recorder.receive() {
+                Ok(Some(s)) => {
+                    let s = *s.payload();
+                    if s.version != PROTOCOL_VERSION {
+                        return Err(ClientError::WrongVersion(s.version));
+                    }
+                    out[n] = s;
+                    n += 1;
+                    idle_since = None;
+                    if s.flags & sensor_flags::FINAL != 0 {
+                        return Ok((n, true));
+                    }
+                }
+                _ => {
+                    let now = monotonic_ns();
+                    let since = *idle_since.get_or_insert(now);
+                    if now - since > timeout_ns {
+                        return Err(ClientError::Timeout(timeout));
+                    }
+                    std::thread::yield_now();
+                }
+            }
+        }
+        Ok((n, false))
     }
 
     fn try_take(&mut self) -> Result<Option<SensorSample>, ClientError> {

@@ -649,6 +649,21 @@ impl ClientPorts {
             .map_err(iox(format!("publisher on {service}")))
     }
 
+    /// A second subscriber on `sensors` with the largest buffer the service
+    /// allows (16): a recorder that reads a batch at
+    /// a time misses none of the samples as long as it keeps up.
+    pub fn recorder_subscriber(&self) -> Result<Sub<SensorSample>, ServiceError> {
+        self.node
+            .service_builder(&service_name(&self.names.sensors)?)
+            .publish_subscribe::<SensorSample>()
+            .open()
+            .map_err(iox(format!("open {}", self.names.sensors)))?
+            .subscriber_builder()
+            .buffer_size(MAX_BUFFER)
+            .create()
+            .map_err(iox("sensors recorder subscriber"))
+    }
+
     /// A subscriber on `stats` (buffer 1: the newest snapshot).
     pub fn stats_subscriber(&self) -> Result<Sub<LatencySnapshot>, ServiceError> {
         self.node

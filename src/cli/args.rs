@@ -114,9 +114,13 @@ pub struct BenchThroughputArgs {
     /// Sim time per run [s] (1 kHz steps).
     #[arg(long, default_value_t = 20.0)]
     pub duration_s: f64,
-    /// A python with iceoryx2==0.10.0, to measure clients/python/skyhook.py too.
+    /// A python with the qrm_client package (`pip install ./clients/python`) and iceoryx2==0.10.0,
+    /// to measure clients/python/skyhook.py on both backends too.
     #[arg(long, value_name = "PYTHON")]
     pub python: Option<PathBuf>,
+    /// Measure only the native Python backend, not the pure-Python one as well.
+    #[arg(long)]
+    pub no_pure_python: bool,
     /// Runs of each, interleaved with raw iceoryx2 round trips; medians are reported.
     #[arg(long, default_value_t = 3)]
     pub rounds: u32,

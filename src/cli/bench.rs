@@ -533,7 +533,7 @@ pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
 fn plant_with_controller<R>(
     controller: &mut Command,
     extra: &[String],
-    read: impl FnOnce(&Value, &std::path::Path) -> Result<R>,
+    read: impl FnOnce(&Value, &std::path::Path, &str) -> Result<R>,
 ) -> Result<R> {
     let exe = std::env::current_exe()?;
     let instance = format!(
@@ -560,9 +560,13 @@ fn plant_with_controller<R>(
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()?;
-    let ctl = controller.arg(&instance).stdout(Stdio::null()).spawn()?;
+    let ctl = controller
+        .arg(&instance)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::inherit())
+        .spawn()?;
     let out = plant.wait_with_output()?;
-    let _ = ctl.wait_with_output();
+    let ctl_out = ctl.wait_with_output()?;
     let result = (|| {
         anyhow::ensure!(
             out.status.success(),
@@ -571,7 +575,7 @@ fn plant_with_controller<R>(
             String::from_utf8_lossy(&out.stderr)
         );
         let v: Value = serde_json::from_slice(&out.stdout)?;
-        read(&v, &dir)
+        read(&v, &dir, &String::from_utf8_lossy(&ctl_out.stdout))
     })();
     let _ = std::fs::remove_dir_all(&dir);
     result
@@ -584,7 +588,7 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
         "--duration-s".into(),
         duration_s.to_string(),
     ];
-    plant_with_controller(controller, &extra, |v, _| {
+    plant_with_controller(controller, &extra, |v, _, _| {
         v["achieved_rate_hz"]
             .as_f64()
             .context("no achieved_rate_hz")
@@ -596,8 +600,48 @@ struct RealtimeControl {
     steps: u64,
     /// Steps whose torque was a fresh command answering the sample before (age 1).
     age_one: u64,
+    /// Steps without such a command, where the plant itself woke more than
+    /// half a period late in that step or the one before (the machine took
+    /// the time, not the controller).
+    missed_plant_late: u64,
     round_trip_p50_ns: f64,
     round_trip_p99_ns: f64,
+    /// The controller's own cost per step (sample taken to command sent),
+    /// as it reports it (`step cost p50 N ns p99 N ns`), if it does.
+    step_cost_ns: Option<(u64, u64)>,
+}
+
+/// The machine's own floor at `rate_hz`: the share of periods in which one
+/// thread, spinning alone on the clock for `seconds`, lost the CPU for over
+/// half a period (the VM or the kernel took it; no controller or plant does
+/// better than the CPU it is given).
+fn stalled_period_share(rate_hz: f64, seconds: f64) -> f64 {
+    let period = (1e9 / rate_hz) as u64;
+    let periods = ((seconds * rate_hz) as usize).max(1);
+    let mut stalled = vec![false; periods];
+    let t0 = monotonic_ns();
+    let end = t0 + periods as u64 * period;
+    let mut last = t0;
+    while last < end {
+        let now = monotonic_ns();
+        if now - last > period / 2 {
+            // Every period the stall touched lost half of itself or more.
+            let from = ((last - t0) / period) as usize;
+            let to = (((now - t0) / period) as usize).min(periods - 1);
+            stalled[from..=to].iter_mut().for_each(|p| *p = true);
+        }
+        last = now;
+    }
+    stalled.iter().filter(|&&p| p).count() as f64 / periods as f64
+}
+
+/// `step cost p50 N ns p99 N ns` in a controller's output.
+fn step_cost(out: &str) -> Option<(u64, u64)> {
+    let line = out.lines().find(|l| l.contains("step cost p50"))?;
+    let mut nums = line
+        .split_whitespace()
+        .filter_map(|w| w.parse::<u64>().ok());
+    Some((nums.next()?, nums.next()?))
 }
 
 fn realtime_control(
@@ -612,20 +656,27 @@ fn realtime_control(
         "--duration-s".into(),
         duration_s.to_string(),
     ];
-    plant_with_controller(controller, &extra, |v, dir| {
+    let half_period_ns = (0.5e9 / rate_hz) as u64;
+    plant_with_controller(controller, &extra, |v, dir, ctl_out| {
         let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
-        let age_one = log
-            .records()
-            .filter(|r| {
-                r.bits & record_bits::DAMPER_FRESH != 0 && r.step == r.damper_answers_step + 1
-            })
-            .count() as u64;
+        let (mut age_one, mut missed_plant_late, mut late_before) = (0, 0, false);
+        for r in log.records() {
+            let late = r.wakeup_latency_ns > half_period_ns;
+            if r.bits & record_bits::DAMPER_FRESH != 0 && r.step == r.damper_answers_step + 1 {
+                age_one += 1;
+            } else if r.step > 0 && (late || late_before) {
+                missed_plant_late += 1;
+            }
+            late_before = late;
+        }
         let rt = &v["histograms"]["round_trip_damper_ns"];
         Ok(RealtimeControl {
             steps: log.len(),
             age_one,
+            missed_plant_late,
             round_trip_p50_ns: rt["p50"].as_f64().unwrap_or(f64::NAN),
             round_trip_p99_ns: rt["p99"].as_f64().unwrap_or(f64::NAN),
+            step_cost_ns: step_cost(ctl_out),
         })
     })
 }
@@ -645,7 +696,16 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         v.sort_by(|x, y| x.total_cmp(y));
         v[v.len() / 2]
     };
-    let (mut rust, mut python, mut raw) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut rust, mut native, mut pure, mut raw) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let skyhook = |backend: &str| -> Result<Command> {
+        let py = a.python.as_ref().context("no --python")?;
+        let mut c = Command::new(std::path::absolute(py)?);
+        c.arg("skyhook.py")
+            .current_dir("clients/python")
+            .env("QRM_CLIENT_BACKEND", backend);
+        Ok(c)
+    };
     for round in 0..a.rounds {
         // The same busy-poll ping-pong the loop bench uses, back to back.
         let h = ping_iox(
@@ -659,10 +719,11 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
             a.duration_s,
         )?);
-        if let Some(py) = &a.python {
-            let mut c = Command::new(std::path::absolute(py)?);
-            c.arg("skyhook.py").current_dir("clients/python");
-            python.push(lockstep_steps_per_s(&mut c, a.duration_s)?);
+        if a.python.is_some() {
+            native.push(lockstep_steps_per_s(&mut skyhook("native")?, a.duration_s)?);
+            if !a.no_pure_python {
+                pure.push(lockstep_steps_per_s(&mut skyhook("pure")?, a.duration_s)?);
+            }
         }
     }
     anyhow::ensure!(
@@ -680,31 +741,43 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         a.python_realtime_s
     );
     let realtime = match (&a.python, a.python_realtime_hz > 0.0) {
-        (Some(py), true) => {
-            let mut c = Command::new(std::path::absolute(py)?);
-            c.arg("skyhook.py").current_dir("clients/python");
-            Some(realtime_control(
-                &mut c,
+        (Some(_), true) => Some((
+            realtime_control(
+                &mut skyhook("native")?,
                 a.python_realtime_hz,
                 a.python_realtime_s,
-            )?)
-        }
+            )?,
+            stalled_period_share(a.python_realtime_hz, a.python_realtime_s.min(5.0)),
+        )),
         (None, true) => anyhow::bail!("--python-realtime-hz needs --python PYTHON"),
         _ => None,
     };
     let raw_p50_ns = median(raw);
     let goal = 0.7e9 / raw_p50_ns;
     let rust_med = median(rust.clone());
-    let python_med = (!python.is_empty()).then(|| median(python.clone()));
+    let native_med = (!native.is_empty()).then(|| median(native.clone()));
+    let pure_med = (!pure.is_empty()).then(|| median(pure.clone()));
+    let runs = |v: &[f64]| {
+        v.iter()
+            .map(|v| format!("{v:.0}"))
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
     if a.json {
         println!(
             "{}",
-            json!({"rust_steps_per_s": rust_med, "rust_runs": rust, "python_steps_per_s": python_med,
-                   "python_runs": python, "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
+            json!({"rust_steps_per_s": rust_med, "rust_runs": rust,
+                   "python_native_steps_per_s": native_med, "python_native_runs": native,
+                   "python_pure_steps_per_s": pure_med, "python_pure_runs": pure,
+                   "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
                    "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds,
-                   "python_realtime": realtime.as_ref().map(|r| json!({"rate_hz": a.python_realtime_hz,
+                   "python_realtime": realtime.as_ref().map(|(r, floor)| json!({"rate_hz": a.python_realtime_hz,
+                       "lone_spinner_stalled_period_share": floor,
                        "duration_s": a.python_realtime_s, "steps": r.steps, "age_one_steps": r.age_one,
-                       "round_trip_p50_ns": r.round_trip_p50_ns, "round_trip_p99_ns": r.round_trip_p99_ns}))})
+                       "missed_with_the_plant_late": r.missed_plant_late,
+                       "round_trip_p50_ns": r.round_trip_p50_ns, "round_trip_p99_ns": r.round_trip_p99_ns,
+                       "step_cost_p50_ns": r.step_cost_ns.map(|c| c.0),
+                       "step_cost_p99_ns": r.step_cost_ns.map(|c| c.1)}))})
         );
     } else {
         println!(
@@ -718,23 +791,53 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         println!(
             "  Rust `qrm control passive --wait poll`: {rust_med:.0} steps/s = {:.2} / p50 (runs: {})",
             rust_med * raw_p50_ns / 1e9,
-            rust.iter().map(|v| format!("{v:.0}")).collect::<Vec<_>>().join(", ")
+            runs(&rust)
         );
-        if let Some(p) = python_med {
-            println!("  Python clients/python/skyhook.py: {p:.0} steps/s (goal 100000)");
+        if let Some(p) = native_med {
+            println!(
+                "  Python skyhook.py, native backend: {p:.0} steps/s (goal 100000; runs: {})",
+                runs(&native)
+            );
+        }
+        if let Some(p) = pure_med {
+            println!(
+                "  Python skyhook.py, pure-Python backend: {p:.0} steps/s (runs: {})",
+                runs(&pure)
+            );
         }
     }
-    if let Some(r) = realtime.as_ref().filter(|_| !a.json) {
-        let share = 100.0 * r.age_one as f64 / r.steps.max(1) as f64;
+    if let Some((r, floor)) = realtime.as_ref().filter(|_| !a.json) {
+        // Step 0 answers nothing: the steps that can carry an age-1 torque.
+        let answerable = r.steps.saturating_sub(1).max(1);
+        let share = 100.0 * r.age_one as f64 / answerable as f64;
+        let missed = answerable - r.age_one.min(answerable);
+        let on_time = answerable - r.missed_plant_late.min(answerable);
         println!(
-            "realtime {} Hz, {} s, Python skyhook: {share:.2} % of {} steps with a fresh torque of age 1 (goal 99.9 %); \
-             round trip (publish to its answer at the plant, the Python step included) p50 {:.1} us p99 {:.1} us",
+            "realtime {} Hz, {} s, Python skyhook (native): {share:.2} % of {answerable} steps with a fresh torque of age 1 \
+             (goal 99.9 %); {missed} without, {} of them where the plant itself woke over half a period late \
+             ({:.2} % of the steps the plant made on time had one)",
             a.python_realtime_hz,
             a.python_realtime_s,
-            r.steps,
+            r.missed_plant_late,
+            100.0 * r.age_one as f64 / on_time.max(1) as f64,
+        );
+        println!(
+            "  round trip (publish to its answer at the plant) p50 {:.1} us p99 {:.1} us",
             r.round_trip_p50_ns / 1e3,
             r.round_trip_p99_ns / 1e3
         );
+        println!(
+            "  the machine: one thread spinning alone lost the CPU for over half a period in {:.3} % of periods \
+             (plant and controller each meet that)",
+            100.0 * floor
+        );
+        if let Some((p50, p99)) = r.step_cost_ns {
+            println!(
+                "  the controller's own cost per step (sample taken to torque sent) p50 {:.1} us p99 {:.1} us (goal p99 <= 20 us)",
+                p50 as f64 / 1e3,
+                p99 as f64 / 1e3
+            );
+        }
     }
     Ok(())
 }

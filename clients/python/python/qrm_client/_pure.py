@@ -1,95 +1,14 @@
-"""qrm-hil controller client in Python, on the PyPI iceoryx2 package (pinned: iceoryx2==0.10.0).
-
-ctypes twins of the wire payloads of docs/protocol.md (protocol version 2), with the same
-iceoryx2 type names as the Rust definitions, and a small PlantClient.
-"""
+"""The pure-Python backend: the client on the PyPI iceoryx2 package (pinned: iceoryx2==0.10.0), for a
+machine without a Rust toolchain. Same API as the native one (qrm_client._native), slower."""
 
 import ctypes
 import time
 
 import iceoryx2 as iox2
 
-PROTOCOL_VERSION = 2
-# Samples a client waits after its first command to be shown as the source's owner.
-OWNERSHIP_GRACE_SAMPLES = 200
-CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL = (1 << i for i in range(8))
-ESTOP_REQUEST, TAKE_OVER = 1, 2
-
-
-class SensorSampleV2(ctypes.Structure):
-    """qrm::SensorSampleV2, 208 bytes: the plant at the start of step `step`, and who owns each source."""
-
-    _fields_ = [
-        ("version", ctypes.c_uint32), ("flags", ctypes.c_uint32),
-        ("step", ctypes.c_uint64), ("sim_time_ns", ctypes.c_uint64),
-        ("publish_time_ns", ctypes.c_uint64), ("dt_ns", ctypes.c_uint64),
-        ("z_m", ctypes.c_double), ("beta_rad", ctypes.c_double), ("phi_rad", ctypes.c_double),
-        ("z_dot_m_s", ctypes.c_double), ("beta_dot_rad_s", ctypes.c_double),
-        ("phi_dot_rad_s", ctypes.c_double), ("delta_m", ctypes.c_double),
-        ("z_ddot_m_s2", ctypes.c_double), ("fz_n", ctypes.c_double), ("fx_n", ctypes.c_double),
-        ("u_m", ctypes.c_double), ("u_dot_m_s", ctypes.c_double), ("t_a_nm", ctypes.c_double),
-        ("road_seq", ctypes.c_uint64), ("damper_seq", ctypes.c_uint64), ("overruns", ctypes.c_uint64),
-        ("road_owner_lo", ctypes.c_uint64), ("road_owner_hi", ctypes.c_uint64),
-        ("damper_owner_lo", ctypes.c_uint64), ("damper_owner_hi", ctypes.c_uint64),
-        ("road_owner_pid", ctypes.c_uint32), ("damper_owner_pid", ctypes.c_uint32),
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "qrm::SensorSampleV2"
-
-
-class RoadCommandV2(ctypes.Structure):
-    """qrm::RoadCommandV2, 56 bytes: the plate at sim time `sim_time_ns`."""
-
-    _fields_ = [
-        ("version", ctypes.c_uint32), ("flags", ctypes.c_uint32),
-        ("seq", ctypes.c_uint64), ("answers_step", ctypes.c_uint64),
-        ("sim_time_ns", ctypes.c_uint64), ("sent_time_ns", ctypes.c_uint64),
-        ("u_m", ctypes.c_double), ("u_dot_m_s", ctypes.c_double),
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "qrm::RoadCommandV2"
-
-
-class DamperCommandV2(ctypes.Structure):
-    """qrm::DamperCommandV2, 40 bytes: a torque on the trailing arm [N m]."""
-
-    _fields_ = [
-        ("version", ctypes.c_uint32), ("flags", ctypes.c_uint32),
-        ("seq", ctypes.c_uint64), ("answers_step", ctypes.c_uint64),
-        ("sent_time_ns", ctypes.c_uint64), ("t_a_nm", ctypes.c_double),
-    ]
-
-    @staticmethod
-    def type_name() -> str:
-        return "qrm::DamperCommandV2"
-
-
-assert ctypes.sizeof(SensorSampleV2) == 208 and SensorSampleV2.damper_owner_pid.offset == 204
-assert ctypes.sizeof(RoadCommandV2) == 56 and RoadCommandV2.u_dot_m_s.offset == 48
-assert ctypes.sizeof(DamperCommandV2) == 40 and DamperCommandV2.t_a_nm.offset == 32
-
-
-def sample_dtype():
-    """The NumPy dtype of SensorSampleV2 (208 bytes, the same field names and offsets)."""
-    import numpy as np
-
-    return np.dtype(SensorSampleV2)
-
-
-class Timeout(Exception):
-    """No new sample within the timeout."""
-
-
-class NotOwner(RuntimeError):
-    """The plant does not apply this client's commands: another client owns the source, or none does."""
-
-
-class TakenOver(RuntimeError):
-    """Another client took the source over (TAKE_OVER)."""
+from ._errors import NoPlant, NotOwner, TakenOver, Timeout
+from ._wire import (ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2,
+                    RoadCommandV2, SensorSampleV2, sample_dtype)
 
 
 def _starved(deadline, timeout_s: float):
@@ -130,8 +49,15 @@ class _OwnerWatch:
 class PlantClient:
     """A connection to one plant instance: newest samples in, commands out."""
 
+    backend = "pure"
+
     def __init__(self, instance: str, node_name: str = "qrm-py-client", connect_timeout_s: float = 10.0,
-                 take_over: bool = False, iox_config: str = None):
+                 take_over: bool = False, iox_config: str = None, wait: str = "poll",
+                 damper: bool = True, road: bool = False):
+        # This backend always busy-polls (yielding the core when starved); the
+        # names are checked so that code written for the native backend runs.
+        if wait not in ("poll", "hybrid", "event"):
+            raise ValueError(f"wait: `{wait}` is not a wait mode: one of poll, event, hybrid")
         # The built-in iceoryx2 configuration, or the file given: never a file
         # that happens to be in the working directory (the plant does the same).
         config = iox2.config.from_file(iox2.FilePath.new(iox_config)) if iox_config else iox2.config.default()
@@ -143,27 +69,30 @@ class PlantClient:
             try:
                 sensors = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/sensors"))
                            .publish_subscribe(SensorSampleV2).open())
-                damper = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/cmd/damper"))
-                          .publish_subscribe(DamperCommandV2).open())
-                road = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/cmd/road"))
-                        .publish_subscribe(RoadCommandV2).open())
+                damper_svc = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/cmd/damper"))
+                              .publish_subscribe(DamperCommandV2).open())
+                road_svc = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/cmd/road"))
+                            .publish_subscribe(RoadCommandV2).open())
                 break
             except Exception as e:  # the plant may not be up yet
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"no plant on instance {instance!r} within {connect_timeout_s} s: {e}")
+                    raise NoPlant(f"no plant on instance {instance!r} within {connect_timeout_s} s: {e}")
                 time.sleep(0.01)
         self.sensors_service = sensors
         self.sensors = sensors.subscriber_builder().buffer_size(1).create()
         self.recorder = None
-        self.damper = damper.publisher_builder().create()
-        self.road = road.publisher_builder().create()
+        # Publishers for the sources asked for now (a lockstep plant waits for
+        # its external sources' publishers); the other one at its first send.
+        self._services = {"damper": damper_svc, "road": road_svc}
+        self.damper = damper_svc.publisher_builder().create() if damper else None
+        self.road = road_svc.publisher_builder().create() if road else None
         self.last_step = None
         self.final_seen = False
         self.last = None
         self.damper_seq = 0
         self.road_seq = 0
-        self.damper_watch = _OwnerWatch("damper", self.damper.id.value)
-        self.road_watch = _OwnerWatch("road", self.road.id.value)
+        self.damper_watch = _OwnerWatch("damper", self.damper.id.value if damper else 0)
+        self.road_watch = _OwnerWatch("road", self.road.id.value if road else 0)
 
     def next_sample(self, timeout_s: float = 5.0) -> SensorSampleV2:
         """The newest sample with a step not returned before, as a copy (busy-poll; it yields the
@@ -267,6 +196,9 @@ class PlantClient:
         self.damper_seq += 1
         if self.take_over and not self.damper_watch.owned:
             flags |= TAKE_OVER
+        if self.damper is None:
+            self.damper = self._services["damper"].publisher_builder().create()
+            self.damper_watch = _OwnerWatch("damper", self.damper.id.value)
         self.damper_watch.sent = True
         u = self.damper.loan_uninit()
         c = u.payload().contents
@@ -282,6 +214,9 @@ class PlantClient:
         """A plate command answering `answers`: u_m at sim time sim_time_ns."""
         self.road_seq += 1
         flags = TAKE_OVER if self.take_over and not self.road_watch.owned else 0
+        if self.road is None:
+            self.road = self._services["road"].publisher_builder().create()
+            self.road_watch = _OwnerWatch("road", self.road.id.value)
         self.road_watch.sent = True
         u = self.road.loan_uninit()
         c = u.payload().contents
@@ -294,3 +229,10 @@ class PlantClient:
         c.u_m = u_m
         c.u_dot_m_s = u_dot_m_s
         u.assume_init().send()
+
+    def estop(self) -> None:
+        """Asks the plant to trip its e-stop (obeyed from any publisher)."""
+        s = self.last
+        if s is None:
+            raise RuntimeError("no sample to answer yet: call next_sample() or iterate samples() first")
+        self.send_damper(s, 0.0, ESTOP_REQUEST)

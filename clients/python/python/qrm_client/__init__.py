@@ -1,0 +1,42 @@
+"""qrm-hil controller client for Python.
+
+    from qrm_client import PlantClient
+    client = PlantClient("my-instance")
+    for s in client.samples():
+        client.send(torque_nm=...)
+
+Two backends with one API: the native module (`qrm_client._native`, the Rust client through PyO3,
+installed by `pip install ./clients/python`) and, where it is not built, a pure-Python one on the PyPI
+`iceoryx2==0.10.0` package. `QRM_CLIENT_BACKEND=native` or `=pure` picks one and fails if it cannot;
+`qrm_client.BACKEND` says which is in use. The payload twins (`SensorSampleV2`, ...), the flags and
+`sample_dtype()` are the same for both.
+"""
+
+import os
+
+from ._errors import NoPlant, NotOwner, TakenOver, Timeout
+from ._wire import (CONTACT, ESTOP, ESTOP_REQUEST, FALLBACK, FINAL, LIMIT, LOCKSTEP, OVERRUN,
+                    OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, SLIP, TAKE_OVER, DamperCommandV2,
+                    RoadCommandV2, SensorSampleV2, sample_dtype)
+
+_CHOICE = os.environ.get("QRM_CLIENT_BACKEND", "")
+if _CHOICE not in ("", "native", "pure"):
+    raise ImportError(f"QRM_CLIENT_BACKEND={_CHOICE!r} is not allowed: one of native, pure (or unset)")
+
+if _CHOICE == "pure":
+    from ._pure import PlantClient
+else:
+    try:
+        from ._native import PlantClient
+    except ImportError as e:
+        if _CHOICE == "native":
+            raise ImportError(f"QRM_CLIENT_BACKEND=native, but the native module is not there ({e}): "
+                              "build it with `pip install ./clients/python`") from e
+        from ._pure import PlantClient
+
+BACKEND = PlantClient.backend if isinstance(PlantClient.backend, str) else "native"
+
+__all__ = ["PlantClient", "BACKEND", "NoPlant", "NotOwner", "TakenOver", "Timeout", "SensorSampleV2",
+           "RoadCommandV2", "DamperCommandV2", "sample_dtype", "PROTOCOL_VERSION", "OWNERSHIP_GRACE_SAMPLES",
+           "CONTACT", "SLIP", "OVERRUN", "FALLBACK", "LIMIT", "ESTOP", "LOCKSTEP", "FINAL", "ESTOP_REQUEST",
+           "TAKE_OVER"]
