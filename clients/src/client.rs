@@ -364,11 +364,13 @@ impl PlantClient {
     }
 
     fn try_take(&mut self) -> Result<Option<SensorSample>, ClientError> {
-        let mut newest = None;
-        while let Ok(Some(s)) = self.ports.sensors.receive() {
-            newest = Some(*s.payload());
-        }
-        let Some(s) = newest else { return Ok(None) };
+        // The subscriber's buffer holds one sample, the newest: one receive
+        // takes it (a second would only say "nothing", on the round trip).
+        let Ok(Some(sample)) = self.ports.sensors.receive() else {
+            return Ok(None);
+        };
+        let s = *sample.payload();
+        drop(sample);
         if s.version != PROTOCOL_VERSION {
             return Err(ClientError::WrongVersion(s.version));
         }

@@ -126,3 +126,35 @@ fn foreign_files_are_refused() {
     ));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Linux 5.14 or later: `MADV_POPULATE_WRITE` exists.
+fn kernel_populates() -> bool {
+    let release = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let mut v = release
+        .split(['.', '-'])
+        .map(|p| p.parse::<u32>().unwrap_or(0));
+    (v.next().unwrap_or(0), v.next().unwrap_or(0)) >= (5, 14)
+}
+
+#[test]
+fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
+    // A long run: past the head, the log is populated ahead in the slack.
+    let steps = 2 * (super::writer::HEAD_BYTES / RECORD_BYTES) as u64;
+    let dir = scratch("populate");
+    let path = dir.join(FILE_NAME);
+    let mut log = FlightLog::create(&path, &LogHeader::new(identity(steps)), steps).unwrap();
+    for k in 0..steps {
+        log.begin(&record(k));
+        log.commit(1);
+        if log.maintenance_due() {
+            log.maintain();
+        }
+    }
+    if kernel_populates() {
+        // The data start inside the header's page: a start there that is
+        // not page-aligned makes madvise refuse, and every page fault by hand.
+        assert_eq!(log.pages_faulted_by_hand(), 0);
+    }
+    assert_eq!(log.finish().unwrap(), steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -39,7 +39,7 @@ impl StepSink for Vec<LogRecord> {
 
 /// The head of the log faulted in when it is created, before the first
 /// step: a run of up to 262 144 steps takes no page work at all \[bytes\].
-const HEAD_BYTES: usize = 64 * 1024 * 1024;
+pub(super) const HEAD_BYTES: usize = 64 * 1024 * 1024;
 /// Beyond the head, pages faulted in ahead of the writer, in the loop's
 /// slack, so that no step takes a page fault \[bytes\].
 const AHEAD_BYTES: usize = 256 * 1024;
@@ -61,6 +61,8 @@ pub struct FlightLog {
     staged: bool,
     faulted_to: usize,
     released_to: usize,
+    /// Pages faulted in one by one, where the kernel refused to populate.
+    faulted_by_hand: usize,
     closed: bool,
 }
 
@@ -135,7 +137,9 @@ impl FlightLog {
             len: 0,
             staged: false,
             faulted_to: data_offset,
-            released_to: data_offset,
+            // The header's page is written every step (the counter): never released.
+            released_to: data_offset.div_ceil(PAGE) * PAGE,
+            faulted_by_hand: 0,
             closed: false,
         };
         log.populate((data_offset + HEAD_BYTES).min(log.map.len()));
@@ -149,11 +153,15 @@ impl FlightLog {
         if target <= self.faulted_to {
             return;
         }
-        // SAFETY: a page-aligned range inside the map.
+        // madvise wants a page-aligned start (the first data page follows the
+        // header within a page): EINVAL otherwise, and every page would be
+        // faulted in one by one below.
+        let start = self.faulted_to / PAGE * PAGE;
+        // SAFETY: a page-aligned range inside the map (the map is page-aligned).
         let rc = unsafe {
             libc::madvise(
-                self.map.as_mut_ptr().add(self.faulted_to) as *mut libc::c_void,
-                target - self.faulted_to,
+                self.map.as_mut_ptr().add(start) as *mut libc::c_void,
+                target - start,
                 MADV_POPULATE_WRITE,
             )
         };
@@ -161,6 +169,7 @@ impl FlightLog {
             self.faulted_to = target;
         }
         while self.faulted_to < target {
+            self.faulted_by_hand += 1;
             // A write, so the page is faulted in writable now rather than by a step.
             // SAFETY: inside the map; a page not yet written by any record.
             unsafe {
@@ -169,6 +178,12 @@ impl FlightLog {
             }
             self.faulted_to += PAGE;
         }
+    }
+
+    /// Pages faulted in one by one so far because the kernel refused
+    /// `MADV_POPULATE_WRITE` (before Linux 5.14); 0 where it works.
+    pub fn pages_faulted_by_hand(&self) -> usize {
+        self.faulted_by_hand
     }
 
     /// The file.

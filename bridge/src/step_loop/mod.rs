@@ -23,7 +23,7 @@ mod transport;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::{InternalInputs, Plant, RoadSample, Sample, StageInputs};
+use qrm_plant::{InternalInputs, Outputs, Plant, RoadSample, Sample, StageInputs};
 use serde::{Deserialize, Serialize};
 
 pub use end::{EndReason, SourceKind, TripCause};
@@ -304,11 +304,12 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
         let mut st = self.wait_for_deadline(k)?;
         self.publish_sample(k, &mut st);
+        // Off the round trip: work that needs no answer, while it is in flight.
         self.write_staged();
         self.prepare_scenario_road(k);
+        self.drain_internal_sources();
         self.await_answers(k, &mut st, stop)?;
         self.note_owners();
-        self.drain_internal_sources();
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
         let row = self.integrate(&stage);
@@ -443,10 +444,18 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         Ok(StageInputs::from_road(plate.value, torque.value))
     }
 
-    /// Integrates step k; returns its row (x_k and the inputs at t_k).
+    /// Integrates step k; returns its row (x_k and the inputs at t_k). The
+    /// row's outputs are left for [`Self::write_staged`] to compute, after
+    /// the next sample is out: a model evaluation off the round trip.
     #[inline]
     fn integrate(&mut self, stage: &StageInputs) -> Sample {
-        let row = self.plant.sample(&stage.start);
+        let row = Sample {
+            step: self.plant.step_index(),
+            t_ns: self.plant.step_index() * self.plant.dt_ns(),
+            state: *self.plant.state(),
+            inputs: stage.start,
+            outputs: Outputs::default(),
+        };
         self.plant.advance(stage);
         self.counts.steps += 1;
         // Offline nobody reads the sample published next: skip its outputs.
@@ -482,11 +491,13 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         done
     }
 
-    /// Writes the staged step's record into the flight log.
+    /// Writes the staged step's record into the flight log, with the row's
+    /// outputs computed now (by the same model: anything that changes the
+    /// model between steps must come after this).
     #[inline]
     fn write_staged(&mut self) {
         let Some(Staged {
-            row,
+            mut row,
             st,
             compute_ns,
             overruns,
@@ -494,6 +505,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         else {
             return;
         };
+        row.outputs = self.plant.model().outputs(&row.state, &row.inputs);
         let mut rec = LogRecord::from_sample(&row);
         rec.road_seq = st.road.seq;
         rec.road_answers_step = st.road.answers_step;
