@@ -119,5 +119,6 @@ pub fn spin_10khz(steps: u64, grace_steps: u64) -> qrm_bridge::step_loop::RunCon
         start_delay_ns: 10_000_000,
         limits: qrm_bridge::safety::Limits::none(),
         watchdog: qrm_bridge::safety::Watchdog::none(),
+        delay: qrm_plant::DelaySteps::NONE,
     }
 }

@@ -120,6 +120,10 @@ pub struct PlantConfig {
     /// State limits that trip the e-stop.
     #[serde(default)]
     pub watchdog: Watchdog,
+    /// Lockstep: injected command delays \[steps\] (`delay_steps = 3` or
+    /// `[delay_steps] damper = 2, road = 1`); the scenario's when absent.
+    #[serde(default)]
+    pub delay_steps: Option<qrm_plant::DelaySteps>,
 }
 
 fn default_mode() -> Mode {
@@ -144,6 +148,7 @@ impl Default for PlantConfig {
             realtime: RealtimeConfig::default(),
             limits: Limits::default(),
             watchdog: Watchdog::default(),
+            delay_steps: None,
         }
     }
 }
@@ -195,6 +200,22 @@ impl PlantConfig {
         Ok(cfg)
     }
 
+    /// The delays a run applies given `wanted` (this file's, a flag's or
+    /// the scenario's): only in lockstep, never on the scenario's own road.
+    pub fn delay_in_force(
+        &self,
+        wanted: qrm_plant::DelaySteps,
+    ) -> Result<qrm_plant::DelaySteps, FieldError> {
+        if wanted.any() && self.mode != Mode::Lockstep {
+            return Err(FieldError::text(
+                "delay_steps",
+                wanted.to_string(),
+                "0 in realtime (its delay is the real one); injected delays need --mode lockstep",
+            ));
+        }
+        wanted.resolve(self.road == Source::Internal)
+    }
+
     /// Checks every value.
     pub fn validate(&self) -> Result<(), FieldError> {
         if self.mode == Mode::Offline {
@@ -209,6 +230,9 @@ impl PlantConfig {
         })?;
         if let Some(r) = self.rate_hz {
             rate_to_dt_ns(r)?;
+        }
+        if let Some(d) = self.delay_steps {
+            self.delay_in_force(d)?;
         }
         if let Some(d) = self.duration_s {
             if !(d.is_finite() && d > 0.0 && d <= 1e6) {

@@ -116,6 +116,8 @@ pub struct RunSummary {
     pub wall_s: f64,
     /// Steps per wall second.
     pub achieved_rate_hz: f64,
+    /// Injected command delays \[steps\] (lockstep).
+    pub delay_steps: qrm_plant::DelaySteps,
     /// Road source.
     pub road: Source,
     /// Damper source.
@@ -244,7 +246,13 @@ fn window_within((start, end): (f64, f64), run_s: f64) -> (f64, f64) {
     (if start < end { start } else { 0.0 }, end)
 }
 
-fn run_config(cfg: &PlantConfig, dt_ns: u64, steps: u64) -> Result<RunConfig, PlantError> {
+fn run_config(
+    cfg: &PlantConfig,
+    scenario: &Scenario,
+    dt_ns: u64,
+    steps: u64,
+) -> Result<RunConfig, PlantError> {
+    let delay = cfg.delay_in_force(cfg.delay_steps.unwrap_or(scenario.delay_steps))?;
     Ok(RunConfig {
         mode: cfg.mode,
         steps,
@@ -261,6 +269,7 @@ fn run_config(cfg: &PlantConfig, dt_ns: u64, steps: u64) -> Result<RunConfig, Pl
         start_delay_ns: (cfg.realtime.start_delay_ms * 1e6) as u64,
         limits: cfg.limits,
         watchdog: cfg.watchdog,
+        delay,
     })
 }
 
@@ -408,7 +417,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     let (scenario, steps) = planned(opts)?;
     let dt_ns = scenario.dt_ns;
     let setup = Setup::new(opts.params, &scenario)?;
-    let run_cfg = run_config(cfg, dt_ns, steps)?;
+    let run_cfg = run_config(cfg, &scenario, dt_ns, steps)?;
     let identity = RunIdentity {
         instance: cfg.instance.clone(),
         mode: cfg.mode,
@@ -541,6 +550,7 @@ fn summarize(
         } else {
             0.0
         },
+        delay_steps: cfg.delay_in_force(cfg.delay_steps.unwrap_or(scenario.delay_steps))?,
         road: cfg.road,
         damper: cfg.damper,
         wait: cfg.wait_strategy()?.to_string(),

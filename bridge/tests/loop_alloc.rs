@@ -134,6 +134,12 @@ fn config(mode: Mode, damper: Source) -> RunConfig {
         // Often, so the slack's snapshots are part of what is counted.
         stats_interval_ns: 10_000_000,
         start_delay_ns: 1_000_000,
+        // Lockstep passes its commands through a delay line: counted too.
+        delay: if mode == Mode::Lockstep {
+            qrm_plant::DelaySteps::uniform(3).unwrap()
+        } else {
+            qrm_plant::DelaySteps::NONE
+        },
         ..RunConfig::offline(STEPS, 1_000_000)
     }
 }
@@ -264,8 +270,12 @@ fn the_lockstep_loop_does_not_allocate() {
 #[test]
 fn the_offline_loop_does_not_allocate() {
     let dir = scratch("off");
-    let (out, records, allocations) =
-        counted(&RunConfig::offline(STEPS, 1_000_000), &Offline, &dir);
+    // The internal controller delayed 5 steps: its delay line is counted too.
+    let cfg = RunConfig {
+        delay: qrm_plant::DelaySteps::uniform(5).unwrap(),
+        ..RunConfig::offline(STEPS, 1_000_000)
+    };
+    let (out, records, allocations) = counted(&cfg, &Offline, &dir);
     assert_eq!(out.end, EndReason::Completed);
     assert_eq!((out.counts.steps, records), (STEPS, STEPS));
     assert_eq!(

@@ -92,8 +92,8 @@ pub fn run_controller(
 }
 
 /// Plays `road` on the rig plate: answering sample k with the plate for the
-/// step the answer will act over (k in lockstep, k + 1 in realtime), on the
-/// plant's own time grid.
+/// step the answer will act over (k in lockstep, k + 1 in realtime, plus an
+/// injected delay), on the plant's own time grid.
 pub fn run_rig(
     client: &mut PlantClient,
     road: &RoadProfile,
@@ -114,7 +114,10 @@ pub fn run_rig(
         }
         let dt_ns = s.dt_ns;
         let sampler = sampler.get_or_insert_with(|| road.sampler(dt_ns as f64 / 1e9));
-        let target = if is_lockstep(&s) { s.step } else { s.step + 1 };
+        // The step this answer acts over: k in lockstep, k + 1 in realtime,
+        // later by the delay the plant injects (the samples' flags say).
+        let (road_delay, _) = qrm_protocol::wire::sensor_flags::delay_steps(s.flags);
+        let target = if is_lockstep(&s) { s.step } else { s.step + 1 } + road_delay as u64;
         let r = sampler.sample(target);
         client.send_road(&s, target * dt_ns, r.u_m, r.u_dot_m_s)?;
         n += 1;

@@ -11,6 +11,7 @@
 //! - [`study`]: the paper's parametric studies.
 
 pub mod control;
+pub mod delay;
 pub mod equilibrium;
 pub mod error;
 pub mod integrator;
@@ -30,6 +31,7 @@ pub mod toml_span;
 pub mod trajectory;
 
 pub use control::Controller;
+pub use delay::{DelayLine, DelaySteps, MAX_DELAY_STEPS};
 pub use equilibrium::{equilibrium, equilibrium_with_torque, Equilibrium, EquilibriumError};
 pub use error::FieldError;
 pub use integrator::{Heun, Integrator, IntegratorKind, Rk4, SemiImplicitEuler};

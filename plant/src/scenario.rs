@@ -9,6 +9,7 @@ use std::str::FromStr;
 use serde::{Deserialize, Serialize};
 
 use crate::control::Controller;
+use crate::delay::DelaySteps;
 use crate::error::{non_negative, positive, FieldError};
 use crate::integrator::IntegratorKind;
 use crate::road::iso8608::{load_phases, Iso8608Spec};
@@ -182,6 +183,13 @@ pub struct ScenarioFile {
     /// Ride-metric window.
     #[serde(default)]
     pub metrics: MetricsSpec,
+    /// Injected command delays (lockstep and offline; a flag overrides it).
+    #[serde(default, skip_serializing_if = "is_no_delay")]
+    pub delay_steps: DelaySteps,
+}
+
+fn is_no_delay(d: &DelaySteps) -> bool {
+    !d.any()
 }
 
 /// A validated scenario, ready to run.
@@ -207,6 +215,8 @@ pub struct Scenario {
     pub controller: Controller,
     /// Ride-metric window \[s\].
     pub metrics_window_s: (f64, f64),
+    /// Injected command delays \[steps\].
+    pub delay_steps: DelaySteps,
     /// The file as written (kept for run folders and replay).
     pub file: ScenarioFile,
 }
@@ -402,6 +412,7 @@ impl Scenario {
             road,
             controller: file.controller,
             metrics_window_s: (start, end),
+            delay_steps: file.delay_steps,
             file,
         })
     }

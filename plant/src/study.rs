@@ -390,6 +390,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
         road,
         controller: Controller::Passive {},
         metrics_window_s: window,
+        delay_steps: Default::default(),
         file: ScenarioFile {
             duration_s,
             dt_s: dt_ns as f64 / 1e9,
@@ -400,6 +401,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
             road: RoadSpec::Flat { height_m: 0.0 },
             controller: Controller::Passive {},
             metrics: MetricsSpec::default(),
+            delay_steps: Default::default(),
         },
     }
 }

@@ -35,6 +35,32 @@ pub mod sensor_flags {
     pub const LOCKSTEP: u32 = 1 << 6;
     /// The last sample of the run: the plant stops after it.
     pub const FINAL: u32 = 1 << 7;
+    /// Bits 16-23: the damper's injected delay in steps (lockstep
+    /// `--delay-steps`, see [`delay_steps`]).
+    pub const DELAY_DAMPER_SHIFT: u32 = 16;
+    /// Bits 24-31: the road's injected delay in steps.
+    pub const DELAY_ROAD_SHIFT: u32 = 24;
+    /// The largest injected delay the flags carry \[steps\].
+    pub const MAX_DELAY_STEPS: u32 = 0xff;
+
+    /// The injected delays in force, `(road, damper)` \[steps\]: in lockstep
+    /// a command answering sample k acts over step k + delay (0: today's
+    /// lockstep, k itself).
+    #[inline]
+    pub const fn delay_steps(flags: u32) -> (u32, u32) {
+        (
+            (flags >> DELAY_ROAD_SHIFT) & MAX_DELAY_STEPS,
+            (flags >> DELAY_DAMPER_SHIFT) & MAX_DELAY_STEPS,
+        )
+    }
+
+    /// The flag bits that carry `(road, damper)` delays (each at most
+    /// [`MAX_DELAY_STEPS`]).
+    #[inline]
+    pub const fn delay_bits(road: u32, damper: u32) -> u32 {
+        ((road & MAX_DELAY_STEPS) << DELAY_ROAD_SHIFT)
+            | ((damper & MAX_DELAY_STEPS) << DELAY_DAMPER_SHIFT)
+    }
 }
 
 /// Bits of the command payloads' `flags`.

@@ -303,6 +303,12 @@ pub struct PlantArgs {
     /// Longest wait for external sources to connect [s].
     #[arg(long)]
     pub connect_timeout_s: Option<f64>,
+    /// Lockstep: injected command delays [steps, 0..=255], `N` or `damper=N,road=M`: a command
+    /// answering sample k acts over step k + N (the internal controller's too; the scenario's
+    /// own road is never delayed); samples carry it in their flags. Default: plant.toml's, else
+    /// the scenario's `delay_steps`, else 0.
+    #[arg(long, value_parser = parse_delay, value_name = "N")]
+    pub delay_steps: Option<qrm_plant::DelaySteps>,
     /// Run folder (default runs/<instance>-<unix ms>). A folder that holds
     /// another run is refused unless --overwrite; it is locked for the run.
     #[arg(long, value_name = "DIR")]
@@ -504,6 +510,11 @@ pub struct SimulateArgs {
     /// road (N from its length).
     #[arg(long, value_name = "FILE")]
     pub phases: Option<PathBuf>,
+    /// Injected delay of the internal controller [steps, 0..=255]: its torque computed from
+    /// sample k acts over step k + N (torque 0 before the first); default: the scenario's
+    /// `delay_steps`.
+    #[arg(long, value_parser = parse_delay, value_name = "N")]
+    pub delay_steps: Option<qrm_plant::DelaySteps>,
     /// Trajectory CSV to write.
     #[arg(long, value_name = "FILE.csv")]
     pub out: PathBuf,
@@ -560,6 +571,10 @@ pub struct StudyArgs {
 }
 
 fn parse_integrator(s: &str) -> Result<IntegratorKind, String> {
+    s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
+}
+
+fn parse_delay(s: &str) -> Result<qrm_plant::DelaySteps, String> {
     s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
 }
 

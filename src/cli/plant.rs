@@ -141,6 +141,9 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     if let Some(v) = a.connect_timeout_s {
         c.connect_timeout_s = v;
     }
+    if let Some(d) = a.delay_steps {
+        c.delay_steps = Some(d);
+    }
     if a.no_limits {
         c.limits = Limits::none();
         c.watchdog = Watchdog::none();

@@ -67,7 +67,15 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
     let log = FlightLog::create(&log_path, &LogHeader::new(identity), steps)
         .with_context(|| format!("cannot record the run beside {}", a.out.display()))?;
     let stop = qrm_bridge::signals::install();
-    let cfg = RunConfig::offline(steps, scenario.dt_ns);
+    let delay = a
+        .delay_steps
+        .unwrap_or(scenario.delay_steps)
+        .resolve(true)
+        .context("--delay-steps")?;
+    let cfg = RunConfig {
+        delay,
+        ..RunConfig::offline(steps, scenario.dt_ns)
+    };
     let sink = Progress {
         log,
         bar: progress(steps),
@@ -148,6 +156,7 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             "dt_s": scenario.dt_s(),
             "integrator": scenario.integrator.name(),
             "inputs": scenario.inputs.name(),
+            "delay_steps": delay,
             "trajectory": a.out,
             "metrics": summary,
         });
@@ -155,11 +164,16 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
     } else {
         writeln!(
             report,
-            "{}: {steps} steps of {} s ({}, inputs {}), rover {rover}",
+            "{}: {steps} steps of {} s ({}, inputs {}{}), rover {rover}",
             a.scenario.display(),
             scenario.dt_s(),
             scenario.integrator,
-            scenario.inputs
+            scenario.inputs,
+            if delay.any() {
+                format!(", controller delayed {} steps", delay.damper)
+            } else {
+                String::new()
+            }
         )?;
         writeln!(report, "trajectory: {}", a.out.display())?;
         if let Some(png) = &a.plot {

@@ -23,7 +23,7 @@ mod transport;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::{InternalInputs, Outputs, Plant, RoadSample, Sample, StageInputs};
+use qrm_plant::{DelaySteps, InternalInputs, Outputs, Plant, RoadSample, Sample, StageInputs};
 use serde::{Deserialize, Serialize};
 
 pub use end::{EndReason, SourceKind, TripCause};
@@ -99,6 +99,9 @@ pub struct RunConfig {
     pub limits: Limits,
     /// State limits that trip the e-stop.
     pub watchdog: Watchdog,
+    /// Injected command delays \[steps\] (lockstep and offline only; the
+    /// scenario's own road is never delayed).
+    pub delay: DelaySteps,
 }
 
 impl RunConfig {
@@ -120,6 +123,7 @@ impl RunConfig {
             start_delay_ns: 0,
             limits: Limits::none(),
             watchdog: Watchdog::none(),
+            delay: DelaySteps::NONE,
         }
     }
 }
@@ -207,6 +211,8 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     road_ready: Option<(u64, [RoadSample; 3])>,
     staged: Option<Staged>,
     pending_flags: u32,
+    /// The injected delays, as every sample carries them in its flags.
+    delay_flags: u32,
     steps: u64,
     watchdog: Watchdog,
     start_ns: u64,
@@ -246,12 +252,15 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
                 cfg.road.route(),
                 Plate::new(cfg.limits.road, &start),
                 cfg.limits.road.timeout_ms,
+                cfg.delay.road,
             ),
             damper: Input::new(
                 cfg.damper.route(),
                 Damper::new(cfg.limits.damper),
                 cfg.limits.damper.timeout_ms,
+                cfg.delay.damper,
             ),
+            delay_flags: sensor_flags::delay_bits(cfg.delay.road, cfg.delay.damper),
             plant,
             feed,
             script: None,
@@ -327,8 +336,11 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         } else {
             0
         };
-        st.flags =
-            self.gate.flags() | contact_flags(&self.to_publish) | self.pending_flags | fallback;
+        st.flags = self.gate.flags()
+            | contact_flags(&self.to_publish)
+            | self.pending_flags
+            | fallback
+            | self.delay_flags;
         self.pending_flags = 0;
         let now = self.publish(st.flags);
         if !self.gate.is_realtime() {

@@ -2,7 +2,7 @@
 //! the input comes from ([`Route`]), the intake of external commands, the
 //! limits, the timeout with its fallback, and what was applied.
 
-use qrm_plant::{hold_stages, InternalInputs, Params, RoadSample, State};
+use qrm_plant::{hold_stages, DelayLine, InternalInputs, Params, RoadSample, State};
 
 use super::end::SourceKind;
 use crate::intake::{Command, Observed, SourceIntake};
@@ -142,11 +142,16 @@ pub struct Input<A: Actuator> {
     /// Fresh commands applied.
     pub commands: u64,
     timeout_ms: Option<f64>,
+    /// Injected delay of the commands (lockstep `--delay-steps`).
+    commands_line: DelayLine<Observed<A::Cmd>>,
+    /// Injected delay of the scenario's own value (the internal controller).
+    scenario_line: DelayLine<A::Value>,
 }
 
 impl<A: Actuator> Input<A> {
-    /// An input on `route`.
-    pub fn new(route: Route, actuator: A, timeout_ms: Option<f64>) -> Self {
+    /// An input on `route` whose commands (or internal values) act
+    /// `delay_steps` after the sample they answer (lockstep and offline).
+    pub fn new(route: Route, actuator: A, timeout_ms: Option<f64>, delay_steps: u32) -> Self {
         Input {
             route,
             intake: SourceIntake::new(A::KIND),
@@ -155,6 +160,8 @@ impl<A: Actuator> Input<A> {
             applied: Applied::default(),
             commands: 0,
             timeout_ms,
+            commands_line: DelayLine::new(delay_steps),
+            scenario_line: DelayLine::new(delay_steps),
         }
     }
 
@@ -167,11 +174,20 @@ impl<A: Actuator> Input<A> {
     #[inline]
     pub fn take(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
         let taken = match self.route {
-            Route::Scenario => Taken {
-                value: A::from_scenario(i),
-                no_command: false,
-                round_trip_ns: None,
-            },
+            Route::Scenario => {
+                // Computed from x_k, acting over step k + delay; before the
+                // first one acts, the source's start value holds.
+                let now = A::from_scenario(i);
+                let value = match self.scenario_line.pass(i.k, Some(now)) {
+                    Some(v) => v,
+                    None => self.actuator.idle(i.dt_s),
+                };
+                Taken {
+                    value,
+                    no_command: false,
+                    round_trip_ns: None,
+                }
+            }
             Route::Script => Taken {
                 value: A::from_script(&i.script, i.dt_s),
                 no_command: false,
@@ -186,7 +202,9 @@ impl<A: Actuator> Input<A> {
     fn take_command(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
         let mut round_trip_ns = None;
         self.applied.fresh = false;
-        if let Some(o) = self.intake.pending.take() {
+        // A command answering sample k acts over step k + delay (0: at once).
+        let arrived = self.intake.pending.take();
+        if let Some(o) = self.commands_line.pass(i.k, arrived) {
             if self.actuator.accept(&o.cmd, i, &mut self.intake.counts) {
                 self.commands += 1;
                 round_trip_ns = note_command::<A>(i, &o);

@@ -78,6 +78,7 @@ fn config(
         start_delay_ns: DT,
         limits: crate::safety::Limits::none(),
         watchdog: crate::safety::Watchdog::none(),
+        delay: qrm_plant::DelaySteps::NONE,
     }
 }
 

@@ -23,6 +23,10 @@ extern "C" {
 #define QRM_ESTOP    (1u << 5)
 #define QRM_LOCKSTEP (1u << 6)
 #define QRM_FINAL    (1u << 7)
+/* Bits 16-23 / 24-31: the damper's / road's injected delay [steps] (lockstep --delay-steps:
+ * a command answering sample k acts over step k + delay). */
+#define QRM_DELAY_DAMPER(flags) (((flags) >> 16) & 0xffu)
+#define QRM_DELAY_ROAD(flags)   (((flags) >> 24) & 0xffu)
 /* Command flags. */
 #define QRM_ESTOP_REQUEST (1u << 0)
 #define QRM_TAKE_OVER     (1u << 1)

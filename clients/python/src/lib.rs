@@ -339,7 +339,7 @@ impl PlantClient {
     /// Answers the last sample returned: a damper torque \[N m\], and/or a
     /// plate position \[m\] and velocity \[m/s\] at `sim_time_ns` (default:
     /// the step the answer acts over, the sample's own in lockstep, the
-    /// next in realtime).
+    /// next in realtime, later by an injected delay).
     #[pyo3(signature = (torque_nm=None, u_m=None, u_dot_m_s=0.0, sim_time_ns=None, flags=0))]
     fn send(
         &mut self,
@@ -355,11 +355,9 @@ impl PlantClient {
             self.send_torque(py, &s, t, flags)?;
         }
         if let Some(u) = u_m {
-            let at = sim_time_ns.unwrap_or(if s.flags & sensor_flags::LOCKSTEP != 0 {
-                s.sim_time_ns
-            } else {
-                s.sim_time_ns + s.dt_ns
-            });
+            let (road_delay, _) = sensor_flags::delay_steps(s.flags);
+            let lead = u64::from(s.flags & sensor_flags::LOCKSTEP == 0) + u64::from(road_delay);
+            let at = sim_time_ns.unwrap_or(s.sim_time_ns + lead * s.dt_ns);
             self.send_plate(py, &s, at, u, u_dot_m_s)?;
         }
         Ok(())

@@ -15,9 +15,9 @@ installed by `pip install ./clients/python`) and, where it is not built, a pure-
 import os
 
 from ._errors import NoPlant, NotOwner, TakenOver, Timeout
-from ._wire import (CONTACT, ESTOP, ESTOP_REQUEST, FALLBACK, FINAL, LIMIT, LOCKSTEP, OVERRUN,
+from ._wire import (CONTACT, DELAY_DAMPER_SHIFT, DELAY_ROAD_SHIFT, ESTOP, ESTOP_REQUEST, FALLBACK, FINAL, LIMIT, LOCKSTEP, OVERRUN,
                     OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, SLIP, TAKE_OVER, DamperCommandV2,
-                    RoadCommandV2, SensorSampleV2, sample_dtype)
+                    RoadCommandV2, SensorSampleV2, delay_steps, sample_dtype)
 
 _CHOICE = os.environ.get("QRM_CLIENT_BACKEND", "")
 if _CHOICE not in ("", "native", "pure"):
@@ -39,4 +39,4 @@ BACKEND = PlantClient.backend if isinstance(PlantClient.backend, str) else "nati
 __all__ = ["PlantClient", "BACKEND", "NoPlant", "NotOwner", "TakenOver", "Timeout", "SensorSampleV2",
            "RoadCommandV2", "DamperCommandV2", "sample_dtype", "PROTOCOL_VERSION", "OWNERSHIP_GRACE_SAMPLES",
            "CONTACT", "SLIP", "OVERRUN", "FALLBACK", "LIMIT", "ESTOP", "LOCKSTEP", "FINAL", "ESTOP_REQUEST",
-           "TAKE_OVER"]
+           "TAKE_OVER", "DELAY_DAMPER_SHIFT", "DELAY_ROAD_SHIFT", "delay_steps"]

@@ -7,7 +7,7 @@ import time
 import iceoryx2 as iox2
 
 from ._errors import NoPlant, NotOwner, TakenOver, Timeout
-from ._wire import (ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2,
+from ._wire import (DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2,
                     RoadCommandV2, SensorSampleV2, sample_dtype)
 
 
@@ -180,7 +180,7 @@ class PlantClient:
              sim_time_ns: int = None, flags: int = 0) -> None:
         """Answers the last sample returned: a damper torque [N m], and/or a plate position [m] and
         velocity [m/s] at `sim_time_ns` (default: the step the answer acts over, the sample's own in
-        lockstep, the next in realtime)."""
+        lockstep, the next in realtime, later by an injected delay)."""
         s = self.last
         if s is None:
             raise RuntimeError("no sample to answer yet: call next_sample() or iterate samples() first")
@@ -188,7 +188,8 @@ class PlantClient:
             self.send_damper(s, torque_nm, flags)
         if u_m is not None:
             if sim_time_ns is None:
-                sim_time_ns = s.sim_time_ns if s.flags & LOCKSTEP else s.sim_time_ns + s.dt_ns
+                lead = (0 if s.flags & LOCKSTEP else 1) + (s.flags >> DELAY_ROAD_SHIFT & 0xFF)
+                sim_time_ns = s.sim_time_ns + lead * s.dt_ns
             self.send_road(s, sim_time_ns, u_m, u_dot_m_s)
 
     def send_damper(self, answers: SensorSampleV2, t_a_nm: float, flags: int = 0) -> None:

@@ -8,6 +8,14 @@ PROTOCOL_VERSION = 2
 OWNERSHIP_GRACE_SAMPLES = 200
 CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL = (1 << i for i in range(8))
 ESTOP_REQUEST, TAKE_OVER = 1, 2
+# Bits 16-23 and 24-31 of a sample's flags: the damper's and the road's injected delay [steps]
+# (lockstep --delay-steps: a command answering sample k acts over step k + delay).
+DELAY_DAMPER_SHIFT, DELAY_ROAD_SHIFT = 16, 24
+
+
+def delay_steps(flags: int):
+    """The injected delays (road, damper) [steps] a sample's flags carry."""
+    return (flags >> DELAY_ROAD_SHIFT) & 0xFF, (flags >> DELAY_DAMPER_SHIFT) & 0xFF
 
 
 class SensorSampleV2(ctypes.Structure):

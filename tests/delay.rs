@@ -1,0 +1,251 @@
+//! Injected delays: a command answering sample k acts over step k + N, in
+//! lockstep (external sources and the internal controller) and offline,
+//! and a realtime run whose commands all had age 1 is a lockstep run with
+//! `--delay-steps 1`, bit for bit.
+
+mod common;
+
+use std::path::Path;
+use std::time::Duration;
+
+use common::{check, instance, qrm, scratch, Proc};
+use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
+
+const SCENARIO: &str = "config/scenarios/demo.toml";
+
+fn simulate(out: &Path, extra: &[&str]) -> Vec<u8> {
+    let mut args = vec![
+        "simulate",
+        "--scenario",
+        SCENARIO,
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend_from_slice(extra);
+    check(&qrm(&args), "simulate");
+    std::fs::read(out).unwrap()
+}
+
+/// A plant with an external skyhook (`qrm control skyhook`, the scenario's
+/// law); returns the run folder and the summary.
+fn plant_with_skyhook(
+    test: &str,
+    dir: &Path,
+    plant_args: &[&str],
+) -> (std::path::PathBuf, serde_json::Value) {
+    let inst = instance(test);
+    let record = dir.join(test);
+    let mut args = vec![
+        "plant",
+        "--scenario",
+        SCENARIO,
+        "--instance",
+        &inst,
+        "--damper",
+        "external",
+        "--record",
+        record.to_str().unwrap(),
+        "--no-plots",
+        "--json",
+    ];
+    args.extend_from_slice(plant_args);
+    let plant = Proc::spawn("plant", &args);
+    let ctl = Proc::spawn(
+        "control",
+        &[
+            "control",
+            "skyhook",
+            "--instance",
+            &inst,
+            "--wait",
+            "hybrid",
+        ],
+    );
+    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    (record, serde_json::from_str(&summary).unwrap())
+}
+
+#[test]
+fn an_external_controller_delayed_n_steps_equals_the_internal_one_delayed_offline() {
+    let dir = scratch("delay-lockstep");
+    let offline0 = simulate(&dir.join("offline0.csv"), &[]);
+    assert_eq!(
+        simulate(&dir.join("offline0b.csv"), &["--delay-steps", "0"]),
+        offline0,
+        "--delay-steps 0 is today's run"
+    );
+    let offline3 = simulate(&dir.join("offline3.csv"), &["--delay-steps", "3"]);
+    assert_ne!(offline3, offline0, "a delay changes the run");
+    for (n, offline) in [("0", &offline0), ("3", &offline3)] {
+        let (run, v) = plant_with_skyhook(
+            &format!("lock{n}"),
+            &dir,
+            &["--mode", "lockstep", "--delay-steps", n],
+        );
+        assert_eq!(v["delay_steps"], n.parse::<u64>().unwrap(), "{v}");
+        let traj = std::fs::read(run.join("trajectory.csv")).unwrap();
+        assert!(
+            &traj == offline,
+            "lockstep --delay-steps {n} differs from simulate --delay-steps {n}"
+        );
+        // Every sample says the delay in force, and every command acted N steps after its sample.
+        let log = FlightLogReader::open(&run.join(FILE_NAME)).unwrap();
+        let n: u64 = n.parse().unwrap();
+        for r in log.records() {
+            assert_eq!(u64::from(r.flags >> 16 & 0xff), n, "step {}", r.step);
+            if r.step >= n && r.step > 0 {
+                assert!(r.bits & record_bits::DAMPER_FRESH != 0, "step {}", r.step);
+                assert_eq!(r.damper_answers_step + n, r.step);
+            }
+        }
+        assert_eq!(v["histograms"]["command_age_damper_steps"]["p50"], n);
+    }
+}
+
+#[test]
+fn a_rig_puts_the_plate_where_the_road_is_when_its_delayed_command_acts() {
+    let dir = scratch("delay-rig");
+    let offline = simulate(&dir.join("offline.csv"), &["--inputs", "sampled"]);
+    let inst = instance("delay-rig");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            SCENARIO,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--road",
+            "external",
+            "--delay-steps",
+            "road=2",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let rig = Proc::spawn(
+        "rig",
+        &[
+            "rig",
+            "--instance",
+            &inst,
+            "--scenario",
+            SCENARIO,
+            "--wait",
+            "poll",
+        ],
+    );
+    check(&plant.finish(Duration::from_secs(120)), "plant");
+    check(&rig.finish(Duration::from_secs(10)), "rig");
+    // The plate acts two steps late, but the rig aimed two steps ahead: the
+    // first two steps hold the road's start, then the same road as offline.
+    let got = std::fs::read_to_string(record.join("trajectory.csv")).unwrap();
+    let want = String::from_utf8(offline).unwrap();
+    let (got, want): (Vec<&str>, Vec<&str>) = (got.lines().collect(), want.lines().collect());
+    assert_eq!(got.len(), want.len());
+    let u_col = got[0].split(',').position(|c| c == "u_m").unwrap();
+    let u = |l: &str| l.split(',').nth(u_col).unwrap().parse::<f64>().unwrap();
+    for k in 3..got.len() {
+        assert_eq!(u(got[k]), u(want[k]), "plate at row {k}");
+    }
+}
+
+#[test]
+fn delays_are_refused_in_realtime_and_out_of_range() {
+    for (args, words) in [
+        (
+            vec!["--mode", "realtime", "--delay-steps", "2"],
+            vec!["delay_steps", "lockstep"],
+        ),
+        (
+            vec!["--mode", "lockstep", "--delay-steps", "256"],
+            vec!["delay_steps", "[0, 255]"],
+        ),
+        (
+            vec!["--mode", "lockstep", "--delay-steps", "road=1"],
+            vec!["delay_steps.road", "external road"],
+        ),
+    ] {
+        let mut a = vec![
+            "plant",
+            "--scenario",
+            SCENARIO,
+            "--instance",
+            "never-up",
+            "--duration-s",
+            "1",
+        ];
+        a.extend_from_slice(&args);
+        let out = qrm(&a);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{args:?}: {err}");
+        assert!(words.iter().all(|w| err.contains(w)), "{args:?}: {err}");
+    }
+}
+
+/// The first step (after step 0) of a realtime run that did not apply a
+/// fresh command answering the step before, if any.
+fn first_step_not_at_age_one(run: &Path) -> Option<u64> {
+    let log = FlightLogReader::open(&run.join(FILE_NAME)).unwrap();
+    let first = log
+        .records()
+        .skip(1)
+        .find(|r| r.bits & record_bits::DAMPER_FRESH == 0 || r.damper_answers_step + 1 != r.step)
+        .map(|r| r.step);
+    first
+}
+
+#[test]
+fn a_realtime_run_with_every_command_at_age_one_is_lockstep_delayed_one_step() {
+    let dir = scratch("delay-age1");
+    let rate = ["--rate-hz", "1000", "--duration-s", "2"];
+    let mut args = vec!["--mode", "lockstep", "--delay-steps", "1"];
+    args.extend_from_slice(&rate);
+    let (lockstep, _) = plant_with_skyhook("lock1", &dir, &args);
+    let lock = std::fs::read_to_string(lockstep.join("trajectory.csv")).unwrap();
+    let lock: Vec<&str> = lock.lines().collect();
+    // On a shared machine a realtime run may lose a period to the OS now
+    // and then (a command then acts a step late): the runs must agree on
+    // every row up to the first such step, and a run without one whole.
+    let (mut best, mut total) = (0, 0);
+    for attempt in 0..5 {
+        let mut args = vec!["--mode", "realtime"];
+        args.extend_from_slice(&rate);
+        let (run, _) = plant_with_skyhook(&format!("rt{attempt}"), &dir, &args);
+        let rt = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+        let rt: Vec<&str> = rt.lines().collect();
+        assert_eq!(rt.len(), lock.len());
+        // Row 1 + k is step k; step m's inputs are the first to differ.
+        let agree = first_step_not_at_age_one(&run).map_or(rt.len(), |m| 1 + m as usize);
+        for i in 0..agree {
+            assert_eq!(rt[i], lock[i], "row {i} of {agree} that must agree");
+        }
+        if agree < rt.len() {
+            assert_ne!(rt[agree..], lock[agree..], "a late command changes the run");
+        }
+        best = best.max(agree);
+        total += agree;
+        if best == rt.len() || total >= 1000 {
+            break;
+        }
+        eprintln!(
+            "attempt {attempt}: a command acted late at row {agree}; the rows before it agree"
+        );
+    }
+    assert!(
+        best >= 1000,
+        "no realtime run kept every command at age 1 for 1000 steps ({best})"
+    );
+    // And it is not a property of any delay: 2 steps differ.
+    let mut args = vec!["--mode", "lockstep", "--delay-steps", "2"];
+    args.extend_from_slice(&rate);
+    let (lockstep2, _) = plant_with_skyhook("lock2", &dir, &args);
+    let two = std::fs::read_to_string(lockstep2.join("trajectory.csv")).unwrap();
+    assert!(two.lines().collect::<Vec<_>>() != lock);
+}
