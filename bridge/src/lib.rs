@@ -8,6 +8,7 @@ pub mod export;
 pub mod flight_log;
 pub mod intake;
 pub mod jitter;
+pub mod latency_study;
 pub mod pacing;
 pub mod plant_service;
 pub mod records;

@@ -12,6 +12,7 @@
 
 pub mod control;
 pub mod delay;
+pub mod delay_margin;
 pub mod equilibrium;
 pub mod error;
 pub mod integrator;

@@ -29,8 +29,9 @@ pub enum Command {
     Equilibrium(EquilibriumArgs),
     /// Run a scenario offline and write its trajectory CSV.
     Simulate(SimulateArgs),
-    /// The paper's parametric studies: tables, plots and findings.
-    Study(StudyArgs),
+    /// The paper's parametric studies and the latency study: tables, plots and findings.
+    #[command(subcommand)]
+    Study(StudyCommand),
     /// The hard-rate plant service over iceoryx2 shared memory.
     Plant(Box<PlantArgs>),
     /// An external damper controller answering the plant's samples.
@@ -529,10 +530,6 @@ pub struct SimulateArgs {
 /// `qrm study`.
 #[derive(Debug, Args)]
 pub struct StudyArgs {
-    /// Which parameter to sweep: cs, ds (suspension, cosine bump) or phi0,
-    /// waviness (ISO 8608 random road).
-    #[arg(value_parser = parse_study)]
-    pub kind: StudyKind,
     /// First value (default per study: cs 1000, ds 100, phi0 1e-6, waviness 1.5).
     #[arg(long)]
     pub from: Option<f64>,
@@ -582,6 +579,71 @@ fn parse_inputs(s: &str) -> Result<InputSampling, String> {
     s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
 }
 
-fn parse_study(s: &str) -> Result<StudyKind, String> {
-    s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
+/// `qrm study ...`.
+#[derive(Debug, Subcommand)]
+pub enum StudyCommand {
+    /// Torsion spring stiffness c_s on the cosine bump: beta and z against c_s.
+    Cs(StudyArgs),
+    /// Torsion damper d_s on the cosine bump.
+    Ds(StudyArgs),
+    /// ISO 8608 road roughness Phi0 on the random road.
+    Phi0(StudyArgs),
+    /// ISO 8608 waviness on the random road.
+    Waviness(StudyArgs),
+    /// What latency costs: one lockstep run per injected delay, the ride metrics against delay,
+    /// the latency budget and the linear delay margin.
+    Latency(LatencyStudyArgs),
+}
+
+impl StudyCommand {
+    /// The parametric study and its arguments, if this is one.
+    pub fn parametric(&self) -> Option<(StudyKind, &StudyArgs)> {
+        match self {
+            StudyCommand::Cs(a) => Some((StudyKind::Cs, a)),
+            StudyCommand::Ds(a) => Some((StudyKind::Ds, a)),
+            StudyCommand::Phi0(a) => Some((StudyKind::Phi0, a)),
+            StudyCommand::Waviness(a) => Some((StudyKind::Waviness, a)),
+            StudyCommand::Latency(_) => None,
+        }
+    }
+}
+
+/// `qrm study latency`.
+#[derive(Debug, Args)]
+pub struct LatencyStudyArgs {
+    /// The scenario (its road, controller and length).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: PathBuf,
+    #[command(flatten)]
+    pub rover: RoverArg,
+    /// Delays [steps]: a range `A..B` (both included, every `--step`) or a list `0,1,3,20`;
+    /// 0 is always run (the budget's reference).
+    #[arg(long, default_value = "0..40")]
+    pub delays: String,
+    /// Spacing of a `--delays` range [steps].
+    #[arg(long, default_value_t = 1)]
+    pub step: u32,
+    /// Budget tolerance: the largest delay keeping each metric within this of its zero-delay
+    /// value [%].
+    #[arg(long, default_value_t = 5.0)]
+    pub tolerance_pct: f64,
+    /// An external controller started per delay instead of the scenario's own one: a shell
+    /// command with `{instance}` where the instance goes (e.g. "qrm control skyhook --instance
+    /// {instance}"); each point is a lockstep plant run with --delay-steps N.
+    #[arg(long, value_name = "CMD")]
+    pub controller_cmd: Option<String>,
+    /// The controller's linear gain on z_dot for the linear margin [N s] (T = gain z_dot);
+    /// default: the scenario controller's own linearization (an external controller should
+    /// declare it).
+    #[arg(long, value_name = "N_S")]
+    pub gain_n_s: Option<f64>,
+    /// Threads for internal-controller runs (0: one per core).
+    #[arg(long, default_value_t = 0)]
+    pub threads: usize,
+    /// Folder for latency.csv, latency.json and latency.png.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Print the study as JSON.
+    #[arg(long)]
+    pub json: bool,
 }

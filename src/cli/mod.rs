@@ -8,6 +8,7 @@ mod bench;
 mod clients;
 mod demo;
 mod equilibrium;
+mod latency;
 mod monitor;
 mod output;
 mod plant;
@@ -20,7 +21,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use qrm_plant::Params;
 
-use args::{Cli, Command, RoverArg};
+use args::{Cli, Command, RoverArg, StudyCommand};
 
 /// Runs one command; returns the process exit status.
 pub fn run(cli: Cli) -> Result<i32> {
@@ -28,7 +29,11 @@ pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Equilibrium(a) => equilibrium::run(&a).map(|_| 0),
         Command::Simulate(a) => simulate::run(&a),
-        Command::Study(a) => study::run(&a).map(|_| 0),
+        Command::Study(StudyCommand::Latency(a)) => latency::run(&a).map(|_| 0),
+        Command::Study(s) => {
+            let (kind, a) = s.parametric().expect("the latency study is matched above");
+            study::run(kind, a).map(|_| 0)
+        }
         Command::Plant(a) => plant::run(&a),
         Command::Control(a) => clients::control(&a),
         Command::Rig(a) => clients::rig(&a),

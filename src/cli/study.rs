@@ -12,11 +12,11 @@ use super::args::StudyArgs;
 use super::plot::{self, Series};
 use super::write_atomic;
 
-pub fn run(a: &StudyArgs) -> Result<()> {
+pub fn run(kind: qrm_plant::study::StudyKind, a: &StudyArgs) -> Result<()> {
     qrm_bridge::run_folder::check_output(&a.out, qrm_bridge::run_folder::OutputKind::Folder)
         .context("--out")?;
     let (p, rover) = super::load_rover(&a.rover)?;
-    let mut opts = StudyOptions::defaults(a.kind);
+    let mut opts = StudyOptions::defaults(kind);
     if let Some(v) = a.from {
         opts.from = v;
     }
@@ -45,31 +45,31 @@ pub fn run(a: &StudyArgs) -> Result<()> {
             ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} runs, {eta} left")
                 .unwrap_or_else(|_| ProgressStyle::default_bar()),
         );
-        b.set_message(format!("study {}", a.kind));
+        b.set_message(format!("study {}", kind));
         b
     } else {
         ProgressBar::hidden()
     };
-    let table = run_study(a.kind, &opts, &p, &mut |done, total| {
+    let table = run_study(kind, &opts, &p, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })
-    .with_context(|| format!("study {} failed", a.kind))?;
+    .with_context(|| format!("study {} failed", kind))?;
     bar.finish_and_clear();
 
-    let stem = a.out.join(a.kind.name());
+    let stem = a.out.join(kind.name());
     let csv_path = stem.with_extension("csv");
     let png_path = stem.with_extension("png");
-    let findings_path = a.out.join(format!("{}_findings.txt", a.kind.name()));
+    let findings_path = a.out.join(format!("{}_findings.txt", kind.name()));
     write_atomic(&csv_path, csv(&table).as_bytes())?;
-    let mut findings = format!("qrm study {} (rover {rover})\n", a.kind);
+    let mut findings = format!("qrm study {} (rover {rover})\n", kind);
     for f in &table.findings {
         let _ = writeln!(findings, "- {f}");
     }
     write_atomic(&findings_path, findings.as_bytes())?;
     let title = format!(
         "qrm study {}: {} points, rover {rover}",
-        a.kind,
+        kind,
         table.rows.len()
     );
     plot::panels(

@@ -84,6 +84,11 @@ impl CosineBump {
         Bump::new(speed_m_s, height_m, length_m, start_m).map(CosineBump)
     }
 
+    /// When the wheel leaves the bump \[s\].
+    pub fn end_s(&self) -> f64 {
+        (self.0.start_m + self.0.length_m) / self.0.speed_m_s
+    }
+
     /// The reference bump of docs/model.md §10: H = 5 cm, l = 0.5 m, s0 = 1 m.
     pub fn reference(speed_m_s: f64) -> Result<Self, FieldError> {
         CosineBump::new(speed_m_s, 0.05, 0.5, 1.0)

@@ -76,6 +76,16 @@ impl RoadProfile {
         }
     }
 
+    /// A single bump's end: when the wheel has left it \[s\] (`None` for
+    /// other roads).
+    pub fn bump_end_s(&self) -> Option<f64> {
+        match self {
+            RoadProfile::RectBump(b) => Some(b.edge_times_s()[1]),
+            RoadProfile::CosineBump(b) => Some(b.end_s()),
+            _ => None,
+        }
+    }
+
     /// Short kind name, as in the scenario file.
     pub fn kind(&self) -> &'static str {
         match self {

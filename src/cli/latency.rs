@@ -1,0 +1,377 @@
+//! `qrm study latency`: what each step of delay costs the rig.
+
+use std::fmt::Write as _;
+use std::io::IsTerminal;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{bail, Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
+use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
+use qrm_bridge::latency_study::{
+    finish, linear_margin, point_from_log, run_latency_study, LatencyPoint, LatencyStudy,
+    LatencyStudyOptions, METRICS,
+};
+use qrm_plant::trajectory::{format_f64, FloatBuffer};
+use qrm_plant::{Params, Scenario, MAX_DELAY_STEPS};
+
+use super::args::LatencyStudyArgs;
+use super::plot::{self, Series};
+use super::write_atomic;
+
+/// `A..B` (every `step`, both ends) or `a,b,c`.
+fn parse_delays(text: &str, step: u32) -> Result<Vec<u32>> {
+    let allowed = format!("whole steps in [0, {MAX_DELAY_STEPS}]");
+    let num = |t: &str| -> Result<u32> {
+        let n: u32 = t
+            .trim()
+            .parse()
+            .with_context(|| format!("--delays: `{t}` is not a delay: {allowed}"))?;
+        if n > MAX_DELAY_STEPS {
+            bail!("--delays: {n} is not allowed: {allowed}");
+        }
+        Ok(n)
+    };
+    if let Some((a, b)) = text.split_once("..") {
+        let (a, b) = (num(a)?, num(b)?);
+        if b < a {
+            bail!("--delays {text}: the range runs backwards");
+        }
+        if step == 0 || step > MAX_DELAY_STEPS {
+            bail!("--step = {step} is not allowed: in [1, {MAX_DELAY_STEPS}]");
+        }
+        let mut v: Vec<u32> = (a..=b).step_by(step as usize).collect();
+        if v.last() != Some(&b) {
+            v.push(b);
+        }
+        return Ok(v);
+    }
+    text.split(',').map(num).collect()
+}
+
+fn bar(total: u64) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::new(total);
+    b.set_style(
+        ProgressStyle::with_template("study latency {bar:40} {pos}/{len} delays, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    b
+}
+
+pub fn run(a: &LatencyStudyArgs) -> Result<()> {
+    qrm_bridge::run_folder::check_output(&a.out, qrm_bridge::run_folder::OutputKind::Folder)
+        .context("--out")?;
+    let (p, rover) = super::load_rover(&a.rover)?;
+    let scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
+    let opts = LatencyStudyOptions {
+        delays: parse_delays(&a.delays, a.step)?,
+        tolerance_pct: a.tolerance_pct,
+        gain_z_dot_n_s: a.gain_n_s,
+        threads: a.threads,
+    };
+    if let Some(g) = a.gain_n_s {
+        anyhow::ensure!(
+            g.is_finite() && g.abs() <= 1e9,
+            "--gain-n-s = {g} is not allowed: a finite gain within 1e9 N s"
+        );
+    }
+    let delays = opts.checked_delays().context("--delays")?;
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let stop = qrm_bridge::signals::install();
+    let t0 = Instant::now();
+    let progress = bar(delays.len() as u64);
+    let study = match &a.controller_cmd {
+        None => run_latency_study(&p, &scenario, &opts, stop, &|done, _| {
+            progress.set_position(done as u64)
+        })
+        .context("the latency study failed")?,
+        Some(cmd) => {
+            let linear = linear_margin(&p, &scenario, &delays, a.gain_n_s)?;
+            let mut points = Vec::new();
+            for (i, &n) in delays.iter().enumerate() {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    bail!("stopped after {i} of {} delays", delays.len());
+                }
+                let radius = linear.radii[i].spectral_radius;
+                points.push(external_point(a, &p, &scenario, cmd, n, radius)?);
+                progress.set_position(i as u64 + 1);
+            }
+            finish(&scenario, points, linear, a.tolerance_pct)
+        }
+    };
+    progress.finish_and_clear();
+    let wall_s = t0.elapsed().as_secs_f64();
+    let csv_path = a.out.join("latency.csv");
+    let json_path = a.out.join("latency.json");
+    let png_path = a.out.join("latency.png");
+    write_atomic(&csv_path, csv(&study).as_bytes())?;
+    let json = serde_json::json!({
+        "scenario": a.scenario,
+        "rover": rover,
+        "controller": match &a.controller_cmd {
+            Some(c) => c.clone(),
+            None => scenario.controller.kind().to_string(),
+        },
+        "wall_s": wall_s,
+        "study": study,
+    });
+    write_atomic(&json_path, serde_json::to_string_pretty(&json)?.as_bytes())?;
+    plot_study(&png_path, &study, &a.scenario, &rover)?;
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&json)?);
+    } else {
+        print!("{}", report(&study, wall_s));
+        println!(
+            "\nwrote {}, {}, {}",
+            csv_path.display(),
+            json_path.display(),
+            png_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// One lockstep run at delay `n` with the external controller `cmd`.
+fn external_point(
+    a: &LatencyStudyArgs,
+    p: &Params,
+    scenario: &Scenario,
+    cmd: &str,
+    n: u32,
+    radius: f64,
+) -> Result<LatencyPoint> {
+    let exe = std::env::current_exe()?;
+    let instance = format!("latency-{}-{n}", std::process::id());
+    let dir: PathBuf = a.out.join("runs").join(format!("delay-{n}"));
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot clear {}", dir.display()))?;
+    }
+    let mut plant = Command::new(&exe);
+    plant
+        .args(["plant", "--scenario"])
+        .arg(&a.scenario)
+        .args([
+            "--instance",
+            &instance,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+        ])
+        .args([
+            "--delay-steps",
+            &n.to_string(),
+            "--no-plots",
+            "--json",
+            "--record",
+        ])
+        .arg(&dir);
+    if let Some(r) = &a.rover.rover {
+        plant.arg("--rover").arg(r);
+    }
+    let plant = plant
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .context("cannot start the plant")?;
+    let mut ctl = Command::new("sh")
+        .arg("-c")
+        .arg(cmd.replace("{instance}", &instance))
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .with_context(|| format!("cannot start --controller-cmd `{cmd}`"))?;
+    let out = plant.wait_with_output()?;
+    // The controller stops on the plant's final sample; one that does not is stopped.
+    let deadline = Instant::now() + Duration::from_secs(5);
+    while ctl.try_wait()?.is_none() && Instant::now() < deadline {
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    if ctl.try_wait()?.is_none() {
+        let _ = ctl.kill();
+        let _ = ctl.wait();
+    }
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
+        format!(
+            "the plant at delay {n} gave no summary ({}): {}",
+            out.status,
+            String::from_utf8_lossy(&out.stderr).trim()
+        )
+    })?;
+    let reason = summary["end"]["reason"].as_str().unwrap_or("unknown");
+    let stopped_by = (reason != "completed").then(|| summary["end"].to_string());
+    if reason == "lockstep_timeout" || reason == "sources_missing" {
+        bail!(
+            "the controller at delay {n} did not answer (`{cmd}`): {}",
+            summary["end"]
+        );
+    }
+    let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
+    Ok(point_from_log(p, scenario, n, radius, &log, stopped_by)?)
+}
+
+fn cell(buf: &mut FloatBuffer, v: f64) -> String {
+    format_f64(buf, v).to_string()
+}
+
+fn csv(s: &LatencyStudy) -> String {
+    let mut out = String::from("delay_steps,delay_s");
+    for m in METRICS {
+        out.push(',');
+        out.push_str(m);
+    }
+    out.push_str(",decay_ratio,spectral_radius,completed,end_s\n");
+    let mut buf = FloatBuffer::new();
+    for p in &s.points {
+        let _ = write!(out, "{},{}", p.delay_steps, cell(&mut buf, p.delay_s));
+        for m in METRICS {
+            let _ = write!(out, ",{}", cell(&mut buf, p.metric(m).unwrap_or(f64::NAN)));
+        }
+        let _ = writeln!(
+            out,
+            ",{},{},{},{}",
+            cell(&mut buf, p.decay_ratio.unwrap_or(f64::NAN)),
+            cell(&mut buf, p.spectral_radius),
+            u8::from(p.completed),
+            cell(&mut buf, p.end_s)
+        );
+    }
+    out
+}
+
+fn report(s: &LatencyStudy, wall_s: f64) -> String {
+    let mut rows = vec![vec![
+        "delay".to_string(),
+        "W_k RMS".into(),
+        "RMS z_ddot".into(),
+        "dyn. tire load".into(),
+        "susp. travel [m]".into(),
+        "peak |beta|".into(),
+        "decay ratio".into(),
+        "radius".into(),
+        "end".into(),
+    ]];
+    for p in &s.points {
+        rows.push(vec![
+            format!("{} ({:.3} ms)", p.delay_steps, p.delay_s * 1e3),
+            format!("{:.4}", p.wk_rms_m_s2),
+            format!("{:.4}", p.rms_z_ddot_m_s2),
+            format!("{:.4}", p.dynamic_tire_load),
+            format!("{:.5}", p.suspension_travel_m),
+            format!("{:.4}", p.peak_abs_beta_rad),
+            p.decay_ratio.map_or("-".into(), |r| format!("{r:.3}")),
+            format!("{:.6}", p.spectral_radius),
+            if p.completed {
+                "completed".into()
+            } else {
+                format!("stopped at {:.3} s", p.end_s)
+            },
+        ]);
+    }
+    let mut out = super::output::table(&rows);
+    let _ = writeln!(
+        out,
+        "\n{} runs of {} steps in {wall_s:.3} s",
+        s.points.len(),
+        s.steps_per_run
+    );
+    let _ = writeln!(
+        out,
+        "\nLatency budget (largest delay within tolerance of zero delay):"
+    );
+    for b in &s.budget {
+        let _ = writeln!(
+            out,
+            "  {:<22} {:>6}  (zero delay {:.5}, within {} %)",
+            b.metric,
+            match b.largest_delay_steps {
+                Some(n) => format!(
+                    "{n} steps ({:.3} ms)",
+                    b.largest_delay_s.unwrap_or(0.0) * 1e3
+                ),
+                None => "none".to_string(),
+            },
+            b.zero_delay,
+            b.tolerance_pct
+        );
+    }
+    let _ = writeln!(
+        out,
+        "\nLinear delay margin (gain {:.1} N s on z_dot): {}",
+        s.linear.gain_z_dot_n_s,
+        match s.linear.first_unstable_delay_steps {
+            Some(n) => format!(
+                "the loop goes unstable at {n} steps ({:.3} ms)",
+                n as f64 * s.dt_s * 1e3
+            ),
+            None => "stable at every delay of the sweep".to_string(),
+        }
+    );
+    out
+}
+
+fn plot_study(path: &Path, s: &LatencyStudy, scenario: &Path, rover: &str) -> Result<()> {
+    let x: Vec<f64> = s.points.iter().map(|p| p.delay_steps as f64).collect();
+    let mut series = Vec::new();
+    for m in METRICS {
+        series.push(Series {
+            panel: m.to_string(),
+            name: m.to_string(),
+            x: x.clone(),
+            y: s.points
+                .iter()
+                .map(|p| p.metric(m).unwrap_or(f64::NAN))
+                .collect(),
+        });
+    }
+    series.push(Series {
+        panel: "linear spectral radius (1: margin)".into(),
+        name: "spectral radius".into(),
+        x: x.clone(),
+        y: s.points.iter().map(|p| p.spectral_radius).collect(),
+    });
+    series.push(Series {
+        panel: "linear spectral radius (1: margin)".into(),
+        name: "1".into(),
+        x: x.clone(),
+        y: vec![1.0; x.len()],
+    });
+    if s.points.iter().any(|p| p.decay_ratio.is_some()) {
+        series.push(Series {
+            panel: "decay ratio after the bump (<1 decays)".into(),
+            name: "decay ratio".into(),
+            x: x.clone(),
+            y: s.points
+                .iter()
+                .map(|p| p.decay_ratio.unwrap_or(f64::NAN))
+                .collect(),
+        });
+    }
+    let title = format!(
+        "qrm study latency: {}, rover {rover}, {} delays",
+        scenario.display(),
+        s.points.len()
+    );
+    plot::panels(path, &title, "delay [steps]", &series, false)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn delays_parse_as_ranges_and_lists() {
+        assert_eq!(parse_delays("0..4", 1).unwrap(), vec![0, 1, 2, 3, 4]);
+        assert_eq!(parse_delays("0..40", 15).unwrap(), vec![0, 15, 30, 40]);
+        assert_eq!(parse_delays("0,1,3,20", 1).unwrap(), vec![0, 1, 3, 20]);
+        for bad in ["4..1", "0..300", "x", "1,,2"] {
+            assert!(parse_delays(bad, 1).is_err(), "{bad}");
+        }
+        assert!(parse_delays("0..4", 0).is_err());
+    }
+}
