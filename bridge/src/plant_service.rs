@@ -42,6 +42,8 @@ pub struct PlantOptions {
     pub no_limits: bool,
     /// Replace a run already in `record_dir`.
     pub overwrite: bool,
+    /// Lockstep: act the commands as this recorded realtime run did (`--delay-profile`).
+    pub delay_profile: Option<PathBuf>,
 }
 
 /// Why a run could not start or finish its records.
@@ -56,6 +58,9 @@ pub enum PlantError {
     /// The services could not be set up.
     #[error("PlantError::Service: {0}")]
     Service(#[from] ServiceError),
+    /// `--delay-profile` cannot be used.
+    #[error("PlantError::Profile: {0}")]
+    Profile(#[from] crate::step_loop::profile::DelayProfileError),
     /// Lockstep needs every external source connected.
     #[error("PlantError::SourcesMissing: no {0} publisher connected within connect_timeout_s; lockstep cannot start without it")]
     SourcesMissing(String),
@@ -118,6 +123,8 @@ pub struct RunSummary {
     pub achieved_rate_hz: f64,
     /// Injected command delays \[steps\] (lockstep).
     pub delay_steps: qrm_plant::DelaySteps,
+    /// The realtime run whose delay profile this lockstep run replayed.
+    pub delay_profile: Option<PathBuf>,
     /// Road source.
     pub road: Source,
     /// Damper source.
@@ -224,6 +231,40 @@ fn planned(opts: &PlantOptions) -> Result<(Scenario, u64), PlantError> {
         None => scenario.steps,
     };
     Ok((scenario, steps))
+}
+
+/// The profile of `dir` for a lockstep run of `scenario` with `cfg`.
+fn delay_profile(
+    cfg: &PlantConfig,
+    scenario: &Scenario,
+    dir: &Path,
+) -> Result<crate::step_loop::profile::DelayProfile, PlantError> {
+    let given = dir.display().to_string();
+    let refuse =
+        |allowed: &str| PlantError::Invalid(FieldError::text("delay_profile", &given, allowed));
+    if cfg.mode != Mode::Lockstep {
+        return Err(refuse(
+            "a realtime run folder, replayed with --mode lockstep",
+        ));
+    }
+    if cfg.delay_steps.is_some_and(|d| d.any()) || scenario.delay_steps.any() {
+        return Err(refuse(
+            "without --delay-steps (the profile says when each command acts)",
+        ));
+    }
+    if cfg.road != Source::External && cfg.damper != Source::External {
+        return Err(refuse(
+            "a run with an external source (--road or --damper external)",
+        ));
+    }
+    let p = crate::step_loop::profile::DelayProfile::load(dir)?;
+    if p.dt_ns != scenario.dt_ns {
+        return Err(refuse(&format!(
+            "a run with the same step: it has dt {} ns, this run {} ns",
+            p.dt_ns, scenario.dt_ns
+        )));
+    }
+    Ok(p)
 }
 
 /// The interval of `latency.hlog`'s entries.
@@ -414,8 +455,17 @@ impl RunFolder {
 pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let cfg = &opts.config;
     cfg.validate()?;
-    let (scenario, steps) = planned(opts)?;
+    let (scenario, mut steps) = planned(opts)?;
     let dt_ns = scenario.dt_ns;
+    let profile = match &opts.delay_profile {
+        Some(dir) => {
+            let p = delay_profile(cfg, &scenario, dir)?;
+            // A resimulation runs as long as the run it repeats.
+            steps = steps.min(p.len());
+            Some(p)
+        }
+        None => None,
+    };
     let setup = Setup::new(opts.params, &scenario)?;
     let run_cfg = run_config(cfg, &scenario, dt_ns, steps)?;
     let identity = RunIdentity {
@@ -460,8 +510,11 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         Vec::new()
     };
     let started = std::time::SystemTime::now();
-    let (outcome, log) =
-        StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log).run(stop);
+    let mut lp = StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log);
+    if let Some(p) = &profile {
+        lp = lp.with_delay_profile(p);
+    }
+    let (outcome, log) = lp.run(stop);
     // The loop is over: from here on nothing is in front of a deadline.
     let log_records = log.finish()?;
     let reader = FlightLogReader::open(&folder.dir.join(flight_log::FILE_NAME))?;
@@ -551,6 +604,7 @@ fn summarize(
             0.0
         },
         delay_steps: cfg.delay_in_force(cfg.delay_steps.unwrap_or(scenario.delay_steps))?,
+        delay_profile: opts.delay_profile.clone(),
         road: cfg.road,
         damper: cfg.damper,
         wait: cfg.wait_strategy()?.to_string(),

@@ -310,6 +310,12 @@ pub struct PlantArgs {
     /// the scenario's `delay_steps`, else 0.
     #[arg(long, value_parser = parse_delay, value_name = "N")]
     pub delay_steps: Option<qrm_plant::DelaySteps>,
+    /// Lockstep: the external sources' commands act as they did in this recorded realtime run
+    /// (its steps.qlog: which sample each acting command answered, steps without one, the
+    /// fallback), chosen from the live controllers' answers to every sample. With deterministic
+    /// controllers this resimulates the realtime run bit for bit. The run is as long as that one.
+    #[arg(long, value_name = "RUN_DIR", conflicts_with = "delay_steps")]
+    pub delay_profile: Option<PathBuf>,
     /// Run folder (default runs/<instance>-<unix ms>). A folder that holds
     /// another run is refused unless --overwrite; it is locked for the run.
     #[arg(long, value_name = "DIR")]

@@ -39,6 +39,7 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         rover,
         config,
         record_dir,
+        delay_profile: a.delay_profile.clone(),
     };
     let report = run_plant(&opts, stop).context("the plant could not run")?;
     if !a.no_plots {

@@ -20,6 +20,10 @@ pub mod record_bits {
     pub const ROAD_FRESH: u32 = 1 << 2;
     /// A damper command was applied for the first time at this step.
     pub const DAMPER_FRESH: u32 = 1 << 3;
+    /// The road was in its fallback over this step (no fresh command within its timeout).
+    pub const ROAD_FALLBACK: u32 = 1 << 4;
+    /// The damper was in its fallback over this step.
+    pub const DAMPER_FALLBACK: u32 = 1 << 5;
 }
 
 /// One step, 256 bytes, as it lies in `steps.qlog` (little endian).

@@ -17,6 +17,7 @@
 mod end;
 mod gate;
 mod owners;
+pub mod profile;
 mod slack;
 mod source;
 mod transport;
@@ -295,6 +296,24 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self
     }
 
+    /// Lockstep: the external sources' commands act as they did in a
+    /// recorded realtime run (`--delay-profile`), chosen from the live
+    /// controllers' answers; the samples say "one step late", as realtime's
+    /// commands nominally are, so a rig aims its plate where it did then.
+    pub fn with_delay_profile(mut self, profile: &profile::DelayProfile) -> Self {
+        if self.road.external() {
+            self.road.replay_profile(&profile.road);
+        }
+        if self.damper.external() {
+            self.damper.replay_profile(&profile.damper);
+        }
+        self.delay_flags = sensor_flags::delay_bits(
+            u32::from(self.road.external()),
+            u32::from(self.damper.external()),
+        );
+        self
+    }
+
     /// Runs until every step ran, `stop` is set, or a fault. Returns the
     /// outcome and the sink.
     pub fn run(mut self, stop: &AtomicBool) -> (RunOutcome, S) {
@@ -530,6 +549,12 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
         if st.damper.fresh {
             rec.bits |= record_bits::DAMPER_FRESH;
+        }
+        if st.road.fallback {
+            rec.bits |= record_bits::ROAD_FALLBACK;
+        }
+        if st.damper.fallback {
+            rec.bits |= record_bits::DAMPER_FALLBACK;
         }
         rec.woke_ns = st.woke_ns;
         rec.wakeup_latency_ns = st.wakeup_latency_ns;

@@ -5,6 +5,7 @@
 use qrm_plant::{hold_stages, DelayLine, InternalInputs, Params, RoadSample, State};
 
 use super::end::SourceKind;
+use super::profile::{ProfileReplay, ProfileStep, SourceProfile};
 use crate::intake::{Command, Observed, SourceIntake};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
@@ -49,6 +50,8 @@ pub struct Applied {
     pub answers_step: u64,
     /// First step this command is applied (not a repeat of an older one).
     pub fresh: bool,
+    /// The source was in its fallback over the step.
+    pub fallback: bool,
 }
 
 /// What the loop hands a source for one step.
@@ -146,6 +149,8 @@ pub struct Input<A: Actuator> {
     commands_line: DelayLine<Observed<A::Cmd>>,
     /// Injected delay of the scenario's own value (the internal controller).
     scenario_line: DelayLine<A::Value>,
+    /// A recorded realtime run's profile, replayed (`--delay-profile`).
+    profile: Option<ProfileReplay<Observed<A::Cmd>>>,
 }
 
 impl<A: Actuator> Input<A> {
@@ -162,7 +167,35 @@ impl<A: Actuator> Input<A> {
             timeout_ms,
             commands_line: DelayLine::new(delay_steps),
             scenario_line: DelayLine::new(delay_steps),
+            profile: None,
         }
+    }
+
+    /// Commands act as they did in a recorded realtime run (`profile`),
+    /// chosen from the live controller's answers to every sample.
+    pub fn replay_profile(&mut self, profile: &SourceProfile) {
+        self.profile = Some(ProfileReplay::new(profile));
+    }
+
+    /// The command acting over step k under the profile: the live answer
+    /// to the sample the recorded run's command answered, or nothing; a
+    /// recorded timeout puts the source into its fallback here.
+    fn from_profile(
+        &mut self,
+        k: u64,
+        arrived: Option<Observed<A::Cmd>>,
+    ) -> Option<Observed<A::Cmd>> {
+        let replay = self.profile.as_mut()?;
+        if let Some(o) = arrived {
+            replay.keep(o.cmd.answers_step(), o);
+        }
+        let (step, acting) = replay.at(k, |o| o.cmd.answers_step());
+        if step == ProfileStep::EnterFallback && !self.in_fallback {
+            self.in_fallback = true;
+            self.intake.counts.timeouts += 1;
+            self.actuator.on_timeout();
+        }
+        acting
     }
 
     /// Commands arrive over IPC.
@@ -202,9 +235,15 @@ impl<A: Actuator> Input<A> {
     fn take_command(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
         let mut round_trip_ns = None;
         self.applied.fresh = false;
-        // A command answering sample k acts over step k + delay (0: at once).
+        // A command answering sample k acts over step k + delay (0: at once),
+        // or when the recorded run's did (a delay profile).
         let arrived = self.intake.pending.take();
-        if let Some(o) = self.commands_line.pass(i.k, arrived) {
+        let acting = if self.profile.is_some() {
+            self.from_profile(i.k, arrived)
+        } else {
+            self.commands_line.pass(i.k, arrived)
+        };
+        if let Some(o) = acting {
             if self.actuator.accept(&o.cmd, i, &mut self.intake.counts) {
                 self.commands += 1;
                 round_trip_ns = note_command::<A>(i, &o);
@@ -212,6 +251,7 @@ impl<A: Actuator> Input<A> {
                     seq: o.cmd.seq(),
                     answers_step: o.cmd.answers_step(),
                     fresh: true,
+                    fallback: false,
                 };
                 if self.in_fallback {
                     self.in_fallback = false;
@@ -232,6 +272,7 @@ impl<A: Actuator> Input<A> {
                 None => (self.actuator.idle(dt_s), true),
             }
         };
+        self.applied.fallback = self.in_fallback;
         Taken {
             value,
             no_command,
