@@ -180,7 +180,7 @@ impl<A: Actuator> Input<A> {
     /// The command acting over step k under the profile: the live answer
     /// to the sample the recorded run's command answered, or nothing; a
     /// recorded timeout puts the source into its fallback here.
-    fn from_profile(
+    fn acting_by_profile(
         &mut self,
         k: u64,
         arrived: Option<Observed<A::Cmd>>,
@@ -239,7 +239,7 @@ impl<A: Actuator> Input<A> {
         // or when the recorded run's did (a delay profile).
         let arrived = self.intake.pending.take();
         let acting = if self.profile.is_some() {
-            self.from_profile(i.k, arrived)
+            self.acting_by_profile(i.k, arrived)
         } else {
             self.commands_line.pass(i.k, arrived)
         };
