@@ -375,6 +375,25 @@ fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart()
     let a = std::fs::read(rt.join("trajectory.csv")).unwrap();
     let b = std::fs::read(ls.join("trajectory.csv")).unwrap();
     assert!(a == b, "the resimulation differs from the realtime run");
+    // `qrm report`: the run beside both resimulations, with `qrm control`
+    // running the scenario's own law (the Python one's, bit for bit).
+    let rep = dir.join("report");
+    let out = qrm(&[
+        "report",
+        rt.to_str().unwrap(),
+        "--out",
+        rep.to_str().unwrap(),
+        "--json",
+    ]);
+    let r: serde_json::Value = serde_json::from_str(&check(&out, "report")).unwrap();
+    assert_eq!(r["resimulation_identical_to_the_run"], true, "{r}");
+    assert_eq!(
+        r["realtime"]["wk_rms_m_s2"],
+        r["delay_profile_resimulation"]["wk_rms_m_s2"]
+    );
+    let cost = r["latency_cost_pct"]["wk_rms_m_s2"].as_f64().unwrap();
+    assert!(cost.is_finite() && cost != 0.0, "{r}");
+    assert!(rep.join("report.png").exists() && rep.join("report.json").exists());
     // Without the profile, lockstep is another run.
     let (plain, _) = plant_with_skyhook(
         "profile-plain",

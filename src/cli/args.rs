@@ -48,6 +48,9 @@ pub enum Command {
     /// Make a run folder's CSVs and histograms from its flight log (steps.qlog),
     /// e.g. after the plant was killed.
     Export(ExportArgs),
+    /// What a recorded realtime run's latency cost: the run beside its zero-delay and its
+    /// delay-profile lockstep resimulations, ride metrics side by side.
+    Report(ReportArgs),
     /// A live view of a plant's stats: rate, overruns, faults, percentiles.
     Monitor(MonitorArgs),
     /// Benchmarks: the control loop against raw transports.
@@ -583,6 +586,24 @@ fn parse_delay(s: &str) -> Result<qrm_plant::DelaySteps, String> {
 
 fn parse_inputs(s: &str) -> Result<InputSampling, String> {
     s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
+}
+
+/// `qrm report`.
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// A realtime run folder (with its steps.qlog, scenario.toml and rover.toml).
+    #[arg(value_name = "RUN_DIR")]
+    pub run_dir: PathBuf,
+    /// The controller for the resimulations, a shell command with `{instance}` where the
+    /// instance goes; default: `qrm control` with the scenario's own law.
+    #[arg(long, value_name = "CMD")]
+    pub controller_cmd: Option<String>,
+    /// Folder for report.json, report.png and the two resimulations (default RUN_DIR/report).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print the report as JSON.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `qrm study ...`.

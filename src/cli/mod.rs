@@ -13,6 +13,7 @@ mod monitor;
 mod output;
 mod plant;
 mod plot;
+mod report;
 mod simulate;
 mod study;
 
@@ -29,6 +30,7 @@ pub fn run(cli: Cli) -> Result<i32> {
     match cli.command {
         Command::Equilibrium(a) => equilibrium::run(&a).map(|_| 0),
         Command::Simulate(a) => simulate::run(&a),
+        Command::Report(a) => report::run(&a),
         Command::Study(StudyCommand::Latency(a)) => latency::run(&a).map(|_| 0),
         Command::Study(s) => {
             let (kind, a) = s.parametric().expect("the latency study is matched above");
