@@ -174,3 +174,62 @@ fn bad_sweeps_are_refused_by_name() {
         assert!(words.iter().all(|w| err.contains(w)), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn a_recorded_runs_delay_profile_takes_its_place_among_the_fixed_delays() {
+    let dir = scratch("lat-profile");
+    let inst = common::instance("lat-profile");
+    let run = dir.join("realtime");
+    let plant = common::Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--damper",
+            "external",
+            "--record",
+            run.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let ctl = common::Proc::spawn(
+        "control",
+        &[
+            "control",
+            "skyhook",
+            "--max-torque-nm",
+            "400",
+            "--instance",
+            &inst,
+            "--wait",
+            "poll",
+        ],
+    );
+    check(&plant.finish(std::time::Duration::from_secs(30)), "plant");
+    check(&ctl.finish(std::time::Duration::from_secs(10)), "control");
+    let v = study(&[
+        "study",
+        "latency",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--delays",
+        "0..8",
+        "--profile",
+        run.to_str().unwrap(),
+        "--out",
+        dir.join("study").to_str().unwrap(),
+        "--json",
+    ]);
+    let p = &v["profile"];
+    // The replay is the run again, and it sits at some fixed delay of the sweep.
+    assert_eq!(
+        p["point"]["wk_rms_m_s2"], p["realtime_run"]["wk_rms_m_s2"],
+        "{p}"
+    );
+    let n = p["equivalent_delay_steps"].as_u64().expect("a fixed delay");
+    assert!(n <= 8, "{p}");
+}

@@ -664,6 +664,11 @@ pub struct LatencyStudyArgs {
     /// declare it).
     #[arg(long, value_name = "N_S")]
     pub gain_n_s: Option<f64>,
+    /// Also replay this recorded realtime run's delay profile (lockstep `--delay-profile`, with
+    /// `--controller-cmd` or `qrm control` running that run's scenario law) and place it among
+    /// the fixed delays: what the jitter measured in that run costs.
+    #[arg(long, value_name = "RUN_DIR")]
+    pub profile: Option<PathBuf>,
     /// Threads for internal-controller runs (0: one per core).
     #[arg(long, default_value_t = 0)]
     pub threads: usize,

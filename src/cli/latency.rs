@@ -105,6 +105,10 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
         }
     };
     progress.finish_and_clear();
+    let profile = match &a.profile {
+        Some(dir) => Some(profile_point(a, dir, &study)?),
+        None => None,
+    };
     let wall_s = t0.elapsed().as_secs_f64();
     let csv_path = a.out.join("latency.csv");
     let json_path = a.out.join("latency.json");
@@ -119,6 +123,7 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
         },
         "wall_s": wall_s,
         "study": study,
+        "profile": profile,
     });
     write_atomic(&json_path, serde_json::to_string_pretty(&json)?.as_bytes())?;
     plot_study(&png_path, &study, &a.scenario, &rover)?;
@@ -126,6 +131,21 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
         print!("{}", report(&study, wall_s));
+        if let Some(p) = &profile {
+            println!(
+                "\nThe delay profile of {}: W_k RMS {:.5} m/s^2 (the run itself: {:.5}); {}",
+                p["run"].as_str().unwrap_or("?"),
+                p["point"]["wk_rms_m_s2"].as_f64().unwrap_or(f64::NAN),
+                p["realtime_run"]["wk_rms_m_s2"]
+                    .as_f64()
+                    .unwrap_or(f64::NAN),
+                match p["equivalent_delay_steps"].as_u64() {
+                    Some(n) => format!("as a fixed delay, about {n} steps"),
+                    None => "the run is not as long as the study's runs: no fixed delay to compare"
+                        .into(),
+                }
+            );
+        }
         println!(
             "\nwrote {}, {}, {}",
             csv_path.display(),
@@ -134,6 +154,63 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
         );
     }
     Ok(())
+}
+
+/// A recorded realtime run's delay profile replayed in lockstep, measured,
+/// and the fixed delay of the sweep whose W_k RMS is nearest it.
+fn profile_point(
+    a: &LatencyStudyArgs,
+    dir: &Path,
+    study: &LatencyStudy,
+) -> Result<serde_json::Value> {
+    let r = super::report::recorded(dir)?;
+    if (r.scenario.dt_s() - study.dt_s).abs() > 1e-15 {
+        bail!(
+            "--profile {}: its step is {} s, the study's {} s",
+            dir.display(),
+            r.scenario.dt_s(),
+            study.dt_s
+        );
+    }
+    let cmd = match &a.controller_cmd {
+        Some(c) => c.clone(),
+        None => super::report::law_cmd(&r)?,
+    };
+    let d = dir.display().to_string();
+    let log = super::report::resimulate(
+        &r,
+        &cmd,
+        &["--delay-profile", &d],
+        &a.out.join("runs").join("profile"),
+        "profile",
+    )?;
+    let point = point_from_log(&r.params, &r.scenario, 0, f64::NAN, &log, None)?;
+    let run = point_from_log(
+        &r.params,
+        &r.scenario,
+        0,
+        f64::NAN,
+        &FlightLogReader::open(&dir.join(FILE_NAME))?,
+        None,
+    )?;
+    // A fixed delay it compares with only over runs of the same length.
+    let equivalent = (r.steps == study.steps_per_run)
+        .then(|| {
+            study.points.iter().min_by(|x, y| {
+                (x.wk_rms_m_s2 - point.wk_rms_m_s2)
+                    .abs()
+                    .total_cmp(&(y.wk_rms_m_s2 - point.wk_rms_m_s2).abs())
+            })
+        })
+        .flatten()
+        .map(|p| p.delay_steps);
+    Ok(serde_json::json!({
+        "run": d,
+        "controller": cmd,
+        "point": point,
+        "realtime_run": run,
+        "equivalent_delay_steps": equivalent,
+    }))
 }
 
 /// One lockstep run at delay `n` with the external controller `cmd`.

@@ -19,18 +19,18 @@ use super::plot::{self, Series};
 use super::write_atomic;
 
 /// The run folder's own files.
-struct Recorded {
-    dir: PathBuf,
+pub(super) struct Recorded {
+    pub(super) dir: PathBuf,
     scenario_path: PathBuf,
-    scenario: Scenario,
+    pub(super) scenario: Scenario,
     rover_path: PathBuf,
-    params: Params,
+    pub(super) params: Params,
     road: Source,
     damper: Source,
-    steps: u64,
+    pub(super) steps: u64,
 }
 
-fn recorded(dir: &Path) -> Result<Recorded> {
+pub(super) fn recorded(dir: &Path) -> Result<Recorded> {
     let log = FlightLogReader::open(&dir.join(FILE_NAME))
         .with_context(|| format!("{} is no run folder", dir.display()))?;
     let run = &log.header().run;
@@ -64,9 +64,14 @@ fn recorded(dir: &Path) -> Result<Recorded> {
 /// The controller for the resimulations: the one given, or `qrm control`
 /// with the scenario's own law.
 fn controller_cmd(a: &ReportArgs, r: &Recorded) -> Result<String> {
-    if let Some(c) = &a.controller_cmd {
-        return Ok(c.clone());
+    match &a.controller_cmd {
+        Some(c) => Ok(c.clone()),
+        None => law_cmd(r),
     }
+}
+
+/// `qrm control` running the recorded scenario's own law.
+pub(super) fn law_cmd(r: &Recorded) -> Result<String> {
     let exe = std::env::current_exe()?;
     let law = match r.scenario.controller {
         Controller::Passive {} => "passive".to_string(),
@@ -90,7 +95,7 @@ fn controller_cmd(a: &ReportArgs, r: &Recorded) -> Result<String> {
 }
 
 /// A lockstep resimulation of `r` recorded into `dir`.
-fn resimulate(
+pub(super) fn resimulate(
     r: &Recorded,
     cmd: &str,
     extra: &[&str],
