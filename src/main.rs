@@ -9,7 +9,18 @@ fn main() {
     // away (`qrm monitor | head`), instead of panicking on a broken pipe.
     // SAFETY: restoring the default disposition of a signal is always sound.
     unsafe { libc::signal(libc::SIGPIPE, libc::SIG_DFL) };
-    let args = cli::args::Cli::parse();
+    let args = cli::args::Cli::try_parse().unwrap_or_else(|e| {
+        // An unknown subcommand: say which exist, as clap lists values for a flag.
+        if e.kind() == clap::error::ErrorKind::InvalidSubcommand {
+            let words: Vec<String> = std::env::args().skip(1).collect();
+            if let Some(list) = cli::args::subcommands_of(&words) {
+                let _ = e.print();
+                eprintln!("  [possible values: {list}]");
+                std::process::exit(2);
+            }
+        }
+        e.exit()
+    });
     if let Some(file) = &args.iox_config {
         // The processes this one starts (`qrm demo`, the benches) use the
         // same iceoryx2 configuration. Set before any thread exists.

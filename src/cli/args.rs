@@ -588,6 +588,23 @@ fn parse_inputs(s: &str) -> Result<InputSampling, String> {
     s.parse().map_err(|e: qrm_plant::FieldError| e.to_string())
 }
 
+/// The subcommands of the command the first word of `words` names (or of
+/// `qrm` itself), comma separated: for the error of an unknown one.
+pub fn subcommands_of(words: &[String]) -> Option<String> {
+    use clap::CommandFactory;
+    let root = Cli::command();
+    let cmd = match words.first() {
+        Some(w) => root.find_subcommand(w).filter(|c| c.has_subcommands()).unwrap_or(&root),
+        None => &root,
+    };
+    let names: Vec<&str> = cmd
+        .get_subcommands()
+        .map(|c| c.get_name())
+        .filter(|n| *n != "help")
+        .collect();
+    (!names.is_empty()).then(|| names.join(", "))
+}
+
 /// `qrm report`.
 #[derive(Debug, Args)]
 pub struct ReportArgs {
