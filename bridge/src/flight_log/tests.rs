@@ -151,8 +151,8 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
         }
     }
     if kernel_populates() {
-        // The data start inside the header's page: a start there that is
-        // not page-aligned makes madvise refuse, and every page fault by hand.
+        // Each populate call ends mid-page: the next one's start, not
+        // page-aligned, made madvise refuse, and every page fault by hand.
         assert_eq!(log.pages_faulted_by_hand(), 0);
     }
     assert_eq!(log.finish().unwrap(), steps);

@@ -153,9 +153,9 @@ impl FlightLog {
         if target <= self.faulted_to {
             return;
         }
-        // madvise wants a page-aligned start (the first data page follows the
-        // header within a page): EINVAL otherwise, and every page would be
-        // faulted in one by one below.
+        // madvise wants a page-aligned start, and the last call stopped
+        // mid-page (at a record's end): EINVAL otherwise, and every page
+        // would be faulted in one by one below, in the steps' way.
         let start = self.faulted_to / PAGE * PAGE;
         // SAFETY: a page-aligned range inside the map (the map is page-aligned).
         let rc = unsafe {
