@@ -594,7 +594,10 @@ pub fn subcommands_of(words: &[String]) -> Option<String> {
     use clap::CommandFactory;
     let root = Cli::command();
     let cmd = match words.first() {
-        Some(w) => root.find_subcommand(w).filter(|c| c.has_subcommands()).unwrap_or(&root),
+        Some(w) => root
+            .find_subcommand(w)
+            .filter(|c| c.has_subcommands())
+            .unwrap_or(&root),
         None => &root,
     };
     let names: Vec<&str> = cmd
