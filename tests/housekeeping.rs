@@ -195,9 +195,30 @@ fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
         compute as f64 / 1e3,
         slack as f64 / 1e3
     );
+    // The slack work (the stats sends, where a monitor's connection is set
+    // up) never takes a period. A step's own compute may lose the CPU to the
+    // VM now and then (seen: one 3.7 ms step in 7000, before any monitor
+    // came); a monitor that cost the plant a connection setup in its step
+    // would do it at each of the 20 connects.
+    let slow: Vec<(u64, f64, f64)> = log
+        .records()
+        .filter(|r| r.compute_ns + r.slack_ns >= 2 * PERIOD_NS)
+        .map(|r| (r.step, r.compute_ns as f64 / 1e6, r.slack_ns as f64 / 1e6))
+        .collect();
+    let (slack_step, slack_max) = log
+        .records()
+        .map(|r| (r.step, r.slack_ns))
+        .max_by_key(|&(_, s)| s)
+        .unwrap();
     assert!(
-        worst < 2 * PERIOD_NS,
-        "step {k} took {:.3} ms with its slack work (2 periods or more)",
+        slack_max < PERIOD_NS,
+        "step {slack_step}'s slack work took {:.3} ms (a period or more)",
+        slack_max as f64 / 1e6
+    );
+    assert!(
+        slow.len() <= 2,
+        "{} steps of 2 periods or more with their slack (step, compute ms, slack ms): {slow:?}; longest step {k}: {:.3} ms",
+        slow.len(),
         worst as f64 / 1e6
     );
 }

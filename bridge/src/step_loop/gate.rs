@@ -86,15 +86,26 @@ fn poll<T: Transport>(
     now: u64,
     busy: bool,
     published_up_to: u64,
+    until_answered: bool,
 ) {
+    // Lockstep stops reading a source once it answered the newest sample:
+    // the receive that would only say "nothing more" is on the round trip,
+    // and whatever else is queued is read in the next step.
+    let done = |answered: bool| until_answered && answered;
     if road.external() {
         while let Some((c, origin)) = ports.take_road() {
             road.intake.offer(c, origin, now, busy, published_up_to);
+            if done(road.intake.has_answered(published_up_to)) {
+                break;
+            }
         }
     }
     if damper.external() {
         while let Some((c, origin)) = ports.take_damper() {
             damper.intake.offer(c, origin, now, busy, published_up_to);
+            if done(damper.intake.has_answered(published_up_to)) {
+                break;
+            }
         }
     }
 }
@@ -126,6 +137,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// Drains the external sources' command services.
     #[inline]
     pub(super) fn poll_sources(&mut self, now: u64, busy: bool, published_up_to: u64) {
+        let until_answered = matches!(self.gate, Gate::Lockstep { .. });
         poll(
             self.ports,
             &mut self.road,
@@ -133,6 +145,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             now,
             busy,
             published_up_to,
+            until_answered,
         );
     }
 
@@ -156,7 +169,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         let before = k.saturating_sub(1);
         let (ports, road, damper) = (self.ports, &mut self.road, &mut self.damper);
         let pace = pacer.wait(self.clock, &mut |now, busy| {
-            poll(ports, road, damper, now, busy, before)
+            poll(ports, road, damper, now, busy, before, false)
         });
         let (wake, halt) = match pace {
             Pace::Run(w) => (w, None),
