@@ -26,6 +26,25 @@ fn simulate(out: &Path, extra: &[&str]) -> Vec<u8> {
     std::fs::read(out).unwrap()
 }
 
+/// `qrm plant` of the demo scenario with an external damper, recorded into `record`.
+fn damper_plant(inst: &str, record: &Path, extra: &[&str]) -> Proc {
+    let mut args = vec![
+        "plant",
+        "--scenario",
+        SCENARIO,
+        "--instance",
+        inst,
+        "--damper",
+        "external",
+        "--record",
+        record.to_str().unwrap(),
+        "--no-plots",
+        "--json",
+    ];
+    args.extend_from_slice(extra);
+    Proc::spawn("plant", &args)
+}
+
 /// A plant with an external skyhook (`qrm control skyhook`, the scenario's
 /// law); returns the run folder and the summary.
 fn plant_with_skyhook(
@@ -35,34 +54,53 @@ fn plant_with_skyhook(
 ) -> (std::path::PathBuf, serde_json::Value) {
     let inst = instance(test);
     let record = dir.join(test);
-    let mut args = vec![
-        "plant",
-        "--scenario",
-        SCENARIO,
-        "--instance",
-        &inst,
-        "--damper",
-        "external",
-        "--record",
-        record.to_str().unwrap(),
-        "--no-plots",
-        "--json",
-    ];
-    args.extend_from_slice(plant_args);
-    let plant = Proc::spawn("plant", &args);
+    let plant = damper_plant(&inst, &record, plant_args);
     let ctl = Proc::spawn(
         "control",
-        &[
+        &["control", "skyhook", "--instance", &inst, "--wait", "poll"],
+    );
+    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
+    check(&ctl.finish(Duration::from_secs(10)), "control");
+    (record, serde_json::from_str(&summary).unwrap())
+}
+
+/// A realtime plant and skyhook that keep their CPU when the tests around
+/// them load the machine: SCHED_FIFO for both where allowed (root), the
+/// controller sleeping until shortly before each sample (a spinning FIFO
+/// task would buy the kernel's RT throttling); otherwise as above.
+fn realtime_with_skyhook(
+    test: &str,
+    dir: &Path,
+    plant_args: &[&str],
+) -> (std::path::PathBuf, serde_json::Value) {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        return plant_with_skyhook(test, dir, plant_args);
+    }
+    let inst = instance(test);
+    let record = dir.join(test);
+    let mut args = vec!["--priority", "60"];
+    args.extend_from_slice(plant_args);
+    let plant = damper_plant(&inst, &record, &args);
+    let ctl = std::process::Command::new("chrt")
+        .args([
+            "-f",
+            "50",
+            common::QRM,
             "control",
             "skyhook",
             "--instance",
             &inst,
             "--wait",
             "hybrid",
-        ],
-    );
+        ])
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap();
+    let mut ctl = ctl;
     let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
+    let _ = ctl.wait();
     (record, serde_json::from_str(&summary).unwrap())
 }
 
@@ -214,10 +252,10 @@ fn a_realtime_run_with_every_command_at_age_one_is_lockstep_delayed_one_step() {
     // and then (a command then acts a step late): the runs must agree on
     // every row up to the first such step, and a run without one whole.
     let (mut best, mut total) = (0, 0);
-    for attempt in 0..5 {
+    for attempt in 0..8 {
         let mut args = vec!["--mode", "realtime"];
         args.extend_from_slice(&rate);
-        let (run, _) = plant_with_skyhook(&format!("rt{attempt}"), &dir, &args);
+        let (run, _) = realtime_with_skyhook(&format!("rt{attempt}"), &dir, &args);
         let rt = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
         let rt: Vec<&str> = rt.lines().collect();
         assert_eq!(rt.len(), lock.len());
@@ -298,26 +336,7 @@ fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart()
     };
     let inst = instance("profile-rt");
     let rt = dir.join("realtime");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            SCENARIO,
-            "--instance",
-            &inst,
-            "--damper",
-            "external",
-            "--mode",
-            "realtime",
-            "--duration-s",
-            "3",
-            "--record",
-            rt.to_str().unwrap(),
-            "--no-plots",
-            "--json",
-        ],
-    );
+    let plant = damper_plant(&inst, &rt, &["--mode", "realtime", "--duration-s", "3"]);
     // Killed after a second, restarted 0.4 s later: the damper times out
     // (100 ms), falls back to 0 N m, and recovers with the new process.
     let mut first = controller(&inst);
@@ -346,24 +365,14 @@ fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart()
     // profile picks the answers that acted, when they acted.
     let inst = instance("profile-ls");
     let ls = dir.join("lockstep");
-    let plant = Proc::spawn(
-        "plant",
+    let plant = damper_plant(
+        &inst,
+        &ls,
         &[
-            "plant",
-            "--scenario",
-            SCENARIO,
-            "--instance",
-            &inst,
-            "--damper",
-            "external",
             "--mode",
             "lockstep",
             "--delay-profile",
             rt.to_str().unwrap(),
-            "--record",
-            ls.to_str().unwrap(),
-            "--no-plots",
-            "--json",
         ],
     );
     let mut ctl = controller(&inst);

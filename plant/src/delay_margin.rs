@@ -13,7 +13,7 @@ use serde::Serialize;
 use crate::control::Controller;
 use crate::equilibrium::{equilibrium_with_torque, EquilibriumError};
 use crate::error::FieldError;
-use crate::linearize::jacobian;
+use crate::linearize::{jacobian, torque_input_column};
 use crate::model::Model;
 use crate::params::Params;
 use crate::state::{Inputs, State};
@@ -88,7 +88,7 @@ impl DelayedLoop {
             t_a_nm: t0,
         };
         let a7 = jacobian(&model, &x_eq, &inputs);
-        let b7 = torque_column(&model, &x_eq, &inputs);
+        let b7 = torque_input_column(&model, &x_eq, &inputs);
         let k7 = match gain_override {
             Some(g) => {
                 let mut k = [0.0; 7];
@@ -182,26 +182,6 @@ pub fn first_unstable(radii: &[RadiusAt]) -> Option<u32> {
         .iter()
         .find(|r| r.spectral_radius >= 1.0)
         .map(|r| r.delay_steps)
-}
-
-/// d(state derivative)/dT_a by central differences with one Richardson step.
-fn torque_column(model: &Model, x: &State, inputs: &Inputs) -> [f64; 7] {
-    let h = 1e-3;
-    let at = |dt: f64| {
-        let i = Inputs {
-            t_a_nm: inputs.t_a_nm + dt,
-            ..*inputs
-        };
-        model.derivatives(x, &i).to_array()
-    };
-    let (p1, m1, p2, m2) = (at(h), at(-h), at(2.0 * h), at(-2.0 * h));
-    let mut b = [0.0; 7];
-    for i in 0..7 {
-        let d1 = (p1[i] - m1[i]) / (2.0 * h);
-        let d2 = (p2[i] - m2[i]) / (4.0 * h);
-        b[i] = (4.0 * d1 - d2) / 3.0;
-    }
-    b
 }
 
 /// The controller's torque linearized about `x`: dT/dx by central differences.

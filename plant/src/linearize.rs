@@ -187,12 +187,26 @@ fn pair_mode(name: &str, label: &str, l1: Complex<f64>, l2: Complex<f64>) -> Mod
 /// d(state derivative)/du: how the plate displacement drives the linearized
 /// rover (u_dot enters no force, docs/model.md §6).
 pub fn plate_input_column(model: &Model, x: &State, inputs: &Inputs) -> [f64; 7] {
-    let h = 1e-6;
-    let at = |du: f64| {
-        let i = Inputs {
-            u_m: inputs.u_m + du,
-            ..*inputs
-        };
+    input_column(model, x, inputs, 1e-6, |i, d| i.u_m += d)
+}
+
+/// d(state derivative)/dT_a: how the active torque drives the linearized rover.
+pub fn torque_input_column(model: &Model, x: &State, inputs: &Inputs) -> [f64; 7] {
+    input_column(model, x, inputs, 1e-3, |i, d| i.t_a_nm += d)
+}
+
+/// d(state derivative)/d(one input), by central differences of step `h`
+/// with one Richardson extrapolation; `nudge` moves that input.
+fn input_column(
+    model: &Model,
+    x: &State,
+    inputs: &Inputs,
+    h: f64,
+    nudge: impl Fn(&mut Inputs, f64),
+) -> [f64; 7] {
+    let at = |d: f64| {
+        let mut i = *inputs;
+        nudge(&mut i, d);
         model.derivatives(x, &i).to_array()
     };
     let (p1, m1, p2, m2) = (at(h), at(-h), at(2.0 * h), at(-2.0 * h));
