@@ -442,7 +442,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         } else {
             0
         };
-        let params = *self.plant.model().params();
+        let params = self.plant.model().params();
         let mut i = StepInputs {
             k,
             t_k_ns: k * self.plant.dt_ns(),
@@ -451,7 +451,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             realtime: self.gate.is_realtime(),
             start_ns: self.start_ns,
             feed: &mut self.feed,
-            params: &params,
+            params,
             state: self.plant.state(),
             script,
             road_ready: match self.road_ready.take() {
