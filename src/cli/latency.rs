@@ -3,8 +3,7 @@
 use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -17,6 +16,7 @@ use qrm_plant::trajectory::{format_f64, FloatBuffer};
 use qrm_plant::{Params, Scenario, MAX_DELAY_STEPS};
 
 use super::args::LatencyStudyArgs;
+use super::lockstep_run::{lockstep_run, Answerers};
 use super::plot::{self, Series};
 use super::write_atomic;
 
@@ -222,57 +222,19 @@ fn external_point(
     n: u32,
     radius: f64,
 ) -> Result<LatencyPoint> {
-    let exe = std::env::current_exe()?;
-    let instance = format!("latency-{}-{n}", std::process::id());
     let dir: PathBuf = a.out.join("runs").join(format!("delay-{n}"));
-    if dir.exists() {
-        std::fs::remove_dir_all(&dir).with_context(|| format!("cannot clear {}", dir.display()))?;
-    }
-    let mut plant = Command::new(&exe);
-    plant
-        .args(["plant", "--scenario"])
-        .arg(&a.scenario)
-        .args([
-            "--instance",
-            &instance,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-        ])
-        .args([
-            "--delay-steps",
-            &n.to_string(),
-            "--no-plots",
-            "--json",
-            "--record",
-        ])
-        .arg(&dir);
-    if let Some(r) = &a.rover.rover {
-        plant.arg("--rover").arg(r);
-    }
-    let plant = plant
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .context("cannot start the plant")?;
-    let mut ctl = Command::new("sh")
-        .arg("-c")
-        .arg(cmd.replace("{instance}", &instance))
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped())
-        .spawn()
-        .with_context(|| format!("cannot start --controller-cmd `{cmd}`"))?;
-    let out = plant.wait_with_output()?;
-    // The controller stops on the plant's final sample; one that does not is stopped.
-    let deadline = Instant::now() + Duration::from_secs(5);
-    while ctl.try_wait()?.is_none() && Instant::now() < deadline {
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    if ctl.try_wait()?.is_none() {
-        let _ = ctl.kill();
-        let _ = ctl.wait();
-    }
+    let delay = n.to_string();
+    let out = lockstep_run(
+        &format!("latency-{n}"),
+        &a.scenario,
+        a.rover.rover.as_deref(),
+        &["--damper", "external", "--delay-steps", &delay],
+        &Answerers {
+            controller: Some(cmd),
+            rig: None,
+        },
+        &dir,
+    )?;
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
         format!(
             "the plant at delay {n} gave no summary ({}): {}",

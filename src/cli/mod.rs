@@ -9,6 +9,7 @@ mod clients;
 mod demo;
 mod equilibrium;
 mod latency;
+mod lockstep_run;
 mod monitor;
 mod output;
 mod plant;

@@ -5,8 +5,6 @@
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
@@ -15,6 +13,7 @@ use qrm_bridge::step_loop::{Mode, Source};
 use qrm_plant::{Controller, Params, Scenario};
 
 use super::args::ReportArgs;
+use super::lockstep_run::{lockstep_run, Answerers};
 use super::plot::{self, Series};
 use super::write_atomic;
 
@@ -102,72 +101,28 @@ pub(super) fn resimulate(
     dir: &Path,
     tag: &str,
 ) -> Result<FlightLogReader> {
-    let exe = std::env::current_exe()?;
-    let instance = format!("report-{}-{tag}", std::process::id());
-    if dir.exists() {
-        std::fs::remove_dir_all(dir).with_context(|| format!("cannot clear {}", dir.display()))?;
-    }
     let duration_s = (r.steps as f64 * r.scenario.dt_s()).to_string();
-    let mut plant = Command::new(&exe);
-    plant
-        .args(["plant", "--scenario"])
-        .arg(&r.scenario_path)
-        .arg("--rover")
-        .arg(&r.rover_path)
-        .args([
-            "--instance",
-            &instance,
-            "--mode",
-            "lockstep",
-            "--duration-s",
-            &duration_s,
-        ])
-        .args(["--road", source(r.road), "--damper", source(r.damper)])
-        .args(extra)
-        .args(["--no-plots", "--json", "--record"])
-        .arg(dir);
-    let plant = plant
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()?;
-    let mut helpers = Vec::new();
-    if r.damper == Source::External {
-        helpers.push(
-            Command::new("sh")
-                .arg("-c")
-                .arg(cmd.replace("{instance}", &instance))
-                .stdout(Stdio::null())
-                .spawn()
-                .with_context(|| format!("cannot start `{cmd}`"))?,
-        );
-    }
-    if r.road == Source::External {
-        helpers.push(
-            Command::new(&exe)
-                .args([
-                    "rig",
-                    "--instance",
-                    &instance,
-                    "--wait",
-                    "poll",
-                    "--scenario",
-                ])
-                .arg(&r.scenario_path)
-                .stdout(Stdio::null())
-                .spawn()?,
-        );
-    }
-    let out = plant.wait_with_output()?;
-    let deadline = Instant::now() + Duration::from_secs(5);
-    for h in &mut helpers {
-        while h.try_wait()?.is_none() && Instant::now() < deadline {
-            std::thread::sleep(Duration::from_millis(20));
-        }
-        if h.try_wait()?.is_none() {
-            let _ = h.kill();
-            let _ = h.wait();
-        }
-    }
+    let mut args = vec![
+        "--duration-s",
+        &duration_s,
+        "--road",
+        source(r.road),
+        "--damper",
+        source(r.damper),
+    ];
+    args.extend_from_slice(extra);
+    let answerers = Answerers {
+        controller: (r.damper == Source::External).then_some(cmd),
+        rig: (r.road == Source::External).then_some(r.scenario_path.as_path()),
+    };
+    let out = lockstep_run(
+        &format!("report-{tag}"),
+        &r.scenario_path,
+        Some(&r.rover_path),
+        &args,
+        &answerers,
+        dir,
+    )?;
     if !out.status.success() {
         bail!(
             "the {tag} resimulation failed ({}): {}",
