@@ -191,9 +191,7 @@ impl<A: Actuator> Input<A> {
         }
         let (step, acting) = replay.at(k, |o| o.cmd.answers_step());
         if step == ProfileStep::EnterFallback && !self.in_fallback {
-            self.in_fallback = true;
-            self.intake.counts.timeouts += 1;
-            self.actuator.on_timeout();
+            self.enter_fallback();
         }
         acting
     }
@@ -259,8 +257,8 @@ impl<A: Actuator> Input<A> {
                 }
             }
         }
-        if i.realtime && self.watch_timeout(i.start_ns, i.now_ns) {
-            self.actuator.on_timeout();
+        if i.realtime {
+            self.watch_timeout(i.start_ns, i.now_ns);
         }
         let dt_s = i.dt_s;
         let (value, no_command) = if self.in_fallback {
@@ -281,19 +279,25 @@ impl<A: Actuator> Input<A> {
     }
 
     /// Puts a source silent past its timeout into fallback and releases its
-    /// publisher (so a restarted one is taken). True when it just entered.
-    fn watch_timeout(&mut self, start_ns: u64, now_ns: u64) -> bool {
+    /// publisher (so a restarted one is taken).
+    fn watch_timeout(&mut self, start_ns: u64, now_ns: u64) {
         let Some(t) = self.timeout_ms else {
-            return false;
+            return;
         };
         let since = self.intake.last_fresh_ns.unwrap_or(start_ns).max(start_ns);
         if self.in_fallback || (now_ns.saturating_sub(since) as f64) <= t * 1e6 {
-            return false;
+            return;
         }
+        self.enter_fallback();
+        self.intake.release();
+    }
+
+    /// The source timed out (live, or where a replayed run's did): its
+    /// fallback from this step on, until a fresh command is accepted.
+    fn enter_fallback(&mut self) {
         self.in_fallback = true;
         self.intake.counts.timeouts += 1;
-        self.intake.release();
-        true
+        self.actuator.on_timeout();
     }
 }
 
