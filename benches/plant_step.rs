@@ -112,9 +112,9 @@ fn bench_record(c: &mut Criterion) {
                 while done < n {
                     let chunk = (n - done).min(256);
                     let t0 = std::time::Instant::now();
+                    // As the step loop writes it: one complete record, in place.
                     for _ in 0..chunk {
-                        log.begin(black_box(&rec));
-                        log.commit(black_box(7));
+                        log.push_with(|| black_box(rec));
                     }
                     total += t0.elapsed();
                     done += chunk;

@@ -199,6 +199,13 @@ impl StepSink for Progress {
         self.log.begin(rec);
     }
     #[inline]
+    fn push_with(&mut self, make: impl FnOnce() -> LogRecord) {
+        if self.log.len() % 65_536 == 0 {
+            self.bar.set_position(self.log.len());
+        }
+        self.log.push_with(make);
+    }
+    #[inline]
     fn commit(&mut self, compute_ns: u64) {
         self.log.commit(compute_ns);
     }
@@ -207,6 +214,9 @@ impl StepSink for Progress {
     }
     fn maintain(&mut self) {
         self.log.maintain();
+    }
+    fn maintain_a_little(&mut self) {
+        self.log.maintain_a_little();
     }
 }
 

@@ -115,20 +115,18 @@ impl LogRecord {
     /// The trajectory part of a record from the plant's sample.
     #[inline]
     pub fn from_sample(s: &Sample) -> LogRecord {
-        let x = &s.state;
-        let o = &s.outputs;
-        let mut bits = 0;
-        if o.contact {
-            bits |= record_bits::CONTACT;
-        }
-        if o.slip {
-            bits |= record_bits::SLIP;
-        }
+        LogRecord::from_parts(s.step, s.t_ns, &s.state, &s.inputs, &s.outputs)
+    }
+
+    /// The trajectory part of a record from step k's parts.
+    #[inline]
+    pub fn from_parts(step: u64, t_ns: u64, x: &State, i: &Inputs, o: &Outputs) -> LogRecord {
+        let bits = (o.contact as u32 * record_bits::CONTACT) | (o.slip as u32 * record_bits::SLIP);
         LogRecord {
-            step: s.step,
-            t_ns: s.t_ns,
+            step,
+            t_ns,
             state: x.to_array(),
-            inputs: [s.inputs.u_m, s.inputs.u_dot_m_s, s.inputs.t_a_nm],
+            inputs: [i.u_m, i.u_dot_m_s, i.t_a_nm],
             outputs: [
                 o.fz_n,
                 o.fx_n,

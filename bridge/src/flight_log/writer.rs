@@ -16,6 +16,15 @@ use super::{
 pub trait StepSink {
     /// Stores step k's record (its `compute_ns` comes with [`StepSink::commit`]).
     fn begin(&mut self, rec: &LogRecord);
+    /// Stores the complete record `make` builds (its `compute_ns`
+    /// included): [`StepSink::begin`] and [`StepSink::commit`] in one, which
+    /// lets a sink write it without reading anything back.
+    #[inline]
+    fn push_with(&mut self, make: impl FnOnce() -> LogRecord) {
+        let rec = make();
+        self.begin(&rec);
+        self.commit(rec.compute_ns);
+    }
     /// Completes the record stored last with its compute time.
     fn commit(&mut self, compute_ns: u64);
     /// Housekeeping is waiting for the loop's slack.
@@ -24,11 +33,20 @@ pub trait StepSink {
     }
     /// Housekeeping, run only in the loop's slack.
     fn maintain(&mut self) {}
+    /// A small bounded piece of the housekeeping (about a page), for a
+    /// loop with no slack: lockstep runs it while the answers are in flight.
+    fn maintain_a_little(&mut self) {
+        self.maintain();
+    }
 }
 
 impl StepSink for Vec<LogRecord> {
     fn begin(&mut self, rec: &LogRecord) {
         self.push(*rec);
+    }
+    #[inline]
+    fn push_with(&mut self, make: impl FnOnce() -> LogRecord) {
+        self.push(make());
     }
     fn commit(&mut self, compute_ns: u64) {
         if let Some(r) = self.last_mut() {
@@ -242,6 +260,21 @@ impl StepSink for FlightLog {
     }
 
     #[inline]
+    fn push_with(&mut self, make: impl FnOnce() -> LogRecord) {
+        if self.len >= self.capacity {
+            return;
+        }
+        let slot = self.slot(self.len);
+        prefetch_for_write(slot);
+        // SAFETY: inside the map (checked above), aligned, no reference to it alive.
+        unsafe { slot.write(make()) };
+        self.len += 1;
+        self.staged = false;
+        self.counter(OFF_COMMITTED)
+            .store(self.len, Ordering::Release);
+    }
+
+    #[inline]
     fn commit(&mut self, compute_ns: u64) {
         if !self.staged {
             return;
@@ -263,9 +296,26 @@ impl StepSink for FlightLog {
     }
 
     fn maintain(&mut self) {
+        self.keep_ahead(usize::MAX, usize::MAX);
+    }
+
+    fn maintain_a_little(&mut self) {
+        // A page faulted in per call outruns the writer 16 times (a record
+        // is 256 bytes); 16 pages released at once keep the calls rare.
+        self.keep_ahead(PAGE, 16 * PAGE);
+    }
+}
+
+impl FlightLog {
+    /// Faults in up to `max_populate` bytes ahead of the writer and
+    /// releases up to `max_release` bytes behind it.
+    fn keep_ahead(&mut self, max_populate: usize, max_release: usize) {
         let at = self.data_offset + self.len as usize * RECORD_BYTES;
-        self.populate((at + AHEAD_BYTES).min(self.map.len()));
-        let release_to = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
+        let ahead = (at + AHEAD_BYTES).min(self.map.len());
+        let page_start = self.faulted_to / PAGE * PAGE;
+        self.populate(ahead.min(page_start.saturating_add(max_populate)));
+        let behind = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
+        let release_to = behind.min(self.released_to.saturating_add(max_release));
         if release_to > self.released_to {
             // Shared file pages: unmapping keeps their data in the page cache.
             // SAFETY: a page-aligned range inside the map that no record uses again.
@@ -280,6 +330,25 @@ impl StepSink for FlightLog {
         }
     }
 }
+
+/// Asks for the lines a few records ahead, for writing: the hardware's
+/// own prefetcher stops at every 4 KiB page, and a store that misses waits
+/// for the line to be read first.
+#[inline(always)]
+fn prefetch_for_write(slot: *mut LogRecord) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch is a hint; it never faults, whatever the address.
+    unsafe {
+        use std::arch::x86_64::{_mm_prefetch, _MM_HINT_ET0};
+        let ahead = (slot as *const i8).wrapping_add(PREFETCH_AHEAD_BYTES);
+        for line in 0..RECORD_BYTES / 64 {
+            _mm_prefetch::<_MM_HINT_ET0>(ahead.wrapping_add(line * 64));
+        }
+    }
+}
+
+/// How far ahead of the writer [`prefetch_for_write`] reaches \[bytes\].
+const PREFETCH_AHEAD_BYTES: usize = 8 * RECORD_BYTES;
 
 impl Drop for FlightLog {
     fn drop(&mut self) {

@@ -9,7 +9,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use super::source::{Damper, Input, Plate};
 use super::{EndReason, SourceKind, StepLoop, StepState, Transport, MAX_OVERRUN_LOG};
 use crate::clock::Clock;
-use crate::flight_log::{StepSink, NONE_NS};
+use crate::flight_log::StepSink;
 use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::wire::sensor_flags;
 
@@ -153,18 +153,13 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// up to it (answers to sample k - 1 at the latest, so every command
     /// acts one step after its sample, however fast the controller).
     #[inline]
-    pub(super) fn wait_for_deadline(&mut self, k: u64) -> Result<StepState, EndReason> {
-        let mut st = StepState {
-            woke_ns: 0,
-            wakeup_latency_ns: NONE_NS,
-            flags: 0,
-            road: Default::default(),
-            damper: Default::default(),
-            road_round_trip_ns: None,
-            damper_round_trip_ns: None,
-        };
+    pub(super) fn wait_for_deadline(
+        &mut self,
+        k: u64,
+        st: &mut StepState,
+    ) -> Result<(), EndReason> {
         let Gate::Realtime(pacer) = &mut self.gate else {
-            return Ok(st);
+            return Ok(());
         };
         let before = k.saturating_sub(1);
         let (ports, road, damper) = (self.ports, &mut self.road, &mut self.damper);
@@ -193,7 +188,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         st.wakeup_latency_ns = wake.latency_ns;
         let now = self.clock.now_ns();
         self.poll_sources(now, true, before);
-        Ok(st)
+        Ok(())
     }
 
     /// The first external source that has not answered sample `k`.

@@ -24,7 +24,10 @@ mod transport;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::{DelaySteps, InternalInputs, Outputs, Plant, RoadSample, Sample, StageInputs};
+use qrm_plant::{
+    DelaySteps, Inputs, InternalInputs, Model, Outputs, Plant, RoadSample, Sample, StageInputs,
+    State,
+};
 use serde::{Deserialize, Serialize};
 
 pub use end::{EndReason, SourceKind, TripCause};
@@ -179,8 +182,22 @@ struct StepState {
     flags: u32,
     road: Applied,
     damper: Applied,
-    road_round_trip_ns: Option<u64>,
-    damper_round_trip_ns: Option<u64>,
+    /// \[ns\], [`NONE_NS`]: no fresh command with a known publish time.
+    road_round_trip_ns: u64,
+    damper_round_trip_ns: u64,
+}
+
+impl StepState {
+    /// Before the wait of a step.
+    const START: StepState = StepState {
+        woke_ns: 0,
+        wakeup_latency_ns: NONE_NS,
+        flags: 0,
+        road: Applied::NONE,
+        damper: Applied::NONE,
+        road_round_trip_ns: NONE_NS,
+        damper_round_trip_ns: NONE_NS,
+    };
 }
 
 /// A step done but not yet in the log.
@@ -330,18 +347,22 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         if stop.load(Ordering::Relaxed) {
             return Err(EndReason::Stopped);
         }
-        let mut st = self.wait_for_deadline(k)?;
+        // Filled in place stage by stage: a state returned by value through
+        // a `Result` costs a store-forwarding stall per step.
+        let mut st = StepState::START;
+        self.wait_for_deadline(k, &mut st)?;
         self.publish_sample(k, &mut st);
         // Off the round trip: work that needs no answer, while it is in flight.
         self.write_staged();
         self.prepare_scenario_road(k);
         self.drain_internal_sources();
+        self.keep_log_ahead_in_flight();
         self.await_answers(k, &mut st, stop)?;
         self.note_owners();
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
-        let row = self.integrate(&stage);
-        let done = self.record(&row, &st);
+        let row = self.integrate(&stage, &st);
+        let done = self.record(row, &st);
         self.check_watchdog(k)?;
         self.slack(k, st.flags, done);
         Ok(())
@@ -398,8 +419,20 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// the answers to sample k are in flight (lockstep), off the round trip.
     #[inline]
     fn prepare_scenario_road(&mut self, k: u64) {
-        if self.road.route == Route::Scenario {
+        // Offline nothing is in flight: the road is evaluated where it is
+        // used, without the copy (and its store-forwarding stall).
+        if self.road.route == Route::Scenario && !self.gate.is_offline() {
             self.road_ready = Some((k, self.feed.road_stages(k)));
+        }
+    }
+
+    /// Lockstep has no slack (the next step starts as the answers come):
+    /// the log's housekeeping runs a page at a time while they are in
+    /// flight, instead of as one long stall in the round trip.
+    #[inline]
+    fn keep_log_ahead_in_flight(&mut self) {
+        if matches!(self.gate, Gate::Lockstep { .. }) && self.sink.maintenance_due() {
+            self.sink.maintain_a_little();
         }
     }
 
@@ -407,26 +440,23 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// the run before the step.
     #[inline]
     fn obey_estop_requests(&self, k: u64) -> Result<(), EndReason> {
-        let requested = [
-            (SourceKind::Road, self.road.intake.estop_request),
-            (SourceKind::Damper, self.damper.intake.estop_request),
-        ];
-        match requested.into_iter().find_map(|(s, r)| r.map(|r| (s, r))) {
-            Some((source, r)) => Err(EndReason::EStop {
-                step: k,
-                cause: TripCause::Requested {
-                    source,
-                    pid: self.ports.publisher_pid(r.origin).unwrap_or(0),
-                    from_owner: r.from_owner
-                        && match source {
-                            SourceKind::Road => self.road.external(),
-                            SourceKind::Damper => self.damper.external(),
-                        },
-                },
-                value: r.seq as f64,
-            }),
-            None => Ok(()),
-        }
+        // Two plain tests: the common case (no request) reads two bytes.
+        let (source, r, external) = if let Some(r) = self.road.intake.estop_request {
+            (SourceKind::Road, r, self.road.external())
+        } else if let Some(r) = self.damper.intake.estop_request {
+            (SourceKind::Damper, r, self.damper.external())
+        } else {
+            return Ok(());
+        };
+        Err(EndReason::EStop {
+            step: k,
+            cause: TripCause::Requested {
+                source,
+                pid: self.ports.publisher_pid(r.origin).unwrap_or(0),
+                from_owner: r.from_owner && external,
+            },
+            value: r.seq as f64,
+        })
     }
 
     /// Road and damper over step k.
@@ -475,17 +505,36 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         Ok(StageInputs::from_road(plate.value, torque.value))
     }
 
-    /// Integrates step k; returns its row (x_k and the inputs at t_k). The
-    /// row's outputs are left for [`Self::write_staged`] to compute, after
-    /// the next sample is out: a model evaluation off the round trip.
+    /// Integrates step k. Offline its record is written at once, straight
+    /// from x_k (no row is kept); otherwise the row (x_k and the inputs at
+    /// t_k) is returned, its outputs left for [`Self::write_staged`] to
+    /// compute after the next sample is out: a model evaluation off the
+    /// round trip.
     #[inline]
-    fn integrate(&mut self, stage: &StageInputs) -> Sample {
-        let row = Sample {
-            step: self.plant.step_index(),
-            t_ns: self.plant.step_index() * self.plant.dt_ns(),
-            state: *self.plant.state(),
-            inputs: stage.start,
-            outputs: Outputs::default(),
+    fn integrate(&mut self, stage: &StageInputs, st: &StepState) -> Option<Sample> {
+        let row = if self.gate.is_offline() {
+            let (step, dt_ns) = (self.plant.step_index(), self.plant.dt_ns());
+            write_record(
+                &mut self.sink,
+                self.plant.model(),
+                RowRef {
+                    step,
+                    t_ns: step * dt_ns,
+                    state: self.plant.state(),
+                    inputs: &stage.start,
+                },
+                st,
+                (NONE_NS, 0, self.slack_ns),
+            );
+            None
+        } else {
+            Some(Sample {
+                step: self.plant.step_index(),
+                t_ns: self.plant.step_index() * self.plant.dt_ns(),
+                state: *self.plant.state(),
+                inputs: stage.start,
+                outputs: Outputs::default(),
+            })
         };
         self.plant.advance(stage);
         self.counts.steps += 1;
@@ -499,26 +548,21 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// Ends step k's timing: its compute time spans wake-up (realtime) or
     /// the sample's publication (lockstep) to here. The record itself is
     /// written by [`Self::write_staged`] once the next sample is out, off the
-    /// path to it (offline: at once). Returns the time (0 offline).
+    /// path to it. Returns the time (0 offline, where the record is written).
     #[inline]
-    fn record(&mut self, row: &Sample, st: &StepState) -> u64 {
-        let (done, compute) = if self.gate.is_offline() {
-            (0, NONE_NS)
-        } else {
-            let done = self.clock.now_ns();
-            let compute = done.saturating_sub(st.woke_ns);
-            self.records.record(Hist::Compute, compute);
-            (done, compute)
+    fn record(&mut self, row: Option<Sample>, st: &StepState) -> u64 {
+        let Some(row) = row else {
+            return 0;
         };
+        let done = self.clock.now_ns();
+        let compute = done.saturating_sub(st.woke_ns);
+        self.records.record(Hist::Compute, compute);
         self.staged = Some(Staged {
-            row: *row,
+            row,
             st: *st,
             compute_ns: compute,
             overruns: self.gate.pace_counts().overruns,
         });
-        if self.gate.is_offline() {
-            self.write_staged();
-        }
         done
     }
 
@@ -527,42 +571,27 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// model between steps must come after this).
     #[inline]
     fn write_staged(&mut self) {
-        let Some(Staged {
-            mut row,
+        if let Some(Staged {
+            row,
             st,
             compute_ns,
             overruns,
         }) = self.staged.take()
-        else {
-            return;
-        };
-        row.outputs = self.plant.model().outputs(&row.state, &row.inputs);
-        let mut rec = LogRecord::from_sample(&row);
-        rec.road_seq = st.road.seq;
-        rec.road_answers_step = st.road.answers_step;
-        rec.damper_seq = st.damper.seq;
-        rec.damper_answers_step = st.damper.answers_step;
-        rec.flags = st.flags;
-        rec.slack_ns = self.slack_ns;
-        if st.road.fresh {
-            rec.bits |= record_bits::ROAD_FRESH;
+        {
+            let r = RowRef {
+                step: row.step,
+                t_ns: row.t_ns,
+                state: &row.state,
+                inputs: &row.inputs,
+            };
+            write_record(
+                &mut self.sink,
+                self.plant.model(),
+                r,
+                &st,
+                (compute_ns, overruns, self.slack_ns),
+            );
         }
-        if st.damper.fresh {
-            rec.bits |= record_bits::DAMPER_FRESH;
-        }
-        if st.road.fallback {
-            rec.bits |= record_bits::ROAD_FALLBACK;
-        }
-        if st.damper.fallback {
-            rec.bits |= record_bits::DAMPER_FALLBACK;
-        }
-        rec.woke_ns = st.woke_ns;
-        rec.wakeup_latency_ns = st.wakeup_latency_ns;
-        rec.road_round_trip_ns = st.road_round_trip_ns.unwrap_or(NONE_NS);
-        rec.damper_round_trip_ns = st.damper_round_trip_ns.unwrap_or(NONE_NS);
-        rec.overruns = overruns;
-        self.sink.begin(&rec);
-        self.sink.commit(compute_ns);
     }
 
     /// A non-finite state or one beyond the watchdog's limits trips the e-stop.
@@ -633,6 +662,48 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             self.clock.now_ns()
         }
     }
+}
+
+/// The trajectory part of one step's record, by reference.
+struct RowRef<'r> {
+    step: u64,
+    t_ns: u64,
+    state: &'r State,
+    inputs: &'r Inputs,
+}
+
+/// Writes one step's record with its outputs evaluated now, built in place
+/// in the sink. `timing`: compute time \[ns\], overruns so far, and the
+/// slack work after the previous step \[ns\].
+#[inline]
+fn write_record<S: StepSink>(
+    sink: &mut S,
+    model: &Model,
+    row: RowRef<'_>,
+    st: &StepState,
+    (compute_ns, overruns, slack_ns): (u64, u64, u64),
+) {
+    let outputs = model.outputs(row.state, row.inputs);
+    sink.push_with(|| {
+        let mut rec = LogRecord::from_parts(row.step, row.t_ns, row.state, row.inputs, &outputs);
+        rec.road_seq = st.road.seq;
+        rec.road_answers_step = st.road.answers_step;
+        rec.damper_seq = st.damper.seq;
+        rec.damper_answers_step = st.damper.answers_step;
+        rec.flags = st.flags;
+        rec.slack_ns = slack_ns;
+        rec.bits |= (st.road.fresh as u32 * record_bits::ROAD_FRESH)
+            | (st.damper.fresh as u32 * record_bits::DAMPER_FRESH)
+            | (st.road.fallback as u32 * record_bits::ROAD_FALLBACK)
+            | (st.damper.fallback as u32 * record_bits::DAMPER_FALLBACK);
+        rec.woke_ns = st.woke_ns;
+        rec.wakeup_latency_ns = st.wakeup_latency_ns;
+        rec.road_round_trip_ns = st.road_round_trip_ns;
+        rec.damper_round_trip_ns = st.damper_round_trip_ns;
+        rec.overruns = overruns;
+        rec.compute_ns = compute_ns;
+        rec
+    });
 }
 
 /// Fills a wire sample from the plant's sample.

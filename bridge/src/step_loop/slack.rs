@@ -62,7 +62,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             return;
         }
         let stats_due = self.telemetry.due(now);
-        let sink_due = self.sink.maintenance_due();
+        // Lockstep keeps the log ahead while the answers are in flight.
+        let sink_due = self.gate.is_realtime() && self.sink.maintenance_due();
         let owners_due = self.owners_check_due(now);
         if !stats_due && !sink_due && !owners_due {
             return;

@@ -6,6 +6,7 @@ use qrm_plant::{hold_stages, DelayLine, InternalInputs, Params, RoadSample, Stat
 
 use super::end::SourceKind;
 use super::profile::{ProfileReplay, ProfileStep, SourceProfile};
+use crate::flight_log::NONE_NS;
 use crate::intake::{Command, Observed, SourceIntake};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
@@ -54,6 +55,16 @@ pub struct Applied {
     pub fallback: bool,
 }
 
+impl Applied {
+    /// No command.
+    pub const NONE: Applied = Applied {
+        seq: 0,
+        answers_step: 0,
+        fresh: false,
+        fallback: false,
+    };
+}
+
 /// What the loop hands a source for one step.
 pub struct StepInputs<'c> {
     /// Step index k.
@@ -94,8 +105,8 @@ pub struct Taken<V> {
     pub value: V,
     /// An external source with no command yet.
     pub no_command: bool,
-    /// Round trip of the command applied fresh here \[ns\].
-    pub round_trip_ns: Option<u64>,
+    /// Round trip of the command applied fresh here \[ns\]; [`NONE_NS`]: none.
+    pub round_trip_ns: u64,
 }
 
 /// One kind of actuator: its payload, its limits and its fallback.
@@ -216,13 +227,13 @@ impl<A: Actuator> Input<A> {
                 Taken {
                     value,
                     no_command: false,
-                    round_trip_ns: None,
+                    round_trip_ns: NONE_NS,
                 }
             }
             Route::Script => Taken {
                 value: A::from_script(&i.script, i.dt_s),
                 no_command: false,
-                round_trip_ns: None,
+                round_trip_ns: NONE_NS,
             },
             Route::Commands => self.take_command(i),
         };
@@ -231,7 +242,7 @@ impl<A: Actuator> Input<A> {
     }
 
     fn take_command(&mut self, i: &mut StepInputs<'_>) -> Taken<A::Value> {
-        let mut round_trip_ns = None;
+        let mut round_trip_ns = NONE_NS;
         self.applied.fresh = false;
         // A command answering sample k acts over step k + delay (0: at once),
         // or when the recorded run's did (a delay profile).
@@ -303,7 +314,7 @@ impl<A: Actuator> Input<A> {
 
 /// Records the age and round trip of a command applied for the first time.
 #[inline]
-fn note_command<A: Actuator>(i: &mut StepInputs<'_>, o: &Observed<A::Cmd>) -> Option<u64> {
+fn note_command<A: Actuator>(i: &mut StepInputs<'_>, o: &Observed<A::Cmd>) -> u64 {
     let (age, round_trip) = match A::KIND {
         SourceKind::Road => (Hist::AgeRoad, Hist::RoundTripRoad),
         SourceKind::Damper => (Hist::AgeDamper, Hist::RoundTripDamper),
@@ -314,11 +325,11 @@ fn note_command<A: Actuator>(i: &mut StepInputs<'_>, o: &Observed<A::Cmd>) -> Op
         Some(t) => {
             let rt = o.seen_ns.saturating_sub(t);
             i.records.record(round_trip, rt);
-            Some(rt)
+            rt
         }
         None => {
             *i.unmatched += 1;
-            None
+            NONE_NS
         }
     }
 }
