@@ -174,3 +174,45 @@ fn a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit() {
     let err = common::a_second_controller_is_told_the_owner("c-second", &mut Command::new(&exe));
     assert!(err.contains("ClientError::NotOwner"), "{err}");
 }
+
+#[test]
+fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
+    let dir = scratch("c-tune");
+    let libdir = build_c_library();
+    let exe = dir.join("tune");
+    cc(
+        &Path::new(env!("CARGO_MANIFEST_DIR")).join("clients/c/examples/tune.c"),
+        &exe,
+        &libdir,
+    );
+    let inst = common::instance("ctune");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "2",
+        "--record",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    let out = Command::new(&exe)
+        .args([&inst, "c_s", "12000", "m_c_kg", "100"])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert!(
+        text.contains("c_s_nm_rad = 12000 N m/rad (was 10000) from step"),
+        "{text}"
+    );
+    assert!(
+        text.contains("refused m_c_kg: Refusal::NotTunable"),
+        "{text}"
+    );
+    common::check(&plant.finish(std::time::Duration::from_secs(30)), "plant");
+    let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
+    assert_eq!(tuning.lines().count(), 2, "{tuning}");
+    assert!(
+        tuning.contains(",c_s_nm_rad,12000.0,10000.0,request"),
+        "{tuning}"
+    );
+}

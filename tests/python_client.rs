@@ -472,3 +472,122 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
     let floor = rt["lone_spinner_stalled_period_share"].as_f64().unwrap();
     assert!((0.0..=1.0).contains(&floor), "{rt}");
 }
+
+#[test]
+fn a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would() {
+    let dir = scratch("py-tune");
+    // The demo with the same change scheduled at step 1000, run offline.
+    let demo = std::fs::read_to_string(repo().join("config/scenarios/demo.toml")).unwrap();
+    let scheduled = dir.join("tuned.toml");
+    std::fs::write(
+        &scheduled,
+        format!("{demo}\n[[tune]]\nat_s = 1.0\nd_s_nm_s_rad = 1100.0\n"),
+    )
+    .unwrap();
+    let offline = dir.join("offline.csv");
+    check(
+        &common::qrm(&[
+            "simulate",
+            "--scenario",
+            scheduled.to_str().unwrap(),
+            "--out",
+            offline.to_str().unwrap(),
+        ]),
+        "simulate",
+    );
+    let inst = instance("pytune");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let out = py(Backend::Native)
+        .args(["tuned_skyhook.py", &inst, "1000", "d_s", "1100"])
+        .output()
+        .unwrap();
+    let said = check(&out, "tuned_skyhook.py");
+    assert!(
+        said.contains("d_s_nm_s_rad = 1100 N m s/rad from step 1000"),
+        "{said}"
+    );
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    assert!(
+        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
+    );
+    // A refusal is an exception with the plant's reason.
+    let script = "import qrm_client as q\n\
+                  try:\n    q.Tuner('no-plant-here', timeout_s=0.2)\nexcept q.NoPlant as e:\n    print('no plant:', e)\n";
+    let text = check(
+        &py(Backend::Native).args(["-c", script]).output().unwrap(),
+        "python",
+    );
+    assert!(text.contains("no plant: TuneError::NoPlant"), "{text}");
+}
+
+#[test]
+fn both_python_backends_tune_a_running_plant_and_raise_refusals() {
+    let dir = scratch("py-tuner");
+    let inst = instance("pytuner");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "3",
+        "--record",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    let script = "import sys, qrm_client as q\n\
+                  t = q.Tuner(sys.argv[1], timeout_s=10.0)\n\
+                  print(q.BACKEND, 'before', t.get('c_s')['value'])\n\
+                  r = t.set(sys.argv[2], float(sys.argv[3]))\n\
+                  print(q.BACKEND, 'set', r['name'], r['value'], r['previous'], r['step'] > 0)\n\
+                  print(q.BACKEND, 'listed', len(t.list()))\n\
+                  try:\n    t.set('m_c_kg', 100.0)\nexcept q.Refused as e:\n    print(q.BACKEND, 'refused', e)\n";
+    for (backend, name, value) in [
+        (Backend::Native, "c_s", "12000"),
+        (Backend::PureFromSource, "c_s_nm_rad", "13000"),
+    ] {
+        let out = py(backend)
+            .args(["-c", script, &inst, name, value])
+            .output()
+            .unwrap();
+        let text = check(&out, "python tuner");
+        let b = if matches!(backend, Backend::Native) {
+            "native"
+        } else {
+            "pure"
+        };
+        assert!(
+            text.contains(&format!("{b} set c_s_nm_rad {value}.0")),
+            "{text}"
+        );
+        assert!(text.contains(&format!("{b} listed 20")), "{text}");
+        assert!(
+            text.contains(&format!("{b} refused Refusal::NotTunable")),
+            "{text}"
+        );
+    }
+    check(&plant.finish(Duration::from_secs(30)), "plant");
+    let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
+    assert!(
+        tuning.contains(",c_s_nm_rad,12000.0,10000.0,request"),
+        "{tuning}"
+    );
+    assert!(
+        tuning.contains(",c_s_nm_rad,13000.0,12000.0,request"),
+        "{tuning}"
+    );
+}

@@ -122,6 +122,33 @@ pub fn write_commands(log: &FlightLogReader, path: &Path) -> Result<u64, ExportE
     Ok(log.len())
 }
 
+/// The header of `tuning.csv`.
+pub const TUNING_COLUMNS: &str = "step,t_s,name,value,previous,source";
+
+/// `tuning.csv`: the live-tuning changes the run applied, one row each
+/// (`source`: schedule, request or recorded); written only when there are.
+pub fn write_tuning(log: &FlightLogReader, path: &Path) -> Result<usize, ExportError> {
+    let changes = log.changes();
+    if changes.is_empty() {
+        return Ok(0);
+    }
+    let dt = log.header().dt_ns;
+    write_via_temp(path, |w| {
+        writeln!(w, "{TUNING_COLUMNS}")?;
+        let mut buf = ryu::Buffer::new();
+        for c in &changes {
+            let source =
+                crate::tuning::ChangeSource::from_code(c.source).map_or("unknown", |s| s.name());
+            let t_s = c.step as f64 * dt as f64 / 1e9;
+            write!(w, "{},{},{},", c.step, buf.format(t_s), c.name())?;
+            write!(w, "{},", buf.format(c.value))?;
+            writeln!(w, "{},{source}", buf.format(c.previous))?;
+        }
+        Ok(())
+    })?;
+    Ok(changes.len())
+}
+
 /// Every histogram, rebuilt from the records' timing fields (the same
 /// values the loop recorded, so the same histograms).
 pub fn rebuild_histograms(log: &FlightLogReader) -> LatencyRecords {
@@ -171,6 +198,7 @@ pub fn export_csvs(
         }
     })?;
     write_commands(log, &dir.join("commands.csv"))?;
+    write_tuning(log, &dir.join("tuning.csv"))?;
     Ok(Exported {
         rows,
         ride: metrics.map(|m| m.summary()),

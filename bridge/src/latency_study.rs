@@ -337,6 +337,15 @@ pub fn run_latency_study(
     progress: &(dyn Fn(usize, usize) + Sync),
 ) -> Result<LatencyStudy, LatencyStudyError> {
     let delays = opts.checked_delays()?;
+    if !scenario.tune.is_empty() {
+        // The margin is the linear loop of one rover: a schedule changes it.
+        return Err(qrm_plant::FieldError::text(
+            "tune",
+            format!("{} [[tune]] changes", scenario.tune.len()),
+            "none: the latency study runs one rover (remove the [[tune]] tables)",
+        )
+        .into());
+    }
     let linear = linear_margin(p, scenario, &delays, opts.gain_z_dot_n_s)?;
     let threads = match opts.threads {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),

@@ -1,7 +1,7 @@
 //! qrm-bridge: the hard-rate plant service. Wire types, iceoryx2 ports, the
 //! step loop with its pacing, the flight log and the run folder made from it.
 
-pub use qrm_protocol::{clock, note, out, ports, signals, wire};
+pub use qrm_protocol::{clock, note, out, params, ports, signals, wire};
 
 pub mod config;
 pub mod export;
@@ -17,3 +17,4 @@ pub mod rt;
 pub mod run_folder;
 pub mod safety;
 pub mod step_loop;
+pub mod tuning;

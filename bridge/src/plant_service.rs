@@ -22,6 +22,7 @@ use crate::ports::{PlantPorts, ServiceError};
 use crate::records::{LatencyRecords, SummaryJson};
 use crate::run_folder::{histogram_summaries, write_atomic, write_summary};
 use crate::step_loop::{wait_for_sources, EndReason, Mode, RunConfig, RunCounts, Source, StepLoop};
+use crate::tuning::{Schedule, Settings};
 
 /// Everything a run needs.
 #[derive(Debug, Clone)]
@@ -67,6 +68,9 @@ pub enum PlantError {
     /// The flight log could not be made: no room for the run, or an OS error.
     #[error("PlantError::Log: {0}")]
     Log(#[from] FlightLogError),
+    /// The scenario's `[[tune]]` schedule (or a resimulated run's changes) cannot be used.
+    #[error("PlantError::Tune: {0}")]
+    Tune(#[from] crate::tuning::ScheduleError),
     /// The CSVs could not be made from the log (it is kept: `qrm export`).
     #[error("PlantError::Export: {0}")]
     Export(#[from] ExportError),
@@ -155,6 +159,9 @@ pub struct RunSummary {
     pub realtime_setup: Vec<String>,
     /// Records in `steps.qlog` (= steps).
     pub log_records: u64,
+    /// The live-tuning changes applied, in order (also `tuning.csv`);
+    /// `counts.tuning` counts the requests.
+    pub tuning: Vec<AppliedChange>,
     /// The command limits, timeouts and fallbacks in force (`"off"`: none).
     pub limits: crate::safety::Limits,
     /// The state watchdog in force.
@@ -165,6 +172,38 @@ pub struct RunSummary {
     pub iox_config: IoxConfigUsed,
     /// Length and SHA-256 of the run folder's data files (`qrm replay` checks them).
     pub files: std::collections::BTreeMap<String, crate::run_folder::FileDigest>,
+}
+
+/// One live-tuning change, as `summary.json` lists it.
+#[derive(Debug, Clone, Serialize, PartialEq)]
+pub struct AppliedChange {
+    /// The first step the value acted over.
+    pub step: u64,
+    /// The tunable.
+    pub name: String,
+    /// The new value.
+    pub value: f64,
+    /// The value before.
+    pub previous: f64,
+    /// `schedule`, `request` or `recorded`.
+    pub source: &'static str,
+}
+
+impl AppliedChange {
+    /// The changes of a log.
+    pub fn all(log: &FlightLogReader) -> Vec<AppliedChange> {
+        log.changes()
+            .iter()
+            .map(|c| AppliedChange {
+                step: c.step,
+                name: c.name().to_string(),
+                value: c.value,
+                previous: c.previous,
+                source: crate::tuning::ChangeSource::from_code(c.source)
+                    .map_or("unknown", |s| s.name()),
+            })
+            .collect()
+    }
 }
 
 /// The iceoryx2 configuration of a run, as `summary.json` records it.
@@ -468,6 +507,15 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     };
     let setup = Setup::new(opts.params, &scenario)?;
     let run_cfg = run_config(cfg, &scenario, dt_ns, steps)?;
+    // A resimulation applies the changes its run applied (the scenario's
+    // schedule among them); any other run its scenario's `[[tune]]`.
+    let schedule = match &opts.delay_profile {
+        Some(dir) => Schedule::from_log(&FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?)?,
+        None => {
+            let start = Settings::at_start(&opts.params, &scenario.controller, &run_cfg);
+            Schedule::for_scenario(&scenario.tune, &start, &setup.plant)?
+        }
+    };
     let identity = RunIdentity {
         instance: cfg.instance.clone(),
         mode: cfg.mode,
@@ -510,7 +558,8 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         Vec::new()
     };
     let started = std::time::SystemTime::now();
-    let mut lp = StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log);
+    let mut lp = StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log)
+        .with_schedule(schedule);
     if let Some(p) = &profile {
         lp = lp.with_delay_profile(p);
     }
@@ -532,6 +581,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         },
     )?;
     let run = FinishedRun {
+        tuning: AppliedChange::all(&reader),
         steps_planned: steps,
         outcome,
         rows: exported.rows,
@@ -544,6 +594,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
 
 /// What the loop and the export left for the summary.
 struct FinishedRun {
+    tuning: Vec<AppliedChange>,
     steps_planned: u64,
     outcome: crate::step_loop::RunOutcome,
     rows: u64,
@@ -620,6 +671,7 @@ fn summarize(
         inputs: inputs_applied(cfg, scenario).to_string(),
         realtime_setup: run.realtime_setup,
         log_records: run.log_records,
+        tuning: run.tuning,
         limits: cfg.limits,
         watchdog: cfg.watchdog,
         no_limits: opts.no_limits,

@@ -350,6 +350,10 @@ pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
     };
     let road_too = log.header().run.road == Source::External;
     let cfg = RunConfig::offline(steps, scenario.dt_ns);
+    // The live-tuning changes act again where the run applied them (the
+    // scenario's own `[[tune]]` among them: the log has every one).
+    let schedule = crate::tuning::Schedule::from_log(&log)
+        .map_err(|e| format_err(log.path(), 1, e.to_string()))?;
     let (outcome, mut cmp) = StepLoop::new(
         setup.plant,
         setup.inputs,
@@ -359,6 +363,7 @@ pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
         comparer,
     )
     .replaying(&mut script, road_too)
+    .with_schedule(schedule)
     .run(&AtomicBool::new(false));
     if let Some(e) = script.error.take().or(cmp.error.take()) {
         return Err(e);

@@ -108,10 +108,11 @@ pub fn write_histograms(dir: &Path, records: &LatencyRecords) -> io::Result<()> 
 }
 
 /// The files of a run folder whose length and SHA-256 `summary.json` records.
-pub const DIGESTED: [&str; 6] = [
+pub const DIGESTED: [&str; 7] = [
     "steps.qlog",
     "trajectory.csv",
     "commands.csv",
+    "tuning.csv",
     "scenario.toml",
     "rover.toml",
     "latency.hlog",

@@ -79,6 +79,9 @@ impl Transport for Attributed<'_> {
     fn damper_publishers(&self) -> usize {
         inside(|| self.0.damper_publishers())
     }
+    fn param_request_waiting(&self) -> bool {
+        inside(|| self.0.param_request_waiting())
+    }
     // Not attributed: the owner lookup is the plant's code and must not allocate.
     fn publisher_pid(&self, origin: u128) -> Option<u32> {
         self.0.publisher_pid(origin)

@@ -30,6 +30,7 @@ pub mod state;
 pub mod study;
 pub mod toml_span;
 pub mod trajectory;
+pub mod tune;
 
 pub use control::Controller;
 pub use delay::{DelayLine, DelaySteps, MAX_DELAY_STEPS};
@@ -45,5 +46,6 @@ pub use road::{RoadProfile, RoadSample, RoadSampler};
 pub use sampling::{hold_stages, InputSampling, InternalInputs};
 pub use scenario::{LoadScenarioError, Scenario, ScenarioError};
 pub use sim::{initial_state, Setup, Simulation, SimulationError};
-pub use stability::{check_step_stability, StabilityError};
+pub use stability::{check_step_stability, unstable_at, StabilityError};
 pub use state::{Derivatives, Inputs, StageInputs, State};
+pub use tune::TuneEntry;

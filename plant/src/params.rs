@@ -157,6 +157,23 @@ impl Params {
         Ok(())
     }
 
+    /// The allowed range `[lo, hi]` of the parameter behind a TOML key.
+    pub fn range_of(key: &str) -> Option<(f64, f64)> {
+        Params::TABLE1
+            .checks()
+            .into_iter()
+            .find(|(k, _, _)| *k == key)
+            .map(|(_, _, Range::Between(lo, hi))| (lo, hi))
+    }
+
+    /// The value behind a TOML key.
+    pub fn get(&self, key: &str) -> Option<f64> {
+        self.checks()
+            .into_iter()
+            .find(|(k, _, _)| *k == key)
+            .map(|(_, v, _)| v)
+    }
+
     /// The field behind a TOML key.
     fn slot_mut(&mut self, key: &str) -> Option<&mut f64> {
         Some(match key {

@@ -6,6 +6,7 @@ use crate::integrator::{Integrator, IntegratorKind};
 use crate::model::Model;
 use crate::model::Outputs;
 use crate::state::{Inputs, StageInputs, State};
+use crate::{FieldError, Params};
 
 /// One row of a trajectory: the state at the start of step k, the inputs
 /// applied from there, and the outputs at that instant.
@@ -57,6 +58,13 @@ impl Plant {
     /// The model.
     pub fn model(&self) -> &Model {
         &self.model
+    }
+
+    /// New rover parameters from the next step on (live tuning); the
+    /// state stays. Refused, with nothing changed, when one is out of range.
+    pub fn set_params(&mut self, p: Params) -> Result<(), FieldError> {
+        self.model = Model::new(p)?;
+        Ok(())
     }
 
     /// The step \[ns\].

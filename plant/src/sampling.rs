@@ -61,6 +61,8 @@ pub struct InternalInputs {
     controller: Controller,
     sampling: InputSampling,
     dt_s: f64,
+    /// Live tuning: the road's amplitude (and with it its velocity) scale.
+    road_scale: f64,
 }
 
 impl InternalInputs {
@@ -81,13 +83,41 @@ impl InternalInputs {
             controller,
             sampling,
             dt_s,
+            road_scale: 1.0,
         }
+    }
+
+    /// The road's amplitude scale (1: as the scenario says).
+    pub fn road_scale(&self) -> f64 {
+        self.road_scale
+    }
+
+    /// Scales the road's amplitude (and velocity) from the next evaluation on.
+    pub fn set_road_scale(&mut self, scale: f64) {
+        self.road_scale = scale;
+    }
+
+    /// Replaces the internal controller (live tuning of its gains).
+    pub fn set_controller(&mut self, controller: Controller) {
+        self.controller = controller;
     }
 
     /// The road at the stage times of step `k`: evaluated there (`exact`) or
     /// held to first order from `u_k`, `u_dot_k` (`sampled`).
     #[inline]
     pub fn road_stages(&mut self, k: u64) -> [RoadSample; 3] {
+        let stages = self.road_stages_unscaled(k);
+        if self.road_scale == 1.0 {
+            return stages;
+        }
+        stages.map(|r| RoadSample {
+            u_m: r.u_m * self.road_scale,
+            u_dot_m_s: r.u_dot_m_s * self.road_scale,
+        })
+    }
+
+    #[inline]
+    fn road_stages_unscaled(&mut self, k: u64) -> [RoadSample; 3] {
         match self.sampling {
             InputSampling::Sampled => {
                 let r = self.road.sample(k);

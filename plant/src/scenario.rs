@@ -186,6 +186,9 @@ pub struct ScenarioFile {
     /// Injected command delays (lockstep and offline; a flag overrides it).
     #[serde(default, skip_serializing_if = "is_no_delay")]
     pub delay_steps: DelaySteps,
+    /// Live-tuning changes at set times (`[[tune]]`: `at_s` and the new values).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub tune: Vec<toml::Table>,
 }
 
 fn is_no_delay(d: &DelaySteps) -> bool {
@@ -217,6 +220,8 @@ pub struct Scenario {
     pub metrics_window_s: (f64, f64),
     /// Injected command delays \[steps\].
     pub delay_steps: DelaySteps,
+    /// Scheduled live-tuning changes, in step order.
+    pub tune: Vec<crate::tune::TuneEntry>,
     /// The file as written (kept for run folders and replay).
     pub file: ScenarioFile,
 }
@@ -413,6 +418,7 @@ impl Scenario {
             controller: file.controller,
             metrics_window_s: (start, end),
             delay_steps: file.delay_steps,
+            tune: crate::tune::parse_schedule(&file.tune, dt_ns, steps)?,
             file,
         })
     }

@@ -106,6 +106,30 @@ fn largest_stable_dt(
     lo
 }
 
+/// The quick form of [`check_step_stability`], for a plant that is
+/// running (live tuning): where one step amplifies (`in contact` or
+/// `airborne`) and by how much, without searching for the largest stable
+/// dt. `None`: stable in both.
+pub fn unstable_at(
+    model: &Model,
+    kind: IntegratorKind,
+    x: &State,
+    inputs: &Inputs,
+    dt_s: f64,
+) -> Option<(&'static str, f64)> {
+    let airborne = Inputs {
+        u_m: x.z_m - 100.0,
+        ..*inputs
+    };
+    for (u, state) in [(inputs, "in contact"), (&airborne, "airborne")] {
+        let rho = step_spectral_radius(model, kind, x, u, dt_s);
+        if rho > 1.0 + TOLERANCE {
+            return Some((state, rho));
+        }
+    }
+    None
+}
+
 /// Checks `kind` at `dt_s` about `x` with the plate at `inputs` (in
 /// contact) and with the plate dropped away (airborne).
 pub fn check_step_stability(

@@ -391,6 +391,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
         controller: Controller::Passive {},
         metrics_window_s: window,
         delay_steps: Default::default(),
+        tune: Vec::new(),
         file: ScenarioFile {
             duration_s,
             dt_s: dt_ns as f64 / 1e9,
@@ -402,6 +403,7 @@ fn study_scenario(road: RoadProfile, dt_ns: u64, duration_s: f64, window: (f64, 
             controller: Controller::Passive {},
             metrics: MetricsSpec::default(),
             delay_steps: Default::default(),
+            tune: Vec::new(),
         },
     }
 }

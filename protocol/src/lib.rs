@@ -7,6 +7,7 @@
 
 pub mod clock;
 pub mod histogram;
+pub mod params;
 pub mod ports;
 pub mod signals;
 pub mod wire;

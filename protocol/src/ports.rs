@@ -7,6 +7,7 @@
 //! | `qrm/<i>/cmd/damper` | pub-sub | [`DamperCommand`] | as `cmd/road` |
 //! | `qrm/<i>/stats` | pub-sub | [`LatencySnapshot`] | history 1, max buffer 4, safe overflow, 1 publisher, 16 subscribers |
 //! | `qrm/<i>/tick` | event | - | 2 notifiers, 16 listeners |
+//! | `qrm/<i>/params` | request-response | [`ParamRequest`] / [`ParamResponse`] | 1 server, 8 clients, 2 active requests per client, response buffer 2 |
 //!
 //! The plant creates every service; clients open them and must not ask for
 //! more than these. Samples and commands have latest-value semantics: a
@@ -30,6 +31,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 
+use crate::params::{ParamRequest, ParamResponse};
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
 /// Publishers allowed on each command service (a rig, a controller, spares
@@ -41,6 +43,21 @@ pub const MAX_SUBSCRIBERS: usize = 16;
 pub const MAX_BUFFER: usize = 16;
 /// Nodes that may use one service.
 pub const MAX_NODES: usize = 40;
+/// Clients allowed on `params`.
+pub const MAX_PARAM_CLIENTS: usize = 8;
+/// Requests one `params` client may have unanswered at once: a client
+/// flooding the plant finds its own sends refused, not the plant slowed.
+pub const MAX_ACTIVE_PARAM_REQUESTS: usize = 2;
+
+/// The plant's server on `params`.
+pub type ParamServer =
+    iceoryx2::port::server::Server<ipc::Service, ParamRequest, (), ParamResponse, ()>;
+/// A client on `params`.
+pub type ParamClient =
+    iceoryx2::port::client::Client<ipc::Service, ParamRequest, (), ParamResponse, ()>;
+/// A request on `params` waiting for its answer.
+pub type ParamPending =
+    iceoryx2::pending_response::PendingResponse<ipc::Service, ParamRequest, (), ParamResponse, ()>;
 
 /// A publisher of `T` on an `ipc` service.
 pub type Pub<T> = Publisher<ipc::Service, T, ()>;
@@ -239,6 +256,8 @@ pub struct ServiceNames {
     pub stats: String,
     /// `qrm/<i>/tick`.
     pub tick: String,
+    /// `qrm/<i>/params`.
+    pub params: String,
 }
 
 impl ServiceNames {
@@ -259,6 +278,7 @@ impl ServiceNames {
             damper: n("cmd/damper"),
             stats: n("stats"),
             tick: n("tick"),
+            params: n("params"),
         })
     }
 }
@@ -297,6 +317,8 @@ pub struct PlantPorts {
     pub stats: Pub<LatencySnapshot>,
     /// Rings after every sample.
     pub tick: Notifier<ipc::Service>,
+    /// Answers live-tuning requests.
+    pub params: ParamServer,
     /// The service names.
     pub names: ServiceNames,
     road_svc: CommandService<RoadCommand>,
@@ -386,6 +408,10 @@ impl PlantPorts {
             .max_nodes(MAX_NODES)
             .open_or_create()
             .map_err(iox(format!("create {}", names.tick)))?;
+        let params = params_service(&node, &names.params, true)?
+            .server_builder()
+            .create()
+            .map_err(iox("params server"))?;
         Ok(PlantPorts {
             sensors,
             // The plant drains its command queues completely at every look, so
@@ -408,6 +434,7 @@ impl PlantPorts {
                 .notifier_builder()
                 .create()
                 .map_err(iox("tick notifier"))?,
+            params,
             names,
             road_svc,
             damper_svc,
@@ -462,6 +489,39 @@ fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
         .max_nodes(MAX_NODES)
         .open_or_create()
         .map_err(iox(format!("create {name}")))
+}
+
+/// `qrm/<i>/params`: created by the plant (`create`), opened by tuning
+/// clients with the same settings.
+pub fn params_service(
+    node: &Node<ipc::Service>,
+    name: &str,
+    create: bool,
+) -> Result<
+    iceoryx2::service::port_factory::request_response::PortFactory<
+        ipc::Service,
+        ParamRequest,
+        (),
+        ParamResponse,
+        (),
+    >,
+    ServiceError,
+> {
+    let b = node
+        .service_builder(&service_name(name)?)
+        .request_response::<ParamRequest, ParamResponse>()
+        .max_servers(1)
+        .max_clients(MAX_PARAM_CLIENTS)
+        .max_active_requests_per_client(MAX_ACTIVE_PARAM_REQUESTS)
+        .max_response_buffer_size(MAX_ACTIVE_PARAM_REQUESTS)
+        .max_nodes(MAX_NODES);
+    if create {
+        b.open_or_create().map_err(iox(format!("create {name}")))
+    } else {
+        b.open().map_err(iox(format!(
+            "open {name} (is a plant running on this instance?)"
+        )))
+    }
 }
 
 /// Refuses a client of another user than the plant's (see
@@ -553,6 +613,29 @@ impl Opened {
 /// without a port the plant would have to connect to.
 pub fn probe_plant(instance: &str, node_name: &str) -> Result<(), ServiceError> {
     Opened::services(instance, node_name).map(|_| ())
+}
+
+/// A tuning client's side of an instance: a client on `params` only.
+pub struct ParamPort {
+    /// Sends requests, receives the answers.
+    pub client: ParamClient,
+    // Declared last: the port drops before its node.
+    _node: Node<ipc::Service>,
+}
+
+impl ParamPort {
+    /// Opens `params` of `instance` under a node named `node_name`.
+    pub fn open(instance: &str, node_name: &str) -> Result<ParamPort, ServiceError> {
+        let o = Opened::services(instance, node_name)?;
+        let client = params_service(&o.node, &o.names.params, false)?
+            .client_builder()
+            .create()
+            .map_err(iox("params client"))?;
+        Ok(ParamPort {
+            client,
+            _node: o.node,
+        })
+    }
 }
 
 /// A monitor's side of an instance: a subscriber on `stats` only. A

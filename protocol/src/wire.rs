@@ -35,6 +35,9 @@ pub mod sensor_flags {
     pub const LOCKSTEP: u32 = 1 << 6;
     /// The last sample of the run: the plant stops after it.
     pub const FINAL: u32 = 1 << 7;
+    /// A live-tuning change acts from this sample's step on (the first
+    /// sample computed with the new value).
+    pub const TUNED: u32 = 1 << 8;
     /// Bits 16-23: the damper's injected delay in steps (lockstep
     /// `--delay-steps`, see [`delay_steps`]).
     pub const DELAY_DAMPER_SHIFT: u32 = 16;

@@ -53,6 +53,11 @@ pub enum Command {
     Report(ReportArgs),
     /// A live view of a plant's stats: rate, overruns, faults, percentiles.
     Monitor(MonitorArgs),
+    /// Change parameters of a running plant (live tuning); each change is
+    /// acknowledged with the step it acts from, or refused with the reason.
+    Set(SetArgs),
+    /// The current values of a running plant's tunable parameters.
+    Get(GetArgs),
     /// Benchmarks: the control loop against raw transports.
     #[command(subcommand)]
     Bench(BenchCommand),
@@ -70,6 +75,9 @@ pub enum BenchCommand {
     /// The echo side of a raw ping-pong (started by `bench loop`).
     #[command(hide = true)]
     Serve(BenchServeArgs),
+    /// A client flooding a plant's `params` service (started by `bench loop --flood-hz`).
+    #[command(hide = true)]
+    Flood(BenchFloodArgs),
 }
 
 /// `qrm bench loop`.
@@ -96,6 +104,13 @@ pub struct BenchLoopArgs {
     /// report both.
     #[arg(long, default_value_t = 0)]
     pub monitors: u32,
+    /// Also run the loop with a misbehaving client flooding the plant's
+    /// `params` service at this many requests per second (GETs, refused and
+    /// unstable SETs), and with the same client paced alike but sending
+    /// nothing (what a third process alone costs on this machine); report
+    /// all three [Hz].
+    #[arg(long, default_value_t = 0.0)]
+    pub flood_hz: f64,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -140,6 +155,24 @@ pub struct BenchThroughputArgs {
     pub json: bool,
 }
 
+/// `qrm bench flood`.
+#[derive(Debug, Args)]
+pub struct BenchFloodArgs {
+    /// Instance name of the plant.
+    #[arg(long)]
+    pub instance: String,
+    /// Requests per second [Hz].
+    #[arg(long)]
+    pub rate_hz: f64,
+    /// How long [s].
+    #[arg(long)]
+    pub duration_s: f64,
+    /// Pace and poll as a flood would, but send nothing (the control run:
+    /// what a third process alone costs the loop on this machine).
+    #[arg(long)]
+    pub dry: bool,
+}
+
 /// `qrm bench serve`.
 #[derive(Debug, Args)]
 pub struct BenchServeArgs {
@@ -171,6 +204,46 @@ pub struct MonitorArgs {
     /// Longest wait for the plant to appear, and for a new snapshot [s].
     #[arg(long, default_value_t = 10.0)]
     pub timeout_s: f64,
+}
+
+/// `qrm set`.
+#[derive(Debug, Args)]
+pub struct SetArgs {
+    /// Instance name of the plant.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// Changes as NAME=VALUE, applied one after the other in the order
+    /// given (`c_s=12000 d_s=900`; `qrm get` lists the names, units and
+    /// ranges).
+    #[arg(value_name = "NAME=VALUE", required = true)]
+    pub changes: Vec<String>,
+    /// Let a safety limit become looser (or a timeout longer) while
+    /// running; without it only tighter values are accepted.
+    #[arg(long)]
+    pub allow_looser: bool,
+    /// Longest wait for the plant to appear, and for each answer [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+    /// One JSON object per answer instead of the text.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// `qrm get`.
+#[derive(Debug, Args)]
+pub struct GetArgs {
+    /// Instance name of the plant.
+    #[arg(long, default_value = "default")]
+    pub instance: String,
+    /// Parameters to show (default: every tunable one).
+    #[arg(value_name = "NAME")]
+    pub names: Vec<String>,
+    /// Longest wait for the plant to appear, and for each answer [s].
+    #[arg(long, default_value_t = 5.0)]
+    pub timeout_s: f64,
+    /// One JSON object per parameter instead of the table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 /// `qrm replay`.

@@ -302,7 +302,14 @@ fn ping_socket(
     Ok(h)
 }
 
-fn full_loop(a: &BenchLoopArgs, wait: &str, monitors: u32) -> Result<Value> {
+/// The full loop, with `monitors` watching and a `params` flooder at
+/// `flood_hz` (`dry`: sending nothing).
+fn full_loop(
+    a: &BenchLoopArgs,
+    wait: &str,
+    monitors: u32,
+    (flood_hz, dry): (f64, bool),
+) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let instance = format!("bench-loop-{}", std::process::id());
     let dir = std::env::temp_dir().join(&instance);
@@ -363,11 +370,35 @@ fn full_loop(a: &BenchLoopArgs, wait: &str, monitors: u32) -> Result<Value> {
                 .spawn()
         })
         .collect::<std::io::Result<_>>()?;
+    let flood_rate = flood_hz.to_string();
+    let flooder = if flood_hz > 0.0 {
+        let mut c = Command::new(&exe);
+        c.args([
+            "bench",
+            "flood",
+            "--instance",
+            &instance,
+            "--rate-hz",
+            &flood_rate,
+            "--duration-s",
+            &dur,
+        ]);
+        if dry {
+            c.arg("--dry");
+        }
+        Some(c.stdout(Stdio::piped()).spawn()?)
+    } else {
+        None
+    };
     let out = plant.wait_with_output()?;
     let _ = ctl.wait_with_output();
     for w in watchers {
         let _ = w.wait_with_output();
     }
+    let flood: Value = match flooder {
+        Some(f) => serde_json::from_slice(&f.wait_with_output()?.stdout).unwrap_or(Value::Null),
+        None => Value::Null,
+    };
     let _ = std::fs::remove_dir_all(&dir);
     if !out.status.success() {
         bail!("the plant failed: {}", out.status);
@@ -377,7 +408,9 @@ fn full_loop(a: &BenchLoopArgs, wait: &str, monitors: u32) -> Result<Value> {
     Ok(
         json!({"count": h["count"], "p50_ns": h["p50"], "p90_ns": h["p90"], "p99_ns": h["p99"],
               "p999_ns": h["p99_9"], "p9999_ns": h["p99_99"], "max_ns": h["max"],
-              "steps": v["steps"], "achieved_rate_hz": v["achieved_rate_hz"]}),
+              "steps": v["steps"], "achieved_rate_hz": v["achieved_rate_hz"],
+              "compute_p99_ns": v["histograms"]["compute_ns"]["p99"],
+              "tuning_requests_answered": v["counts"]["tuning"]["requests"], "flood": flood}),
     )
 }
 
@@ -388,11 +421,24 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "--duration-s must be in (0, 3600]"
     );
     let poll = a.wait == "poll";
-    let lp = full_loop(a, &a.wait, 0)?;
+    anyhow::ensure!(
+        a.flood_hz.is_finite() && (0.0..=1e6).contains(&a.flood_hz),
+        "--flood-hz = {} is not allowed: must be in [0, 1e6] Hz",
+        a.flood_hz
+    );
+    let lp = full_loop(a, &a.wait, 0, (0.0, false))?;
     let watched = if a.monitors > 0 {
-        Some(full_loop(a, &a.wait, a.monitors)?)
+        Some(full_loop(a, &a.wait, a.monitors, (0.0, false))?)
     } else {
         None
+    };
+    let (idle, flooded) = if a.flood_hz > 0.0 {
+        (
+            Some(full_loop(a, &a.wait, 0, (a.flood_hz, true))?),
+            Some(full_loop(a, &a.wait, 0, (a.flood_hz, false))?),
+        )
+    } else {
+        (None, None)
     };
     let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
     let period_ns = if a.lockstep {
@@ -416,6 +462,8 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" }, "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw": {"p50": r("p50_ns"), "p99": r("p99_ns")},
         "loop_with_monitors": watched.clone().unwrap_or(Value::Null), "monitors": a.monitors,
+        "loop_with_flood": flooded.clone().unwrap_or(Value::Null), "flood_hz": a.flood_hz,
+        "loop_with_idle_client": idle.clone().unwrap_or(Value::Null),
     });
     if a.json {
         println!("{out}");
@@ -444,9 +492,15 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     .map(String::from)
     .to_vec()];
     let with = format!("loop with {} monitors", a.monitors);
+    let flooded_name = format!("loop, params flood {} Hz", a.flood_hz);
+    let idle_name = format!("loop, idle client {} Hz", a.flood_hz);
     let mut named = vec![("loop (plant -> controller -> plant)", &out["loop"])];
     if watched.is_some() {
         named.push((with.as_str(), &out["loop_with_monitors"]));
+    }
+    if flooded.is_some() {
+        named.push((idle_name.as_str(), &out["loop_with_idle_client"]));
+        named.push((flooded_name.as_str(), &out["loop_with_flood"]));
     }
     named.extend([
         ("raw iceoryx2", &out["raw_iceoryx2"]),
@@ -471,6 +525,71 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "loop / raw iceoryx2: p50 {:.2}x (goal 1.3x), p99 {:.2}x (goal 2x)",
         r("p50_ns"),
         r("p99_ns")
+    );
+    if let (Some(f), Some(i)) = (&flooded, &idle) {
+        let p = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "params flood: {} requests sent ({} refused by iceoryx2: the client's queue was full), {} answered by the plant",
+            f["flood"]["sent"], f["flood"]["send_failed"], f["tuning_requests_answered"],
+        );
+        println!(
+            "  loop p99: {:.2} us alone, {:.2} us beside the idle client, {:.2} us under the flood: \
+             flood / idle client {:.2}x (the plant's own cost), flood / alone {:.2}x",
+            p(&lp, "p99_ns") / 1e3,
+            p(i, "p99_ns") / 1e3,
+            p(f, "p99_ns") / 1e3,
+            p(f, "p99_ns") / p(i, "p99_ns"),
+            p(f, "p99_ns") / p(&lp, "p99_ns"),
+        );
+        println!(
+            "  plant compute p99: {:.2} / {:.2} / {:.2} us",
+            p(&lp, "compute_p99_ns") / 1e3,
+            p(i, "compute_p99_ns") / 1e3,
+            p(f, "compute_p99_ns") / 1e3,
+        );
+    }
+    Ok(())
+}
+
+/// `qrm bench flood`: requests on `params` at a fixed rate, never waiting
+/// for an answer (a misbehaving client): GETs, SETs of unknown names and
+/// SETs that the stability check must refuse (the dearest to answer).
+pub fn flood(a: &super::args::BenchFloodArgs) -> Result<()> {
+    use qrm_bridge::params::ParamRequest;
+    anyhow::ensure!(
+        a.rate_hz.is_finite() && a.rate_hz > 0.0 && a.rate_hz <= 1e6,
+        "--rate-hz must be in (0, 1e6]"
+    );
+    let mut tuner = qrm_clients::Tuner::connect(&a.instance, std::time::Duration::from_secs(10))?;
+    let sleep = qrm_bridge::pacing::WaitStrategy::Sleep;
+    let clock = qrm_bridge::clock::MonotonicClock;
+    use qrm_bridge::clock::Clock;
+    let period = (1e9 / a.rate_hz) as u64;
+    let t0 = clock.now_ns();
+    let end = t0 + (a.duration_s * 1e9) as u64;
+    let (mut sent, mut failed, mut next) = (0u64, 0u64, t0);
+    let mut pending = std::collections::VecDeque::new();
+    while clock.now_ns() < end {
+        let req = match sent % 3 {
+            0 => ParamRequest::get("c_s_nm_rad", 0),
+            1 => ParamRequest::set("no_such_parameter", 1.0, 0, 0),
+            _ => ParamRequest::set("c_z_n_m", 1e10, 0, 0),
+        };
+        // Answers are taken as they come (freeing their slots), never waited for.
+        pending.retain(|p: &qrm_clients::tuner::Submitted| p.poll().is_none());
+        if !a.dry {
+            match tuner.submit(req) {
+                Ok(p) => pending.push_back(p),
+                Err(_) => failed += 1,
+            }
+            sent += 1;
+        }
+        next += period;
+        qrm_bridge::pacing::wait_until(&clock, next, sleep, &mut |_, _| {});
+    }
+    println!(
+        "{}",
+        json!({"sent": sent, "send_failed": failed, "rate_hz": a.rate_hz})
     );
     Ok(())
 }

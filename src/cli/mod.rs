@@ -17,6 +17,7 @@ mod plot;
 mod report;
 mod simulate;
 mod study;
+mod tune;
 
 use std::path::Path;
 
@@ -45,8 +46,11 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Replay(a) => replay(&a),
         Command::Export(a) => export(&a).map(|_| 0),
         Command::Monitor(a) => monitor::run(&a).map(|_| 0),
+        Command::Set(a) => tune::set(&a),
+        Command::Get(a) => tune::get(&a),
         Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Serve(a)) => bench::serve(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Flood(a)) => bench::flood(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Jitter(a)) => bench::jitter(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Throughput(a)) => bench::throughput(&a).map(|_| 0),
     }

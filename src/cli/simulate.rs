@@ -11,6 +11,7 @@ use qrm_bridge::flight_log::{
 };
 use qrm_bridge::run_folder::{check_output, OutputKind};
 use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
+use qrm_bridge::tuning::{Schedule, Settings};
 use qrm_plant::road::load_phases;
 use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
 use serde_json::json;
@@ -76,6 +77,9 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         delay,
         ..RunConfig::offline(steps, scenario.dt_ns)
     };
+    let start = Settings::at_start(&p, &scenario.controller, &cfg);
+    let schedule = Schedule::for_scenario(&scenario.tune, &start, &setup.plant)
+        .context("the scenario's [[tune]]")?;
     let sink = Progress {
         log,
         bar: progress(steps),
@@ -88,6 +92,7 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         &MonotonicClock,
         sink,
     )
+    .with_schedule(schedule)
     .run(stop);
     bar.finish_and_clear();
     let written = log.finish().map_err(anyhow::Error::from).and_then(|_| {
@@ -157,6 +162,7 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             "integrator": scenario.integrator.name(),
             "inputs": scenario.inputs.name(),
             "delay_steps": delay,
+            "tuning_changes_applied": outcome.counts.tuning.applied,
             "trajectory": a.out,
             "metrics": summary,
         });
@@ -176,6 +182,13 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             }
         )?;
         writeln!(report, "trajectory: {}", a.out.display())?;
+        for e in &scenario.tune {
+            writeln!(
+                report,
+                "tuned: {} = {} from step {} (t = {} s)",
+                e.name, e.value, e.at_step, e.at_s
+            )?;
+        }
         if let Some(png) = &a.plot {
             writeln!(report, "plot: {}", png.display())?;
         }
@@ -217,6 +230,12 @@ impl StepSink for Progress {
     }
     fn maintain_a_little(&mut self) {
         self.log.maintain_a_little();
+    }
+    fn change_room(&self) -> bool {
+        self.log.change_room()
+    }
+    fn note_change(&mut self, change: &qrm_bridge::flight_log::ChangeRecord) {
+        self.log.note_change(change);
     }
 }
 

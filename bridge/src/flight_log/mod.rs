@@ -10,18 +10,24 @@
 //! | offset | size | field |
 //! |---|---|---|
 //! | 0 | 8 | magic `QRMQLOG\0` |
-//! | 8 | 4 | format version (1) |
+//! | 8 | 4 | format version (2) |
 //! | 12 | 4 | record size (256) |
 //! | 16 | 4 | offset of the first record (a multiple of 4096) |
 //! | 20 | 4 | length of the JSON header that follows at 64 |
 //! | 24 | 8 | records preallocated |
 //! | 32 | 8 | records complete: a reader takes exactly these |
 //! | 40 | 8 | 1 once the writer closed the log after its last step, else 0 |
+//! | 48 | 4 | offset of the change table (a multiple of 4096) |
+//! | 52 | 4 | changes the table holds |
+//! | 56 | 8 | changes complete |
 //! | 64 | n | JSON: columns (name, type, unit, offset), dt, the run's identity |
 //!
-//! The writer stores a record, then the count with release ordering, so the
-//! count never covers a torn record.
+//! The change table (live tuning, [`ChangeRecord`], 64 bytes each) follows
+//! the JSON header; the step records follow the table. The writer stores a
+//! record (or a change), then its count with release ordering, so a count
+//! never covers a torn entry.
 
+mod change;
 mod reader;
 mod record;
 mod writer;
@@ -30,6 +36,7 @@ use std::path::PathBuf;
 
 use serde::{Deserialize, Serialize};
 
+pub use change::{ChangeRecord, CHANGE_BYTES, CHANGE_CAPACITY};
 pub use reader::FlightLogReader;
 pub use record::{record_bits, LogRecord, COLUMNS, NONE_NS, RECORD_BYTES};
 pub use writer::{FlightLog, StepSink};
@@ -41,12 +48,15 @@ pub const FILE_NAME: &str = "steps.qlog";
 /// First bytes of every log.
 pub const MAGIC: [u8; 8] = *b"QRMQLOG\0";
 /// The format this code writes and reads.
-pub const FORMAT_VERSION: u32 = 1;
+pub const FORMAT_VERSION: u32 = 2;
 /// Bytes before the JSON header.
 const FIXED_HEADER: usize = 64;
 const OFF_CAPACITY: usize = 24;
 const OFF_COMMITTED: usize = 32;
 const OFF_CLOSED: usize = 40;
+const OFF_CHANGES_AT: usize = 48;
+const OFF_CHANGES_CAPACITY: usize = 52;
+const OFF_CHANGES: usize = 56;
 const PAGE: usize = 4096;
 
 const _: () = assert!(cfg!(target_endian = "little"), "the log is little endian");
@@ -167,11 +177,17 @@ impl LogHeader {
 
 /// Bytes a log of `records` records takes on disk, header included.
 pub fn file_bytes(header_json_len: usize, records: u64) -> u64 {
-    header_bytes(header_json_len) as u64 + records * RECORD_BYTES as u64
+    records_offset(header_json_len) as u64 + records * RECORD_BYTES as u64
 }
 
+/// Where the change table starts.
 fn header_bytes(json_len: usize) -> usize {
     (FIXED_HEADER + json_len).div_ceil(PAGE) * PAGE
+}
+
+/// Where the step records start: after the header and the change table.
+fn records_offset(json_len: usize) -> usize {
+    header_bytes(json_len) + (CHANGE_CAPACITY * CHANGE_BYTES).div_ceil(PAGE) * PAGE
 }
 
 /// Why a log could not be made or read.

@@ -5,8 +5,9 @@ use std::path::{Path, PathBuf};
 use memmap2::Mmap;
 
 use super::{
-    FlightLogError, LogHeader, LogRecord, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY,
-    OFF_CLOSED, OFF_COMMITTED, RECORD_BYTES,
+    ChangeRecord, FlightLogError, LogHeader, LogRecord, CHANGE_BYTES, FIXED_HEADER, FORMAT_VERSION,
+    MAGIC, OFF_CAPACITY, OFF_CHANGES, OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED,
+    OFF_COMMITTED, RECORD_BYTES,
 };
 
 /// `steps.qlog` open for reading.
@@ -17,6 +18,8 @@ pub struct FlightLogReader {
     data_offset: usize,
     records: u64,
     closed: bool,
+    changes_offset: usize,
+    changes: u64,
 }
 
 fn u32_at(b: &[u8], at: usize) -> u32 {
@@ -74,7 +77,20 @@ impl FlightLogReader {
                 capacity.min(fit)
             )));
         }
+        let changes_offset = u32_at(&map, OFF_CHANGES_AT) as usize;
+        let changes_capacity = u32_at(&map, OFF_CHANGES_CAPACITY) as u64;
+        let changes = u64_at(&map, OFF_CHANGES);
+        if changes > changes_capacity
+            || changes_offset < FIXED_HEADER + json_len
+            || changes_offset + changes_capacity as usize * CHANGE_BYTES > data_offset
+        {
+            return Err(format(format!(
+                "a change table of {changes} of {changes_capacity} at {changes_offset} does not fit before the records at {data_offset}"
+            )));
+        }
         Ok(FlightLogReader {
+            changes_offset,
+            changes,
             path: path.to_path_buf(),
             closed: u64_at(&map, OFF_CLOSED) == 1,
             map,
@@ -113,6 +129,16 @@ impl FlightLogReader {
     pub fn get(&self, i: u64) -> LogRecord {
         let at = self.data_offset + i as usize * RECORD_BYTES;
         LogRecord::from_bytes(&self.map[at..at + RECORD_BYTES])
+    }
+
+    /// The live-tuning changes, in the order they acted.
+    pub fn changes(&self) -> Vec<ChangeRecord> {
+        (0..self.changes as usize)
+            .map(|i| {
+                let at = self.changes_offset + i * CHANGE_BYTES;
+                ChangeRecord::from_bytes(&self.map[at..at + CHANGE_BYTES])
+            })
+            .collect()
     }
 
     /// Every complete record in order.

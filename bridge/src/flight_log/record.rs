@@ -24,6 +24,8 @@ pub mod record_bits {
     pub const ROAD_FALLBACK: u32 = 1 << 4;
     /// The damper was in its fallback over this step.
     pub const DAMPER_FALLBACK: u32 = 1 << 5;
+    /// A live-tuning change acts from this step on.
+    pub const TUNED: u32 = 1 << 6;
 }
 
 /// One step, 256 bytes, as it lies in `steps.qlog` (little endian).

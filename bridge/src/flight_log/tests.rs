@@ -158,3 +158,64 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
     assert_eq!(log.finish().unwrap(), steps);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn live_tuning_changes_are_kept_beside_the_records_even_when_the_writer_dies() {
+    let dir = scratch("changes");
+    let path = dir.join(FILE_NAME);
+    let mut log = FlightLog::create(&path, &LogHeader::new(identity(100)), 100).unwrap();
+    for k in 0..50 {
+        if k == 20 || k == 30 {
+            assert!(log.change_room());
+            log.note_change(&ChangeRecord::new(
+                k,
+                "c_s_nm_rad",
+                1e4 + k as f64,
+                1e4,
+                1,
+                1,
+            ));
+        }
+        log.push_with(|| record(k));
+    }
+    // Not finished: as a SIGKILLed plant leaves it.
+    drop(log);
+    let r = FlightLogReader::open(&path).unwrap();
+    assert!(!r.closed());
+    assert_eq!(r.len(), 50);
+    let c = r.changes();
+    assert_eq!(c.len(), 2);
+    assert_eq!(
+        (c[0].step, c[0].name(), c[0].value),
+        (20, "c_s_nm_rad", 10020.0)
+    );
+    assert_eq!(c[1].step, 30);
+    // The records after the table are intact.
+    assert_eq!(r.get(49), record(49));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_full_change_table_takes_no_more() {
+    let dir = scratch("changes-full");
+    let path = dir.join(FILE_NAME);
+    let mut log = FlightLog::create(&path, &LogHeader::new(identity(10)), 10).unwrap();
+    for i in 0..CHANGE_CAPACITY {
+        log.note_change(&ChangeRecord::new(
+            i as u64,
+            "mu",
+            0.5,
+            1.0,
+            1,
+            i as u32 + 1,
+        ));
+    }
+    assert!(!log.change_room());
+    log.note_change(&ChangeRecord::new(99, "mu", 0.1, 0.5, 1, 0));
+    log.push_with(|| record(0));
+    log.finish().unwrap();
+    let r = FlightLogReader::open(&path).unwrap();
+    assert_eq!(r.changes().len(), CHANGE_CAPACITY);
+    assert_eq!(r.get(0), record(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}

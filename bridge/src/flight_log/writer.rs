@@ -8,8 +8,9 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use memmap2::MmapMut;
 
 use super::{
-    file_bytes, header_bytes, FlightLogError, LogHeader, LogRecord, FIXED_HEADER, FORMAT_VERSION,
-    MAGIC, OFF_CAPACITY, OFF_CLOSED, OFF_COMMITTED, PAGE, RECORD_BYTES,
+    file_bytes, header_bytes, records_offset, ChangeRecord, FlightLogError, LogHeader, LogRecord,
+    CHANGE_BYTES, CHANGE_CAPACITY, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY, OFF_CHANGES,
+    OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED, OFF_COMMITTED, PAGE, RECORD_BYTES,
 };
 
 /// Where the step loop puts each step's record.
@@ -33,6 +34,12 @@ pub trait StepSink {
     }
     /// Housekeeping, run only in the loop's slack.
     fn maintain(&mut self) {}
+    /// Room for another live-tuning change (a sink without a table has).
+    fn change_room(&self) -> bool {
+        true
+    }
+    /// Stores a live-tuning change (rare: a step boundary where one acts).
+    fn note_change(&mut self, _change: &ChangeRecord) {}
     /// A small bounded piece of the housekeeping (about a page), for a
     /// loop with no slack: lockstep runs it while the answers are in flight.
     fn maintain_a_little(&mut self) {
@@ -74,6 +81,8 @@ pub struct FlightLog {
     file: File,
     map: MmapMut,
     data_offset: usize,
+    changes_offset: usize,
+    changes: u64,
     capacity: u64,
     len: u64,
     staged: bool,
@@ -138,19 +147,26 @@ impl FlightLog {
         }
         // SAFETY: the file is ours for the run; nobody truncates it under the map.
         let mut map = unsafe { MmapMut::map_mut(&file) }.map_err(|e| undo(io(e)))?;
-        let data_offset = header_bytes(json.len());
+        let changes_offset = header_bytes(json.len());
+        let data_offset = records_offset(json.len());
         map[0..8].copy_from_slice(&MAGIC);
         map[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
         map[12..16].copy_from_slice(&(RECORD_BYTES as u32).to_le_bytes());
         map[16..20].copy_from_slice(&(data_offset as u32).to_le_bytes());
         map[20..24].copy_from_slice(&(json.len() as u32).to_le_bytes());
         map[OFF_CAPACITY..OFF_CAPACITY + 8].copy_from_slice(&capacity.to_le_bytes());
+        map[OFF_CHANGES_AT..OFF_CHANGES_AT + 4]
+            .copy_from_slice(&(changes_offset as u32).to_le_bytes());
+        map[OFF_CHANGES_CAPACITY..OFF_CHANGES_CAPACITY + 4]
+            .copy_from_slice(&(CHANGE_CAPACITY as u32).to_le_bytes());
         map[FIXED_HEADER..FIXED_HEADER + json.len()].copy_from_slice(&json);
         let mut log = FlightLog {
             path: path.to_path_buf(),
             file,
             map,
             data_offset,
+            changes_offset,
+            changes: 0,
             capacity,
             len: 0,
             staged: false,
@@ -286,6 +302,21 @@ impl StepSink for FlightLog {
         self.staged = false;
         self.counter(OFF_COMMITTED)
             .store(self.len, Ordering::Release);
+    }
+
+    fn change_room(&self) -> bool {
+        (self.changes as usize) < CHANGE_CAPACITY
+    }
+
+    fn note_change(&mut self, change: &ChangeRecord) {
+        if !self.change_room() {
+            return;
+        }
+        let at = self.changes_offset + self.changes as usize * CHANGE_BYTES;
+        self.map[at..at + CHANGE_BYTES].copy_from_slice(change.as_bytes());
+        self.changes += 1;
+        self.counter(OFF_CHANGES)
+            .store(self.changes, Ordering::Release);
     }
 
     #[inline]

@@ -21,6 +21,7 @@ pub mod profile;
 mod slack;
 mod source;
 mod transport;
+mod tune;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
@@ -37,6 +38,7 @@ pub use source::{
     PUBLISH_RING,
 };
 pub use transport::{Offline, Transport};
+pub use tune::TuneCounts;
 
 use crate::clock::Clock;
 use crate::flight_log::{record_bits, LogRecord, StepSink, NONE_NS};
@@ -153,6 +155,8 @@ pub struct RunCounts {
     pub road: SourceCounts,
     /// The damper source's.
     pub damper: SourceCounts,
+    /// Live tuning.
+    pub tuning: TuneCounts,
 }
 
 /// The result of a run.
@@ -185,6 +189,8 @@ struct StepState {
     /// \[ns\], [`NONE_NS`]: no fresh command with a known publish time.
     road_round_trip_ns: u64,
     damper_round_trip_ns: u64,
+    /// A live-tuning change acts from this step.
+    tuned: bool,
 }
 
 impl StepState {
@@ -197,6 +203,7 @@ impl StepState {
         damper: Applied::NONE,
         road_round_trip_ns: NONE_NS,
         damper_round_trip_ns: NONE_NS,
+        tuned: false,
     };
 }
 
@@ -237,6 +244,7 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     owners: Owners,
     /// The slack work after the last step \[ns\] (0: none).
     slack_ns: u64,
+    tuning: tune::Tuning,
 }
 
 impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
@@ -300,7 +308,15 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             start_ns,
             owners: Owners::default(),
             slack_ns: 0,
+            tuning: Default::default(),
         }
+    }
+
+    /// Applies `schedule`'s changes at their steps (a scenario's `[[tune]]`,
+    /// or the changes of a recorded run).
+    pub fn with_schedule(mut self, schedule: crate::tuning::Schedule) -> Self {
+        self.tuning.schedule = schedule;
+        self
     }
 
     /// Takes the damper (and, with `road_too`, the road) from recorded rows.
@@ -351,6 +367,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         // a `Result` costs a store-forwarding stall per step.
         let mut st = StepState::START;
         self.wait_for_deadline(k, &mut st)?;
+        self.apply_changes(k, &mut st);
         self.publish_sample(k, &mut st);
         // Off the round trip: work that needs no answer, while it is in flight.
         self.write_staged();
@@ -613,6 +630,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             damper_commands: self.damper.commands,
             road: self.road.intake.counts,
             damper: self.damper.intake.counts,
+            tuning: self.tuning.counts,
             ..self.counts
         }
     }
@@ -695,7 +713,8 @@ fn write_record<S: StepSink>(
         rec.bits |= (st.road.fresh as u32 * record_bits::ROAD_FRESH)
             | (st.damper.fresh as u32 * record_bits::DAMPER_FRESH)
             | (st.road.fallback as u32 * record_bits::ROAD_FALLBACK)
-            | (st.damper.fallback as u32 * record_bits::DAMPER_FALLBACK);
+            | (st.damper.fallback as u32 * record_bits::DAMPER_FALLBACK)
+            | (st.tuned as u32 * record_bits::TUNED);
         rec.woke_ns = st.woke_ns;
         rec.wakeup_latency_ns = st.wakeup_latency_ns;
         rec.road_round_trip_ns = st.road_round_trip_ns;

@@ -1,5 +1,6 @@
 //! Work that is not the step's: the `stats` snapshot, the flight log's
-//! housekeeping and the owners' liveness, run by the step thread in the slack after a step, never in
+//! housekeeping, the owners' liveness and live-tuning requests, run by the
+//! step thread in the slack after a step, never in
 //! front of a deadline and never while a controller's answer is in flight
 //! (the plant would see it late and count its own work as round trip).
 
@@ -65,7 +66,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         // Lockstep keeps the log ahead while the answers are in flight.
         let sink_due = self.gate.is_realtime() && self.sink.maintenance_due();
         let owners_due = self.owners_check_due(now);
-        if !stats_due && !sink_due && !owners_due {
+        let params_due = self.params_due() && self.answers_in_for_params(k, now);
+        if !stats_due && !sink_due && !owners_due && !params_due {
             return;
         }
         let now = match self.gate.next_deadline_ns() {
@@ -91,6 +93,10 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         }
         if owners_due {
             self.check_owners_alive(now);
+        }
+        if params_due {
+            // Checked after step k: a change acts from step k + 1.
+            self.serve_params(k + 1);
         }
         let cost = self.clock.now_ns().saturating_sub(now);
         self.slack_ns = cost.max(1);

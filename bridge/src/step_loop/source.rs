@@ -207,6 +207,11 @@ impl<A: Actuator> Input<A> {
         acting
     }
 
+    /// A new timeout (live tuning), from the next step on.
+    pub fn set_timeout_ms(&mut self, timeout_ms: Option<f64>) {
+        self.timeout_ms = timeout_ms;
+    }
+
     /// Commands arrive over IPC.
     pub fn external(&self) -> bool {
         self.route == Route::Commands
@@ -401,7 +406,7 @@ fn plate_at(cmd: &RoadCommand, t_k_ns: u64) -> f64 {
 
 /// The rig plate: stroke, velocity and acceleration limits; hold or ramp.
 pub struct Plate {
-    limits: RoadLimits,
+    pub(super) limits: RoadLimits,
     /// The last road command accepted, values as applied after the limits.
     cmd: Option<RoadCommand>,
     /// Plate velocity over the previous step.
@@ -516,7 +521,7 @@ impl Actuator for Plate {
 
 /// The active damper: torque and torque-rate limits; fallback T_a = 0.
 pub struct Damper {
-    limits: DamperLimits,
+    pub(super) limits: DamperLimits,
     /// The torque the newest valid command asks for, after the amplitude limit.
     target_nm: Option<f64>,
     /// The torque applied over the previous step.

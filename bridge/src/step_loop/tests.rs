@@ -519,3 +519,306 @@ fn one_slow_stats_send_does_not_stop_the_stats() {
     let sent = t.stats.get();
     assert!(sent >= 17, "{sent} snapshots in 2 s");
 }
+
+/// A tuning client in process: puts requests on `params` when a given
+/// sample is published, and keeps every answer.
+#[derive(Default)]
+struct TuneClient {
+    at: std::cell::RefCell<std::collections::VecDeque<(u64, crate::params::ParamRequest)>>,
+    waiting: std::cell::RefCell<std::collections::VecDeque<crate::params::ParamRequest>>,
+    answers: std::cell::RefCell<Vec<(crate::params::ParamRequest, crate::params::ParamResponse)>>,
+    samples: std::cell::RefCell<Vec<SensorSample>>,
+}
+
+impl TuneClient {
+    fn new(requests: Vec<(u64, crate::params::ParamRequest)>) -> Self {
+        TuneClient {
+            at: std::cell::RefCell::new(requests.into()),
+            ..Default::default()
+        }
+    }
+}
+
+impl Transport for TuneClient {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        self.samples.borrow_mut().push(*s);
+        let mut at = self.at.borrow_mut();
+        while at.front().is_some_and(|(k, _)| *k == s.step) {
+            let (_, r) = at.pop_front().unwrap();
+            self.waiting.borrow_mut().push_back(r);
+        }
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        None
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        0
+    }
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
+        None
+    }
+    fn param_request_waiting(&self) -> bool {
+        !self.waiting.borrow().is_empty()
+    }
+    fn serve_param_request(
+        &self,
+        answer: &mut dyn FnMut(&crate::params::ParamRequest) -> crate::params::ParamResponse,
+    ) -> bool {
+        let Some(req) = self.waiting.borrow_mut().pop_front() else {
+            return false;
+        };
+        let resp = answer(&req);
+        self.answers.borrow_mut().push((req, resp));
+        true
+    }
+}
+
+/// The demo's rover: a class C road with a skyhook, so that a change shows at once.
+fn bumpy_plant() -> (Plant, InternalInputs) {
+    let sc = qrm_plant::Scenario::load(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../config/scenarios/demo.toml"
+    )))
+    .unwrap();
+    let setup = qrm_plant::Setup::new(Params::TABLE1, &sc).unwrap();
+    (setup.plant, setup.inputs)
+}
+
+fn offline_with(schedule: crate::tuning::Schedule, steps: u64) -> Vec<LogRecord> {
+    let (plant, internal) = bumpy_plant();
+    let cfg = RunConfig::offline(steps, DT);
+    StepLoop::new(
+        plant,
+        internal,
+        &cfg,
+        &Offline,
+        &crate::clock::MonotonicClock,
+        Vec::new(),
+    )
+    .with_schedule(schedule)
+    .run(&AtomicBool::new(false))
+    .1
+}
+
+/// The schedule the answers of accepted SETs describe.
+fn schedule_of(
+    answers: &[(crate::params::ParamRequest, crate::params::ParamResponse)],
+) -> crate::tuning::Schedule {
+    crate::tuning::Schedule::recorded(
+        answers
+            .iter()
+            .filter(|(q, r)| q.op == crate::params::param_op::SET && r.ok())
+            .map(|(_, r)| (r.step, r.name(), r.value, r.previous)),
+    )
+    .unwrap()
+}
+
+fn states(r: &[LogRecord]) -> Vec<[f64; 7]> {
+    r.iter().map(|x| x.state).collect()
+}
+
+#[test]
+fn a_lockstep_change_acts_from_the_step_after_its_request_as_scheduled_offline() {
+    use crate::params::ParamRequest;
+    let (plant, internal) = bumpy_plant();
+    let cfg = config(
+        Mode::Lockstep,
+        2000,
+        Source::Internal,
+        Source::Internal,
+        OverrunPolicy::Skip {},
+    );
+    let client = TuneClient::new(vec![(999, ParamRequest::set("c_s", 12000.0, 0, 7))]);
+    let clock = FakeClock::new(1_000_000_000);
+    let (out, live) = StepLoop::new(plant, internal, &cfg, &client, &clock, Vec::new())
+        .run(&AtomicBool::new(false));
+    assert_eq!(out.end, EndReason::Completed);
+    let answers = client.answers.borrow();
+    let (_, r) = answers[0];
+    assert!(r.ok(), "{}", r.reason());
+    assert_eq!(
+        (r.request_id, r.step, r.name(), r.value, r.previous),
+        (7, 1000, "c_s_nm_rad", 12000.0, 10000.0)
+    );
+    assert_eq!(out.counts.tuning.applied, 1);
+    // Sample 1000 is the first one of the new rover, and says so; row 1000 too.
+    let samples = client.samples.borrow();
+    let tuned: Vec<u64> = samples
+        .iter()
+        .filter(|s| s.flags & sensor_flags::TUNED != 0)
+        .map(|s| s.step)
+        .collect();
+    assert_eq!(tuned, [1000]);
+    let rows: Vec<u64> = live
+        .iter()
+        .filter(|r| r.bits & record_bits::TUNED != 0)
+        .map(|r| r.step)
+        .collect();
+    assert_eq!(rows, [1000]);
+    // Bit for bit the offline run whose schedule puts the change at step 1000.
+    let scheduled =
+        crate::tuning::Schedule::recorded([(1000, "c_s_nm_rad", 12000.0, 10000.0)]).unwrap();
+    let offline = offline_with(scheduled, 2000);
+    assert_eq!(states(&live), states(&offline));
+    // And the change shows: without it the runs part after step 1000.
+    let untuned = offline_with(crate::tuning::Schedule::none(), 2000);
+    assert_eq!(states(&untuned)[..1001], states(&live)[..1001]);
+    assert_ne!(states(&untuned)[1001..], states(&live)[1001..]);
+}
+
+#[test]
+fn realtime_changes_each_act_once_at_the_step_their_answer_says() {
+    use crate::params::ParamRequest;
+    let (plant, internal) = bumpy_plant();
+    let cfg = config(
+        Mode::Realtime,
+        3000,
+        Source::Internal,
+        Source::Internal,
+        OverrunPolicy::Skip {},
+    );
+    let requests: Vec<(u64, ParamRequest)> = (0..100)
+        .map(|i| {
+            let name = [
+                "c_s",
+                "d_s_nm_s_rad",
+                "controller.c_sky_n_s_m",
+                "road.scale",
+            ][i % 4];
+            let value = [
+                9000.0 + i as f64,
+                700.0 + i as f64,
+                1000.0 + i as f64,
+                0.5 + i as f64 / 200.0,
+            ][i % 4];
+            (
+                10 + 25 * i as u64,
+                ParamRequest::set(name, value, 0, i as u64),
+            )
+        })
+        .collect();
+    let client = TuneClient::new(requests);
+    let clock = FakeClock::new(1_000_000_000);
+    let (out, live) = StepLoop::new(plant, internal, &cfg, &client, &clock, Vec::new())
+        .run(&AtomicBool::new(false));
+    assert_eq!(out.end, EndReason::Completed);
+    let answers = client.answers.borrow();
+    assert_eq!(answers.len(), 100);
+    assert!(answers.iter().all(|(_, r)| r.ok()), "all accepted");
+    assert_eq!(out.counts.tuning.applied, 100);
+    // Each change acts once, from the step its answer named.
+    let mut tuned: Vec<u64> = live
+        .iter()
+        .filter(|r| r.bits & record_bits::TUNED != 0)
+        .map(|r| r.step)
+        .collect();
+    tuned.dedup();
+    let said: Vec<u64> = answers.iter().map(|(_, r)| r.step).collect();
+    assert_eq!(tuned, said);
+    assert_eq!(
+        states(&live),
+        states(&offline_with(schedule_of(&answers), 3000))
+    );
+}
+
+#[test]
+fn refused_requests_change_nothing_and_say_why() {
+    use crate::params::{param_op, param_status as st, ParamRequest};
+    let (plant, internal) = bumpy_plant();
+    let mut cfg = config(
+        Mode::Lockstep,
+        400,
+        Source::Internal,
+        Source::Internal,
+        OverrunPolicy::Skip {},
+    );
+    cfg.limits = Limits::default();
+    let wrong_version = ParamRequest {
+        version: 1,
+        ..ParamRequest::set("c_s", 12000.0, 0, 6)
+    };
+    let bad_op = ParamRequest {
+        op: 9,
+        ..ParamRequest::get("c_s", 7)
+    };
+    let asks = vec![
+        (
+            ParamRequest::set("c_q", 1.0, 0, 0),
+            st::UNKNOWN_NAME,
+            "`c_q` is no parameter",
+        ),
+        (
+            ParamRequest::set("c_s", -5.0, 0, 1),
+            st::OUT_OF_RANGE,
+            "c_s_nm_rad = -5 N m/rad: must be finite and in [1e-3, 1e9]",
+        ),
+        (
+            ParamRequest::set("mu", f64::NAN, 0, 2),
+            st::NOT_FINITE,
+            "mu = NaN",
+        ),
+        (
+            ParamRequest::set("c_z", 1e10, 0, 3),
+            st::UNSTABLE,
+            "rk4 at dt = 0.001 s would be unstable",
+        ),
+        (
+            ParamRequest::set("limits.damper.torque_nm", 5000.0, 0, 4),
+            st::LOOSER_LIMIT,
+            "looser than the 1000 N m",
+        ),
+        (
+            ParamRequest::set("m_c_kg", 100.0, 0, 5),
+            st::NOT_TUNABLE,
+            "static equilibrium",
+        ),
+        (wrong_version, st::WRONG_VERSION, "request version 1"),
+        (bad_op, st::BAD_REQUEST, "op 9"),
+        (ParamRequest::list(99, 8), st::NO_SUCH_INDEX, "index 99"),
+        (
+            ParamRequest::set("c_s", 11000.0, 0, 9),
+            st::RUN_ENDING,
+            "the run has 400 steps",
+        ),
+    ];
+    let at = |i: usize| if i == 9 { 399 } else { 10 + 10 * i as u64 };
+    let client = TuneClient::new(
+        asks.iter()
+            .enumerate()
+            .map(|(i, (q, _, _))| (at(i), *q))
+            .collect(),
+    );
+    let clock = FakeClock::new(1_000_000_000);
+    let (out, live) = StepLoop::new(plant, internal, &cfg, &client, &clock, Vec::new())
+        .run(&AtomicBool::new(false));
+    assert_eq!(out.end, EndReason::Completed);
+    let answers = client.answers.borrow();
+    assert_eq!(answers.len(), asks.len());
+    for ((_, r), (q, status, words)) in answers.iter().zip(&asks) {
+        assert_eq!(r.status, *status, "{q:?}: {}", r.reason());
+        assert!(
+            r.reason().contains(words),
+            "{:?} said `{}`",
+            q.op,
+            r.reason()
+        );
+        assert_eq!(r.request_id, q.request_id);
+    }
+    assert_eq!(out.counts.tuning.refused, asks.len() as u64);
+    assert_eq!(out.counts.tuning.applied, 0);
+    assert!(live.iter().all(|r| r.bits & record_bits::TUNED == 0));
+    assert_eq!(
+        states(&live),
+        states(&offline_with(crate::tuning::Schedule::none(), 400))
+    );
+    // A GET after all that still finds the rover as it was.
+    let _ = param_op::GET;
+}

@@ -1,5 +1,6 @@
 //! The IPC side of the loop: the plant's iceoryx2 ports, or nothing offline.
 
+use crate::params::{ParamRequest, ParamResponse};
 use crate::ports::PlantPorts;
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
@@ -19,6 +20,16 @@ pub trait Transport {
     fn damper_publishers(&self) -> usize;
     /// The process of command publisher `origin`, if it is alive.
     fn publisher_pid(&self, origin: u128) -> Option<u32>;
+    /// A live-tuning request waits on `params` (a transport without the
+    /// service never has one).
+    fn param_request_waiting(&self) -> bool {
+        false
+    }
+    /// Answers the oldest waiting request with what `answer` makes of it;
+    /// false: none was waiting.
+    fn serve_param_request(&self, _answer: &mut dyn FnMut(&ParamRequest) -> ParamResponse) -> bool {
+        false
+    }
 }
 
 impl Transport for PlantPorts {
@@ -55,6 +66,21 @@ impl Transport for PlantPorts {
     }
     fn publisher_pid(&self, origin: u128) -> Option<u32> {
         crate::ports::live_publisher_pid(origin)
+    }
+    #[inline]
+    fn param_request_waiting(&self) -> bool {
+        self.params.has_requests().unwrap_or(false)
+    }
+    fn serve_param_request(&self, answer: &mut dyn FnMut(&ParamRequest) -> ParamResponse) -> bool {
+        match self.params.receive() {
+            Ok(Some(request)) => {
+                let response = answer(request.payload());
+                // A client gone meanwhile takes no answer: nothing to do.
+                let _ = request.send_copy(response);
+                true
+            }
+            _ => false,
+        }
     }
 }
 

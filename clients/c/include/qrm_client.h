@@ -23,6 +23,7 @@ extern "C" {
 #define QRM_ESTOP    (1u << 5)
 #define QRM_LOCKSTEP (1u << 6)
 #define QRM_FINAL    (1u << 7)
+#define QRM_TUNED    (1u << 8) /* a live-tuning change acts from this sample's step */
 /* Bits 16-23 / 24-31: the damper's / road's injected delay [steps] (lockstep --delay-steps:
  * a command answering sample k acts over step k + delay). */
 #define QRM_DELAY_DAMPER(flags) (((flags) >> 16) & 0xffu)
@@ -42,7 +43,9 @@ enum qrm_status {
     /* Another client owns the source (or none does): this client's commands are not applied. */
     QRM_ERR_NOT_OWNER = 6,
     /* Another client took the source over (--take-over). */
-    QRM_ERR_TAKEN_OVER = 7
+    QRM_ERR_TAKEN_OVER = 7,
+    /* The plant refused a tuning request: the response's reason says why; nothing changed. */
+    QRM_ERR_REFUSED = 8
 };
 
 /* qrm::SensorSampleV2: the plant at the start of step `step`. SI units.
@@ -73,7 +76,39 @@ _Static_assert(offsetof(qrm_sensor_sample_v2, damper_owner_lo) == 184, "damper_o
 _Static_assert(offsetof(qrm_sensor_sample_v2, road_owner_pid) == 200, "road_owner_pid");
 _Static_assert(offsetof(qrm_sensor_sample_v2, damper_owner_pid) == 204, "damper_owner_pid");
 
+/* Live tuning (qrm/<instance>/params). Request flags: */
+#define QRM_ALLOW_LOOSER (1u << 0) /* a safety limit may become looser while running */
+/* Response status (0 accepted; otherwise refused, nothing changed). */
+enum qrm_param_status {
+    QRM_PARAM_OK = 0, QRM_PARAM_UNKNOWN_NAME = 1, QRM_PARAM_NOT_TUNABLE = 2, QRM_PARAM_NOT_FINITE = 3,
+    QRM_PARAM_OUT_OF_RANGE = 4, QRM_PARAM_UNSTABLE = 5, QRM_PARAM_LOOSER_LIMIT = 6,
+    QRM_PARAM_WRONG_VERSION = 7, QRM_PARAM_BAD_REQUEST = 8, QRM_PARAM_NO_SUCH_INDEX = 9,
+    QRM_PARAM_RUN_ENDING = 10, QRM_PARAM_LOG_FULL = 11
+};
+
+/* qrm::ParamResponseV2: the plant's answer. value: the value now (after an accepted SET the
+ * new one; `previous` the old); step: the first step a change acts over. Texts NUL-padded UTF-8. */
+typedef struct qrm_param_response_v2 {
+    uint32_t version, status;
+    uint64_t request_id;
+    double value, previous, min, max;
+    uint64_t step;
+    uint32_t changes, index, count, tighter_only;
+    char name[32];
+    char unit[16];
+    char reason[256];
+} qrm_param_response_v2;
+
+_Static_assert(sizeof(qrm_param_response_v2) == 376, "ParamResponseV2 size");
+_Static_assert(offsetof(qrm_param_response_v2, value) == 16, "value");
+_Static_assert(offsetof(qrm_param_response_v2, step) == 48, "step");
+_Static_assert(offsetof(qrm_param_response_v2, count) == 64, "count");
+_Static_assert(offsetof(qrm_param_response_v2, name) == 72, "name");
+_Static_assert(offsetof(qrm_param_response_v2, unit) == 104, "unit");
+_Static_assert(offsetof(qrm_param_response_v2, reason) == 120, "reason");
+
 typedef struct qrm_client qrm_client;
+typedef struct qrm_tuner qrm_tuner;
 
 /* wait_mode: 0 busy-poll, 1 tick event, 2 sleep until shortly before the next sample. */
 int qrm_connect(const char *instance, int wait_mode, double timeout_s, qrm_client **out);
@@ -89,6 +124,17 @@ int qrm_send_damper(qrm_client *client, const qrm_sensor_sample_v2 *answers, dou
 int qrm_send_road(qrm_client *client, const qrm_sensor_sample_v2 *answers, uint64_t sim_time_ns, double u_m,
                   double u_dot_m_s);
 void qrm_close(qrm_client *client);
+
+/* Opens instance's params service, waiting up to timeout_s for its plant (and for each answer). */
+int qrm_tuner_open(const char *instance, double timeout_s, qrm_tuner **out);
+/* name = value from the plant's next step boundary; flags: QRM_ALLOW_LOOSER or 0. QRM_OK when
+ * accepted (out->step: the step it acts from), QRM_ERR_REFUSED when refused (out->reason).
+ * out may be NULL. */
+int qrm_tuner_set(qrm_tuner *tuner, const char *name, double value, uint32_t flags,
+                  qrm_param_response_v2 *out);
+/* The current value of name with its unit and range. */
+int qrm_tuner_get(qrm_tuner *tuner, const char *name, qrm_param_response_v2 *out);
+void qrm_tuner_close(qrm_tuner *tuner);
 /* The calling thread's last error message. */
 const char *qrm_last_error(void);
 

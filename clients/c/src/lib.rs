@@ -1,5 +1,5 @@
 //! The C ABI of the qrm-hil client: connect, wait for a sample, send a
-//! command answering it, close. `include/qrm_client.h` declares it, with
+//! command answering it, close; and live tuning (`qrm_tuner_*`). `include/qrm_client.h` declares it, with
 //! static asserts on every payload size and offset; a test compiles a C
 //! program against it and checks the offsets against the Rust layout.
 //!
@@ -10,7 +10,8 @@ use std::cell::RefCell;
 use std::ffi::{c_char, c_double, c_int, CStr, CString};
 use std::time::Duration;
 
-use qrm_clients::{ClientError, PlantClient, SampleWait};
+use qrm_clients::{ClientError, PlantClient, SampleWait, TuneError, Tuner};
+use qrm_protocol::params::{ParamRequest, ParamResponse};
 use qrm_protocol::wire::SensorSample;
 
 /// `QRM_OK`.
@@ -29,6 +30,8 @@ pub const QRM_ERR_VERSION: c_int = 5;
 pub const QRM_ERR_NOT_OWNER: c_int = 6;
 /// Another client took the source over.
 pub const QRM_ERR_TAKEN_OVER: c_int = 7;
+/// The plant refused a tuning request (the response's `reason` says why).
+pub const QRM_ERR_REFUSED: c_int = 8;
 
 thread_local! {
     static LAST_ERROR: RefCell<CString> = RefCell::new(CString::default());
@@ -207,6 +210,132 @@ pub unsafe extern "C" fn qrm_close(client: *mut QrmClient) {
     if !client.is_null() {
         // SAFETY: the pointer came from Box::into_raw in qrm_connect.
         drop(unsafe { Box::from_raw(client) });
+    }
+}
+
+/// An opaque live-tuning connection (`qrm_tuner` in C).
+pub struct QrmTuner(Tuner);
+
+fn from_tuner(e: TuneError) -> c_int {
+    let code = match e {
+        TuneError::NoPlant { .. } => QRM_ERR_NO_PLANT,
+        TuneError::Timeout(_) => QRM_ERR_TIMEOUT,
+        TuneError::Refused(_) => QRM_ERR_REFUSED,
+        _ => QRM_ERR_TRANSPORT,
+    };
+    fail(code, e)
+}
+
+fn text<'a>(p: *const c_char, what: &str) -> Result<&'a str, c_int> {
+    if p.is_null() {
+        return Err(fail(QRM_ERR_ARGUMENT, format!("{what} must not be NULL")));
+    }
+    // SAFETY: checked non-null; the caller promises NUL termination.
+    (unsafe { CStr::from_ptr(p) })
+        .to_str()
+        .map_err(|_| fail(QRM_ERR_ARGUMENT, format!("{what} is not UTF-8")))
+}
+
+/// Opens the `params` service of `instance`, waiting up to `timeout_s` for
+/// its plant; each request then waits up to `timeout_s` for its answer.
+///
+/// # Safety
+/// `instance` is a NUL-terminated string; `out` points to writable storage.
+#[no_mangle]
+pub unsafe extern "C" fn qrm_tuner_open(
+    instance: *const c_char,
+    timeout_s: c_double,
+    out: *mut *mut QrmTuner,
+) -> c_int {
+    if out.is_null() {
+        return fail(QRM_ERR_ARGUMENT, "out must not be NULL");
+    }
+    let name = match text(instance, "instance") {
+        Ok(n) => n,
+        Err(c) => return c,
+    };
+    let timeout = match duration("timeout_s", timeout_s) {
+        Ok(t) => t,
+        Err(c) => return c,
+    };
+    match Tuner::connect(name, timeout) {
+        Ok(t) => {
+            // SAFETY: checked non-null.
+            unsafe { *out = Box::into_raw(Box::new(QrmTuner(t))) };
+            QRM_OK
+        }
+        Err(e) => from_tuner(e),
+    }
+}
+
+/// Sends `req` and stores the answer in `out` (when not NULL): QRM_OK if
+/// accepted, QRM_ERR_REFUSED if refused.
+fn tune(t: *mut QrmTuner, req: ParamRequest, out: *mut ParamResponse) -> c_int {
+    if t.is_null() {
+        return fail(QRM_ERR_ARGUMENT, "tuner must not be NULL");
+    }
+    // SAFETY: checked non-null; the caller owns the tuner.
+    let r = match unsafe { &mut *t }.0.request(req) {
+        Ok(r) => r,
+        Err(e) => return from_tuner(e),
+    };
+    if !out.is_null() {
+        // SAFETY: checked non-null; ParamResponse is the C struct's twin.
+        unsafe { *out = r };
+    }
+    if r.ok() {
+        QRM_OK
+    } else {
+        fail(QRM_ERR_REFUSED, r.reason())
+    }
+}
+
+/// Changes `name` to `value` from the plant's next step boundary (flags:
+/// `QRM_ALLOW_LOOSER` or 0); `out` (may be NULL) gets the answer, with the
+/// step the change acts from.
+///
+/// # Safety
+/// `tuner` comes from `qrm_tuner_open`; `name` is NUL-terminated; `out` is
+/// NULL or points to a `qrm_param_response_v2`.
+#[no_mangle]
+pub unsafe extern "C" fn qrm_tuner_set(
+    tuner: *mut QrmTuner,
+    name: *const c_char,
+    value: c_double,
+    flags: u32,
+    out: *mut ParamResponse,
+) -> c_int {
+    match text(name, "name") {
+        Ok(n) => tune(tuner, ParamRequest::set(n, value, flags, 0), out),
+        Err(c) => c,
+    }
+}
+
+/// The current value of `name`, with its unit and range, into `out`.
+///
+/// # Safety
+/// As for `qrm_tuner_set`.
+#[no_mangle]
+pub unsafe extern "C" fn qrm_tuner_get(
+    tuner: *mut QrmTuner,
+    name: *const c_char,
+    out: *mut ParamResponse,
+) -> c_int {
+    match text(name, "name") {
+        Ok(n) => tune(tuner, ParamRequest::get(n, 0), out),
+        Err(c) => c,
+    }
+}
+
+/// Closes a tuning connection (NULL is ignored).
+///
+/// # Safety
+/// `tuner` comes from `qrm_tuner_open` and is not used afterwards.
+#[no_mangle]
+pub unsafe extern "C" fn qrm_tuner_close(tuner: *mut QrmTuner) {
+    if !tuner.is_null() {
+        // SAFETY: the pointer came from Box::into_raw in qrm_tuner_open.
+        drop(unsafe { Box::from_raw(tuner) });
     }
 }
 

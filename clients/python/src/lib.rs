@@ -12,8 +12,12 @@ use std::time::{Duration, Instant};
 
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 use pyo3::types::{PyByteArray, PyBytes, PyType};
-use qrm_clients::{ClientError, PlantClient as RustClient, SampleWait};
+use qrm_clients::{
+    ClientError, PlantClient as RustClient, SampleWait, TuneError, Tuner as RustTuner,
+};
+use qrm_protocol::params::{param_flags, param_status, ParamRequest, ParamResponse};
 use qrm_protocol::wire::{command_flags, sensor_flags, SensorSample, PROTOCOL_VERSION};
 
 /// How long a lockstep or polling wait spins with the GIL held before it
@@ -452,9 +456,184 @@ impl Samples {
     }
 }
 
+fn tune_err(py: Python<'_>, e: TuneError) -> PyErr {
+    let msg = e.to_string();
+    match e {
+        TuneError::Timeout(_) => raise(py, "Timeout", msg),
+        TuneError::NoPlant { .. } => raise(py, "NoPlant", msg),
+        // The plant's own reason, as the pure backend gives it.
+        TuneError::Refused(r) => raise(
+            py,
+            "Refused",
+            format!("{} ({})", r.reason(), param_status::name(r.status)),
+        ),
+        _ => PyRuntimeError::new_err(msg),
+    }
+}
+
+/// The answer as a dict: name, value, previous, unit, min, max, step (the
+/// first step a change acts over), status, reason, changes, tighter_only.
+fn answer_dict<'py>(py: Python<'py>, r: &ParamResponse) -> PyResult<Bound<'py, PyDict>> {
+    let d = PyDict::new(py);
+    d.set_item("name", r.name())?;
+    d.set_item("value", r.value)?;
+    d.set_item("previous", r.previous)?;
+    d.set_item("unit", r.unit())?;
+    d.set_item("min", r.min)?;
+    d.set_item("max", r.max)?;
+    d.set_item("step", r.step)?;
+    d.set_item("status", param_status::name(r.status))?;
+    d.set_item("reason", r.reason())?;
+    d.set_item("changes", r.changes)?;
+    d.set_item("tighter_only", r.tighter_only == 1)?;
+    d.set_item("index", r.index)?;
+    d.set_item("count", r.count)?;
+    Ok(d)
+}
+
+fn accepted<'py>(py: Python<'py>, r: ParamResponse) -> PyResult<Bound<'py, PyDict>> {
+    if r.ok() {
+        answer_dict(py, &r)
+    } else {
+        Err(tune_err(py, TuneError::Refused(Box::new(r))))
+    }
+}
+
+/// Live tuning of a running plant (`qrm/<instance>/params`).
+///
+/// `Tuner(instance, timeout_s=5.0, iox_config=None)`; `set(name, value,
+/// allow_looser=False)` returns the answer as a dict (its `step`: the first
+/// step the change acts over) or raises `qrm_client.Refused` with the
+/// plant's reason; `get(name)`, `list()`; `submit(...)` sends without
+/// waiting (a lockstep controller submits, answers its sample, and the
+/// change acts from the next step).
+#[pyclass(unsendable, module = "qrm_client")]
+pub struct Tuner {
+    inner: RustTuner,
+    timeout: Duration,
+}
+
+/// A request sent by `Tuner.submit`, not yet answered.
+#[pyclass(unsendable, module = "qrm_client")]
+pub struct PendingTune {
+    inner: qrm_clients::tuner::Submitted,
+}
+
+#[pymethods]
+impl PendingTune {
+    /// The answer as a dict, or None if it has not come.
+    fn poll<'py>(&self, py: Python<'py>) -> PyResult<Option<Bound<'py, PyDict>>> {
+        self.inner.poll().map(|r| answer_dict(py, &r)).transpose()
+    }
+
+    /// Waits up to `timeout_s` for the answer; raises `Refused` if refused.
+    #[pyo3(signature = (timeout_s=5.0))]
+    fn wait<'py>(&self, py: Python<'py>, timeout_s: f64) -> PyResult<Bound<'py, PyDict>> {
+        let t = seconds("timeout_s", timeout_s)?;
+        let r = self.inner.wait(t).map_err(|e| tune_err(py, e))?;
+        accepted(py, r)
+    }
+}
+
+#[pymethods]
+impl Tuner {
+    #[new]
+    #[pyo3(signature = (instance, timeout_s=5.0, iox_config=None))]
+    fn new(
+        py: Python<'_>,
+        instance: &str,
+        timeout_s: f64,
+        iox_config: Option<std::path::PathBuf>,
+    ) -> PyResult<Tuner> {
+        let timeout = seconds("timeout_s", timeout_s)?;
+        qrm_protocol::ports::quiet_iceoryx_logs();
+        qrm_protocol::ports::use_iox_config(iox_config.as_deref())
+            .map_err(|e| PyRuntimeError::new_err(e.to_string()))?;
+        let instance = instance.to_string();
+        let inner = py
+            .detach(move || SameThread(RustTuner::connect(&instance, timeout)))
+            .into_inner()
+            .map_err(|e| tune_err(py, e))?;
+        Ok(Tuner { inner, timeout })
+    }
+
+    /// Changes `name` to `value` from the plant's next step boundary.
+    #[pyo3(signature = (name, value, allow_looser=false))]
+    fn set<'py>(
+        &mut self,
+        py: Python<'py>,
+        name: &str,
+        value: f64,
+        allow_looser: bool,
+    ) -> PyResult<Bound<'py, PyDict>> {
+        let flags = if allow_looser {
+            param_flags::ALLOW_LOOSER
+        } else {
+            0
+        };
+        let inner = SameThread(&mut self.inner);
+        let req = ParamRequest::set(name, value, flags, 0);
+        let r = py
+            .detach(move || SameThread(inner.into_inner().request(req)))
+            .into_inner()
+            .map_err(|e| tune_err(py, e))?;
+        accepted(py, r)
+    }
+
+    /// Sends the change without waiting for the answer.
+    #[pyo3(signature = (name, value, allow_looser=false))]
+    fn submit(
+        &mut self,
+        py: Python<'_>,
+        name: &str,
+        value: f64,
+        allow_looser: bool,
+    ) -> PyResult<PendingTune> {
+        let flags = if allow_looser {
+            param_flags::ALLOW_LOOSER
+        } else {
+            0
+        };
+        let inner = self
+            .inner
+            .submit(ParamRequest::set(name, value, flags, 0))
+            .map_err(|e| tune_err(py, e))?;
+        Ok(PendingTune { inner })
+    }
+
+    /// The current value of `name`, with its unit and range.
+    fn get<'py>(&mut self, py: Python<'py>, name: &str) -> PyResult<Bound<'py, PyDict>> {
+        let inner = SameThread(&mut self.inner);
+        let req = ParamRequest::get(name, 0);
+        let r = py
+            .detach(move || SameThread(inner.into_inner().request(req)))
+            .into_inner()
+            .map_err(|e| tune_err(py, e))?;
+        accepted(py, r)
+    }
+
+    /// Every tunable parameter (dicts as `get` returns).
+    fn list<'py>(&mut self, py: Python<'py>) -> PyResult<Vec<Bound<'py, PyDict>>> {
+        let inner = SameThread(&mut self.inner);
+        let all = py
+            .detach(move || SameThread(inner.into_inner().list()))
+            .into_inner()
+            .map_err(|e| tune_err(py, e))?;
+        all.iter().map(|r| answer_dict(py, r)).collect()
+    }
+
+    /// The timeout of each request \[s\].
+    #[getter]
+    fn timeout_s(&self) -> f64 {
+        self.timeout.as_secs_f64()
+    }
+}
+
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_class::<PlantClient>()?;
+    m.add_class::<Tuner>()?;
+    m.add_class::<PendingTune>()?;
     m.add_class::<Sample>()?;
     m.add_class::<Samples>()?;
     m.add("PROTOCOL_VERSION", PROTOCOL_VERSION)?;

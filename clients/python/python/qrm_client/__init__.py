@@ -14,10 +14,10 @@ installed by `pip install ./clients/python`) and, where it is not built, a pure-
 
 import os
 
-from ._errors import NoPlant, NotOwner, TakenOver, Timeout
-from ._wire import (CONTACT, DELAY_DAMPER_SHIFT, DELAY_ROAD_SHIFT, ESTOP, ESTOP_REQUEST, FALLBACK, FINAL, LIMIT, LOCKSTEP, OVERRUN,
-                    OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, SLIP, TAKE_OVER, DamperCommandV2,
-                    RoadCommandV2, SensorSampleV2, delay_steps, sample_dtype)
+from ._errors import NoPlant, NotOwner, Refused, TakenOver, Timeout
+from ._wire import (ALLOW_LOOSER, CONTACT, DELAY_DAMPER_SHIFT, DELAY_ROAD_SHIFT, ESTOP, ESTOP_REQUEST, FALLBACK, FINAL, LIMIT,
+                    LOCKSTEP, OVERRUN, OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, SLIP, TAKE_OVER, TUNED, DamperCommandV2,
+                    ParamRequestV2, ParamResponseV2, RoadCommandV2, SensorSampleV2, delay_steps, sample_dtype)
 
 _CHOICE = os.environ.get("QRM_CLIENT_BACKEND", "")
 if _CHOICE not in ("", "native", "pure"):
@@ -36,7 +36,13 @@ else:
 
 BACKEND = PlantClient.backend if isinstance(PlantClient.backend, str) else "native"
 
-__all__ = ["PlantClient", "BACKEND", "NoPlant", "NotOwner", "TakenOver", "Timeout", "SensorSampleV2",
+if BACKEND == "pure":
+    from ._pure import Tuner
+else:
+    from ._native import Tuner
+
+__all__ = ["PlantClient", "Tuner", "Refused", "BACKEND", "NoPlant", "NotOwner", "TakenOver", "Timeout", "SensorSampleV2",
            "RoadCommandV2", "DamperCommandV2", "sample_dtype", "PROTOCOL_VERSION", "OWNERSHIP_GRACE_SAMPLES",
            "CONTACT", "SLIP", "OVERRUN", "FALLBACK", "LIMIT", "ESTOP", "LOCKSTEP", "FINAL", "ESTOP_REQUEST",
-           "TAKE_OVER", "DELAY_DAMPER_SHIFT", "DELAY_ROAD_SHIFT", "delay_steps"]
+           "TAKE_OVER", "DELAY_DAMPER_SHIFT", "DELAY_ROAD_SHIFT", "delay_steps", "TUNED", "ALLOW_LOOSER",
+           "ParamRequestV2", "ParamResponseV2"]

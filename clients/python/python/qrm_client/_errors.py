@@ -15,3 +15,7 @@ class NotOwner(RuntimeError):
 
 class TakenOver(RuntimeError):
     """Another client took the source over (TAKE_OVER)."""
+
+
+class Refused(RuntimeError):
+    """The plant refused a live-tuning request; nothing changed. The message is the plant's reason."""

@@ -6,8 +6,9 @@ import time
 
 import iceoryx2 as iox2
 
-from ._errors import NoPlant, NotOwner, TakenOver, Timeout
-from ._wire import (DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2,
+from ._errors import NoPlant, NotOwner, Refused, TakenOver, Timeout
+from ._wire import (ALLOW_LOOSER, DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PARAM_GET,
+                    PARAM_LIST, PARAM_SET, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2, ParamRequestV2, ParamResponseV2,
                     RoadCommandV2, SensorSampleV2, sample_dtype)
 
 
@@ -237,3 +238,75 @@ class PlantClient:
         if s is None:
             raise RuntimeError("no sample to answer yet: call next_sample() or iterate samples() first")
         self.send_damper(s, 0.0, ESTOP_REQUEST)
+
+
+class PendingTune:
+    """A request sent by `Tuner.submit`, not yet answered."""
+
+    def __init__(self, pending, timeout_s: float):
+        self._pending, self._timeout_s = pending, timeout_s
+
+    def poll(self):
+        """The answer as a dict, or None if it has not come."""
+        r = self._pending.receive()
+        return None if r is None else ParamResponseV2.from_buffer_copy(r.payload().contents).as_dict()
+
+    def wait(self, timeout_s: float = None) -> dict:
+        """Waits for the answer; raises Refused when the plant refused (nothing changed)."""
+        deadline = time.monotonic() + (self._timeout_s if timeout_s is None else timeout_s)
+        while True:
+            r = self.poll()
+            if r is not None:
+                if r["status"] != "ok":
+                    raise Refused(f"{r['reason']} ({r['status']})")
+                return r
+            if time.monotonic() > deadline:
+                raise Timeout("no answer from the plant on params")
+            time.sleep(50e-6)
+
+
+class Tuner:
+    """Live tuning of a running plant (qrm/<instance>/params); the native backend's API."""
+
+    backend = "pure"
+
+    def __init__(self, instance: str, timeout_s: float = 5.0, iox_config: str = None):
+        config = iox2.config.from_file(iox2.FilePath.new(iox_config)) if iox_config else iox2.config.default()
+        self.node = (iox2.NodeBuilder.new().name(iox2.NodeName.new("qrm-py-tuner")).config(config)
+                     .create(iox2.ServiceType.Ipc))
+        self.timeout_s, self._next_id = timeout_s, 1
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                # Opened with the defaults: the plant created it, its settings stand.
+                svc = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/params"))
+                       .request_response(ParamRequestV2, ParamResponseV2).open())
+                break
+            except Exception as e:  # the plant may not be up yet
+                if time.monotonic() > deadline:
+                    raise NoPlant(f"no plant on instance {instance!r} within {timeout_s} s: {e}")
+                time.sleep(0.01)
+        self.client = svc.client_builder().create()
+
+    def _send(self, op: int, name: str = "", value: float = 0.0, flags: int = 0, index: int = 0) -> PendingTune:
+        req = ParamRequestV2(version=PROTOCOL_VERSION, op=op, flags=flags, index=index, request_id=self._next_id,
+                             value=value, name=name.encode("utf-8")[:31])
+        self._next_id += 1
+        return PendingTune(self.client.send_copy(req), self.timeout_s)
+
+    def submit(self, name: str, value: float, allow_looser: bool = False) -> PendingTune:
+        """Sends the change without waiting for the answer."""
+        return self._send(PARAM_SET, name, value, ALLOW_LOOSER if allow_looser else 0)
+
+    def set(self, name: str, value: float, allow_looser: bool = False) -> dict:
+        """Changes `name` to `value` from the plant's next step boundary; the answer's `step` says which."""
+        return self.submit(name, value, allow_looser).wait()
+
+    def get(self, name: str) -> dict:
+        """The current value of `name`, with its unit and range."""
+        return self._send(PARAM_GET, name).wait()
+
+    def list(self) -> list:
+        """Every tunable parameter."""
+        first = self._send(PARAM_LIST, index=0).wait()
+        return [first] + [self._send(PARAM_LIST, index=i).wait() for i in range(1, first["count"])]

@@ -6,7 +6,7 @@ import ctypes
 PROTOCOL_VERSION = 2
 # Samples a client waits after its first command to be shown as the source's owner.
 OWNERSHIP_GRACE_SAMPLES = 200
-CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL = (1 << i for i in range(8))
+CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL, TUNED = (1 << i for i in range(9))
 ESTOP_REQUEST, TAKE_OVER = 1, 2
 # Bits 16-23 and 24-31 of a sample's flags: the damper's and the road's injected delay [steps]
 # (lockstep --delay-steps: a command answering sample k acts over step k + delay).
@@ -92,3 +92,49 @@ def native_batches(client, n: int, timeout_s: float):
         yield np.frombuffer(raw, dtype=dtype)
         if final:
             return
+
+
+# Live tuning (qrm/<instance>/params, request-response).
+PARAM_GET, PARAM_SET, PARAM_LIST = 1, 2, 3
+ALLOW_LOOSER = 1
+PARAM_STATUS = ("ok", "unknown_name", "not_tunable", "not_finite", "out_of_range", "unstable", "looser_limit",
+                "wrong_version", "bad_request", "no_such_index", "run_ending", "log_full")
+
+
+class ParamRequestV2(ctypes.Structure):
+    """qrm::ParamRequestV2, 64 bytes: GET, SET or LIST one tunable parameter."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32), ("op", ctypes.c_uint32), ("flags", ctypes.c_uint32),
+        ("index", ctypes.c_uint32), ("request_id", ctypes.c_uint64), ("value", ctypes.c_double),
+        ("name", ctypes.c_char * 32),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "qrm::ParamRequestV2"
+
+
+class ParamResponseV2(ctypes.Structure):
+    """qrm::ParamResponseV2, 376 bytes: the plant's answer (status 0 accepted, else the reason)."""
+
+    _fields_ = [
+        ("version", ctypes.c_uint32), ("status", ctypes.c_uint32), ("request_id", ctypes.c_uint64),
+        ("value", ctypes.c_double), ("previous", ctypes.c_double), ("min", ctypes.c_double),
+        ("max", ctypes.c_double), ("step", ctypes.c_uint64), ("changes", ctypes.c_uint32),
+        ("index", ctypes.c_uint32), ("count", ctypes.c_uint32), ("tighter_only", ctypes.c_uint32),
+        ("name", ctypes.c_char * 32), ("unit", ctypes.c_char * 16), ("reason", ctypes.c_char * 256),
+    ]
+
+    @staticmethod
+    def type_name() -> str:
+        return "qrm::ParamResponseV2"
+
+    def as_dict(self) -> dict:
+        """The answer as the native backend gives it."""
+        text = lambda b: b.decode("utf-8", "replace")  # noqa: E731
+        return {"name": text(self.name), "value": self.value, "previous": self.previous,
+                "unit": text(self.unit), "min": self.min, "max": self.max, "step": self.step,
+                "status": PARAM_STATUS[self.status] if self.status < len(PARAM_STATUS) else "unknown_status",
+                "reason": text(self.reason), "changes": self.changes, "tighter_only": self.tighter_only == 1,
+                "index": self.index, "count": self.count}

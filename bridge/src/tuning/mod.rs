@@ -1,0 +1,16 @@
+//! Live tuning (docs/design.md, "Live tuning"): what can change while the
+//! plant runs, the rules a change must pass (the config files' own ranges,
+//! the integrator's stability at the run's dt, limits tighter only), and
+//! the schedule of changes a scenario, a request or a recorded run brings.
+//!
+//! A change is checked against [`Settings`], a copy of everything tunable;
+//! the step loop applies an accepted one at a step boundary by writing the
+//! changed copy back, so that there is one mapping from a name to a field.
+
+mod schedule;
+mod settings;
+mod table;
+
+pub use schedule::{check_stability, Change, ChangeSource, Schedule, ScheduleError};
+pub use settings::{Refusal, Settings};
+pub use table::{lookup, Knob, Tunable, TUNABLES};

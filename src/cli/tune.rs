@@ -1,0 +1,151 @@
+//! `qrm set` and `qrm get`: live tuning from the command line.
+
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use qrm_bridge::params::{param_flags, param_status, ParamRequest, ParamResponse};
+use qrm_clients::Tuner;
+use serde_json::json;
+
+fn timeout(s: f64) -> Result<Duration> {
+    if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
+        bail!("--timeout-s {s}: must be in (0, 3600] s");
+    }
+    Ok(Duration::from_secs_f64(s))
+}
+
+/// `NAME=VALUE` as a name and a number.
+fn parse_change(text: &str) -> Result<(&str, f64)> {
+    let Some((name, value)) = text.split_once('=') else {
+        bail!("`{text}`: a change is NAME=VALUE, e.g. c_s_nm_rad=12000");
+    };
+    let v: f64 = value
+        .trim()
+        .parse()
+        .with_context(|| format!("`{text}`: the value `{value}` is not a number"))?;
+    Ok((name.trim(), v))
+}
+
+fn show(v: f64) -> String {
+    if v.is_nan() {
+        "-".into()
+    } else if v.is_infinite() {
+        "off".into()
+    } else {
+        format!("{v}")
+    }
+}
+
+fn as_json(r: &ParamResponse) -> serde_json::Value {
+    let num = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
+    json!({
+        "name": r.name(),
+        "status": param_status::name(r.status),
+        "value": num(r.value),
+        "previous": num(r.previous),
+        "unit": r.unit(),
+        "min": num(r.min),
+        "max": num(r.max),
+        "step": r.step,
+        "tighter_only": r.tighter_only == 1,
+        "changes": r.changes,
+        "reason": r.reason(),
+    })
+}
+
+/// `qrm set`: exit 0 when every change was accepted, 1 when one was refused.
+pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
+    let changes: Vec<(&str, f64)> = a
+        .changes
+        .iter()
+        .map(|c| parse_change(c))
+        .collect::<Result<_>>()?;
+    let mut tuner = Tuner::connect(&a.instance, timeout(a.timeout_s)?)
+        .with_context(|| format!("cannot tune instance `{}`", a.instance))?;
+    let flags = if a.allow_looser {
+        param_flags::ALLOW_LOOSER
+    } else {
+        0
+    };
+    let mut refused = 0;
+    for (name, value) in changes {
+        let r = tuner
+            .request(ParamRequest::set(name, value, flags, 0))
+            .with_context(|| format!("{name}={value}"))?;
+        if !r.ok() {
+            refused += 1;
+        }
+        if a.json {
+            println!("{}", as_json(&r));
+        } else if r.ok() {
+            println!(
+                "{} = {} {} (was {}) from step {}",
+                r.name(),
+                show(r.value),
+                r.unit(),
+                show(r.previous),
+                r.step
+            );
+        } else {
+            eprintln!("refused: {name}={value}: {}", r.reason());
+        }
+    }
+    Ok(i32::from(refused > 0))
+}
+
+/// `qrm get`.
+pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
+    let mut tuner = Tuner::connect(&a.instance, timeout(a.timeout_s)?)
+        .with_context(|| format!("cannot reach instance `{}`", a.instance))?;
+    let answers: Vec<ParamResponse> = if a.names.is_empty() {
+        let first = tuner.request(ParamRequest::list(0, 0))?;
+        let mut all = vec![first];
+        for i in 1..first.count {
+            all.push(tuner.request(ParamRequest::list(i, 0))?);
+        }
+        all
+    } else {
+        a.names
+            .iter()
+            .map(|n| tuner.request(ParamRequest::get(n, 0)).map_err(Into::into))
+            .collect::<Result<_>>()?
+    };
+    let mut refused = 0;
+    if !a.json {
+        println!(
+            "{:<32} {:>14} {:<10} {:>12} {:>12}  note",
+            "name", "value", "unit", "min", "max"
+        );
+    }
+    for (i, r) in answers.iter().enumerate() {
+        if a.json {
+            println!("{}", as_json(r));
+            continue;
+        }
+        let name = if r.name().is_empty() {
+            a.names.get(i).map_or("?", |s| s.as_str())
+        } else {
+            r.name()
+        };
+        if r.ok() {
+            let note = if r.value.is_nan() {
+                r.reason()
+            } else if r.tighter_only == 1 {
+                "safety limit: tighter only (--allow-looser)"
+            } else {
+                ""
+            };
+            println!(
+                "{name:<32} {:>14} {:<10} {:>12} {:>12}  {note}",
+                show(r.value),
+                r.unit(),
+                show(r.min),
+                show(r.max)
+            );
+        } else {
+            refused += 1;
+            println!("{name:<32} {:>14}  {}", "-", r.reason());
+        }
+    }
+    Ok(i32::from(refused > 0 && !a.names.is_empty()))
+}
