@@ -149,7 +149,9 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             return true;
         }
         if self.missing_answer(k).is_some() {
-            self.poll_sources(now, true, k);
+            // Not busy: the plant was not polling while the answer came, so
+            // its round trip is taken from its send time, not from now.
+            self.poll_sources(now, false, k);
         }
         if self.missing_answer(k).is_none() || self.tuning.put_off >= PUT_OFF_STEPS {
             self.tuning.put_off = 0;
