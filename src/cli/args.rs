@@ -78,6 +78,9 @@ pub enum BenchCommand {
     /// A client flooding a plant's `params` service (started by `bench loop --flood-hz`).
     #[command(hide = true)]
     Flood(BenchFloodArgs),
+    /// A Foxglove viewer subscribed to every channel (started by `bench loop --foxglove`).
+    #[command(hide = true)]
+    Viewer(BenchViewerArgs),
 }
 
 /// `qrm bench loop`.
@@ -111,9 +114,21 @@ pub struct BenchLoopArgs {
     /// all three [Hz].
     #[arg(long, default_value_t = 0.0)]
     pub flood_hz: f64,
+    /// Also run the loop with `qrm monitor --foxglove` serving it and a
+    /// viewer subscribed to every channel, and report both.
+    #[arg(long)]
+    pub foxglove: bool,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `qrm bench viewer`.
+#[derive(Debug, Args)]
+pub struct BenchViewerArgs {
+    /// The live view's URL (ws://HOST:PORT).
+    #[arg(long)]
+    pub url: String,
 }
 
 /// `qrm bench jitter`.
@@ -204,6 +219,15 @@ pub struct MonitorArgs {
     /// Longest wait for the plant to appear, and for a new snapshot [s].
     #[arg(long, default_value_t = 10.0)]
     pub timeout_s: f64,
+    /// Serve the plant's samples and stats over the Foxglove WebSocket
+    /// protocol on this address instead of printing them (Foxglove,
+    /// Lichtblick; open config/foxglove/qrm.json as the layout).
+    #[arg(long, value_name = "HOST:PORT", num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    pub foxglove: Option<String>,
+    /// With --foxglove: samples per second sent to the viewers (the newest
+    /// one each time; the stats go out at every snapshot) [Hz].
+    #[arg(long, default_value_t = 100.0)]
+    pub state_hz: f64,
 }
 
 /// `qrm set`.
@@ -267,6 +291,11 @@ pub struct ExportArgs {
     /// The run folder (holding steps.qlog).
     #[arg(value_name = "RUN_DIR")]
     pub dir: PathBuf,
+    /// Write the run as this MCAP file instead (the live view's channels at
+    /// every step, JSON with JSON schemas, zstd; the summary, scenario, rover
+    /// and tuning attached) for Foxglove, Lichtblick or PlotJuggler.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub mcap: Option<PathBuf>,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,

@@ -302,13 +302,15 @@ fn ping_socket(
     Ok(h)
 }
 
-/// The full loop, with `monitors` watching and a `params` flooder at
-/// `flood_hz` (`dry`: sending nothing).
+/// The full loop, with `monitors` watching, a `params` flooder at
+/// `flood_hz` (`dry`: sending nothing), and with `foxglove` the live view
+/// served to a subscribed viewer.
 fn full_loop(
     a: &BenchLoopArgs,
     wait: &str,
     monitors: u32,
     (flood_hz, dry): (f64, bool),
+    foxglove: bool,
 ) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let instance = format!("bench-loop-{}", std::process::id());
@@ -370,6 +372,25 @@ fn full_loop(
                 .spawn()
         })
         .collect::<std::io::Result<_>>()?;
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let fox_addr = format!("127.0.0.1:{port}");
+    let fox_url = format!("ws://{fox_addr}");
+    let live = if foxglove {
+        let server = Command::new(&exe)
+            .args(["monitor", "--instance", &instance, "--foxglove", &fox_addr])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()?;
+        let viewer = Command::new(&exe)
+            .args(["bench", "viewer", "--url", &fox_url])
+            .stdout(Stdio::piped())
+            .spawn()?;
+        Some((server, viewer))
+    } else {
+        None
+    };
     let flood_rate = flood_hz.to_string();
     let flooder = if flood_hz > 0.0 {
         let mut c = Command::new(&exe);
@@ -395,6 +416,13 @@ fn full_loop(
     for w in watchers {
         let _ = w.wait_with_output();
     }
+    let viewed: Value = match live {
+        Some((server, viewer)) => {
+            let _ = server.wait_with_output();
+            serde_json::from_slice(&viewer.wait_with_output()?.stdout).unwrap_or(Value::Null)
+        }
+        None => Value::Null,
+    };
     let flood: Value = match flooder {
         Some(f) => serde_json::from_slice(&f.wait_with_output()?.stdout).unwrap_or(Value::Null),
         None => Value::Null,
@@ -410,7 +438,8 @@ fn full_loop(
               "p999_ns": h["p99_9"], "p9999_ns": h["p99_99"], "max_ns": h["max"],
               "steps": v["steps"], "achieved_rate_hz": v["achieved_rate_hz"],
               "compute_p99_ns": v["histograms"]["compute_ns"]["p99"],
-              "tuning_requests_answered": v["counts"]["tuning"]["requests"], "flood": flood}),
+              "tuning_requests_answered": v["counts"]["tuning"]["requests"], "flood": flood,
+              "viewer_messages": viewed}),
     )
 }
 
@@ -426,16 +455,21 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "--flood-hz = {} is not allowed: must be in [0, 1e6] Hz",
         a.flood_hz
     );
-    let lp = full_loop(a, &a.wait, 0, (0.0, false))?;
+    let lp = full_loop(a, &a.wait, 0, (0.0, false), false)?;
     let watched = if a.monitors > 0 {
-        Some(full_loop(a, &a.wait, a.monitors, (0.0, false))?)
+        Some(full_loop(a, &a.wait, a.monitors, (0.0, false), false)?)
+    } else {
+        None
+    };
+    let viewed = if a.foxglove {
+        Some(full_loop(a, &a.wait, 0, (0.0, false), true)?)
     } else {
         None
     };
     let (idle, flooded) = if a.flood_hz > 0.0 {
         (
-            Some(full_loop(a, &a.wait, 0, (a.flood_hz, true))?),
-            Some(full_loop(a, &a.wait, 0, (a.flood_hz, false))?),
+            Some(full_loop(a, &a.wait, 0, (a.flood_hz, true), false)?),
+            Some(full_loop(a, &a.wait, 0, (a.flood_hz, false), false)?),
         )
     } else {
         (None, None)
@@ -464,6 +498,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "loop_with_monitors": watched.clone().unwrap_or(Value::Null), "monitors": a.monitors,
         "loop_with_flood": flooded.clone().unwrap_or(Value::Null), "flood_hz": a.flood_hz,
         "loop_with_idle_client": idle.clone().unwrap_or(Value::Null),
+        "loop_with_foxglove_viewer": viewed.clone().unwrap_or(Value::Null),
     });
     if a.json {
         println!("{out}");
@@ -498,6 +533,12 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     if watched.is_some() {
         named.push((with.as_str(), &out["loop_with_monitors"]));
     }
+    if viewed.is_some() {
+        named.push((
+            "loop, Foxglove view + viewer",
+            &out["loop_with_foxglove_viewer"],
+        ));
+    }
     if flooded.is_some() {
         named.push((idle_name.as_str(), &out["loop_with_idle_client"]));
         named.push((flooded_name.as_str(), &out["loop_with_flood"]));
@@ -526,6 +567,16 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         r("p50_ns"),
         r("p99_ns")
     );
+    if let Some(v) = &viewed {
+        let p = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
+        println!(
+            "Foxglove live view: the viewer got {}; loop p99 {:.2} us with it, {:.2} us without: {:.2}x (goal <= 1.2x)",
+            v["viewer_messages"],
+            p(v, "p99_ns") / 1e3,
+            p(&lp, "p99_ns") / 1e3,
+            p(v, "p99_ns") / p(&lp, "p99_ns"),
+        );
+    }
     if let (Some(f), Some(i)) = (&flooded, &idle) {
         let p = |v: &Value, k: &str| v[k].as_f64().unwrap_or(f64::NAN);
         println!(

@@ -5,11 +5,14 @@
 #[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 pub mod args;
 mod bench;
+mod channels;
 mod clients;
 mod demo;
 mod equilibrium;
+mod foxglove;
 mod latency;
 mod lockstep_run;
+mod mcap_export;
 mod monitor;
 mod output;
 mod plant;
@@ -51,6 +54,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Serve(a)) => bench::serve(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Flood(a)) => bench::flood(&a).map(|_| 0),
+        Command::Bench(args::BenchCommand::Viewer(a)) => foxglove::viewer(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Jitter(a)) => bench::jitter(&a).map(|_| 0),
         Command::Bench(args::BenchCommand::Throughput(a)) => bench::throughput(&a).map(|_| 0),
     }
@@ -76,6 +80,27 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 }
 
 fn export(a: &args::ExportArgs) -> Result<()> {
+    if let Some(file) = &a.mcap {
+        let r = mcap_export::export_mcap(&a.dir, file)
+            .with_context(|| format!("cannot export {} as MCAP", a.dir.display()))?;
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&r)?);
+        } else {
+            println!(
+                "qrm export {}: {} steps into {} ({}; attached: {})",
+                a.dir.display(),
+                r.steps,
+                r.file.display(),
+                r.messages
+                    .iter()
+                    .map(|(t, n)| format!("{t} {n}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                r.attachments.join(", ")
+            );
+        }
+        return Ok(());
+    }
     let r = qrm_bridge::export::export_run(&a.dir).context("cannot export")?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);

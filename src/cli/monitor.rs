@@ -117,6 +117,9 @@ pub fn run(a: &MonitorArgs) -> Result<()> {
         "--interval-ms = {} is not allowed: must be in 1..=60000",
         a.interval_ms
     );
+    if let Some(addr) = &a.foxglove {
+        return super::foxglove::serve(a, addr);
+    }
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-monitor-{}", std::process::id());
     let t0 = Instant::now();

@@ -1,0 +1,251 @@
+//! `qrm monitor --foxglove [ADDR]`: the plant's samples and stats served
+//! over the Foxglove WebSocket protocol (the Foxglove SDK's server), for
+//! Foxglove, Lichtblick or any client of `@foxglove/ws-protocol`.
+//!
+//! A separate process, like the text monitor: it subscribes to `sensors`
+//! (buffer 1: the newest sample) and `stats`, and reads the newest sample
+//! `--state-hz` times a second (decimation: the plant publishes every step,
+//! the viewer gets what it can plot). The plant never waits for it, nor for
+//! a viewer: the SDK drops a slow client's backlog.
+
+use std::net::SocketAddr;
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
+use std::time::Duration;
+
+use anyhow::{bail, Context, Result};
+use foxglove::websocket::{ChannelView, Client, ServerListener};
+use foxglove::{Context as FoxContext, PartialMetadata, RawChannel, Schema, WebSocketServer};
+use qrm_bridge::ports::{ClientPorts, ServiceError, StatsPort};
+use qrm_bridge::wire::sensor_flags;
+
+use super::args::MonitorArgs;
+use super::channels::{
+    latency_message, latency_schema, messages, schema, Row, LATENCY_TOPIC, STEP_TOPICS,
+};
+
+/// Says on standard error what the viewers do.
+struct Viewers;
+
+impl ServerListener for Viewers {
+    fn on_client_connect(&self) {
+        eprintln!("qrm monitor: a viewer connected");
+    }
+    fn on_client_disconnect(&self) {
+        eprintln!("qrm monitor: a viewer disconnected");
+    }
+    fn on_subscribe(&self, client: Client, channel: ChannelView) {
+        eprintln!(
+            "qrm monitor: viewer {} subscribed to {}",
+            client.id(),
+            channel.topic()
+        );
+    }
+}
+
+/// The SDK's own warnings (a client that sends garbage, one that cannot
+/// keep up) on standard error, naming the monitor.
+struct StderrLog;
+
+impl log::Log for StderrLog {
+    fn enabled(&self, m: &log::Metadata) -> bool {
+        m.level() <= log::Level::Warn
+    }
+    fn log(&self, r: &log::Record) {
+        if self.enabled(r.metadata()) {
+            eprintln!("qrm monitor: foxglove server: {}", r.args());
+        }
+    }
+    fn flush(&self) {}
+}
+
+static LOGGER: StderrLog = StderrLog;
+
+fn now_unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as u64)
+}
+
+/// Serves instance `a.instance` on `addr` until the plant's last sample.
+pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
+    let addr: SocketAddr = addr.parse().with_context(|| {
+        format!("--foxglove `{addr}`: an address HOST:PORT, e.g. 127.0.0.1:8765")
+    })?;
+    if !(a.state_hz.is_finite() && a.state_hz > 0.0 && a.state_hz <= 10_000.0) {
+        bail!(
+            "--state-hz = {} is not allowed: must be in (0, 10000] Hz",
+            a.state_hz
+        );
+    }
+    let _ = log::set_logger(&LOGGER).map(|_| log::set_max_level(log::LevelFilter::Warn));
+    let node = format!("qrm-foxglove-{}", std::process::id());
+    let timeout = Duration::from_secs_f64(a.timeout_s);
+    let t0 = std::time::Instant::now();
+    let (ports, stats) = loop {
+        match ClientPorts::open(&a.instance, &node, false)
+            .and_then(|p| StatsPort::open(&a.instance, &format!("{node}-stats")).map(|s| (p, s)))
+        {
+            Ok(p) => break p,
+            Err(ServiceError::NoPlant(_)) if t0.elapsed() < timeout => {
+                std::thread::sleep(Duration::from_millis(20))
+            }
+            Err(e) => return Err(e).context("cannot watch the plant"),
+        }
+    };
+    let ctx = FoxContext::new();
+    let channel = |topic: &str, name: &str, data: Vec<u8>| -> Result<Arc<RawChannel>> {
+        Ok(ctx
+            .channel_builder(topic)
+            .message_encoding("json")
+            .schema(Schema::new(name, "jsonschema", data))
+            .build_raw()?)
+    };
+    let step_channels: Vec<Arc<RawChannel>> = STEP_TOPICS
+        .iter()
+        .map(|t| channel(t.topic, t.schema_name, schema(t)))
+        .collect::<Result<_>>()?;
+    let latency = channel(LATENCY_TOPIC, "qrm.Latency", latency_schema())?;
+    let server = WebSocketServer::new()
+        .name(format!("qrm-hil {}", a.instance))
+        .bind(addr.ip().to_string(), addr.port())
+        .context(&ctx)
+        .listener(Arc::new(Viewers))
+        .start_blocking()
+        .map_err(|e| anyhow::anyhow!("cannot serve on {addr}: {e} (is another monitor or program using it? pick another with --foxglove HOST:PORT)"))?;
+    eprintln!(
+        "qrm monitor: serving instance `{}` over the Foxglove WebSocket protocol on ws://{}:{} (state {} Hz)",
+        a.instance,
+        addr.ip(),
+        server.port(),
+        a.state_hz
+    );
+    let stop = qrm_bridge::signals::install();
+    let period = Duration::from_secs_f64(1.0 / a.state_hz);
+    let (mut last_step, mut last_stats) = (None, 0u64);
+    let mut sent = 0u64;
+    let mut idle_since = std::time::Instant::now();
+    loop {
+        let mut newest = None;
+        while let Ok(Some(s)) = ports.sensors.receive() {
+            newest = Some(*s.payload());
+        }
+        if let Some(s) =
+            newest.filter(|s| Some(s.step) != last_step || s.flags & sensor_flags::FINAL != 0)
+        {
+            idle_since = std::time::Instant::now();
+            last_step = Some(s.step);
+            let meta = PartialMetadata {
+                log_time: Some(now_unix_ns()),
+            };
+            for (ch, data) in step_channels.iter().zip(messages(&Row::of_sample(&s))) {
+                if ch.has_sinks() {
+                    ch.log_with_meta(&data, meta);
+                }
+            }
+            sent += 1;
+            if s.flags & sensor_flags::FINAL != 0 {
+                eprintln!(
+                    "qrm monitor: the plant's last sample (step {}); {sent} samples served",
+                    s.step
+                );
+                break;
+            }
+        }
+        while let Ok(Some(snap)) = stats.stats.receive() {
+            let snap = *snap.payload();
+            if snap.publish_time_ns == last_stats {
+                continue;
+            }
+            last_stats = snap.publish_time_ns;
+            if latency.has_sinks() {
+                let data = latency_message(
+                    snap.step,
+                    snap.sim_time_ns,
+                    &[
+                        ("rate_hz", snap.rate_hz),
+                        ("overruns", snap.overruns as f64),
+                        ("skipped", snap.skipped as f64),
+                        ("faults", snap.faults as f64),
+                    ],
+                    &snap.histograms,
+                );
+                latency.log_with_meta(
+                    &data,
+                    PartialMetadata {
+                        log_time: Some(now_unix_ns()),
+                    },
+                );
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+        if idle_since.elapsed() > timeout {
+            eprintln!(
+                "qrm monitor: no new sample for {:?}: the plant is gone",
+                timeout
+            );
+            break;
+        }
+        std::thread::sleep(period);
+    }
+    // Viewers get the last messages before the server closes.
+    std::thread::sleep(Duration::from_millis(200));
+    let _ = server.stop();
+    Ok(())
+}
+
+/// `qrm bench viewer`: a Foxglove viewer as plain as can be: connects,
+/// subscribes to every channel advertised, and reads every message until
+/// the server closes; prints the messages per topic as JSON.
+pub fn viewer(a: &super::args::BenchViewerArgs) -> Result<()> {
+    use tungstenite::client::IntoClientRequest;
+    use tungstenite::Message;
+    let mut req = a.url.as_str().into_client_request()?;
+    req.headers_mut()
+        .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse()?);
+    let t0 = std::time::Instant::now();
+    let (mut ws, _) = loop {
+        match tungstenite::connect(req.clone()) {
+            Ok(c) => break c,
+            Err(_) if t0.elapsed() < Duration::from_secs(10) => {
+                std::thread::sleep(Duration::from_millis(50))
+            }
+            Err(e) => bail!("cannot connect to {}: {e}", a.url),
+        }
+    };
+    let mut topics = std::collections::BTreeMap::new();
+    let mut counts: std::collections::BTreeMap<String, u64> = Default::default();
+    loop {
+        let msg = match ws.read() {
+            Ok(m) => m,
+            Err(_) => break,
+        };
+        match msg {
+            Message::Text(t) => {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap_or_default();
+                if v["op"] == "advertise" {
+                    let mut subs = Vec::new();
+                    for c in v["channels"].as_array().into_iter().flatten() {
+                        let id = c["id"].as_u64().unwrap_or(0);
+                        let sub = topics.len() as u64 + 1;
+                        topics.insert(sub, c["topic"].as_str().unwrap_or("").to_string());
+                        subs.push(serde_json::json!({"id": sub, "channelId": id}));
+                    }
+                    let s = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+                    ws.send(Message::Text(s.to_string().into()))?;
+                }
+            }
+            Message::Binary(b) if b.len() >= 5 && b[0] == 1 => {
+                let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]) as u64;
+                let topic = topics.get(&sub).cloned().unwrap_or_default();
+                *counts.entry(topic).or_default() += 1;
+            }
+            Message::Close(_) => break,
+            _ => {}
+        }
+    }
+    println!("{}", serde_json::to_string(&counts)?);
+    Ok(())
+}

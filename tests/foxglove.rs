@@ -1,0 +1,423 @@
+//! The Foxglove live view and the MCAP export, each checked by a reader
+//! someone else wrote: `@foxglove/ws-protocol`'s client (Node) against
+//! `qrm monitor --foxglove`, and the PyPI `mcap` reader against
+//! `qrm export --mcap`; values equal to the run's trajectory.csv, bit for bit.
+
+mod common;
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use common::{check, instance, qrm, scratch, Proc, QRM};
+
+fn repo() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// target/node-foxglove with `@foxglove/ws-protocol` and `ws` from the npm
+/// registry (`.ci/run` installs them), or None when this machine has no node.
+fn node_client() -> Option<PathBuf> {
+    if Command::new("node").arg("--version").output().is_err() {
+        return None;
+    }
+    let dir = Path::new(QRM)
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("node-foxglove");
+    if !dir.join("node_modules/@foxglove/ws-protocol").exists()
+        || !dir.join("node_modules/ws").exists()
+    {
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(
+            dir.join("package.json"),
+            "{\"private\":true,\"type\":\"module\"}\n",
+        )
+        .unwrap();
+        let ok = Command::new("npm")
+            .args(["install", "--silent", "@foxglove/ws-protocol@0.8", "ws@8"])
+            .current_dir(&dir)
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "npm install @foxglove/ws-protocol ws failed");
+    }
+    std::fs::copy(
+        repo().join("tests/foxglove/live_client.mjs"),
+        dir.join("live_client.mjs"),
+    )
+    .unwrap();
+    Some(dir)
+}
+
+/// trajectory.csv as rows of (column -> text), by step.
+fn trajectory(path: &Path) -> Vec<BTreeMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    lines
+        .map(|l| {
+            header
+                .iter()
+                .zip(l.split(','))
+                .map(|(h, v)| (h.to_string(), v.to_string()))
+                .collect()
+        })
+        .collect()
+}
+
+const STATE_FIELDS: [&str; 8] = [
+    "z_m",
+    "beta_rad",
+    "phi_rad",
+    "z_dot_m_s",
+    "beta_dot_rad_s",
+    "phi_dot_rad_s",
+    "delta_m",
+    "z_ddot_m_s2",
+];
+
+fn monitor(inst: &str, port: u16) -> Proc {
+    Proc::spawn(
+        "monitor",
+        &[
+            "monitor",
+            "--instance",
+            inst,
+            "--foxglove",
+            &format!("127.0.0.1:{port}"),
+        ],
+    )
+}
+
+#[test]
+fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
+    let Some(node_dir) = node_client() else {
+        eprintln!("skipped: no `node` on this machine");
+        return;
+    };
+    let dir = scratch("foxglove-live");
+    let inst = instance("fox");
+    let record = dir.join("run");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "4",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
+    let port = free_port();
+    let mon = monitor(&inst, port);
+    // A client that sends garbage and one that never reads, beside the real one.
+    std::thread::sleep(Duration::from_millis(800));
+    let mut garbage = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let _ = garbage.write_all(b"\x00\xffnot a websocket at all\r\n\r\n");
+    let mut mute = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
+    let _ = mute.write_all(
+        format!(
+            "GET / HTTP/1.1\r\nHost: 127.0.0.1:{port}\r\nUpgrade: websocket\r\nConnection: Upgrade\r\n\
+             Sec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\
+             Sec-WebSocket-Protocol: foxglove.sdk.v1\r\n\r\n"
+        )
+        .as_bytes(),
+    );
+    let out = Command::new("node")
+        .args(["live_client.mjs", &format!("ws://127.0.0.1:{port}"), "60"])
+        .current_dir(&node_dir)
+        .output()
+        .unwrap();
+    let text = check(&out, "node live_client.mjs");
+    let seen: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    let summary: serde_json::Value =
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(30)), "plant")).unwrap();
+    let mon_out = mon.finish(Duration::from_secs(30));
+    let mon_err = String::from_utf8_lossy(&mon_out.stderr).to_string();
+    assert!(mon_out.status.success(), "{mon_err}");
+    assert!(mon_err.contains("a viewer connected"), "{mon_err}");
+    drop((garbage, mute));
+    // The plant never noticed: every step ran and was recorded.
+    assert_eq!(summary["steps"], 4000);
+    assert_eq!(summary["trajectory_rows"], 4000);
+    // Every channel advertised, JSON with a JSON schema.
+    let advertised = seen["advertised"].as_array().unwrap();
+    let mut topics: Vec<&str> = advertised
+        .iter()
+        .map(|c| c["topic"].as_str().unwrap())
+        .collect();
+    topics.sort();
+    assert_eq!(
+        topics,
+        [
+            "/qrm/flags",
+            "/qrm/inputs",
+            "/qrm/latency",
+            "/qrm/state",
+            "/qrm/tire"
+        ]
+    );
+    for c in advertised {
+        assert_eq!(c["encoding"], "json", "{c}");
+        assert_eq!(c["schemaEncoding"], "jsonschema", "{c}");
+        assert!(c["schema"]["properties"]["t_s"].is_object(), "{c}");
+    }
+    let state = advertised
+        .iter()
+        .find(|c| c["topic"] == "/qrm/state")
+        .unwrap();
+    for f in STATE_FIELDS {
+        assert!(
+            state["schema"]["properties"][f].is_object(),
+            "{f} in {state}"
+        );
+    }
+    assert!(
+        seen["counts"]["/qrm/latency"].as_u64().unwrap() >= 1,
+        "{}",
+        seen["counts"]
+    );
+    // The shipped layout plots fields the server advertises.
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo().join("config/foxglove/qrm.json")).unwrap(),
+    )
+    .unwrap();
+    let mut plotted = 0;
+    for panel in layout["configById"].as_object().unwrap().values() {
+        let paths = panel["paths"].as_array().cloned().unwrap_or_default();
+        let topic_paths = paths
+            .iter()
+            .map(|p| p["value"].as_str().unwrap().to_string())
+            .chain(panel["topicPath"].as_str().map(|t| format!("{t}.")));
+        for path in topic_paths {
+            let (topic, field) = path.split_once('.').unwrap();
+            let c = advertised
+                .iter()
+                .find(|c| c["topic"] == topic)
+                .unwrap_or_else(|| panic!("the layout's {topic} is not advertised"));
+            let first = field.split('.').next().unwrap();
+            assert!(
+                first.is_empty() || c["schema"]["properties"][first].is_object(),
+                "the layout plots {path}, not in {topic}'s schema"
+            );
+            plotted += 1;
+        }
+    }
+    assert!(plotted >= 8, "{plotted} paths in the layout");
+    // The state is the recorded one, bit for bit. (The sample's outputs and
+    // inputs are those at the end of the step before, as a controller sees
+    // them; the trajectory row's are those applied from t_k: they differ
+    // where the torque changed, by the protocol's definition.)
+    let rows = trajectory(&record.join("trajectory.csv"));
+    let messages = seen["state"].as_array().unwrap();
+    assert!(messages.len() >= 60);
+    let mut steps = Vec::new();
+    for m in messages {
+        let v: serde_json::Value = serde_json::from_str(m.as_str().unwrap()).unwrap();
+        let step = v["step"].as_u64().unwrap();
+        steps.push(step);
+        let row = &rows[step as usize];
+        for &f in &STATE_FIELDS[..7] {
+            let recorded: f64 = row[f].parse().unwrap();
+            assert_eq!(
+                v[f].as_f64().unwrap().to_bits(),
+                recorded.to_bits(),
+                "step {step} {f}: live {} recorded {}",
+                v[f],
+                row[f]
+            );
+        }
+    }
+    // Decimated to about 100 Hz from the 1 kHz plant: steps about 10 apart.
+    let gaps: Vec<u64> = steps.windows(2).map(|w| w[1] - w[0]).collect();
+    let mean = gaps.iter().sum::<u64>() as f64 / gaps.len() as f64;
+    assert!(
+        (5.0..=30.0).contains(&mean),
+        "mean gap {mean} steps: {gaps:?}"
+    );
+}
+
+#[test]
+fn a_port_in_use_is_refused_by_name_and_the_plant_runs_on() {
+    let dir = scratch("foxglove-busy");
+    let inst = instance("foxbusy");
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--duration-s",
+        "1",
+        "--record",
+        dir.join("run").to_str().unwrap(),
+    ]);
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let out = monitor(&inst, port).finish(Duration::from_secs(20));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("cannot serve on 127.0.0.1:{port}")),
+        "{err}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(20)), "plant")).unwrap();
+    assert_eq!(v["steps"], 1000);
+    let bad = qrm(&["monitor", "--instance", &inst, "--foxglove", "nowhere"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("--foxglove `nowhere`"));
+}
+
+/// The venv's python with the PyPI `mcap` reader, if one is there.
+fn python_with_mcap() -> Option<PathBuf> {
+    let py = std::env::var("QRM_PYTHON")
+        .map(PathBuf::from)
+        .unwrap_or_else(|_| {
+            Path::new(QRM)
+                .parent()
+                .unwrap()
+                .parent()
+                .unwrap()
+                .join("qrm-py-venv/bin/python")
+        });
+    if !py.exists() {
+        return None;
+    }
+    let has = |py: &Path| {
+        Command::new(py)
+            .args(["-c", "import mcap"])
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if !has(&py) {
+        let ok = Command::new(&py)
+            .args(["-m", "pip", "install", "-q", "mcap"])
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "pip install mcap failed");
+    }
+    Some(py)
+}
+
+const READ_MCAP: &str = r#"
+import csv, json, random, sys
+from mcap.reader import make_reader
+path, traj = sys.argv[1], sys.argv[2]
+rows = list(csv.DictReader(open(traj)))
+with open(path, "rb") as f:
+    r = make_reader(f)
+    s = r.get_summary()
+    counts = {c.topic: s.statistics.channel_message_counts[c.id] for c in s.channels.values()}
+    schemas = {c.topic: (c.message_encoding, s.schemas[c.schema_id].encoding) for c in s.channels.values()}
+    print("counts", json.dumps(counts, sort_keys=True))
+    print("encodings", json.dumps(schemas, sort_keys=True))
+    pick = set(random.Random(7).sample(range(len(rows)), 100))
+    checked = 0
+    fields = {"/qrm/state": ["z_m", "beta_rad", "phi_rad", "z_dot_m_s", "beta_dot_rad_s", "phi_dot_rad_s", "delta_m", "z_ddot_m_s2"],
+              "/qrm/inputs": ["u_m", "u_dot_m_s", "t_a_nm"], "/qrm/tire": ["fz_n", "fx_n"]}
+    for schema, channel, message in r.iter_messages(topics=list(fields)):
+        m = json.loads(message.data)
+        if m["step"] not in pick:
+            continue
+        row = rows[m["step"]]
+        for k in fields[channel.topic]:
+            if m[k] != float(row[k]):
+                sys.exit(f"step {m['step']} {k}: mcap {m[k]!r} csv {row[k]}")
+        if message.log_time != m["step"] * 1000000:
+            sys.exit(f"log time {message.log_time} at step {m['step']}")
+        checked += 1
+    print("checked", checked)
+    print("attachments", sorted(a.name for a in r.iter_attachments()))
+    print("metadata", [(m.name, m.metadata["steps"]) for m in r.iter_metadata()])
+"#;
+
+#[test]
+fn the_mcap_export_reads_back_with_the_trajectory_bits() {
+    let Some(py) = python_with_mcap() else {
+        eprintln!("skipped: no python venv (set QRM_PYTHON, or run `bash .ci/run`)");
+        return;
+    };
+    let dir = scratch("mcap");
+    let (run, _) = common::lockstep_run("mcap", "config/scenarios/demo.toml", &["skyhook"], &dir);
+    let file = dir.join("run.mcap");
+    let out = check(
+        &qrm(&[
+            "export",
+            run.to_str().unwrap(),
+            "--mcap",
+            file.to_str().unwrap(),
+        ]),
+        "export --mcap",
+    );
+    assert!(out.contains("/qrm/state 5000"), "{out}");
+    let read = Command::new(&py)
+        .args(["-c", READ_MCAP])
+        .arg(&file)
+        .arg(run.join("trajectory.csv"))
+        .output()
+        .unwrap();
+    let text = check(&read, "python mcap reader");
+    assert!(
+        text.contains(r#"counts {"/qrm/flags": 5000, "/qrm/inputs": 5000, "/qrm/latency": 50, "/qrm/state": 5000, "/qrm/tire": 5000}"#),
+        "{text}"
+    );
+    assert!(
+        text.contains(r#""/qrm/state": ["json", "jsonschema"]"#),
+        "{text}"
+    );
+    assert!(text.contains("checked 300"), "{text}");
+    assert!(
+        text.contains("'rover.toml'")
+            && text.contains("'summary.json'")
+            && text.contains("'scenario.toml'"),
+        "{text}"
+    );
+    assert!(text.contains("[('qrm.run', '5000')]"), "{text}");
+    // An output that is not a regular file is refused, untouched.
+    let bad = qrm(&["export", run.to_str().unwrap(), "--mcap", "/dev/null"]);
+    assert_eq!(bad.status.code(), Some(2));
+}
+
+#[test]
+fn the_live_view_with_a_viewer_costs_the_loop_nothing_measurable() {
+    // `qrm bench loop --foxglove`: the same 1 kHz loop alone and with the
+    // monitor serving a subscribed viewer. A VM steals whole periods now and
+    // then, so a p99 is noisy: a real cost shows in every attempt.
+    let mut ratios = Vec::new();
+    for _ in 0..3 {
+        let out = check(
+            &qrm(&["bench", "loop", "--duration-s", "3", "--foxglove", "--json"]),
+            "bench loop --foxglove",
+        );
+        let v: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+        let (alone, viewed) = (&v["loop"], &v["loop_with_foxglove_viewer"]);
+        assert!(
+            viewed["viewer_messages"]["/qrm/state"].as_u64().unwrap() > 100,
+            "{viewed}"
+        );
+        assert!(
+            viewed["viewer_messages"]["/qrm/latency"].as_u64().unwrap() > 10,
+            "{viewed}"
+        );
+        let ratio = viewed["p99_ns"].as_f64().unwrap() / alone["p99_ns"].as_f64().unwrap();
+        eprintln!(
+            "loop p99 {} ns alone, {} ns with the live view and a viewer: {ratio:.2}x",
+            alone["p99_ns"], viewed["p99_ns"]
+        );
+        ratios.push(ratio);
+        if ratio <= 1.2 {
+            return;
+        }
+    }
+    panic!("the live view cost the loop's p99 more than 1.2x in every attempt: {ratios:?}");
+}
