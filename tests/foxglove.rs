@@ -135,7 +135,12 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
         .as_bytes(),
     );
     let out = Command::new("node")
-        .args(["live_client.mjs", &format!("ws://127.0.0.1:{port}"), "60"])
+        .args([
+            "live_client.mjs",
+            &format!("ws://127.0.0.1:{port}"),
+            "60",
+            "25",
+        ])
         .current_dir(&node_dir)
         .output()
         .unwrap();

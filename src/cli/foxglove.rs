@@ -43,6 +43,57 @@ impl ServerListener for Viewers {
     }
 }
 
+/// The viewer sets the state rate (Foxglove's Parameters panel:
+/// `state_hz`, in (0, 10000] Hz); a refused value leaves it as it was.
+struct StateRate(Arc<std::sync::atomic::AtomicU64>);
+
+impl StateRate {
+    fn now(&self) -> f64 {
+        f64::from_bits(self.0.load(Ordering::Relaxed))
+    }
+    fn param(&self) -> foxglove::remote_common::Parameter {
+        foxglove::remote_common::Parameter::float64("state_hz", self.now())
+    }
+}
+
+impl foxglove::remote_common::ParameterHandler for StateRate {
+    fn get(
+        &self,
+        _client: foxglove::remote_common::AnyClient,
+        _names: Vec<String>,
+        _request_id: Option<String>,
+        responder: foxglove::remote_common::GetParametersResponder,
+    ) {
+        responder.respond(vec![self.param()]);
+    }
+    fn set(
+        &self,
+        _client: foxglove::remote_common::AnyClient,
+        parameters: Vec<foxglove::remote_common::Parameter>,
+        _request_id: Option<String>,
+        responder: foxglove::remote_common::SetParametersResponder,
+    ) {
+        use foxglove::remote_common::ParameterValue;
+        for p in parameters.iter().filter(|p| p.name == "state_hz") {
+            let v = match p.value {
+                Some(ParameterValue::Float64(v)) => v,
+                Some(ParameterValue::Integer(i)) => i as f64,
+                _ => f64::NAN,
+            };
+            if v.is_finite() && v > 0.0 && v <= 10_000.0 {
+                self.0.store(v.to_bits(), Ordering::Relaxed);
+                eprintln!("qrm monitor: a viewer set state_hz = {v}");
+            } else {
+                eprintln!(
+                    "qrm monitor: a viewer asked for state_hz = {:?}: refused (must be in (0, 10000] Hz)",
+                    p.value
+                );
+            }
+        }
+        responder.respond(vec![self.param()]);
+    }
+}
+
 /// The SDK's own warnings (a client that sends garbage, one that cannot
 /// keep up) on standard error, naming the monitor.
 struct StderrLog;
@@ -106,11 +157,14 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
         .map(|t| channel(t.topic, t.schema_name, schema(t)))
         .collect::<Result<_>>()?;
     let latency = channel(LATENCY_TOPIC, "qrm.Latency", latency_schema())?;
+    let rate = Arc::new(std::sync::atomic::AtomicU64::new(a.state_hz.to_bits()));
     let server = WebSocketServer::new()
         .name(format!("qrm-hil {}", a.instance))
         .bind(addr.ip().to_string(), addr.port())
         .context(&ctx)
         .listener(Arc::new(Viewers))
+        .capabilities([foxglove::websocket::Capability::Parameters])
+        .parameter_handler(Arc::new(StateRate(rate.clone())))
         .start_blocking()
         .map_err(|e| anyhow::anyhow!("cannot serve on {addr}: {e} (is another monitor or program using it? pick another with --foxglove HOST:PORT)"))?;
     eprintln!(
@@ -121,7 +175,7 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
         a.state_hz
     );
     let stop = qrm_bridge::signals::install();
-    let period = Duration::from_secs_f64(1.0 / a.state_hz);
+    let period = || Duration::from_secs_f64(1.0 / f64::from_bits(rate.load(Ordering::Relaxed)));
     let (mut last_step, mut last_stats) = (None, 0u64);
     let mut sent = 0u64;
     let mut idle_since = std::time::Instant::now();
@@ -188,7 +242,7 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
             );
             break;
         }
-        std::thread::sleep(period);
+        std::thread::sleep(period());
     }
     // Viewers get the last messages before the server closes.
     std::thread::sleep(Duration::from_millis(200));
