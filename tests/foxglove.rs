@@ -78,16 +78,12 @@ fn trajectory(path: &Path) -> Vec<BTreeMap<String, String>> {
         .collect()
 }
 
-const STATE_FIELDS: [&str; 8] = [
-    "z_m",
-    "beta_rad",
-    "phi_rad",
-    "z_dot_m_s",
-    "beta_dot_rad_s",
-    "phi_dot_rad_s",
-    "delta_m",
-    "z_ddot_m_s2",
-];
+/// The state's columns (as trajectory.csv names them) and the chassis acceleration.
+fn state_fields() -> Vec<&'static str> {
+    let mut f = qrm_plant::state::STATE_COLUMNS.to_vec();
+    f.push("z_ddot_m_s2");
+    f
+}
 
 fn monitor(inst: &str, port: u16) -> Proc {
     Proc::spawn(
@@ -182,7 +178,7 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
         .iter()
         .find(|c| c["topic"] == "/qrm/state")
         .unwrap();
-    for f in STATE_FIELDS {
+    for f in state_fields() {
         assert!(
             state["schema"]["properties"][f].is_object(),
             "{f} in {state}"
@@ -233,7 +229,7 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
         let step = v["step"].as_u64().unwrap();
         steps.push(step);
         let row = &rows[step as usize];
-        for &f in &STATE_FIELDS[..7] {
+        for f in qrm_plant::state::STATE_COLUMNS {
             let recorded: f64 = row[f].parse().unwrap();
             assert_eq!(
                 v[f].as_f64().unwrap().to_bits(),

@@ -497,23 +497,7 @@ fn a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would() {
     );
     let inst = instance("pytune");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let plant = common::lockstep_damper_plant("config/scenarios/demo.toml", &inst, &record);
     let out = py(Backend::Native)
         .args(["tuned_skyhook.py", &inst, "1000", "d_s", "1100"])
         .output()

@@ -62,23 +62,7 @@ fn a_change_in_a_lockstep_run_equals_the_offline_schedule_bit_for_bit() {
     let untuned = simulate(DEMO, &dir.join("untuned.csv"));
     let inst = instance("tune-ls");
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            DEMO,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let plant = common::lockstep_damper_plant(DEMO, &inst, &record);
     // The example controller asks for the change before it answers sample 999.
     let example = Path::new(QRM)
         .parent()

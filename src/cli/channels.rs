@@ -199,16 +199,7 @@ fn base(r: &Row) -> Map<String, Value> {
 /// The messages of one row, in [`STEP_TOPICS`] order, as JSON bytes.
 pub fn messages(r: &Row) -> [Vec<u8>; 4] {
     let mut state = base(r);
-    let names = [
-        "z_m",
-        "beta_rad",
-        "phi_rad",
-        "z_dot_m_s",
-        "beta_dot_rad_s",
-        "phi_dot_rad_s",
-        "delta_m",
-    ];
-    for (n, v) in names.iter().zip(r.state) {
+    for (n, v) in qrm_plant::state::STATE_COLUMNS.iter().zip(r.state) {
         state.insert(n.to_string(), json!(v));
     }
     state.insert("z_ddot_m_s2".into(), json!(r.z_ddot_m_s2));

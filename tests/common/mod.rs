@@ -207,23 +207,7 @@ pub fn external_skyhook_matches_offline(test: &str, controller: &mut Command) ->
     check(&o, "simulate");
     let inst = instance(test);
     let record = dir.join("run");
-    let plant = Proc::spawn(
-        "plant",
-        &[
-            "plant",
-            "--scenario",
-            scenario,
-            "--instance",
-            &inst,
-            "--mode",
-            "lockstep",
-            "--damper",
-            "external",
-            "--record",
-            record.to_str().unwrap(),
-            "--no-plots",
-        ],
-    );
+    let plant = lockstep_damper_plant(scenario, &inst, &record);
     let out = check(&controller.arg(&inst).output().unwrap(), "controller");
     assert!(out.contains("answered 5001 samples"), "{out}");
     check(&plant.finish(Duration::from_secs(60)), "plant");
@@ -232,6 +216,27 @@ pub fn external_skyhook_matches_offline(test: &str, controller: &mut Command) ->
         std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap()
     );
     out
+}
+
+/// A lockstep plant of `scenario` with an external damper, recorded into `record`.
+pub fn lockstep_damper_plant(scenario: &str, inst: &str, record: &std::path::Path) -> Proc {
+    Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            scenario,
+            "--instance",
+            inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    )
 }
 
 /// `qrm plant` on the demo scenario with `--json --no-plots` and `args`.
