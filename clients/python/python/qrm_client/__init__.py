@@ -10,6 +10,9 @@ installed by `pip install ./clients/python`) and, where it is not built, a pure-
 `iceoryx2==0.10.0` package. `QRM_CLIENT_BACKEND=native` or `=pure` picks one and fails if it cannot;
 `qrm_client.BACKEND` says which is in use. The payload twins (`SensorSampleV2`, ...), the flags and
 `sample_dtype()` are the same for both.
+
+Live tuning of a running plant, on both backends: `Tuner(instance).set("c_s", 12000.0)` returns the
+answer (its `step`: the first step the change acts over) or raises `Refused` with the plant's reason.
 """
 
 import os
