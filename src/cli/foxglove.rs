@@ -118,6 +118,19 @@ fn now_unix_ns() -> u64 {
         .map_or(0, |d| d.as_nanos() as u64)
 }
 
+/// Nice 19 for this thread and every thread made after it (the SDK's
+/// runtime): on a machine whose cores the plant and its controller need, a
+/// viewer's plot may lag, the loop may not.
+fn lowest_priority() {
+    // SAFETY: setpriority on the calling thread (who = 0); no memory involved.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, 0, 19) } != 0 {
+        eprintln!(
+            "qrm monitor: could not lower its priority: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// Serves instance `a.instance` on `addr` until the plant's last sample.
 pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
     let addr: SocketAddr = addr.parse().with_context(|| {
@@ -130,6 +143,7 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
         );
     }
     let _ = log::set_logger(&LOGGER).map(|_| log::set_max_level(log::LevelFilter::Warn));
+    lowest_priority();
     let node = format!("qrm-foxglove-{}", std::process::id());
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let t0 = std::time::Instant::now();
@@ -255,6 +269,8 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
 /// the server closes; prints the messages per topic as JSON.
 pub fn viewer(a: &super::args::BenchViewerArgs) -> Result<()> {
     use tungstenite::client::IntoClientRequest;
+    // A viewer on the plant's machine should be as polite as the monitor.
+    lowest_priority();
     use tungstenite::Message;
     let mut req = a.url.as_str().into_client_request()?;
     req.headers_mut()
