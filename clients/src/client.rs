@@ -574,22 +574,14 @@ fn open_retrying(
     listen: bool,
     timeout: Duration,
 ) -> Result<ClientPorts, ClientError> {
-    let t0 = monotonic_ns();
-    loop {
-        match ClientPorts::open(instance, node_name, listen) {
-            Ok(p) => return Ok(p),
-            Err(ServiceError::NoPlant(_)) if monotonic_ns() - t0 < timeout.as_nanos() as u64 => {
-                std::thread::sleep(Duration::from_millis(5));
-            }
-            Err(ServiceError::NoPlant(_)) => {
-                return Err(ClientError::NoPlant {
-                    instance: instance.to_string(),
-                    waited_s: timeout.as_secs_f64(),
-                })
-            }
-            Err(e) => return Err(e.into()),
-        }
-    }
+    qrm_protocol::ports::open_waiting(timeout, || ClientPorts::open(instance, node_name, listen))
+        .map_err(|e| match e {
+            ServiceError::NoPlant(_) => ClientError::NoPlant {
+                instance: instance.to_string(),
+                waited_s: timeout.as_secs_f64(),
+            },
+            e => e.into(),
+        })
 }
 
 /// The plant state carried by a sample.

@@ -81,24 +81,15 @@ impl Tuner {
     /// request then waits up to `timeout` for its answer.
     pub fn connect(instance: &str, timeout: Duration) -> Result<Tuner, TuneError> {
         let node_name = format!("qrm-tuner-{}", std::process::id());
-        let t0 = monotonic_ns();
-        let port = loop {
-            match ParamPort::open(instance, &node_name) {
-                Ok(p) => break p,
-                Err(ServiceError::NoPlant(_))
-                    if monotonic_ns() - t0 < timeout.as_nanos() as u64 =>
-                {
-                    std::thread::sleep(Duration::from_millis(5));
-                }
-                Err(ServiceError::NoPlant(_)) => {
-                    return Err(TuneError::NoPlant {
+        let port =
+            qrm_protocol::ports::open_waiting(timeout, || ParamPort::open(instance, &node_name))
+                .map_err(|e| match e {
+                    ServiceError::NoPlant(_) => TuneError::NoPlant {
                         instance: instance.to_string(),
                         waited_s: timeout.as_secs_f64(),
-                    })
-                }
-                Err(e) => return Err(e.into()),
-            }
-        };
+                    },
+                    e => e.into(),
+                })?;
         Ok(Tuner {
             port,
             next_id: 1,

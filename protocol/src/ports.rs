@@ -609,6 +609,24 @@ impl Opened {
     }
 }
 
+/// Calls `open` until it stops saying [`ServiceError::NoPlant`] or
+/// `timeout` has passed (a client started before its plant waits for it);
+/// past the timeout the last `NoPlant` is returned.
+pub fn open_waiting<T>(
+    timeout: std::time::Duration,
+    mut open: impl FnMut() -> Result<T, ServiceError>,
+) -> Result<T, ServiceError> {
+    let t0 = std::time::Instant::now();
+    loop {
+        match open() {
+            Err(ServiceError::NoPlant(_)) if t0.elapsed() < timeout => {
+                std::thread::sleep(std::time::Duration::from_millis(5))
+            }
+            other => return other,
+        }
+    }
+}
+
 /// Whether a plant runs on `instance` (its services exist, of this user),
 /// without a port the plant would have to connect to.
 pub fn probe_plant(instance: &str, node_name: &str) -> Result<(), ServiceError> {

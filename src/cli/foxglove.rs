@@ -16,7 +16,7 @@ use std::time::Duration;
 use anyhow::{bail, Context, Result};
 use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context as FoxContext, PartialMetadata, RawChannel, Schema, WebSocketServer};
-use qrm_bridge::ports::{ClientPorts, ServiceError, StatsPort};
+use qrm_bridge::ports::{ClientPorts, StatsPort};
 use qrm_bridge::wire::sensor_flags;
 
 use super::args::MonitorArgs;
@@ -146,18 +146,11 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
     lowest_priority();
     let node = format!("qrm-foxglove-{}", std::process::id());
     let timeout = Duration::from_secs_f64(a.timeout_s);
-    let t0 = std::time::Instant::now();
-    let (ports, stats) = loop {
-        match ClientPorts::open(&a.instance, &node, false)
+    let (ports, stats) = qrm_bridge::ports::open_waiting(timeout, || {
+        ClientPorts::open(&a.instance, &node, false)
             .and_then(|p| StatsPort::open(&a.instance, &format!("{node}-stats")).map(|s| (p, s)))
-        {
-            Ok(p) => break p,
-            Err(ServiceError::NoPlant(_)) if t0.elapsed() < timeout => {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => return Err(e).context("cannot watch the plant"),
-        }
-    };
+    })
+    .context("cannot watch the plant")?;
     let ctx = FoxContext::new();
     let channel = |topic: &str, name: &str, data: Vec<u8>| -> Result<Arc<RawChannel>> {
         Ok(ctx
