@@ -518,9 +518,14 @@ pub fn params_service(
     if create {
         b.open_or_create().map_err(iox(format!("create {name}")))
     } else {
-        b.open().map_err(iox(format!(
-            "open {name} (is a plant running on this instance?)"
-        )))
+        // The plant creates its services one after another: `params` missing
+        // while `sensors` is there means "not yet", which the caller retries.
+        b.open().map_err(|e| match e {
+            iceoryx2::service::builder::request_response::RequestResponseOpenError::DoesNotExist => {
+                ServiceError::NoPlant(instance_of(name))
+            }
+            other => iox(format!("open {name}"))(other),
+        })
     }
 }
 
@@ -607,6 +612,11 @@ impl Opened {
             sensors_svc,
         })
     }
+}
+
+/// The instance of a service name `qrm/<instance>/...`.
+fn instance_of(service: &str) -> String {
+    service.split('/').nth(1).unwrap_or(service).to_string()
 }
 
 /// Calls `open` until it stops saying [`ServiceError::NoPlant`] or
