@@ -117,6 +117,9 @@ struct OwnerWatch {
     me: u128,
     /// A command was sent.
     sent: bool,
+    /// The first and the newest `seq` sent (0: none).
+    first_seq: u64,
+    last_seq: u64,
     /// The samples have shown this client as the owner.
     owned: bool,
     /// Samples since the first command (or since ownership was lost) that
@@ -132,16 +135,30 @@ impl OwnerWatch {
         }
     }
 
+    fn sent(&mut self, seq: u64) {
+        self.sent = true;
+        if self.first_seq == 0 {
+            self.first_seq = seq;
+        }
+        self.last_seq = seq;
+    }
+
+    /// `relayed`: the owner is a `qrm link` relaying for a client on another
+    /// host; then the sample's `applied_seq` being one of ours says the
+    /// commands applied are this client's (the relay's id is not).
     fn check(
         &mut self,
         source: &'static str,
-        owner: u128,
-        owner_pid: u32,
+        (owner, owner_pid): (u128, u32),
+        relayed: bool,
+        applied_seq: u64,
     ) -> Result<(), ClientError> {
         if self.me == 0 || !self.sent {
             return Ok(());
         }
-        if owner == self.me {
+        let ours_relayed =
+            relayed && (self.first_seq..=self.last_seq).contains(&applied_seq) && applied_seq != 0;
+        if owner == self.me || ours_relayed {
             self.owned = true;
             self.missing = 0;
             return Ok(());
@@ -170,6 +187,11 @@ pub struct PlantClient {
     node_name: String,
     ports: ClientPorts,
     recorder: Option<Sub<SensorSample>>,
+    recorded_step: Option<u64>,
+    /// The newest commands sent, for a lockstep sample sent again.
+    last_road_cmd: Option<RoadCommand>,
+    last_damper_cmd: Option<DamperCommand>,
+    resent: u64,
     wait: SampleWait,
     road: Option<Pub<RoadCommand>>,
     damper: Option<Pub<DamperCommand>>,
@@ -202,6 +224,10 @@ impl PlantClient {
             node_name: node_name.to_string(),
             ports,
             recorder: None,
+            recorded_step: None,
+            last_road_cmd: None,
+            last_damper_cmd: None,
+            resent: 0,
             wait,
             road: None,
             damper: None,
@@ -343,6 +369,14 @@ impl PlantClient {
                     if s.version != PROTOCOL_VERSION {
                         return Err(ClientError::WrongVersion(s.version));
                     }
+                    // A lockstep plant sends a late-answered sample again:
+                    // the copy is dropped (the FINAL one is news).
+                    let again =
+                        self.recorded_step == Some(s.step) && s.flags & sensor_flags::FINAL == 0;
+                    if again {
+                        continue;
+                    }
+                    self.recorded_step = Some(s.step);
                     out[n] = s;
                     n += 1;
                     idle_since = None;
@@ -380,13 +414,24 @@ impl PlantClient {
         // stopped in once more, flagged FINAL: same step, news all the same.
         if self.last_step == Some(s.step) && (s.flags & sensor_flags::FINAL == 0 || self.final_seen)
         {
+            if s.flags & (sensor_flags::LOCKSTEP | sensor_flags::FINAL) == sensor_flags::LOCKSTEP {
+                self.answer_again(s.step)?;
+            }
             return Ok(None);
         }
         self.final_seen = s.flags & sensor_flags::FINAL != 0;
-        self.road_watch
-            .check("road", s.road_owner(), s.road_owner_pid)?;
-        self.damper_watch
-            .check("damper", s.damper_owner(), s.damper_owner_pid)?;
+        self.road_watch.check(
+            "road",
+            (s.road_owner(), s.road_owner_pid),
+            s.flags & sensor_flags::ROAD_OWNER_RELAYED != 0,
+            s.road_seq,
+        )?;
+        self.damper_watch.check(
+            "damper",
+            (s.damper_owner(), s.damper_owner_pid),
+            s.flags & sensor_flags::DAMPER_OWNER_RELAYED != 0,
+            s.damper_seq,
+        )?;
         let now = monotonic_ns();
         self.sample_age
             .saturating_record(now.saturating_sub(s.publish_time_ns));
@@ -449,6 +494,34 @@ impl PlantClient {
             .saturating_record(now.saturating_sub(self.received_at_ns));
     }
 
+    /// A lockstep plant sends sample `step` again when its answer is late
+    /// (20 ms): the answer may have been lost on the way (a link that
+    /// re-opened its bridge), so the same commands go again, unchanged; one
+    /// that did arrive is counted by the plant as a duplicate and dropped.
+    #[cold]
+    fn answer_again(&mut self, step: u64) -> Result<(), ClientError> {
+        if let (Some(p), Some(c)) = (&self.damper, self.last_damper_cmd) {
+            if c.answers_step == step {
+                p.send_copy(c)
+                    .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+                self.resent += 1;
+            }
+        }
+        if let (Some(p), Some(c)) = (&self.road, self.last_road_cmd) {
+            if c.answers_step == step {
+                p.send_copy(c)
+                    .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+                self.resent += 1;
+            }
+        }
+        Ok(())
+    }
+
+    /// Commands sent again because a lockstep plant sent their sample again.
+    pub fn resent(&self) -> u64 {
+        self.resent
+    }
+
     /// Sends a torque answering `sample`.
     pub fn send_damper(
         &mut self,
@@ -461,7 +534,7 @@ impl PlantClient {
             return Err(ClientError::Send("call enable_damper first".into()));
         };
         self.damper_seq += 1;
-        self.damper_watch.sent = true;
+        self.damper_watch.sent(self.damper_seq);
         let now = monotonic_ns();
         let cmd = DamperCommand {
             version: PROTOCOL_VERSION,
@@ -474,6 +547,7 @@ impl PlantClient {
         publisher
             .send_copy(cmd)
             .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        self.last_damper_cmd = Some(cmd);
         self.stamp_reaction(now);
         Ok(())
     }
@@ -541,7 +615,7 @@ impl PlantClient {
             return Err(ClientError::Send("call enable_road first".into()));
         };
         self.road_seq += 1;
-        self.road_watch.sent = true;
+        self.road_watch.sent(self.road_seq);
         let now = monotonic_ns();
         let cmd = RoadCommand {
             version: PROTOCOL_VERSION,
@@ -556,6 +630,7 @@ impl PlantClient {
         publisher
             .send_copy(cmd)
             .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        self.last_road_cmd = Some(cmd);
         self.stamp_reaction(now);
         Ok(())
     }
@@ -605,4 +680,49 @@ pub fn is_final(s: &SensorSample) -> bool {
 /// The plant runs in lockstep (answers act over the same step).
 pub fn is_lockstep(s: &SensorSample) -> bool {
     s.flags & sensor_flags::LOCKSTEP != 0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const ME: u128 = 7;
+    const RELAY: u128 = 99;
+
+    fn sent(seqs: std::ops::RangeInclusive<u64>) -> OwnerWatch {
+        let mut w = OwnerWatch::new(ME);
+        for s in seqs {
+            w.sent(s);
+        }
+        w
+    }
+
+    #[test]
+    fn behind_a_relay_our_applied_seq_says_the_commands_are_ours() {
+        let mut w = sent(1..=5);
+        for _ in 0..2 * OWNERSHIP_GRACE_SAMPLES {
+            w.check("damper", (RELAY, 1234), true, 4).unwrap();
+        }
+        assert!(w.owned);
+    }
+
+    #[test]
+    fn behind_a_relay_a_seq_we_never_sent_is_not_ours() {
+        let mut w = sent(1..=5);
+        let mut err = None;
+        for _ in 0..=OWNERSHIP_GRACE_SAMPLES {
+            err = w.check("damper", (RELAY, 1234), true, 40).err();
+        }
+        assert!(matches!(err, Some(ClientError::NotOwner { .. })), "{err:?}");
+    }
+
+    #[test]
+    fn a_relay_that_is_not_flagged_is_another_owner() {
+        let mut w = sent(1..=5);
+        let mut err = None;
+        for _ in 0..=OWNERSHIP_GRACE_SAMPLES {
+            err = w.check("damper", (RELAY, 1234), false, 4).err();
+        }
+        assert!(matches!(err, Some(ClientError::NotOwner { .. })), "{err:?}");
+    }
 }

@@ -117,4 +117,8 @@ impl Clock for FakeClock {
     fn spin_once(&self) {
         self.advance(self.spin_cost_ns);
     }
+    /// A yield takes as long as a spin: a busy wait still sees time pass.
+    fn yield_now(&self) {
+        self.advance(self.spin_cost_ns);
+    }
 }

@@ -2,11 +2,11 @@
 //!
 //! | service | pattern | payload | settings |
 //! |---|---|---|---|
-//! | `qrm/<i>/sensors` | pub-sub | [`SensorSample`] | history 0, max buffer 16, safe overflow, 1 publisher, 16 subscribers |
+//! | `qrm/<i>/sensors` | pub-sub | [`SensorSample`] | history 0, max buffer 16, safe overflow, 2 publishers (the plant, a `qrm link`), 16 subscribers |
 //! | `qrm/<i>/cmd/road` | pub-sub | [`RoadCommand`] | history 0, max buffer 16, safe overflow, 4 publishers, 4 subscribers |
 //! | `qrm/<i>/cmd/damper` | pub-sub | [`DamperCommand`] | as `cmd/road` |
-//! | `qrm/<i>/stats` | pub-sub | [`LatencySnapshot`] | history 1, max buffer 4, safe overflow, 1 publisher, 16 subscribers |
-//! | `qrm/<i>/tick` | event | - | 2 notifiers, 16 listeners |
+//! | `qrm/<i>/stats` | pub-sub | [`LatencySnapshot`] | history 1, max buffer 4, safe overflow, 2 publishers, 16 subscribers |
+//! | `qrm/<i>/tick` | event | - | 4 notifiers, 16 listeners |
 //! | `qrm/<i>/params` | request-response | [`ParamRequest`] / [`ParamResponse`] | 1 server, 8 clients, 2 active requests per client, response buffer 2 |
 //!
 //! The plant creates every service; clients open them and must not ask for
@@ -43,6 +43,16 @@ pub const MAX_SUBSCRIBERS: usize = 16;
 pub const MAX_BUFFER: usize = 16;
 /// Nodes that may use one service.
 pub const MAX_NODES: usize = 40;
+/// Publishers allowed on `sensors` and `stats`: the plant, and a link
+/// (`qrm link`), which holds a publisher on every service it bridges.
+pub const MAX_PLANT_PUBLISHERS: usize = 2;
+/// Notifiers allowed on `tick`.
+pub const MAX_TICK_NOTIFIERS: usize = 4;
+/// The node name of every `qrm link` starts so: the plant flags an owner
+/// publishing under such a node as relayed.
+pub const LINK_NODE_PREFIX: &str = "qrm-link-";
+/// The name of the plant's publisher on `sensors` starts so.
+const PLANT_PUBLISHER_PREFIX: &str = "qrm-plant pid ";
 /// Clients allowed on `params`.
 pub const MAX_PARAM_CLIENTS: usize = 8;
 /// Requests one `params` client may have unanswered at once: a client
@@ -340,6 +350,85 @@ impl PlantPorts {
     pub fn damper_publishers(&self) -> usize {
         self.damper_svc.dynamic_config().number_of_publishers()
     }
+
+    /// Command publisher `origin` is connected to `cmd/road` or
+    /// `cmd/damper`. A relay (`qrm link`) drops and remakes its publisher
+    /// when it re-opens a bridge, in a process that lives on: its process
+    /// alone would not tell. (iceoryx2 copies the publisher list: allocates.)
+    pub fn command_publisher_connected(&self, origin: u128) -> bool {
+        let mut listed = false;
+        for svc in [
+            &self.road_svc.dynamic_config(),
+            &self.damper_svc.dynamic_config(),
+        ] {
+            svc.list_publishers(|d| {
+                listed |= d.publisher_id.value() == origin;
+                if listed {
+                    CallbackProgression::Stop
+                } else {
+                    CallbackProgression::Continue
+                }
+            });
+        }
+        listed
+    }
+
+    /// Command publisher `origin` belongs to a `qrm link` node: a relay for
+    /// a client on another host. A directory scan of the nodes: only when
+    /// the owner changes.
+    pub fn publisher_relayed(&self, origin: u128) -> bool {
+        let mut node = None;
+        for svc in [
+            &self.road_svc.dynamic_config(),
+            &self.damper_svc.dynamic_config(),
+        ] {
+            svc.list_publishers(|d| {
+                if d.publisher_id.value() == origin {
+                    node = Some(d.node_id);
+                    return CallbackProgression::Stop;
+                }
+                CallbackProgression::Continue
+            });
+        }
+        node.is_some_and(|id| node_is_link(&id))
+    }
+}
+
+impl PlantPorts {
+    /// `cmd/road` (`road`) or `cmd/damper` has publishers, and all of them
+    /// are relays (`qrm link`).
+    pub fn relays_only(&self, road: bool) -> bool {
+        let mut nodes = Vec::new();
+        let config = if road {
+            self.road_svc.dynamic_config()
+        } else {
+            self.damper_svc.dynamic_config()
+        };
+        config.list_publishers(|d| {
+            nodes.push(d.node_id);
+            CallbackProgression::Continue
+        });
+        !nodes.is_empty() && nodes.iter().all(node_is_link)
+    }
+}
+
+/// Node `id` is a `qrm link`'s (its name starts with [`LINK_NODE_PREFIX`]).
+fn node_is_link(id: &iceoryx2::identifiers::UniqueNodeId) -> bool {
+    use iceoryx2::node::NodeView;
+    let mut link = false;
+    let _ = Node::<ipc::Service>::list(iox_config(), |state| {
+        if let NodeState::Alive(view) = &state {
+            if view.id() == id {
+                link = view
+                    .details()
+                    .as_ref()
+                    .is_some_and(|d| d.name().as_str().starts_with(LINK_NODE_PREFIX));
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    link
 }
 
 /// The process of publisher `id`, if it is alive. Read from the id itself
@@ -373,41 +462,15 @@ impl PlantPorts {
         // Open or create: the services of a killed plant live on while a
         // client still has them open, and the new plant takes them over, so
         // waiting clients resume without reconnecting. A live plant is
-        // detected by the single publisher slot on `sensors`.
-        let sensors_svc = node
-            .service_builder(&service_name(&names.sensors)?)
-            .publish_subscribe::<SensorSample>()
-            .history_size(0)
-            .subscriber_max_buffer_size(MAX_BUFFER)
-            .subscriber_max_borrowed_samples(2)
-            .enable_safe_overflow(true)
-            .max_publishers(1)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(iox(format!("create {}", names.sensors)))?;
+        // detected by its named publisher on `sensors`.
+        let InstanceServices {
+            sensors: sensors_svc,
+            road: road_svc,
+            damper: damper_svc,
+            stats: stats_svc,
+            tick: tick_svc,
+        } = InstanceServices::open_or_create(&node, &names)?;
         let sensors = sensors_publisher(&sensors_svc, instance)?;
-        let road_svc = command_service::<RoadCommand>(&node, &names.road)?;
-        let damper_svc = command_service::<DamperCommand>(&node, &names.damper)?;
-        let stats_svc = node
-            .service_builder(&service_name(&names.stats)?)
-            .publish_subscribe::<LatencySnapshot>()
-            .history_size(1)
-            .subscriber_max_buffer_size(4)
-            .enable_safe_overflow(true)
-            .max_publishers(1)
-            .max_subscribers(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(iox(format!("create {}", names.stats)))?;
-        let tick_svc = node
-            .service_builder(&service_name(&names.tick)?)
-            .event()
-            .max_notifiers(2)
-            .max_listeners(MAX_SUBSCRIBERS)
-            .max_nodes(MAX_NODES)
-            .open_or_create()
-            .map_err(iox(format!("create {}", names.tick)))?;
         let params = params_service(&node, &names.params, true)?
             .server_builder()
             .create()
@@ -443,6 +506,97 @@ impl PlantPorts {
     }
 }
 
+type PubSubService<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+/// The publish-subscribe and event services of an instance, with the
+/// settings of the table above: made by the plant, and by a `qrm link` on a
+/// client's host, so that the services mirrored there are the plant's to
+/// the last setting (a recorder's buffer of 16, 16 subscribers).
+pub struct InstanceServices {
+    /// `sensors`.
+    pub sensors: PubSubService<SensorSample>,
+    /// `cmd/road`.
+    pub road: PubSubService<RoadCommand>,
+    /// `cmd/damper`.
+    pub damper: PubSubService<DamperCommand>,
+    /// `stats`.
+    pub stats: PubSubService<LatencySnapshot>,
+    /// `tick`.
+    pub tick: iceoryx2::service::port_factory::event::PortFactory<ipc::Service>,
+}
+
+impl InstanceServices {
+    /// Opens the services of `names`, creating those that do not exist.
+    pub fn open_or_create(
+        node: &Node<ipc::Service>,
+        names: &ServiceNames,
+    ) -> Result<InstanceServices, ServiceError> {
+        let sensors = node
+            .service_builder(&service_name(&names.sensors)?)
+            .publish_subscribe::<SensorSample>()
+            .history_size(0)
+            .subscriber_max_buffer_size(MAX_BUFFER)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .max_publishers(MAX_PLANT_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(iox(format!("create {}", names.sensors)))?;
+        let road = command_service::<RoadCommand>(node, &names.road)?;
+        let damper = command_service::<DamperCommand>(node, &names.damper)?;
+        let stats = node
+            .service_builder(&service_name(&names.stats)?)
+            .publish_subscribe::<LatencySnapshot>()
+            .history_size(1)
+            .subscriber_max_buffer_size(4)
+            .subscriber_max_borrowed_samples(2)
+            .enable_safe_overflow(true)
+            .max_publishers(MAX_PLANT_PUBLISHERS)
+            .max_subscribers(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(iox(format!("create {}", names.stats)))?;
+        let tick = node
+            .service_builder(&service_name(&names.tick)?)
+            .event()
+            .max_notifiers(MAX_TICK_NOTIFIERS)
+            .max_listeners(MAX_SUBSCRIBERS)
+            .max_nodes(MAX_NODES)
+            .open_or_create()
+            .map_err(iox(format!("create {}", names.tick)))?;
+        Ok(InstanceServices {
+            sensors,
+            road,
+            damper,
+            stats,
+            tick,
+        })
+    }
+
+    /// `config` with defaults no larger than any setting of
+    /// [`InstanceServices`]: iceoryx2's link opens the services it mirrors
+    /// with its configuration's defaults, and an existing service opens only
+    /// for settings it meets.
+    pub fn mirror_config(config: &Config) -> Config {
+        let mut c = config.clone();
+        let ps = &mut c.defaults.publish_subscribe;
+        ps.max_publishers = MAX_PLANT_PUBLISHERS;
+        ps.max_subscribers = 4;
+        ps.max_nodes = MAX_NODES;
+        ps.subscriber_max_buffer_size = 4;
+        ps.subscriber_max_borrowed_samples = 2;
+        ps.publisher_history_size = 0;
+        ps.enable_safe_overflow = true;
+        let ev = &mut c.defaults.event;
+        ev.max_notifiers = MAX_TICK_NOTIFIERS;
+        ev.max_listeners = MAX_SUBSCRIBERS;
+        ev.max_nodes = MAX_NODES;
+        c
+    }
+}
+
 /// The one publisher on `sensors`, named after this process, so a second
 /// plant can say who holds it.
 fn sensors_publisher(
@@ -456,23 +610,40 @@ fn sensors_publisher(
     let me =
         iceoryx2::port::port_name::PortName::new(&format!("qrm-plant pid {}", std::process::id()))
             .map_err(iox("publisher name"))?;
-    svc.publisher_builder()
+    // Another plant: a live publisher named as ours. (A second slot is left
+    // for a link, which relays a remote plant's samples; a slot held by a
+    // crashed process is freed by iceoryx2's dead-node cleanup.)
+    let other_plant = |mine: Option<u128>| {
+        let mut holder = None;
+        svc.dynamic_config().list_publishers(|d| {
+            let name = d.publisher_name.to_string();
+            if Some(d.publisher_id.value()) != mine && name.starts_with(PLANT_PUBLISHER_PREFIX) {
+                holder = Some(name);
+                return CallbackProgression::Stop;
+            }
+            CallbackProgression::Continue
+        });
+        holder
+    };
+    let running = |holder: String| ServiceError::PlantRunning {
+        instance: instance.to_string(),
+        holder,
+    };
+    let publisher = svc
+        .publisher_builder()
         .name(&me)
         .create()
         .map_err(|e| match e {
-            PublisherCreateError::ExceedsMaxSupportedPublishers => {
-                let mut holder = String::from("an unnamed publisher");
-                svc.dynamic_config().list_publishers(|d| {
-                    holder = d.publisher_name.to_string();
-                    CallbackProgression::Stop
-                });
-                ServiceError::PlantRunning {
-                    instance: instance.to_string(),
-                    holder,
-                }
-            }
+            PublisherCreateError::ExceedsMaxSupportedPublishers => running(
+                other_plant(None)
+                    .unwrap_or_else(|| "a link (`qrm link`) and another publisher".into()),
+            ),
             other => iox("sensors publisher")(other),
-        })
+        })?;
+    match other_plant(Some(publisher.id().value())) {
+        Some(holder) => Err(running(holder)),
+        None => Ok(publisher),
+    }
 }
 
 fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
@@ -483,6 +654,7 @@ fn command_service<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
         .publish_subscribe::<T>()
         .history_size(0)
         .subscriber_max_buffer_size(MAX_BUFFER)
+        .subscriber_max_borrowed_samples(2)
         .enable_safe_overflow(true)
         .max_publishers(MAX_COMMAND_PUBLISHERS)
         .max_subscribers(4)
@@ -792,6 +964,64 @@ impl ClientPorts {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Opens `name` as iceoryx2's link opens a service it mirrors: every
+    /// setting from `config`'s defaults.
+    fn open_as_mirror<T: ZeroCopySend + fmt::Debug + Copy + 'static>(
+        node: &Node<ipc::Service>,
+        name: &str,
+        config: &Config,
+    ) -> bool {
+        let ps = &config.defaults.publish_subscribe;
+        node.service_builder(&service_name(name).unwrap())
+            .publish_subscribe::<T>()
+            .max_publishers(ps.max_publishers)
+            .max_subscribers(ps.max_subscribers)
+            .max_nodes(ps.max_nodes)
+            .history_size(ps.publisher_history_size)
+            .subscriber_max_buffer_size(ps.subscriber_max_buffer_size)
+            .subscriber_max_borrowed_samples(ps.subscriber_max_borrowed_samples)
+            .enable_safe_overflow(ps.enable_safe_overflow)
+            .open_or_create()
+            .is_ok()
+    }
+
+    #[test]
+    fn a_link_opens_the_instance_services_with_its_mirror_defaults() {
+        let names = ServiceNames::new(&format!("mirror-{}", std::process::id())).unwrap();
+        let plant = node("test-plant").unwrap();
+        let _services = InstanceServices::open_or_create(&plant, &names).unwrap();
+        let opens = |config: &Config| {
+            let link = NodeBuilder::new()
+                .config(config)
+                .create::<ipc::Service>()
+                .unwrap();
+            let ev = &config.defaults.event;
+            let tick = link
+                .service_builder(&service_name(&names.tick).unwrap())
+                .event()
+                .max_notifiers(ev.max_notifiers)
+                .max_listeners(ev.max_listeners)
+                .max_nodes(ev.max_nodes)
+                .event_id_max_value(ev.event_id_max_value)
+                .open_or_create()
+                .is_ok();
+            [
+                open_as_mirror::<SensorSample>(&link, &names.sensors, config),
+                open_as_mirror::<RoadCommand>(&link, &names.road, config),
+                open_as_mirror::<DamperCommand>(&link, &names.damper, config),
+                open_as_mirror::<LatencySnapshot>(&link, &names.stats, config),
+                tick,
+            ]
+        };
+        let mirror = InstanceServices::mirror_config(iox_config());
+        assert_eq!(opens(&mirror), [true; 5]);
+        // With iceoryx2's own defaults (8 subscribers, 16 notifiers) the
+        // command services and tick would not open: what the mirror
+        // configuration is for.
+        let plain = opens(iox_config());
+        assert!(!plain[1] && !plain[2] && !plain[4], "{plain:?}");
+    }
 
     #[test]
     fn instance_names_are_checked() {

@@ -38,6 +38,13 @@ pub mod sensor_flags {
     /// A live-tuning change acts from this sample's step on (the first
     /// sample computed with the new value).
     pub const TUNED: u32 = 1 << 8;
+    /// The road owner is a relay (`qrm link`): its commands come from a
+    /// client on another host, whose own publisher id the sample cannot
+    /// name. That client knows its commands are the ones applied by
+    /// `road_seq` (see docs/protocol.md, "Across hosts").
+    pub const ROAD_OWNER_RELAYED: u32 = 1 << 9;
+    /// The damper owner is a relay (as [`ROAD_OWNER_RELAYED`]).
+    pub const DAMPER_OWNER_RELAYED: u32 = 1 << 10;
     /// Bits 16-23: the damper's injected delay in steps (lockstep
     /// `--delay-steps`, see [`delay_steps`]).
     pub const DELAY_DAMPER_SHIFT: u32 = 16;

@@ -58,9 +58,42 @@ pub enum Command {
     Set(SetArgs),
     /// The current values of a running plant's tunable parameters.
     Get(GetArgs),
+    /// Across hosts: bridge one instance's services between this host's
+    /// iceoryx2 and Zenoh (iceoryx2's link tunnel), for a plant and its
+    /// clients on different machines. Needs a build with `--features zenoh`.
+    Link(LinkArgs),
     /// Benchmarks: the control loop against raw transports.
     #[command(subcommand)]
     Bench(BenchCommand),
+}
+
+/// `qrm link`.
+#[derive(Debug, Args)]
+pub struct LinkArgs {
+    /// The instance whose services (sensors, cmd/road, cmd/damper, stats,
+    /// tick) are bridged; `params` (request-response) is not relayed by
+    /// iceoryx2 0.10's link and stays local to the plant's host.
+    #[arg(long)]
+    pub instance: String,
+    /// A Zenoh configuration file (JSON5); --connect and --listen are added to it.
+    #[arg(long, value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+    /// A Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).
+    /// With --connect or --listen, multicast scouting is off: only the named
+    /// peers are linked.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// After a sample arrives from the plant's host, how long the link
+    /// polls this host's command services for the clients' answers before it
+    /// sleeps again [us] (a client's commands raise no event).
+    #[arg(long, default_value_t = 2000, value_name = "US")]
+    pub answer_window_us: u64,
+    /// Print what is bridged whenever it changes, and the link's counters every second.
+    #[arg(long)]
+    pub verbose: bool,
 }
 
 /// `qrm bench ...`.
@@ -118,6 +151,12 @@ pub struct BenchLoopArgs {
     /// viewer subscribed to every channel, and report both.
     #[arg(long)]
     pub foxglove: bool,
+    /// `zenoh`: the loop across hosts instead: the plant and a `qrm link`
+    /// in one iceoryx2 domain, the controller and another `qrm link` in a
+    /// second one, Zenoh over loopback; beside a raw Zenoh ping-pong of the
+    /// same payloads. Needs a build with `--features zenoh`.
+    #[arg(long, value_parser = ["zenoh"])]
+    pub via: Option<String>,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -191,7 +230,7 @@ pub struct BenchFloodArgs {
 /// `qrm bench serve`.
 #[derive(Debug, Args)]
 pub struct BenchServeArgs {
-    /// iox, udp or unix.
+    /// iox, udp, unix or zenoh.
     pub kind: String,
     /// Unique name of this ping-pong.
     #[arg(long)]
@@ -199,6 +238,9 @@ pub struct BenchServeArgs {
     /// poll or event.
     #[arg(long, default_value = "poll")]
     pub wait: String,
+    /// zenoh: the pinger's endpoint to connect to.
+    #[arg(long)]
+    pub endpoint: Option<String>,
 }
 
 /// `qrm monitor`.

@@ -22,7 +22,7 @@ use super::args::{BenchJitterArgs, BenchLoopArgs, BenchServeArgs, BenchThroughpu
 const PING: usize = std::mem::size_of::<SensorSample>();
 const PONG: usize = std::mem::size_of::<DamperCommand>();
 
-fn histogram() -> Histogram<u64> {
+pub(super) fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 3_600_000_000_000, 3).expect("static bounds")
 }
 
@@ -32,7 +32,7 @@ fn stats(h: &Histogram<u64>) -> Value {
            "p9999_ns": h.value_at_quantile(0.9999), "max_ns": h.max()})
 }
 
-fn poll_wait(poll: bool, spins: &mut u32) {
+pub(super) fn poll_wait(poll: bool, spins: &mut u32) {
     if poll {
         *spins += 1;
         if *spins > 64 {
@@ -44,13 +44,18 @@ fn poll_wait(poll: bool, spins: &mut u32) {
 }
 
 /// Paces the pings at the loop's rate in realtime; back to back in lockstep.
-struct Pace {
+pub(super) struct Pace {
     period_ns: u64,
     next: u64,
 }
 
 impl Pace {
-    fn wait(&mut self) {
+    /// Every `period_ns` (0: back to back).
+    pub(super) fn new(period_ns: u64) -> Pace {
+        Pace { period_ns, next: 0 }
+    }
+
+    pub(super) fn wait(&mut self) {
         if self.period_ns == 0 {
             return;
         }
@@ -74,7 +79,7 @@ fn spawn_server(kind: &str, name: &str, wait: &str) -> Result<std::process::Chil
         .with_context(|| format!("cannot start the {kind} echo server"))
 }
 
-fn first_line(child: &mut std::process::Child) -> Result<String> {
+pub(super) fn first_line(child: &mut std::process::Child) -> Result<String> {
     let out = child.stdout.take().context("server stdout")?;
     let mut line = String::new();
     BufReader::new(out).read_line(&mut line)?;
@@ -200,7 +205,15 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
                 }
             }
         }
-        other => bail!("`{other}` is not a transport: one of iox, udp, unix"),
+        #[cfg(feature = "zenoh")]
+        "zenoh" => {
+            let endpoint = a
+                .endpoint
+                .as_deref()
+                .ok_or_else(|| anyhow::anyhow!("bench serve zenoh needs --endpoint"))?;
+            super::bench_zenoh::serve(a, endpoint)
+        }
+        other => bail!("`{other}` is not a transport: one of iox, udp, unix, zenoh"),
     }
 }
 
@@ -218,7 +231,7 @@ fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
     let mut server = spawn_server("iox", name, if poll { "poll" } else { "event" })?;
     first_line(&mut server)?;
     let mut h = histogram();
-    let mut pace = Pace { period_ns, next: 0 };
+    let mut pace = Pace::new(period_ns);
     for i in 0..=n {
         pace.wait();
         let mut s = SensorSample::new();
@@ -259,7 +272,7 @@ fn ping_socket(
     let mut server = spawn_server(kind, name, if poll { "poll" } else { "event" })?;
     let addr = first_line(&mut server)?;
     let mut h = histogram();
-    let mut pace = Pace { period_ns, next: 0 };
+    let mut pace = Pace::new(period_ns);
     let mut ping = [0u8; PING];
     let mut pong = [0u8; PING];
     let mine = std::env::temp_dir().join(format!("qrm-bench-{name}-client.sock"));
@@ -455,6 +468,9 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         "--flood-hz = {} is not allowed: must be in [0, 1e6] Hz",
         a.flood_hz
     );
+    if a.via.is_some() {
+        return via_zenoh(a);
+    }
     let lp = full_loop(a, &a.wait, 0, (0.0, false), false)?;
     let watched = if a.monitors > 0 {
         Some(full_loop(a, &a.wait, a.monitors, (0.0, false), false)?)
@@ -597,6 +613,103 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
             p(&lp, "compute_p99_ns") / 1e3,
             p(i, "compute_p99_ns") / 1e3,
             p(f, "compute_p99_ns") / 1e3,
+        );
+    }
+    Ok(())
+}
+
+#[cfg(not(feature = "zenoh"))]
+fn via_zenoh(_: &BenchLoopArgs) -> Result<()> {
+    bail!("--via zenoh: this qrm was built without the `zenoh` feature; build it with `cargo build --release --features zenoh`")
+}
+
+/// `qrm bench loop --via zenoh`.
+#[cfg(feature = "zenoh")]
+fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
+    let lp = super::bench_zenoh::full_loop(a)?;
+    let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
+    let period_ns = if a.lockstep {
+        0
+    } else {
+        (1e9 / a.rate_hz) as u64
+    };
+    let poll = a.wait == "poll";
+    let name = format!("z{}", std::process::id());
+    let raw = super::bench_zenoh::ping(&name, n, poll, period_ns)?;
+    let iox = ping_iox(&format!("{name}i"), n, poll, period_ns)?;
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    let r =
+        |k: &str| lp[k].as_f64().unwrap_or(f64::NAN) / stats(&raw)[k].as_f64().unwrap_or(f64::NAN);
+    let age = &lp["command_age_steps"];
+    let steps_per_s =
+        lp["steps"].as_f64().unwrap_or(0.0) / lp["wall_s"].as_f64().unwrap_or(f64::NAN);
+    let applied = &lp["counts"]["damper"];
+    let out = json!({
+        "loop_via_zenoh": lp, "raw_zenoh": stats(&raw), "raw_iceoryx2": stats(&iox),
+        "machine": {"cores": cores, "kernel": kernel.trim()},
+        "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" },
+        "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
+        "ratio_loop_to_raw_zenoh": {"p50": r("p50_ns"), "p99": r("p99_ns")},
+        "lockstep_steps_per_s": if a.lockstep { json!(steps_per_s) } else { Value::Null },
+    });
+    if a.json {
+        println!("{out}");
+        return Ok(());
+    }
+    println!(
+        "machine: {cores} cores, Linux {}; wait {}; {}; two iceoryx2 domains, a `qrm link` each, Zenoh over tcp loopback",
+        kernel.trim(),
+        a.wait,
+        if a.lockstep { "lockstep".to_string() } else { format!("realtime {} Hz", a.rate_hz) }
+    );
+    let mut rows = vec![[
+        "round trip [us]",
+        "count",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "p99.99",
+        "max",
+    ]
+    .map(String::from)
+    .to_vec()];
+    for (name, v) in [
+        (
+            "loop across the link (plant -> link -> link -> controller -> back)",
+            &out["loop_via_zenoh"],
+        ),
+        ("raw Zenoh pub/sub ping-pong", &out["raw_zenoh"]),
+        ("raw iceoryx2 (one host)", &out["raw_iceoryx2"]),
+    ] {
+        let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
+        rows.push(vec![
+            name.to_string(),
+            v["count"].to_string(),
+            us("p50_ns"),
+            us("p90_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("p9999_ns"),
+            us("max_ns"),
+        ]);
+    }
+    print!("{}", super::output::table(&rows));
+    println!(
+        "loop across the link / raw Zenoh: p50 {:.2}x (goal <= 1.5x), p99 {:.2}x",
+        r("p50_ns"),
+        r("p99_ns")
+    );
+    if a.lockstep {
+        println!("lockstep across the link: {steps_per_s:.0} steps/s over the whole run, start included (goal >= 10000)");
+    } else {
+        let total = age["count"].as_f64().unwrap_or(0.0);
+        println!(
+            "command age (steps): p50 {} p99 {} max {} over {} commands applied; {} received, {} timeouts",
+            age["p50"], age["p99"], age["max"], total, applied["received"], applied["timeouts"]
         );
     }
     Ok(())

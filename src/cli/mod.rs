@@ -5,12 +5,15 @@
 #[allow(rustdoc::broken_intra_doc_links, rustdoc::invalid_html_tags)]
 pub mod args;
 mod bench;
+#[cfg(feature = "zenoh")]
+mod bench_zenoh;
 mod channels;
 mod clients;
 mod demo;
 mod equilibrium;
 mod foxglove;
 mod latency;
+mod link;
 mod lockstep_run;
 mod mcap_export;
 mod monitor;
@@ -49,6 +52,7 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Replay(a) => replay(&a),
         Command::Export(a) => export(&a).map(|_| 0),
         Command::Monitor(a) => monitor::run(&a).map(|_| 0),
+        Command::Link(a) => link::run(&a),
         Command::Set(a) => tune::set(&a),
         Command::Get(a) => tune::get(&a),
         Command::Bench(args::BenchCommand::Loop(a)) => bench::run_loop(&a).map(|_| 0),

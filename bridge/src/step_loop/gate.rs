@@ -16,6 +16,13 @@ use crate::wire::sensor_flags;
 /// How long lockstep spins for an answer before it yields each turn \[ns\].
 const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
 
+/// Lockstep: while the answer to sample k is late, sample k goes out again
+/// this often \[ns\]: a client that subscribed after it was published (one
+/// starting late, or on another host behind `qrm link`, whose relay counts as
+/// a publisher from the start) gets it; clients that have it drop the copy
+/// (same step).
+pub const LOCKSTEP_REPUBLISH_NS: u64 = 20_000_000;
+
 /// What a step waits for.
 pub enum Gate {
     /// The deadline `t0 + k dt` of an absolute-deadline pacer.
@@ -215,12 +222,17 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         let Gate::Lockstep { timeout_ns } = self.gate else {
             return Ok(());
         };
+        let mut republish_at = st.woke_ns + LOCKSTEP_REPUBLISH_NS;
         loop {
             let now = self.clock.now_ns();
             self.poll_sources(now, true, k);
             let Some(source) = self.missing_answer(k) else {
                 return Ok(());
             };
+            if now >= republish_at {
+                republish_at = now + LOCKSTEP_REPUBLISH_NS;
+                self.republish();
+            }
             if stop.load(Ordering::Relaxed) {
                 return Err(EndReason::Stopped);
             }
@@ -234,6 +246,13 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             } else {
                 self.clock.spin_once();
             }
+        }
+    }
+
+    #[cold]
+    fn republish(&mut self) {
+        if self.ports.publish_sample(&self.last_wire) {
+            self.counts.samples_republished += 1;
         }
     }
 

@@ -17,6 +17,7 @@
 mod end;
 mod gate;
 mod owners;
+mod preroll;
 pub mod profile;
 mod slack;
 mod source;
@@ -143,6 +144,11 @@ pub struct RunCounts {
     pub samples_published: u64,
     /// Samples the transport refused (counted, never retried).
     pub publish_errors: u64,
+    /// Samples published again: in lockstep while their answer was late
+    /// (every 20 ms), for a client that joined after the sample went out,
+    /// e.g. across a link (`qrm link`); in realtime, sample 0 before the run
+    /// while a relayed source had not answered it (the pre-roll).
+    pub samples_republished: u64,
     /// Road commands taken (fresh ones).
     pub road_commands: u64,
     /// Damper commands taken (fresh ones).
@@ -233,6 +239,9 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     counts: RunCounts,
     overrun_steps: Vec<u64>,
     to_publish: Sample,
+    /// The sample last published, as sent (lockstep sends it again while
+    /// its answer is late).
+    last_wire: SensorSample,
     road_ready: Option<(u64, [RoadSample; 3])>,
     staged: Option<Staged>,
     pending_flags: u32,
@@ -241,6 +250,9 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     steps: u64,
     watchdog: Watchdog,
     start_ns: u64,
+    /// Realtime: longest pre-roll for relayed sources \[ns\] (the lockstep
+    /// timeout, at most 10 s).
+    preroll_ns: u64,
     owners: Owners,
     /// The slack work after the last step \[ns\] (0: none).
     slack_ns: u64,
@@ -300,12 +312,14 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             counts: RunCounts::default(),
             overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
             to_publish,
+            last_wire: SensorSample::default(),
             road_ready: None,
             staged: None,
             pending_flags: 0,
             steps: cfg.steps,
             watchdog: cfg.watchdog,
             start_ns,
+            preroll_ns: cfg.lockstep_timeout_ns.min(10_000_000_000),
             owners: Owners::default(),
             slack_ns: 0,
             tuning: Default::default(),
@@ -350,8 +364,9 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// Runs until every step ran, `stop` is set, or a fault. Returns the
     /// outcome and the sink.
     pub fn run(mut self, stop: &AtomicBool) -> (RunOutcome, S) {
-        let end = (0..self.steps)
-            .try_for_each(|k| self.step(k, stop))
+        let end = self
+            .relay_preroll(stop)
+            .and_then(|()| (0..self.steps).try_for_each(|k| self.step(k, stop)))
             .err()
             .unwrap_or(EndReason::Completed);
         self.finish(end)
@@ -424,6 +439,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             now,
         );
         self.owners.stamp(&mut wire);
+        self.last_wire = wire;
         if self.ports.publish_sample(&wire) {
             self.counts.samples_published += 1;
         } else {

@@ -6,7 +6,7 @@
 use super::{StepLoop, Transport};
 use crate::clock::Clock;
 use crate::flight_log::StepSink;
-use crate::wire::{split_id, SensorSample};
+use crate::wire::{sensor_flags, split_id, SensorSample};
 
 /// How often the slack checks that each owner is still alive \[ns\].
 const LIVENESS_INTERVAL_NS: u64 = 10_000_000;
@@ -18,6 +18,8 @@ pub struct Owner {
     pub id: u128,
     /// Its process (0: none or not known).
     pub pid: u32,
+    /// It is a relay (`qrm link`) publishing for a client on another host.
+    pub relayed: bool,
 }
 
 /// Both sources' owners.
@@ -38,6 +40,12 @@ impl Owners {
         (s.damper_owner_lo, s.damper_owner_hi) = split_id(self.damper.id);
         s.road_owner_pid = self.road.pid;
         s.damper_owner_pid = self.damper.pid;
+        if self.road.relayed {
+            s.flags |= sensor_flags::ROAD_OWNER_RELAYED;
+        }
+        if self.damper.relayed {
+            s.flags |= sensor_flags::DAMPER_OWNER_RELAYED;
+        }
     }
 }
 
@@ -48,9 +56,13 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     pub(super) fn note_owners(&mut self) {
         if self.road.intake.take_owner_change() {
             self.owners.road = self.resolve(self.road.intake.owner());
+            self.road.intake.trust_sent_time(!self.owners.road.relayed);
         }
         if self.damper.intake.take_owner_change() {
             self.owners.damper = self.resolve(self.damper.intake.owner());
+            self.damper
+                .intake
+                .trust_sent_time(!self.owners.damper.relayed);
         }
     }
 
@@ -60,6 +72,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             Some(id) => Owner {
                 id,
                 pid: self.ports.publisher_pid(id).unwrap_or(0),
+                relayed: self.ports.publisher_relayed(id),
             },
             None => Owner::default(),
         }
@@ -74,11 +87,15 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// Releases owners that are gone.
     pub(super) fn check_owners_alive(&mut self, now_ns: u64) {
         self.owners.next_check_ns = now_ns + LIVENESS_INTERVAL_NS;
-        let gone = |id: u128| id != 0 && self.ports.publisher_pid(id).is_none();
-        if gone(self.owners.road.id) {
+        let gone = |o: &Owner| {
+            o.id != 0
+                && (self.ports.publisher_pid(o.id).is_none()
+                    || (o.relayed && !self.ports.publisher_connected(o.id)))
+        };
+        if gone(&self.owners.road) {
             self.road.intake.release();
         }
-        if gone(self.owners.damper.id) {
+        if gone(&self.owners.damper) {
             self.damper.intake.release();
         }
         self.note_owners();

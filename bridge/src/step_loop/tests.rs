@@ -401,6 +401,122 @@ fn a_silent_controller_falls_back_and_recovers() {
     assert_eq!(c.fallback_steps, 45);
 }
 
+/// A transport whose command publishers are all relays (`qrm link`).
+struct Relayed<'a, T: Transport>(&'a T);
+
+impl<T: Transport> Transport for Relayed<'_, T> {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        self.0.publish_sample(s)
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        self.0.take_road()
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        self.0.take_damper()
+    }
+    fn publish_stats(&self, s: &LatencySnapshot) {
+        self.0.publish_stats(s)
+    }
+    fn road_publishers(&self) -> usize {
+        self.0.road_publishers()
+    }
+    fn damper_publishers(&self) -> usize {
+        self.0.damper_publishers()
+    }
+    fn publisher_pid(&self, origin: u128) -> Option<u32> {
+        self.0.publisher_pid(origin)
+    }
+    fn publisher_relayed(&self, _: u128) -> bool {
+        true
+    }
+    fn relays_only(&self, _: SourceKind) -> bool {
+        true
+    }
+}
+
+#[test]
+fn realtime_waits_for_a_relayed_source_to_answer_sample_zero() {
+    // The remote client sees nothing for the first ten publications (its
+    // link still discovering), then answers every sample.
+    let mut limits = Limits::none();
+    limits.damper.timeout_ms = Some(5.0);
+    let mut seen = 0;
+    let (plant, internal) = flat_plant();
+    let cfg = RunConfig {
+        limits,
+        ..config(
+            Mode::Realtime,
+            50,
+            Source::Internal,
+            Source::External,
+            OverrunPolicy::default(),
+        )
+    };
+    let clock = FakeClock::new(1_000_000_000);
+    let t = Responder::new(|s: &SensorSample| {
+        seen += 1;
+        if seen <= 10 {
+            return (vec![], vec![]);
+        }
+        (vec![], vec![torque(s, seen, 5.0)])
+    });
+    let relayed = Relayed(&t);
+    let (out, rows) = StepLoop::new(plant, internal, &cfg, &relayed, &clock, Vec::new())
+        .run(&AtomicBool::new(false));
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(rows.len(), 50);
+    assert_eq!(
+        out.counts.samples_republished, 11,
+        "sample 0 until answered"
+    );
+    let c = out.counts.damper;
+    assert_eq!((c.timeouts, c.fallback_steps), (0, 0), "{c:?}");
+    let samples = t.samples.borrow();
+    assert!(
+        samples[..12].iter().all(|s| s.step == 0),
+        "pre-roll, then step 0"
+    );
+    assert_eq!(samples[12].step, 1);
+    // The answer to the pre-roll is not applied: step 0 runs without one.
+    assert_eq!(rows[0].inputs[2], 0.0);
+    assert_eq!(rows[1].inputs[2], 5.0);
+}
+
+#[test]
+fn lockstep_sends_a_sample_again_whose_answer_was_lost() {
+    // The first answer to sample 3 is lost on the way (as on a link that
+    // re-opens its bridge); the client answers the copy.
+    let mut lost = false;
+    let (out, rows, samples) = run_ext(
+        Mode::Lockstep,
+        Source::Internal,
+        Limits::none(),
+        Watchdog::none(),
+        10,
+        |s| {
+            if s.step == 3 && !lost {
+                lost = true;
+                return (vec![], vec![]);
+            }
+            (vec![], vec![torque(s, s.step + 1, 5.0)])
+        },
+    );
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(rows.len(), 10);
+    assert_eq!(out.counts.samples_republished, 1);
+    let threes: Vec<&SensorSample> = samples.iter().filter(|s| s.step == 3).collect();
+    assert_eq!(threes.len(), 2, "sample 3 went out again");
+    assert_eq!(threes[0], threes[1], "the copy is the sample as sent");
+    // 20 ms after it was first published, not before.
+    let t = samples
+        .iter()
+        .find(|s| s.step == 4)
+        .unwrap()
+        .publish_time_ns;
+    assert!(t - threes[0].publish_time_ns >= super::gate::LOCKSTEP_REPUBLISH_NS);
+    assert_eq!(out.counts.damper.accepted, 10, "every answer applied once");
+}
+
 #[test]
 fn the_watchdog_trips_the_e_stop_and_the_last_sample_says_so() {
     let w = Watchdog {

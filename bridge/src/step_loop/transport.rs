@@ -20,6 +20,22 @@ pub trait Transport {
     fn damper_publishers(&self) -> usize;
     /// The process of command publisher `origin`, if it is alive.
     fn publisher_pid(&self, origin: u128) -> Option<u32>;
+    /// Command publisher `origin` is still connected to its service. Asked
+    /// only of a relay's publisher (a link drops and remakes its publishers
+    /// in a process that lives on); it may allocate.
+    fn publisher_connected(&self, _origin: u128) -> bool {
+        true
+    }
+    /// Every publisher on the command service of `source` is a relay
+    /// (`qrm link`): cold, asked once before the run.
+    fn relays_only(&self, _source: super::SourceKind) -> bool {
+        false
+    }
+    /// Command publisher `origin` is a relay (`qrm link`) for a client on
+    /// another host (cold: looked up when the owner changes).
+    fn publisher_relayed(&self, _origin: u128) -> bool {
+        false
+    }
     /// A live-tuning request waits on `params` (a transport without the
     /// service never has one).
     fn param_request_waiting(&self) -> bool {
@@ -66,6 +82,15 @@ impl Transport for PlantPorts {
     }
     fn publisher_pid(&self, origin: u128) -> Option<u32> {
         crate::ports::live_publisher_pid(origin)
+    }
+    fn publisher_connected(&self, origin: u128) -> bool {
+        self.command_publisher_connected(origin)
+    }
+    fn publisher_relayed(&self, origin: u128) -> bool {
+        PlantPorts::publisher_relayed(self, origin)
+    }
+    fn relays_only(&self, source: super::SourceKind) -> bool {
+        PlantPorts::relays_only(self, source == super::SourceKind::Road)
     }
     #[inline]
     fn param_request_waiting(&self) -> bool {

@@ -24,6 +24,8 @@ extern "C" {
 #define QRM_LOCKSTEP (1u << 6)
 #define QRM_FINAL    (1u << 7)
 #define QRM_TUNED    (1u << 8) /* a live-tuning change acts from this sample's step */
+#define QRM_ROAD_OWNER_RELAYED   (1u << 9)  /* the road owner is a relay (qrm link) for a client on another host */
+#define QRM_DAMPER_OWNER_RELAYED (1u << 10) /* the damper owner is a relay */
 /* Bits 16-23 / 24-31: the damper's / road's injected delay [steps] (lockstep --delay-steps:
  * a command answering sample k acts over step k + delay). */
 #define QRM_DELAY_DAMPER(flags) (((flags) >> 16) & 0xffu)

@@ -7,7 +7,7 @@ import time
 import iceoryx2 as iox2
 
 from ._errors import NoPlant, NotOwner, Refused, TakenOver, Timeout
-from ._wire import (ALLOW_LOOSER, DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PARAM_GET,
+from ._wire import (ALLOW_LOOSER, DAMPER_OWNER_RELAYED, DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, ROAD_OWNER_RELAYED, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PARAM_GET,
                     PARAM_LIST, PARAM_SET, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2, ParamRequestV2, ParamResponseV2,
                     RoadCommandV2, SensorSampleV2, sample_dtype)
 
@@ -29,11 +29,18 @@ class _OwnerWatch:
 
     def __init__(self, service: str, me: int):
         self.service, self.me, self.sent, self.owned, self.missing = service, me, False, False, 0
+        self.first_seq = self.last_seq = 0
 
-    def check(self, owner: int, owner_pid: int) -> None:
+    def note_sent(self, seq: int) -> None:
+        self.sent = True
+        self.first_seq = self.first_seq or seq
+        self.last_seq = seq
+
+    def check(self, owner: int, owner_pid: int, relayed: bool = False, applied_seq: int = 0) -> None:
         if not self.sent:
             return
-        if owner == self.me:
+        # Behind a link the owner is the relay: our seq applied says it is us.
+        if owner == self.me or (relayed and applied_seq and self.first_seq <= applied_seq <= self.last_seq):
             self.owned, self.missing = True, 0
             return
         if self.owned and owner != 0:
@@ -113,13 +120,17 @@ class PlantClient:
                 del s
                 step = p.step
                 # The state a plant stopped in comes once more, flagged FINAL.
+                if step == self.last_step and p.flags & (LOCKSTEP | FINAL) == LOCKSTEP:
+                    self._answer_again(step)
                 if step != self.last_step or (p.flags & FINAL and not self.final_seen):
                     if p.version != PROTOCOL_VERSION:
                         raise RuntimeError(f"the plant speaks protocol version {p.version}, not {PROTOCOL_VERSION}")
                     if self.damper_watch.sent:
-                        self.damper_watch.check(p.damper_owner_hi << 64 | p.damper_owner_lo, p.damper_owner_pid)
+                        self.damper_watch.check(p.damper_owner_hi << 64 | p.damper_owner_lo, p.damper_owner_pid,
+                                                bool(p.flags & DAMPER_OWNER_RELAYED), p.damper_seq)
                     if self.road_watch.sent:
-                        self.road_watch.check(p.road_owner_hi << 64 | p.road_owner_lo, p.road_owner_pid)
+                        self.road_watch.check(p.road_owner_hi << 64 | p.road_owner_lo, p.road_owner_pid,
+                                              bool(p.flags & ROAD_OWNER_RELAYED), p.road_seq)
                     self.last_step = step
                     self.final_seen = bool(p.flags & FINAL)
                     self.last = p
@@ -155,6 +166,7 @@ class PlantClient:
         receive = self.recorder.receive
         size = ctypes.sizeof(SensorSampleV2)
         memmove = ctypes.memmove
+        last = None
         while True:
             out = np.empty(n, dtype=sample_dtype())
             base = out.ctypes.data
@@ -169,6 +181,11 @@ class PlantClient:
                     continue
                 polls, deadline = 0, None
                 p = s.payload().contents
+                # A lockstep plant sends a late-answered sample again: drop the copy.
+                if p.step == last and not p.flags & FINAL:
+                    del p, s
+                    continue
+                last = p.step
                 memmove(base + i * size, ctypes.addressof(p), size)
                 done = bool(p.flags & FINAL)
                 del p, s
@@ -201,7 +218,7 @@ class PlantClient:
         if self.damper is None:
             self.damper = self._services["damper"].publisher_builder().create()
             self.damper_watch = _OwnerWatch("damper", self.damper.id.value)
-        self.damper_watch.sent = True
+        self.damper_watch.note_sent(self.damper_seq)
         u = self.damper.loan_uninit()
         c = u.payload().contents
         c.version = PROTOCOL_VERSION
@@ -211,6 +228,7 @@ class PlantClient:
         c.sent_time_ns = time.clock_gettime_ns(time.CLOCK_MONOTONIC)
         c.t_a_nm = t_a_nm
         u.assume_init().send()
+        self._last_damper = (flags, self.damper_seq, answers.step, c.sent_time_ns, t_a_nm)
 
     def send_road(self, answers: SensorSampleV2, sim_time_ns: int, u_m: float, u_dot_m_s: float) -> None:
         """A plate command answering `answers`: u_m at sim time sim_time_ns."""
@@ -219,7 +237,7 @@ class PlantClient:
         if self.road is None:
             self.road = self._services["road"].publisher_builder().create()
             self.road_watch = _OwnerWatch("road", self.road.id.value)
-        self.road_watch.sent = True
+        self.road_watch.note_sent(self.road_seq)
         u = self.road.loan_uninit()
         c = u.payload().contents
         c.version = PROTOCOL_VERSION
@@ -231,6 +249,18 @@ class PlantClient:
         c.u_m = u_m
         c.u_dot_m_s = u_dot_m_s
         u.assume_init().send()
+        self._last_road = (flags, self.road_seq, answers.step, sim_time_ns, c.sent_time_ns, u_m, u_dot_m_s)
+
+    def _answer_again(self, step: int) -> None:
+        """A lockstep plant sent sample `step` again (its answer was late, maybe lost on a link):
+        the same commands go again, unchanged; the plant drops one it already has as a duplicate."""
+        d, r = getattr(self, "_last_damper", None), getattr(self, "_last_road", None)
+        if d is not None and d[2] == step:
+            c = DamperCommandV2(PROTOCOL_VERSION, *d)
+            self.damper.send_copy(c)
+        if r is not None and r[2] == step:
+            c = RoadCommandV2(PROTOCOL_VERSION, *r)
+            self.road.send_copy(c)
 
     def estop(self) -> None:
         """Asks the plant to trip its e-stop (obeyed from any publisher)."""

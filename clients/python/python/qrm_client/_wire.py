@@ -7,6 +7,9 @@ PROTOCOL_VERSION = 2
 # Samples a client waits after its first command to be shown as the source's owner.
 OWNERSHIP_GRACE_SAMPLES = 200
 CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL, TUNED = (1 << i for i in range(9))
+# The owner is a relay (`qrm link`) for a client on another host: ownership
+# is then told by the applied command's seq (docs/protocol.md, "Across hosts").
+ROAD_OWNER_RELAYED, DAMPER_OWNER_RELAYED = 1 << 9, 1 << 10
 ESTOP_REQUEST, TAKE_OVER = 1, 2
 # Bits 16-23 and 24-31 of a sample's flags: the damper's and the road's injected delay [steps]
 # (lockstep --delay-steps: a command answering sample k acts over step k + delay).

@@ -1,0 +1,217 @@
+//! `qrm link`: one instance's services across hosts, over Zenoh, through
+//! iceoryx2's own link tunnel (`iceoryx2-link`, `iceoryx2-link-tunnel`,
+//! `iceoryx2-integrations-zenoh-link-carrier`).
+//!
+//! The tunnel relays the publish-subscribe and event services byte for byte
+//! and discovers them on both sides; this module only drives it, so that a
+//! sample or a command crosses as soon as it exists rather than at the
+//! tunnel's 100 ms poll:
+//! - Zenoh arrivals wake the link (the carrier rings the link's own wake
+//!   event: the tunnel's reactive mode);
+//! - on the plant's host, the plant's `tick`, rung after every sample, wakes
+//!   it too (module `ticks`);
+//! - a client's commands, and a lockstep plant's next sample, raise no event:
+//!   after the link brings in what they answer, it polls for them (spinning
+//!   a few µs, then yielding) until they come or `--answer-window-us`
+//!   (module `watch`).
+//!
+//! Before anything is mirrored the link makes the instance's services here
+//! with the plant's own settings: the tunnel would make its mirrors with
+//! iceoryx2's defaults. Discovery (which services exist on either side) runs
+//! every 50 ms.
+
+#[cfg(feature = "zenoh")]
+mod status;
+#[cfg(feature = "zenoh")]
+mod ticks;
+#[cfg(feature = "zenoh")]
+mod watch;
+
+use super::args::LinkArgs;
+
+/// How often the link looks for services appearing or going on either side.
+#[cfg(feature = "zenoh")]
+const DISCOVERY_INTERVAL: std::time::Duration = std::time::Duration::from_millis(50);
+
+#[cfg(not(feature = "zenoh"))]
+pub fn run(_: &LinkArgs) -> anyhow::Result<i32> {
+    anyhow::bail!(
+        "qrm link: this qrm was built without the `zenoh` feature; build it with \
+         `cargo build --release --features zenoh` (README, \"Across hosts\")"
+    )
+}
+
+#[cfg(feature = "zenoh")]
+pub use with_zenoh::{run, zenoh_config};
+
+#[cfg(feature = "zenoh")]
+mod with_zenoh {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::Arc;
+    use std::time::{Duration, Instant};
+
+    use anyhow::{anyhow, Result};
+    use iceoryx2::port::listener::ListenerWaitError;
+    use iceoryx2::prelude::*;
+    use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
+    use iceoryx2_link::Link;
+    use iceoryx2_link_tunnel::Tunnel;
+    use qrm_bridge::note;
+    use qrm_bridge::ports::{self, InstanceServices, ServiceNames, LINK_NODE_PREFIX};
+    use zenoh::Wait;
+
+    use super::status::Status;
+    use super::watch::{Look, Watch};
+    use super::{LinkArgs, DISCOVERY_INTERVAL};
+
+    /// How long a wait for what answers spins before it yields each turn.
+    const SPIN_BEFORE_YIELD: Duration = Duration::from_micros(5);
+
+    /// A Zenoh configuration: `file` or Zenoh's default, with the endpoints
+    /// of `--connect` and `--listen`. Named endpoints turn multicast
+    /// scouting off, so only the named peers are linked.
+    pub fn zenoh_config(
+        file: Option<&std::path::Path>,
+        connect: &[String],
+        listen: &[String],
+    ) -> Result<zenoh::Config> {
+        let mut c = match file {
+            Some(p) => zenoh::Config::from_file(p)
+                .map_err(|e| anyhow!("--zenoh-config {}: {e}", p.display()))?,
+            None => zenoh::Config::default(),
+        };
+        for (flag, key, endpoints) in [
+            ("--connect", "connect/endpoints", connect),
+            ("--listen", "listen/endpoints", listen),
+        ] {
+            if endpoints.is_empty() {
+                continue;
+            }
+            c.insert_json5(key, &serde_json::to_string(endpoints)?)
+                .map_err(|e| {
+                    anyhow!(
+                        "{flag} {}: not a Zenoh endpoint (e.g. tcp/192.168.1.10:7447): {e}",
+                        endpoints.join(" ")
+                    )
+                })?;
+        }
+        if !connect.is_empty() || !listen.is_empty() {
+            c.insert_json5("scouting/multicast/enabled", "false")
+                .map_err(|e| anyhow!("zenoh config: {e}"))?;
+        }
+        Ok(c)
+    }
+
+    /// `qrm link`.
+    pub fn run(a: &LinkArgs) -> Result<i32> {
+        anyhow::ensure!(
+            a.answer_window_us <= 1_000_000,
+            "--answer-window-us = {} is not allowed: must be in [0, 1000000] us",
+            a.answer_window_us
+        );
+        let names = ServiceNames::new(&a.instance)?;
+        let stop = qrm_bridge::signals::install();
+        let config = zenoh_config(a.zenoh_config.as_deref(), &a.connect, &a.listen)?;
+        let session = zenoh::open(config).wait().map_err(|e| {
+            anyhow!("qrm link: the Zenoh session did not open (an endpoint in use or unreachable?): {e}")
+        })?;
+        let zid = session.zid();
+        let carrier =
+            ZenohCarrier::open(session.clone()).map_err(|e| anyhow!("qrm link: Zenoh: {e}"))?;
+        let iox = ports::iox_config();
+        let node = ports::node(&format!("{LINK_NODE_PREFIX}{}", a.instance))?;
+        let _services = InstanceServices::open_or_create(&node, &names)?;
+        let mirror_config = InstanceServices::mirror_config(iox);
+        let bridged: Vec<ServiceName> = [
+            &names.sensors,
+            &names.road,
+            &names.damper,
+            &names.stats,
+            &names.tick,
+        ]
+        .iter()
+        .map(|n| ServiceName::new(n).map_err(|e| anyhow!("service name {n}: {e:?}")))
+        .collect::<Result<_>>()?;
+        let admitted = bridged.clone();
+        let mut link = Link::new(node, Tunnel::new(carrier, &mirror_config))
+            .with_filter(move |name| admitted.contains(name));
+        let listener = link
+            .listener()
+            .map_err(|e| anyhow!("qrm link: its wake event: {e}"))?;
+        let local_plant = Arc::new(AtomicBool::new(false));
+        let ticks = {
+            let wake_service = format!("link/wake/{}", link.node().id());
+            let (instance, tick) = (a.instance.clone(), names.tick.clone());
+            let local_plant = local_plant.clone();
+            std::thread::Builder::new()
+                .name("qrm-link-tick".into())
+                .spawn(move || {
+                    super::ticks::relay(&instance, &tick, &wake_service, &local_plant, stop)
+                })?
+        };
+        note!(
+            "qrm link: instance {} on Zenoh {zid}, iceoryx2 config {}; bridging sensors, cmd/road, \
+             cmd/damper, stats and tick (params, request-response, stays local to the plant's host)",
+            a.instance,
+            ports::iox_config_source()
+        );
+
+        let mut watch = Watch::new(&names);
+        let mut status = Status::default();
+        let window = Duration::from_micros(a.answer_window_us);
+        let mut next_discovery = Instant::now();
+        while !stop.load(Ordering::Relaxed) {
+            let now = Instant::now();
+            if now >= next_discovery {
+                if let Err(e) = link.discover() {
+                    status.discovery_failed(e);
+                }
+                watch.open_missing(link.node());
+                local_plant.store(watch.local_plant(), Ordering::Relaxed);
+                status.show(&link, &bridged, iox, a.verbose);
+                if a.verbose {
+                    status.every_second();
+                }
+                next_discovery = now + DISCOVERY_INTERVAL;
+            }
+            if let Err(e) = link.propagate() {
+                status.propagation_failed(e);
+            }
+            match watch.look(link.node().id(), window) {
+                Look::Waiting(waited) => {
+                    if waited > SPIN_BEFORE_YIELD {
+                        std::thread::yield_now();
+                    } else {
+                        std::hint::spin_loop();
+                    }
+                    continue;
+                }
+                // What answers goes out now, not at the next wake.
+                Look::Came => {
+                    status.counts.came += 1;
+                    continue;
+                }
+                Look::Expired => status.counts.expired += 1,
+                Look::Idle => {}
+            }
+            let left = next_discovery.saturating_duration_since(Instant::now());
+            match listener.timed_wait(|_| {}, left) {
+                Ok(0) => {}
+                Ok(_) => status.counts.wakes += 1,
+                // A signal: the loop looks at the stop flag.
+                Err(ListenerWaitError::InterruptSignal) => {}
+                Err(e) => return Err(anyhow!("qrm link: waiting on its wake event: {e:?}")),
+            }
+        }
+        drop(link);
+        let _ = ticks.join();
+        let _ = session.close().wait();
+        note!(
+            "qrm link: stopped by {} after {} discovery and {} propagation failures",
+            qrm_bridge::signals::received().unwrap_or("request"),
+            status.discovery_failures,
+            status.propagation_failures
+        );
+        Ok(0)
+    }
+}

@@ -1,0 +1,113 @@
+//! What a link says about itself: which services are bridged, its
+//! failures (each kind said once, or once a second), its loop counters.
+
+use std::time::{Duration, Instant};
+
+use iceoryx2::prelude::*;
+use iceoryx2::service::messaging_pattern::MessagingPattern;
+use iceoryx2_link::Link;
+use qrm_bridge::note;
+
+use super::DISCOVERY_INTERVAL;
+
+/// What the loop did.
+#[derive(Default, Debug, Clone, Copy)]
+pub(super) struct LoopCounts {
+    /// Wake-ups (a Zenoh arrival or a `tick`).
+    pub(super) wakes: u64,
+    /// Awaited answers (or local publications) that came and went out at once.
+    pub(super) came: u64,
+    /// Waits that ran out (`--answer-window-us`).
+    pub(super) expired: u64,
+}
+
+/// What the link says about itself.
+#[derive(Default)]
+pub(super) struct Status {
+    pub(super) counts: LoopCounts,
+    last_counts: Option<(Instant, LoopCounts)>,
+    shown: Option<Vec<bool>>,
+    pub(super) discovery_failures: u64,
+    pub(super) propagation_failures: u64,
+    last_propagation_note: Option<Instant>,
+}
+
+impl Status {
+    pub(super) fn discovery_failed(&mut self, e: iceoryx2_link::DiscoveryError) {
+        self.discovery_failures += 1;
+        if self.discovery_failures == 1 {
+            note!("qrm link: a discovery cycle failed ({e}); it is tried again every {DISCOVERY_INTERVAL:?}");
+        }
+    }
+
+    pub(super) fn propagation_failed(&mut self, e: iceoryx2_link::PropagateError) {
+        self.propagation_failures += 1;
+        if self
+            .last_propagation_note
+            .is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+        {
+            self.last_propagation_note = Some(Instant::now());
+            note!(
+                "qrm link: relaying failed ({e}; {} failures so far); the link goes on",
+                self.propagation_failures
+            );
+        }
+    }
+
+    pub(super) fn every_second(&mut self) {
+        let now = Instant::now();
+        match self.last_counts {
+            Some((t, _)) if now - t < Duration::from_secs(1) => {}
+            _ => {
+                self.last_counts = Some((now, self.counts));
+                note!("qrm link: {:?}", self.counts);
+            }
+        }
+    }
+
+    /// Prints which of the instance's services are bridged, when it changes.
+    pub(super) fn show<B: iceoryx2_link_backend::Backend<ipc::Service>>(
+        &mut self,
+        link: &Link<ipc::Service, B>,
+        names: &[ServiceName],
+        iox: &iceoryx2::config::Config,
+        verbose: bool,
+    ) {
+        let patterns = [
+            MessagingPattern::PublishSubscribe,
+            MessagingPattern::PublishSubscribe,
+            MessagingPattern::PublishSubscribe,
+            MessagingPattern::PublishSubscribe,
+            MessagingPattern::Event,
+        ];
+        let now: Vec<bool> = names
+            .iter()
+            .zip(patterns)
+            .map(|(n, p)| {
+                matches!(
+                    ipc::Service::details(n, iox, p),
+                    Ok(Some(d)) if link.bridges().contains(d.static_details.service_hash())
+                )
+            })
+            .collect();
+        if self.shown.as_ref() != Some(&now) {
+            let list: Vec<&str> = names
+                .iter()
+                .zip(&now)
+                .filter(|(_, b)| **b)
+                .map(|(n, _)| n.as_str())
+                .collect();
+            if verbose || self.shown.is_some() || !list.is_empty() {
+                note!(
+                    "qrm link: bridged: {}",
+                    if list.is_empty() {
+                        "nothing yet".to_string()
+                    } else {
+                        list.join(", ")
+                    }
+                );
+            }
+            self.shown = Some(now);
+        }
+    }
+}

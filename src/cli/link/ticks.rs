@@ -1,0 +1,82 @@
+//! The plant's `tick` as a wake of the link: the tunnel wakes on Zenoh
+//! arrivals only, and a sample published here would otherwise wait for the
+//! next of them. A thread listens on `tick` (an ipc event) and rings the
+//! link's own wake event (a thread-safe local one, which the tunnel names
+//! after the link's node), while a plant runs on this host.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{anyhow, Result};
+use iceoryx2::prelude::*;
+use iceoryx2::service::local_threadsafe;
+use qrm_bridge::note;
+use qrm_bridge::ports::{self, LINK_NODE_PREFIX};
+
+/// Relays `tick` to the wake event `wake_service` while `local_plant` says
+/// a plant runs here (on a client's host the link itself rings `tick`,
+/// relaying the plant's: no use waking it for that), until `stop`.
+pub(super) fn relay(
+    instance: &str,
+    tick: &str,
+    wake_service: &str,
+    local_plant: &AtomicBool,
+    stop: &AtomicBool,
+) {
+    if let Err(e) = run(instance, tick, wake_service, local_plant, stop) {
+        note!(
+            "qrm link: the tick relay stopped ({e}); samples then cross on the next Zenoh \
+             arrival or within {:?}",
+            super::DISCOVERY_INTERVAL
+        );
+    }
+}
+
+fn run(
+    instance: &str,
+    tick: &str,
+    wake_service: &str,
+    local_plant: &AtomicBool,
+    stop: &AtomicBool,
+) -> Result<()> {
+    let wake_node = NodeBuilder::new()
+        .config(ports::iox_config())
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<local_threadsafe::Service>()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let wake = wake_node
+        .service_builder(&ServiceName::new(wake_service).map_err(|e| anyhow!("{e:?}"))?)
+        .event()
+        .open()
+        .map_err(|e| anyhow!("open {wake_service}: {e:?}"))?
+        .notifier_builder()
+        .create()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let node = ports::node(&format!("{LINK_NODE_PREFIX}tick-{instance}"))?;
+    let tick_name = ServiceName::new(tick).map_err(|e| anyhow!("{e:?}"))?;
+    let idle = Duration::from_millis(20);
+    while !stop.load(Ordering::Relaxed) {
+        if !local_plant.load(Ordering::Relaxed) {
+            std::thread::sleep(idle);
+            continue;
+        }
+        let Ok(svc) = node.service_builder(&tick_name).event().open() else {
+            std::thread::sleep(idle);
+            continue;
+        };
+        let listener = svc
+            .listener_builder()
+            .create()
+            .map_err(|e| anyhow!("tick listener: {e:?}"))?;
+        while !stop.load(Ordering::Relaxed) && local_plant.load(Ordering::Relaxed) {
+            match listener.timed_wait(|_| {}, Duration::from_millis(100)) {
+                Ok(0) => {}
+                Ok(_) => {
+                    let _ = wake.notify();
+                }
+                Err(_) => break,
+            }
+        }
+    }
+    Ok(())
+}
