@@ -111,9 +111,6 @@ pub struct SourceIntake<T> {
     pub counts: SourceCounts,
     owner: Option<u128>,
     owner_changed: bool,
-    /// The owner's `sent_time_ns` is on the plant's clock (not a relay's
-    /// client on another host).
-    sent_time_trusted: bool,
     last_seq: Option<u64>,
     last_answers: Option<u64>,
     warned_version: bool,
@@ -133,7 +130,6 @@ impl<T: Command> SourceIntake<T> {
             counts: SourceCounts::default(),
             owner: None,
             owner_changed: false,
-            sent_time_trusted: true,
             last_seq: None,
             last_answers: None,
             warned_version: false,
@@ -185,11 +181,7 @@ impl<T: Command> SourceIntake<T> {
             return;
         }
         self.counts.accepted += 1;
-        let seen_ns = if busy || !self.sent_time_trusted {
-            now
-        } else {
-            c.sent_time_ns().min(now)
-        };
+        let seen_ns = if busy { now } else { c.sent_time_ns().min(now) };
         self.pending = Some(Observed { cmd: c, seen_ns });
         self.last_fresh_ns = Some(now);
     }
@@ -274,13 +266,6 @@ impl<T: Command> SourceIntake<T> {
         self.owner_changed = true;
         self.last_seq = None;
         self.last_answers = None;
-    }
-
-    /// Whether the owner's `sent_time_ns` may bound a command's arrival: not
-    /// when the owner is a relay, whose clients stamp their own host's clock
-    /// (the plant's wake-up, later than the arrival, is taken then).
-    pub fn trust_sent_time(&mut self, trusted: bool) {
-        self.sent_time_trusted = trusted;
     }
 
     /// The publisher whose commands are applied, if any.

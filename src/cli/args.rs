@@ -86,9 +86,11 @@ pub struct LinkArgs {
     /// A Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
     #[arg(long, value_name = "ENDPOINT")]
     pub listen: Vec<String>,
-    /// After a sample arrives from the plant's host, how long the link
-    /// polls this host's command services for the clients' answers before it
-    /// sleeps again [us] (a client's commands raise no event).
+    /// How long the link polls for what answers before it sleeps again [us]:
+    /// after a sample arrives from the plant's host, the clients' commands
+    /// here (a command raises no event); in lockstep, also the plant's next
+    /// sample after a command, and the other host's answer after anything
+    /// sent there (a wake-up costs more than the poll).
     #[arg(long, default_value_t = 2000, value_name = "US")]
     pub answer_window_us: u64,
     /// Print what is bridged whenever it changes, and the link's counters every second.
@@ -157,6 +159,10 @@ pub struct BenchLoopArgs {
     /// same payloads. Needs a build with `--features zenoh`.
     #[arg(long, value_parser = ["zenoh"])]
     pub via: Option<String>,
+    /// With --via zenoh: rounds of the loop and the raw Zenoh ping-pong,
+    /// interleaved; the round of the median ratio is shown, every ratio listed.
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=20))]
+    pub rounds: u32,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

@@ -626,17 +626,39 @@ fn via_zenoh(_: &BenchLoopArgs) -> Result<()> {
 /// `qrm bench loop --via zenoh`.
 #[cfg(feature = "zenoh")]
 fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
-    let lp = super::bench_zenoh::full_loop(a)?;
-    let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
     let period_ns = if a.lockstep {
         0
     } else {
         (1e9 / a.rate_hz) as u64
     };
     let poll = a.wait == "poll";
-    let name = format!("z{}", std::process::id());
-    let raw = super::bench_zenoh::ping(&name, n, poll, period_ns)?;
-    let iox = ping_iox(&format!("{name}i"), n, poll, period_ns)?;
+    // This machine's figures move by 2x from one second to the next: the
+    // loop and its baseline alternate, and the round of the median ratio is
+    // the one shown.
+    let mut rounds = Vec::new();
+    for r in 0..a.rounds {
+        let lp = super::bench_zenoh::full_loop(a)?;
+        let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
+        let name = format!("z{}r{r}", std::process::id());
+        let raw = super::bench_zenoh::ping(&name, n, poll, period_ns)?;
+        let ratio = lp["p50_ns"].as_f64().unwrap_or(f64::NAN)
+            / stats(&raw)["p50_ns"].as_f64().unwrap_or(f64::NAN);
+        rounds.push((ratio, lp, raw));
+    }
+    let mut ratios: Vec<f64> = rounds.iter().map(|r| r.0).collect();
+    let all_ratios = ratios.clone();
+    let all_steps_per_s: Vec<f64> = rounds
+        .iter()
+        .map(|r| r.1["steps"].as_f64().unwrap_or(0.0) / r.1["wall_s"].as_f64().unwrap_or(f64::NAN))
+        .collect();
+    ratios.sort_by(f64::total_cmp);
+    let median = ratios[ratios.len() / 2];
+    let (_, lp, raw) = rounds
+        .into_iter()
+        .find(|r| r.0 == median || (r.0.is_nan() && median.is_nan()))
+        .expect("the median is one of them");
+    let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
+    let iox = ping_iox(&format!("z{}i", std::process::id()), n, poll, period_ns)?;
     let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
     let cores = std::thread::available_parallelism()
         .map(|n| n.get())
@@ -653,6 +675,7 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" },
         "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw_zenoh": {"p50": r("p50_ns"), "p99": r("p99_ns")},
+        "rounds": {"ratio_p50": all_ratios, "steps_per_s": all_steps_per_s},
         "lockstep_steps_per_s": if a.lockstep { json!(steps_per_s) } else { Value::Null },
     });
     if a.json {
@@ -699,17 +722,30 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     }
     print!("{}", super::output::table(&rows));
     println!(
-        "loop across the link / raw Zenoh: p50 {:.2}x (goal <= 1.5x), p99 {:.2}x",
+        "loop across the link / raw Zenoh: p50 {:.2}x (goal <= 1.5x), p99 {:.2}x; the median of {} rounds, p50 ratios {:.2?}",
         r("p50_ns"),
-        r("p99_ns")
+        r("p99_ns"),
+        all_ratios.len(),
+        all_ratios
     );
     if a.lockstep {
-        println!("lockstep across the link: {steps_per_s:.0} steps/s over the whole run, start included (goal >= 10000)");
+        println!(
+            "lockstep across the link: {steps_per_s:.0} steps/s in this round (every round: {:.0?}; goal >= 10000); \
+             one raw Zenoh round trip alone allows {:.0}/s here",
+            all_steps_per_s,
+            1e9 / stats(&raw)["p50_ns"].as_f64().unwrap_or(f64::NAN)
+        );
     } else {
         let total = age["count"].as_f64().unwrap_or(0.0);
         println!(
-            "command age (steps): p50 {} p99 {} max {} over {} commands applied; {} received, {} timeouts",
-            age["p50"], age["p99"], age["max"], total, applied["received"], applied["timeouts"]
+            "command age (steps): p50 {} p99 {} max {} over {} commands applied, {:.2} % with age <= 2 (goal >= 99 %); {} received, {} timeouts",
+            age["p50"],
+            age["p99"],
+            age["max"],
+            total,
+            lp["share_age_at_most_2"].as_f64().unwrap_or(f64::NAN) * 100.0,
+            applied["received"],
+            applied["timeouts"]
         );
     }
     Ok(())

@@ -281,6 +281,7 @@ pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
         .spawn()?;
     let out = plant.wait_with_output()?;
     let ctl_out = ctl.wait_with_output()?;
+    let age_within_2 = share_at_most(&record.join("command_age_damper_steps.hgrm"), 2.0);
     let _ = std::fs::remove_dir_all(&dir);
     if !out.status.success() {
         bail!(
@@ -296,6 +297,28 @@ pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
         json!({"count": h["count"], "p50_ns": h["p50"], "p90_ns": h["p90"], "p99_ns": h["p99"],
               "p999_ns": h["p99_9"], "p9999_ns": h["p99_99"], "max_ns": h["max"],
               "steps": v["steps"], "wall_s": v["wall_s"], "achieved_rate_hz": v["achieved_rate_hz"],
-              "command_age_steps": age, "counts": v["counts"]}),
+              "command_age_steps": age, "share_age_at_most_2": age_within_2,
+              "counts": v["counts"]}),
     )
+}
+
+/// The share of values at most `limit` in a run's `.hgrm` percentile
+/// distribution (HdrHistogram's text output: value, percentile, count, ...).
+fn share_at_most(file: &Path, limit: f64) -> Value {
+    let Ok(text) = std::fs::read_to_string(file) else {
+        return Value::Null;
+    };
+    let mut share = None;
+    for line in text.lines() {
+        let mut cols = line.split_whitespace();
+        let (Some(v), Some(p)) = (cols.next(), cols.next()) else {
+            continue;
+        };
+        if let (Ok(v), Ok(p)) = (v.parse::<f64>(), p.parse::<f64>()) {
+            if v <= limit {
+                share = Some(p);
+            }
+        }
+    }
+    share.map_or(Value::Null, |p| json!(p))
 }

@@ -56,13 +56,9 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     pub(super) fn note_owners(&mut self) {
         if self.road.intake.take_owner_change() {
             self.owners.road = self.resolve(self.road.intake.owner());
-            self.road.intake.trust_sent_time(!self.owners.road.relayed);
         }
         if self.damper.intake.take_owner_change() {
             self.owners.damper = self.resolve(self.damper.intake.owner());
-            self.damper
-                .intake
-                .trust_sent_time(!self.owners.damper.relayed);
         }
     }
 

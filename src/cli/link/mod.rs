@@ -13,7 +13,9 @@
 //! - a client's commands, and a lockstep plant's next sample, raise no event:
 //!   after the link brings in what they answer, it polls for them (spinning
 //!   a few µs, then yielding) until they come or `--answer-window-us`
-//!   (module `watch`).
+//!   (module `watch`); in lockstep, after it sends anything to the other
+//!   host, it polls its wake for the answer rather than sleep on it, for as
+//!   long (a wake-up on this VM costs tens of µs, a round trip ~100 µs).
 //!
 //! Before anything is mirrored the link makes the instance's services here
 //! with the plant's own settings: the tunnel would make its mirrors with
@@ -193,6 +195,21 @@ mod with_zenoh {
                 }
                 Look::Expired => status.counts.expired += 1,
                 Look::Idle => {}
+            }
+            // Lockstep, an answer due from the other host: poll the wake.
+            if watch.arrival_due() {
+                match listener.try_wait(|_| {}) {
+                    Ok(0) => {
+                        std::thread::yield_now();
+                        continue;
+                    }
+                    Ok(_) => {
+                        watch.arrived();
+                        status.counts.wakes += 1;
+                        continue;
+                    }
+                    Err(_) => {}
+                }
             }
             let left = next_discovery.saturating_duration_since(Instant::now());
             match listener.timed_wait(|_| {}, left) {

@@ -32,6 +32,8 @@ struct Probe<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> {
     last_local: Option<Instant>,
     /// The newest payload published here.
     newest_local: Option<T>,
+    /// The newest payload, from here or relayed.
+    newest: Option<T>,
 }
 
 impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Probe<T> {
@@ -41,6 +43,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Probe<T> {
             sub: None,
             last_local: None,
             newest_local: None,
+            newest: None,
         }
     }
 
@@ -73,6 +76,7 @@ impl<T: std::fmt::Debug + ZeroCopySend + Copy + 'static> Probe<T> {
                 seen.local = true;
                 self.newest_local = Some(*sample.payload());
             }
+            self.newest = Some(*sample.payload());
         }
         if seen.local {
             self.last_local = Some(now);
@@ -106,6 +110,10 @@ pub(super) struct Watch {
     expect: Expect,
     since: Instant,
     until: Instant,
+    /// Lockstep: something went out to the other host; its answer comes back
+    /// within a round trip, so the link polls for it rather than sleep
+    /// (a wake-up costs more than the poll), until then.
+    arrival_until: Option<Instant>,
 }
 
 /// The outcome of one look.
@@ -131,6 +139,7 @@ impl Watch {
             expect: Expect::Nothing,
             since: now,
             until: now,
+            arrival_until: None,
         }
     }
 
@@ -170,6 +179,13 @@ impl Watch {
             self.start(Expect::Sample, now, window);
         }
         let local = sensors.local || road.local || damper.local;
+        let lockstep = self
+            .sensors
+            .newest
+            .is_some_and(|s| s.flags & sensor_flags::LOCKSTEP != 0);
+        if local && lockstep {
+            self.arrival_until = Some(now + window);
+        }
         match self.expect {
             // Whatever was published here goes out at once.
             Expect::Nothing if local => Look::Came,
@@ -194,6 +210,23 @@ impl Watch {
                 }
             }
         }
+    }
+
+    /// Lockstep: an answer from the other host is due (poll for it).
+    pub(super) fn arrival_due(&mut self) -> bool {
+        match self.arrival_until {
+            Some(t) if Instant::now() < t => true,
+            Some(_) => {
+                self.arrival_until = None;
+                false
+            }
+            None => false,
+        }
+    }
+
+    /// What was due from the other host came.
+    pub(super) fn arrived(&mut self) {
+        self.arrival_until = None;
     }
 
     fn start(&mut self, what: Expect, now: Instant, window: Duration) {
