@@ -56,6 +56,33 @@ fn link(iox: &Path, inst: &str, flag: &str, endpoint: &str) -> Proc {
     spawn_in("link", iox, &["link", "--instance", inst, flag, endpoint])
 }
 
+/// Two "hosts": iceoryx2 domains A and B in `dir`, a link on each, joined
+/// over loopback, for instance `instance(test)`.
+struct Hosts {
+    a: PathBuf,
+    b: PathBuf,
+    inst: String,
+    endpoint: String,
+    link_a: Proc,
+    link_b: Proc,
+}
+
+fn two_hosts(dir: &Path, test: &str) -> Hosts {
+    let (a, b) = (domain(dir, "a"), domain(dir, "b"));
+    let inst = instance(test);
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    let link_a = link(&a, &inst, "--listen", &endpoint);
+    let link_b = link(&b, &inst, "--connect", &endpoint);
+    Hosts {
+        a,
+        b,
+        inst,
+        endpoint,
+        link_a,
+        link_b,
+    }
+}
+
 /// Stops a `qrm link` with SIGTERM and checks it exits 0.
 fn stop_link(mut p: Proc) {
     common::signal(p.0.as_ref().unwrap().id(), 15);
@@ -81,11 +108,14 @@ fn lockstep_across_the_link_equals_the_local_lockstep_run_bit_for_bit() {
     let (local, _) = common::lockstep_run("lkl", scenario, &law, &dir.join("local"));
     let local = std::fs::read(local.join("trajectory.csv")).unwrap();
 
-    let (a, b) = (domain(&dir, "a"), domain(&dir, "b"));
-    let inst = instance("lk");
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let link_a = link(&a, &inst, "--listen", &endpoint);
-    let link_b = link(&b, &inst, "--connect", &endpoint);
+    let Hosts {
+        a,
+        b,
+        inst,
+        link_a,
+        link_b,
+        ..
+    } = two_hosts(&dir, "lk");
     let rig = spawn_in(
         "rig",
         &b,
@@ -161,11 +191,14 @@ fn realtime_across(
     mid_run: impl FnOnce(Proc, &Path, &str, &str) -> Proc,
 ) -> serde_json::Value {
     let dir = scratch(test);
-    let (a, b) = (domain(&dir, "a"), domain(&dir, "b"));
-    let inst = instance(test);
-    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
-    let link_a = link(&a, &inst, "--listen", &endpoint);
-    let link_b = link(&b, &inst, "--connect", &endpoint);
+    let Hosts {
+        a,
+        b,
+        inst,
+        endpoint,
+        link_a,
+        link_b,
+    } = two_hosts(&dir, test);
     let ctl = spawn_in(
         "control",
         &b,

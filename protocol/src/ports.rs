@@ -22,6 +22,7 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use iceoryx2::config::Config;
+use iceoryx2::identifiers::UniqueNodeId;
 
 use iceoryx2::port::listener::Listener;
 use iceoryx2::port::notifier::Notifier;
@@ -83,7 +84,7 @@ pub enum ServiceError {
     )]
     InvalidInstance(String),
     /// Another plant is running on this instance.
-    #[error("ServiceError::PlantRunning: another plant is already running on instance `{instance}`: `{holder}` holds the one publisher slot of qrm/{instance}/sensors; stop it or choose another --instance")]
+    #[error("ServiceError::PlantRunning: another plant is already running on instance `{instance}`: `{holder}` publishes on qrm/{instance}/sensors; stop it or choose another --instance")]
     PlantRunning {
         /// The instance.
         instance: String,
@@ -351,32 +352,10 @@ impl PlantPorts {
         self.damper_svc.dynamic_config().number_of_publishers()
     }
 
-    /// Command publisher `origin` is connected to `cmd/road` or
-    /// `cmd/damper`. A relay (`qrm link`) drops and remakes its publisher
-    /// when it re-opens a bridge, in a process that lives on: its process
-    /// alone would not tell. (iceoryx2 copies the publisher list: allocates.)
-    pub fn command_publisher_connected(&self, origin: u128) -> bool {
-        let mut listed = false;
-        for svc in [
-            &self.road_svc.dynamic_config(),
-            &self.damper_svc.dynamic_config(),
-        ] {
-            svc.list_publishers(|d| {
-                listed |= d.publisher_id.value() == origin;
-                if listed {
-                    CallbackProgression::Stop
-                } else {
-                    CallbackProgression::Continue
-                }
-            });
-        }
-        listed
-    }
-
-    /// Command publisher `origin` belongs to a `qrm link` node: a relay for
-    /// a client on another host. A directory scan of the nodes: only when
-    /// the owner changes.
-    pub fn publisher_relayed(&self, origin: u128) -> bool {
+    /// The node of command publisher `origin`, if it is connected to
+    /// `cmd/road` or `cmd/damper`. (iceoryx2 copies the publisher list:
+    /// allocates.)
+    fn command_publisher_node(&self, origin: u128) -> Option<UniqueNodeId> {
         let mut node = None;
         for svc in [
             &self.road_svc.dynamic_config(),
@@ -390,11 +369,24 @@ impl PlantPorts {
                 CallbackProgression::Continue
             });
         }
-        node.is_some_and(|id| node_is_link(&id))
+        node
     }
-}
 
-impl PlantPorts {
+    /// Command publisher `origin` is connected. A relay (`qrm link`) drops
+    /// and remakes its publisher when it re-opens a bridge, in a process that
+    /// lives on: its process alone would not tell.
+    pub fn command_publisher_connected(&self, origin: u128) -> bool {
+        self.command_publisher_node(origin).is_some()
+    }
+
+    /// Command publisher `origin` belongs to a `qrm link` node: a relay for
+    /// a client on another host. A directory scan of the nodes: only when
+    /// the owner changes.
+    pub fn publisher_relayed(&self, origin: u128) -> bool {
+        self.command_publisher_node(origin)
+            .is_some_and(|id| node_is_link(&id))
+    }
+
     /// `cmd/road` (`road`) or `cmd/damper` has publishers, and all of them
     /// are relays (`qrm link`).
     pub fn relays_only(&self, road: bool) -> bool {
@@ -413,7 +405,7 @@ impl PlantPorts {
 }
 
 /// Node `id` is a `qrm link`'s (its name starts with [`LINK_NODE_PREFIX`]).
-fn node_is_link(id: &iceoryx2::identifiers::UniqueNodeId) -> bool {
+fn node_is_link(id: &UniqueNodeId) -> bool {
     use iceoryx2::node::NodeView;
     let mut link = false;
     let _ = Node::<ipc::Service>::list(iox_config(), |state| {

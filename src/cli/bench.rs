@@ -456,6 +456,36 @@ fn full_loop(
     )
 }
 
+/// One row per named result: count, then p50 to max in µs.
+fn round_trip_table(named: &[(&str, &Value)]) -> String {
+    let mut rows = vec![[
+        "round trip [us]",
+        "count",
+        "p50",
+        "p90",
+        "p99",
+        "p99.9",
+        "p99.99",
+        "max",
+    ]
+    .map(String::from)
+    .to_vec()];
+    for (name, v) in named {
+        let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
+        rows.push(vec![
+            name.to_string(),
+            v["count"].to_string(),
+            us("p50_ns"),
+            us("p90_ns"),
+            us("p99_ns"),
+            us("p999_ns"),
+            us("p9999_ns"),
+            us("max_ns"),
+        ]);
+    }
+    super::output::table(&rows)
+}
+
 /// `qrm bench loop`.
 pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     anyhow::ensure!(
@@ -530,18 +560,6 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
             format!("realtime {} Hz, plant wait {:?}", a.rate_hz, a.plant_wait)
         }
     );
-    let mut rows = vec![[
-        "round trip [us]",
-        "count",
-        "p50",
-        "p90",
-        "p99",
-        "p99.9",
-        "p99.99",
-        "max",
-    ]
-    .map(String::from)
-    .to_vec()];
     let with = format!("loop with {} monitors", a.monitors);
     let flooded_name = format!("loop, params flood {} Hz", a.flood_hz);
     let idle_name = format!("loop, idle client {} Hz", a.flood_hz);
@@ -564,20 +582,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         ("UDP loopback", &out["udp"]),
         ("Unix datagram", &out["unix"]),
     ]);
-    for (name, v) in named {
-        let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
-        rows.push(vec![
-            name.to_string(),
-            v["count"].to_string(),
-            us("p50_ns"),
-            us("p90_ns"),
-            us("p99_ns"),
-            us("p999_ns"),
-            us("p9999_ns"),
-            us("max_ns"),
-        ]);
-    }
-    print!("{}", super::output::table(&rows));
+    print!("{}", round_trip_table(&named));
     println!(
         "loop / raw iceoryx2: p50 {:.2}x (goal 1.3x), p99 {:.2}x (goal 2x)",
         r("p50_ns"),
@@ -688,39 +693,15 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
         a.wait,
         if a.lockstep { "lockstep".to_string() } else { format!("realtime {} Hz", a.rate_hz) }
     );
-    let mut rows = vec![[
-        "round trip [us]",
-        "count",
-        "p50",
-        "p90",
-        "p99",
-        "p99.9",
-        "p99.99",
-        "max",
-    ]
-    .map(String::from)
-    .to_vec()];
-    for (name, v) in [
+    let named = [
         (
             "loop across the link (plant -> link -> link -> controller -> back)",
             &out["loop_via_zenoh"],
         ),
         ("raw Zenoh pub/sub ping-pong", &out["raw_zenoh"]),
         ("raw iceoryx2 (one host)", &out["raw_iceoryx2"]),
-    ] {
-        let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
-        rows.push(vec![
-            name.to_string(),
-            v["count"].to_string(),
-            us("p50_ns"),
-            us("p90_ns"),
-            us("p99_ns"),
-            us("p999_ns"),
-            us("p9999_ns"),
-            us("max_ns"),
-        ]);
-    }
-    print!("{}", super::output::table(&rows));
+    ];
+    print!("{}", round_trip_table(&named));
     println!(
         "loop across the link / raw Zenoh: p50 {:.2}x (goal <= 1.5x), p99 {:.2}x; the median of {} rounds, p50 ratios {:.2?}",
         r("p50_ns"),

@@ -2,7 +2,10 @@
 //! arrivals only, and a sample published here would otherwise wait for the
 //! next of them. A thread listens on `tick` (an ipc event) and rings the
 //! link's own wake event (a thread-safe local one, which the tunnel names
-//! after the link's node), while a plant runs on this host.
+//! after the link's node), while a plant runs on this host. The name,
+//! `link/wake/<node id>`, is the tunnel's own (iceoryx2-link 0.10.0, pinned):
+//! a later version that renames it leaves the tick relay saying so, and
+//! samples cross on the next Zenoh arrival instead.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
