@@ -456,20 +456,18 @@ fn full_loop(
     )
 }
 
+/// This machine as the reports name it: its cores and its kernel release.
+fn machine() -> (usize, String) {
+    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(0);
+    (cores, kernel.trim().to_string())
+}
+
 /// One row per named result: count, then p50 to max in µs.
 fn round_trip_table(named: &[(&str, &Value)]) -> String {
-    let mut rows = vec![[
-        "round trip [us]",
-        "count",
-        "p50",
-        "p90",
-        "p99",
-        "p99.9",
-        "p99.99",
-        "max",
-    ]
-    .map(String::from)
-    .to_vec()];
+    let mut rows = vec![super::output::percentile_header("round trip [us]")];
     for (name, v) in named {
         let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
         rows.push(vec![
@@ -530,15 +528,12 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     let raw = ping_iox(&name, n, poll, period_ns)?;
     let udp = ping_socket("udp", &format!("{name}u"), n, poll, period_ns)?;
     let unix = ping_socket("unix", &format!("{name}x"), n, poll, period_ns)?;
-    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(0);
+    let (cores, kernel) = machine();
     let r =
         |k: &str| lp[k].as_f64().unwrap_or(f64::NAN) / stats(&raw)[k].as_f64().unwrap_or(f64::NAN);
     let out = json!({
         "loop": lp, "raw_iceoryx2": stats(&raw), "udp": stats(&udp), "unix": stats(&unix),
-        "machine": {"cores": cores, "kernel": kernel.trim()},
+        "machine": {"cores": cores, "kernel": &kernel},
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" }, "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw": {"p50": r("p50_ns"), "p99": r("p99_ns")},
         "loop_with_monitors": watched.clone().unwrap_or(Value::Null), "monitors": a.monitors,
@@ -552,7 +547,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     }
     println!(
         "machine: {cores} cores, Linux {}; wait {}; {}",
-        kernel.trim(),
+        kernel,
         a.wait,
         if a.lockstep {
             "lockstep".to_string()
@@ -664,10 +659,7 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
         .expect("the median is one of them");
     let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
     let iox = ping_iox(&format!("z{}i", std::process::id()), n, poll, period_ns)?;
-    let kernel = std::fs::read_to_string("/proc/sys/kernel/osrelease").unwrap_or_default();
-    let cores = std::thread::available_parallelism()
-        .map(|n| n.get())
-        .unwrap_or(0);
+    let (cores, kernel) = machine();
     let r =
         |k: &str| lp[k].as_f64().unwrap_or(f64::NAN) / stats(&raw)[k].as_f64().unwrap_or(f64::NAN);
     let age = &lp["command_age_steps"];
@@ -676,7 +668,7 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     let applied = &lp["counts"]["damper"];
     let out = json!({
         "loop_via_zenoh": lp, "raw_zenoh": stats(&raw), "raw_iceoryx2": stats(&iox),
-        "machine": {"cores": cores, "kernel": kernel.trim()},
+        "machine": {"cores": cores, "kernel": &kernel},
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" },
         "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw_zenoh": {"p50": r("p50_ns"), "p99": r("p99_ns")},
@@ -689,7 +681,7 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     }
     println!(
         "machine: {cores} cores, Linux {}; wait {}; {}; two iceoryx2 domains, a `qrm link` each, Zenoh over tcp loopback",
-        kernel.trim(),
+        kernel,
         a.wait,
         if a.lockstep { "lockstep".to_string() } else { format!("realtime {} Hz", a.rate_hz) }
     );
@@ -797,11 +789,7 @@ pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
                 "wake-up latency at {rate} Hz, {} interleaved rounds of 1 s per strategy",
                 a.rounds
             );
-            let mut rows = vec![[
-                "[us]", "count", "p50", "p90", "p99", "p99.9", "p99.99", "max",
-            ]
-            .map(String::from)
-            .to_vec()];
+            let mut rows = vec![super::output::percentile_header("[us]")];
             for (name, h) in &results {
                 let us = |q: f64| format!("{:.3}", h.value_at_quantile(q) as f64 / 1e3);
                 rows.push(vec![

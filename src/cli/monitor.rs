@@ -65,18 +65,7 @@ fn as_table(instance: &str, s: &LatencySnapshot) -> String {
         s.faults,
         flags(s.flags)
     );
-    let mut rows = vec![[
-        "histogram",
-        "count",
-        "p50",
-        "p90",
-        "p99",
-        "p99.9",
-        "p99.99",
-        "max",
-    ]
-    .map(String::from)
-    .to_vec()];
+    let mut rows = vec![super::output::percentile_header("histogram")];
     for (n, h) in HISTOGRAM_NAMES.iter().zip(&s.histograms) {
         let steps = n.ends_with("_steps");
         let f = |v: u64| {

@@ -11,6 +11,15 @@ pub fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// The header row of a percentile table: `first`, then count and p50 to max.
+pub fn percentile_header(first: &str) -> Vec<String> {
+    [
+        first, "count", "p50", "p90", "p99", "p99.9", "p99.99", "max",
+    ]
+    .map(String::from)
+    .to_vec()
+}
+
 /// A plain two-or-more column table with aligned columns.
 pub fn table(rows: &[Vec<String>]) -> String {
     let cols = rows.iter().map(Vec::len).max().unwrap_or(0);

@@ -208,18 +208,7 @@ pub fn summary_text(r: &RunReport) -> String {
     for line in &s.realtime_setup {
         out.push_str(&format!("{line}\n"));
     }
-    let mut rows = vec![[
-        "histogram",
-        "count",
-        "p50",
-        "p90",
-        "p99",
-        "p99.9",
-        "p99.99",
-        "max",
-    ]
-    .map(String::from)
-    .to_vec()];
+    let mut rows = vec![super::output::percentile_header("histogram")];
     for name in HISTOGRAM_NAMES {
         let Some(h) = s.histograms.get(name) else {
             continue;
