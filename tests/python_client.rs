@@ -261,11 +261,14 @@ fn recorder_yields_every_sample(backend: Backend, test: &str) {
                   for a in c.samples(batch=250):\n\
                   \x20   assert a.dtype.itemsize == 208 and len(a) <= 250\n\
                   \x20   for r in a:\n\
-                  \x20       print(int(r['step']), repr(float(r['z_m'])), repr(float(r['beta_rad'])), len(a))\n";
+                  \x20       print(int(r['step']), repr(float(r['z_m'])), repr(float(r['beta_rad'])), len(a))\n\
+                  print('missed', c.recorder_missed)\n";
     let out = py(backend).args(["-c", script, &inst]).output().unwrap();
     let text = check(&out, "recorder");
     check(&plant.finish(Duration::from_secs(20)), "plant");
-    let rows: Vec<(u64, f64, f64, usize)> = text
+    let (samples, missed) = text.trim_end().rsplit_once('\n').unwrap();
+    assert_eq!(missed, "missed 0");
+    let rows: Vec<(u64, f64, f64, usize)> = samples
         .lines()
         .map(|l| {
             let f: Vec<&str> = l.split(' ').collect();
@@ -298,6 +301,39 @@ fn recorder_yields_every_sample(backend: Backend, test: &str) {
     for (step, z, beta, _) in &rows[..rows.len() - 1] {
         let row = &traj[*step as usize];
         assert_eq!((row[1], row[2]), (*z, *beta), "step {step}");
+    }
+}
+
+/// A recorder that stops reading for longer than its buffer holds loses
+/// samples, and says how many: the gaps in `step` and `recorder_missed` agree.
+#[test]
+fn a_python_recorder_that_falls_behind_counts_what_it_missed() {
+    for (backend, test) in [
+        (Backend::Native, "pyrec-behind-native"),
+        (Backend::PureFromSource, "pyrec-behind-pure"),
+    ] {
+        let inst = instance(test);
+        let plant = common::demo_plant(&["--instance", &inst, "--duration-s", "2.5"]);
+        // 1.3 s asleep at 1 kHz: more than the 1024 samples the buffer holds.
+        let script = "import sys, time\n\
+                      from qrm_client import PlantClient\n\
+                      c = PlantClient(sys.argv[1], 'qrm-py-recorder')\n\
+                      steps = []\n\
+                      for i, a in enumerate(c.samples(batch=100)):\n\
+                      \x20   steps += [int(s) for s in a['step']]\n\
+                      \x20   if i == 0: time.sleep(1.3)\n\
+                      gaps = sum(b - a - 1 for a, b in zip(steps, steps[1:]))\n\
+                      print(gaps, c.recorder_missed, steps[-1])\n";
+        let out = py(backend).args(["-c", script, &inst]).output().unwrap();
+        let text = check(&out, "recorder");
+        check(&plant.finish(Duration::from_secs(20)), "plant");
+        let f: Vec<u64> = text
+            .split_whitespace()
+            .map(|x| x.parse().unwrap())
+            .collect();
+        assert!(f[0] > 100, "{backend:?}: {} samples lost", f[0]);
+        assert_eq!(f[0], f[1], "{backend:?}: gaps and recorder_missed");
+        assert_eq!(f[2], 2500, "{backend:?}: the last sample");
     }
 }
 

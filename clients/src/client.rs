@@ -188,6 +188,7 @@ pub struct PlantClient {
     ports: ClientPorts,
     recorder: Option<Sub<SensorSample>>,
     recorded_step: Option<u64>,
+    recorder_missed: u64,
     /// The newest commands sent, for a lockstep sample sent again.
     last_road_cmd: Option<RoadCommand>,
     last_damper_cmd: Option<DamperCommand>,
@@ -225,6 +226,7 @@ impl PlantClient {
             ports,
             recorder: None,
             recorded_step: None,
+            recorder_missed: 0,
             last_road_cmd: None,
             last_damper_cmd: None,
             resent: 0,
@@ -349,7 +351,8 @@ impl PlantClient {
     /// the largest buffer, not only the newest) until it is full or the
     /// plant's last (`FINAL`) sample; returns how many were written and
     /// whether the last one was final. A gap in `step` means the caller
-    /// did not keep up. Polls, yielding the core when nothing comes.
+    /// did not keep up ([`Self::recorder_missed`] counts the samples lost).
+    /// Polls, yielding the core when nothing comes.
     pub fn record_into(
         &mut self,
         out: &mut [SensorSample],
@@ -376,6 +379,9 @@ impl PlantClient {
                     if again {
                         continue;
                     }
+                    if let Some(prev) = self.recorded_step {
+                        self.recorder_missed += s.step.saturating_sub(prev + 1);
+                    }
                     self.recorded_step = Some(s.step);
                     out[n] = s;
                     n += 1;
@@ -395,6 +401,13 @@ impl PlantClient {
             }
         }
         Ok((n, false))
+    }
+
+    /// Samples the recorder ([`Self::record_into`]) missed so far, from
+    /// the gaps in `step` between the first sample it took and the last:
+    /// 0 when it kept up.
+    pub fn recorder_missed(&self) -> u64 {
+        self.recorder_missed
     }
 
     fn try_take(&mut self) -> Result<Option<SensorSample>, ClientError> {

@@ -2,7 +2,7 @@
 //!
 //! | service | pattern | payload | settings |
 //! |---|---|---|---|
-//! | `qrm/<i>/sensors` | pub-sub | [`SensorSample`] | history 0, max buffer 16, safe overflow, 2 publishers (the plant, a `qrm link`), 16 subscribers |
+//! | `qrm/<i>/sensors` | pub-sub | [`SensorSample`] | history 0, max buffer 1024 (a recorder's), safe overflow, 2 publishers (the plant, a `qrm link`), 16 subscribers |
 //! | `qrm/<i>/cmd/road` | pub-sub | [`RoadCommand`] | history 0, max buffer 16, safe overflow, 4 publishers, 4 subscribers |
 //! | `qrm/<i>/cmd/damper` | pub-sub | [`DamperCommand`] | as `cmd/road` |
 //! | `qrm/<i>/stats` | pub-sub | [`LatencySnapshot`] | history 1, max buffer 4, safe overflow, 2 publishers, 16 subscribers |
@@ -13,7 +13,7 @@
 //! more than these. Samples and commands have latest-value semantics: a
 //! subscriber with buffer 1 and safe overflow always holds the newest, and
 //! no publisher ever blocks. A recorder that needs every sample opens its
-//! own subscriber with a buffer up to 16. The plant's own command
+//! own subscriber with a buffer up to [`RECORDER_BUFFER`]. The plant's own command
 //! subscribers have buffer 16 and are drained at every look: it acts on the
 //! newest command and counts every one.
 
@@ -40,8 +40,12 @@ use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 pub const MAX_COMMAND_PUBLISHERS: usize = 4;
 /// Subscribers allowed on `sensors` and `stats`.
 pub const MAX_SUBSCRIBERS: usize = 16;
-/// Largest subscriber buffer a client may ask for.
+/// Largest subscriber buffer on the command services.
 pub const MAX_BUFFER: usize = 16;
+/// Largest subscriber buffer on `sensors`, a recorder's: 1.02 s of samples
+/// at 1 kHz, so a recorder descheduled for a while (a loaded machine, a
+/// garbage collection) still misses none.
+pub const RECORDER_BUFFER: usize = 1024;
 /// Nodes that may use one service.
 pub const MAX_NODES: usize = 40;
 /// Publishers allowed on `sensors` and `stats`: the plant, and a link
@@ -504,7 +508,7 @@ type PubSubService<T> =
 /// The publish-subscribe and event services of an instance, with the
 /// settings of the table above: made by the plant, and by a `qrm link` on a
 /// client's host, so that the services mirrored there are the plant's to
-/// the last setting (a recorder's buffer of 16, 16 subscribers).
+/// the last setting (a recorder's buffer, 16 subscribers).
 pub struct InstanceServices {
     /// `sensors`.
     pub sensors: PubSubService<SensorSample>,
@@ -528,7 +532,7 @@ impl InstanceServices {
             .service_builder(&service_name(&names.sensors)?)
             .publish_subscribe::<SensorSample>()
             .history_size(0)
-            .subscriber_max_buffer_size(MAX_BUFFER)
+            .subscriber_max_buffer_size(RECORDER_BUFFER)
             .subscriber_max_borrowed_samples(2)
             .enable_safe_overflow(true)
             .max_publishers(MAX_PLANT_PUBLISHERS)
@@ -925,8 +929,8 @@ impl ClientPorts {
     }
 
     /// A second subscriber on `sensors` with the largest buffer the service
-    /// allows (16): a recorder that reads a batch at
-    /// a time misses none of the samples as long as it keeps up.
+    /// allows ([`RECORDER_BUFFER`]): a recorder that reads a batch at a time
+    /// misses none of the samples as long as it keeps up on average.
     pub fn recorder_subscriber(&self) -> Result<Sub<SensorSample>, ServiceError> {
         self.node
             .service_builder(&service_name(&self.names.sensors)?)
@@ -934,7 +938,7 @@ impl ClientPorts {
             .open()
             .map_err(iox(format!("open {}", self.names.sensors)))?
             .subscriber_builder()
-            .buffer_size(MAX_BUFFER)
+            .buffer_size(RECORDER_BUFFER)
             .create()
             .map_err(iox("sensors recorder subscriber"))
     }

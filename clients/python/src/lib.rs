@@ -296,8 +296,9 @@ impl PlantClient {
     ///
     /// With `batch=N` (a recorder, for data work): NumPy structured arrays
     /// of N consecutive samples each (dtype `sample_dtype()`), the last one
-    /// shorter, read from a subscriber of its own that misses none as long
-    /// as the recorder keeps up; a gap in `step` means it did not.
+    /// shorter, read from a subscriber of its own (buffer 1024) that misses
+    /// none as long as the recorder keeps up on average; a gap in `step`
+    /// means it did not, and `recorder_missed` counts the samples lost.
     #[pyo3(signature = (timeout_s=5.0, batch=0))]
     fn samples(slf: Bound<'_, Self>, timeout_s: f64, batch: i64) -> PyResult<Py<PyAny>> {
         let py = slf.py();
@@ -410,6 +411,13 @@ impl PlantClient {
     /// Sample age when taken (now - the plant's publish time) at quantile `q` \[ns\].
     fn sample_age_ns(&self, q: f64) -> PyResult<u64> {
         quantile(self.inner.sample_age(), q)
+    }
+
+    /// Samples the recorder (`samples(batch=N)`) missed so far, from the
+    /// gaps in `step`: 0 when it kept up.
+    #[getter]
+    fn recorder_missed(&self) -> u64 {
+        self.inner.recorder_missed()
     }
 
     /// `"native"`: this backend.

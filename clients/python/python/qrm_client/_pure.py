@@ -7,7 +7,7 @@ import time
 import iceoryx2 as iox2
 
 from ._errors import NoPlant, NotOwner, Refused, TakenOver, Timeout
-from ._wire import (ALLOW_LOOSER, DAMPER_OWNER_RELAYED, DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, ROAD_OWNER_RELAYED, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PARAM_GET,
+from ._wire import (ALLOW_LOOSER, DAMPER_OWNER_RELAYED, DELAY_ROAD_SHIFT, ESTOP_REQUEST, FINAL, ROAD_OWNER_RELAYED, LOCKSTEP, OWNERSHIP_GRACE_SAMPLES, PARAM_GET, RECORDER_BUFFER,
                     PARAM_LIST, PARAM_SET, PROTOCOL_VERSION, TAKE_OVER, DamperCommandV2, ParamRequestV2, ParamResponseV2,
                     RoadCommandV2, SensorSampleV2, sample_dtype)
 
@@ -89,6 +89,7 @@ class PlantClient:
         self.sensors_service = sensors
         self.sensors = sensors.subscriber_builder().buffer_size(1).create()
         self.recorder = None
+        self.recorder_missed = 0  # samples the recorder skipped (gaps in step)
         # Publishers for the sources asked for now (a lockstep plant waits for
         # its external sources' publishers); the other one at its first send.
         self._services = {"damper": damper_svc, "road": road_svc}
@@ -145,8 +146,9 @@ class PlantClient:
 
         With `batch=N` (a recorder, for data work): NumPy structured arrays of N consecutive
         samples each (dtype `sample_dtype()`, fields as in SensorSampleV2), the last one shorter,
-        read from a subscriber of its own with the largest buffer (16), so none is skipped as long
-        as the recorder keeps up; a gap in `step` means it did not."""
+        read from a subscriber of its own with the largest buffer (RECORDER_BUFFER, 1024), so none
+        is skipped as long as the recorder keeps up on average; a gap in `step` means it did not,
+        and `recorder_missed` counts the samples lost."""
         if batch:
             yield from self._batches(batch, timeout_s)
             return
@@ -162,7 +164,7 @@ class PlantClient:
         if n < 1:
             raise ValueError(f"batch = {n} is not allowed: must be >= 1")
         if self.recorder is None:
-            self.recorder = self.sensors_service.subscriber_builder().buffer_size(16).create()
+            self.recorder = self.sensors_service.subscriber_builder().buffer_size(RECORDER_BUFFER).create()
         receive = self.recorder.receive
         size = ctypes.sizeof(SensorSampleV2)
         memmove = ctypes.memmove
@@ -185,6 +187,8 @@ class PlantClient:
                 if p.step == last and not p.flags & FINAL:
                     del p, s
                     continue
+                if last is not None and p.step > last + 1:
+                    self.recorder_missed += p.step - last - 1
                 last = p.step
                 memmove(base + i * size, ctypes.addressof(p), size)
                 done = bool(p.flags & FINAL)

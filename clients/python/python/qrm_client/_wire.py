@@ -6,6 +6,8 @@ import ctypes
 PROTOCOL_VERSION = 2
 # Samples a client waits after its first command to be shown as the source's owner.
 OWNERSHIP_GRACE_SAMPLES = 200
+# The largest subscriber buffer on qrm/<i>/sensors, a recorder's (qrm::ports::RECORDER_BUFFER).
+RECORDER_BUFFER = 1024
 CONTACT, SLIP, OVERRUN, FALLBACK, LIMIT, ESTOP, LOCKSTEP, FINAL, TUNED = (1 << i for i in range(9))
 # The owner is a relay (`qrm link`) for a client on another host: ownership
 # is then told by the applied command's seq (docs/protocol.md, "Across hosts").
