@@ -10,6 +10,7 @@ use std::time::Duration;
 mod common;
 
 use common::{check, instance, scratch, Proc};
+use qrm_bridge::flight_log::{FlightLogReader, NONE_NS};
 
 /// The tests of this file one at a time: each runs a plant, two links and
 /// clients, and two of them judge realtime figures on a 2-core machine.
@@ -133,11 +134,13 @@ fn lockstep_across_the_link_equals_the_local_lockstep_run_bit_for_bit() {
     );
     let mut ctl_args = law.to_vec();
     ctl_args.insert(0, "control");
+    // The controller waits on `tick` (the rig polls): the tick the link
+    // rings must follow the sample it brought in.
     ctl_args.extend_from_slice(&[
         "--instance",
         &inst,
         "--wait",
-        "poll",
+        "event",
         "--connect-timeout-s",
         "60",
     ]);
@@ -171,6 +174,23 @@ fn lockstep_across_the_link_equals_the_local_lockstep_run_bit_for_bit() {
     stop_link(link_b);
     assert_eq!(v["end"]["reason"], "completed", "{v}");
     assert_eq!(v["trajectory_rows"], v["steps_planned"]);
+    // No answer waited for the plant's repeat after the start (a tick that
+    // overtook its sample stalled an event-waiting client until then).
+    let log = FlightLogReader::open(&record.join("steps.qlog")).unwrap();
+    let repeated: Vec<u64> = log
+        .records()
+        .skip(1)
+        .filter(|r| {
+            [r.road_round_trip_ns, r.damper_round_trip_ns]
+                .iter()
+                .any(|&ns| ns != NONE_NS && ns >= 20_000_000)
+        })
+        .map(|r| r.step)
+        .collect();
+    assert!(
+        repeated.len() <= 3,
+        "steps answered only after a repeat: {repeated:?}"
+    );
     let remote = std::fs::read(record.join("trajectory.csv")).unwrap();
     assert_eq!(String::from_utf8_lossy(&remote).lines().count(), 5_001);
     assert!(

@@ -115,6 +115,7 @@ pub struct SourceIntake<T> {
     last_answers: Option<u64>,
     warned_version: bool,
     warned_foreign: bool,
+    warned_reopened: bool,
     warned_internal: bool,
 }
 
@@ -134,6 +135,7 @@ impl<T: Command> SourceIntake<T> {
             last_answers: None,
             warned_version: false,
             warned_foreign: false,
+            warned_reopened: false,
             warned_internal: false,
         }
     }
@@ -237,6 +239,24 @@ impl<T: Command> SourceIntake<T> {
 
     #[cold]
     fn foreign(&mut self, origin: u128, owner: u128) {
+        let pid = publisher_pid(origin);
+        if pid != 0 && pid == publisher_pid(owner) {
+            // One process, a second publisher: a relay (`qrm link`)
+            // reopening its bridge, not a second client. Its old port goes
+            // at once, and the owner check then releases the source.
+            self.counts.reopened_publisher += 1;
+            if !self.warned_reopened {
+                self.warned_reopened = true;
+                qrm_protocol::note!(
+                    "qrm plant: process {pid}, the {} source's owner, sends from a new publisher \
+                     (a `qrm link` reopening its bridge?); taken once the old one is gone \
+                     (counts.{}.reopened_publisher)",
+                    self.kind,
+                    self.kind
+                );
+            }
+            return;
+        }
         self.counts.foreign_publisher += 1;
         if !self.warned_foreign {
             self.warned_foreign = true;

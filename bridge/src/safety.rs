@@ -320,6 +320,10 @@ pub struct SourceCounts {
     pub from_the_future: u64,
     /// Dropped: from a second publisher while the first one is alive.
     pub foreign_publisher: u64,
+    /// Dropped, not a fault: from a new publisher of the owner's own process
+    /// while its old one still owned the source (a `qrm link` reopening its
+    /// bridge); the new one is taken once the old one is gone.
+    pub reopened_publisher: u64,
     /// Rejected: NaN or infinite values.
     pub non_finite: u64,
     /// First limit (stroke / torque) clamped.

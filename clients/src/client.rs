@@ -483,7 +483,10 @@ impl PlantClient {
             }
             match self.wait {
                 SampleWait::Event => {
-                    let left = Duration::from_nanos((deadline - now).min(50_000_000));
+                    // At least 1 µs: iceoryx2 turns the timeout into a
+                    // socket's SO_RCVTIMEO in whole µs, and 0 there means
+                    // no timeout at all (the wait would never end).
+                    let left = Duration::from_nanos((deadline - now).clamp(1_000, 50_000_000));
                     if let Some(tick) = &self.ports.tick {
                         let _ = tick.timed_wait(|_| {}, left);
                     }

@@ -56,6 +56,10 @@ pub const MAX_TICK_NOTIFIERS: usize = 4;
 /// The node name of every `qrm link` starts so: the plant flags an owner
 /// publishing under such a node as relayed.
 pub const LINK_NODE_PREFIX: &str = "qrm-link-";
+/// The event id a `qrm link` rings `tick` with on a client's host, after
+/// each sample it brings in (the plant's own ticks have id 0): the link's
+/// tick relay tells its own from a plant's by it.
+pub const LINK_TICK_EVENT: usize = 1;
 /// The name of the plant's publisher on `sensors` starts so.
 const PLANT_PUBLISHER_PREFIX: &str = "qrm-plant pid ";
 /// Clients allowed on `params`.

@@ -231,6 +231,12 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             };
             if now >= republish_at {
                 republish_at = now + LOCKSTEP_REPUBLISH_NS;
+                // A relay that remade its publisher (a `qrm link` reopening
+                // a bridge) sends the answer from a new one, refused while
+                // the old one is the owner: released here, not after the step.
+                if self.owners_check_due(now) {
+                    self.check_owners_alive(now);
+                }
                 self.republish();
             }
             if stop.load(Ordering::Relaxed) {

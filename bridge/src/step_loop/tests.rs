@@ -938,3 +938,75 @@ fn refused_requests_change_nothing_and_say_why() {
     // A GET after all that still finds the rover as it was.
     let _ = param_op::GET;
 }
+
+/// A relay (`qrm link`, process 4242) that remakes its damper publisher
+/// before sample 5, as a link reopening its bridge does: the old one
+/// ([`OLD_RELAY`]) is gone, the answers come from the new one.
+const OLD_RELAY: u128 = (4242 << 64) | 2;
+const NEW_RELAY: u128 = (4242 << 64) | 3;
+struct RemadeRelay {
+    samples: std::cell::RefCell<Vec<SensorSample>>,
+    damper: std::cell::RefCell<std::collections::VecDeque<(DamperCommand, u128)>>,
+}
+
+impl Transport for RemadeRelay {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        self.samples.borrow_mut().push(*s);
+        let origin = if s.step < 5 { OLD_RELAY } else { NEW_RELAY };
+        self.damper
+            .borrow_mut()
+            .push_back((torque(s, s.step + 1, 5.0), origin));
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        self.damper.borrow_mut().pop_front()
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        1
+    }
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
+        Some(4242)
+    }
+    fn publisher_connected(&self, origin: u128) -> bool {
+        let remade = self.samples.borrow().last().is_some_and(|s| s.step >= 5);
+        !(origin == OLD_RELAY && remade)
+    }
+    fn publisher_relayed(&self, _: u128) -> bool {
+        true
+    }
+}
+
+#[test]
+fn lockstep_takes_the_answer_of_a_relay_that_remade_its_publisher() {
+    let (plant, internal) = flat_plant();
+    let cfg = config(
+        Mode::Lockstep,
+        10,
+        Source::Internal,
+        Source::External,
+        OverrunPolicy::default(),
+    );
+    let clock = FakeClock::new(1_000_000_000);
+    let t = RemadeRelay {
+        samples: Default::default(),
+        damper: Default::default(),
+    };
+    let (out, rows) =
+        StepLoop::new(plant, internal, &cfg, &t, &clock, Vec::new()).run(&AtomicBool::new(false));
+    // The new publisher's first answer is refused while the old one owns the
+    // source; at the repeat the old one is found gone and released, and the
+    // answer to the copy is taken: one repeat, not a lockstep timeout.
+    assert_eq!(out.end, EndReason::Completed, "{:?}", out.end);
+    assert_eq!(rows.len(), 10);
+    assert_eq!(out.counts.samples_republished, 1);
+    let c = out.counts.damper;
+    assert_eq!((c.reopened_publisher, c.foreign_publisher), (1, 0), "{c:?}");
+    assert!(rows.iter().skip(1).all(|r| r.inputs[2] == 5.0));
+}

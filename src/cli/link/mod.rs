@@ -2,8 +2,8 @@
 //! iceoryx2's own link tunnel (`iceoryx2-link`, `iceoryx2-link-tunnel`,
 //! `iceoryx2-integrations-zenoh-link-carrier`).
 //!
-//! The tunnel relays the publish-subscribe and event services byte for byte
-//! and discovers them on both sides; this module only drives it, so that a
+//! The tunnel relays the publish-subscribe services byte for byte and
+//! discovers them on both sides; this module only drives it, so that a
 //! sample or a command crosses as soon as it exists rather than at the
 //! tunnel's 100 ms poll:
 //! - Zenoh arrivals wake the link (the carrier rings the link's own wake
@@ -15,7 +15,12 @@
 //!   a few µs, then yielding) until they come or `--answer-window-us`
 //!   (module `watch`); in lockstep, after it sends anything to the other
 //!   host, it polls its wake for the answer rather than sleep on it, for as
-//!   long (a wake-up on this VM costs tens of µs, a round trip ~100 µs).
+//!   long (a wake-up on this VM costs tens of µs, a round trip ~100 µs);
+//! - a lockstep sample brought in whose answer is late (a client slow to
+//!   start or descheduled past the window): the link looks again every
+//!   millisecond rather than wait for the plant's repeat 20 ms later;
+//! - `tick` is not relayed but rung on a client's host after each sample the
+//!   link brings in (a relayed tick could overtake its sample).
 //!
 //! Before anything is mirrored the link makes the instance's services here
 //! with the plant's own settings: the tunnel would make its mirrors with
@@ -48,18 +53,20 @@ pub use with_zenoh::{run, zenoh_config};
 
 #[cfg(feature = "zenoh")]
 mod with_zenoh {
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::Arc;
+    use std::sync::atomic::Ordering;
     use std::time::{Duration, Instant};
 
     use anyhow::{anyhow, Result};
+    use iceoryx2::port::event_id::EventId;
     use iceoryx2::port::listener::ListenerWaitError;
     use iceoryx2::prelude::*;
     use iceoryx2_integrations_zenoh_link_carrier::ZenohCarrier;
     use iceoryx2_link::Link;
     use iceoryx2_link_tunnel::Tunnel;
     use qrm_bridge::note;
-    use qrm_bridge::ports::{self, InstanceServices, ServiceNames, LINK_NODE_PREFIX};
+    use qrm_bridge::ports::{
+        self, InstanceServices, ServiceNames, LINK_NODE_PREFIX, LINK_TICK_EVENT,
+    };
     use zenoh::Wait;
 
     use super::status::Status;
@@ -68,10 +75,14 @@ mod with_zenoh {
 
     /// How long a wait for what answers spins before it yields each turn.
     const SPIN_BEFORE_YIELD: Duration = Duration::from_micros(5);
+    /// How often the link looks for a late lockstep answer.
+    const LATE_ANSWER_POLL: Duration = Duration::from_millis(1);
 
     /// A Zenoh configuration: `file` or Zenoh's default, with the endpoints
     /// of `--connect` and `--listen`. Named endpoints turn multicast
-    /// scouting off, so only the named peers are linked.
+    /// scouting off, so only the named peers are linked. Without a file, a
+    /// peer not there yet (or gone) is tried again after 100 ms, doubling to
+    /// 1 s, not Zenoh's 1 s doubling to 4 s: a lockstep plant waits for it.
     pub fn zenoh_config(
         file: Option<&std::path::Path>,
         connect: &[String],
@@ -80,7 +91,15 @@ mod with_zenoh {
         let mut c = match file {
             Some(p) => zenoh::Config::from_file(p)
                 .map_err(|e| anyhow!("--zenoh-config {}: {e}", p.display()))?,
-            None => zenoh::Config::default(),
+            None => {
+                let mut c = zenoh::Config::default();
+                c.insert_json5(
+                    "connect/retry",
+                    r#"{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }"#,
+                )
+                .map_err(|e| anyhow!("zenoh config: {e}"))?;
+                c
+            }
         };
         for (flag, key, endpoints) in [
             ("--connect", "connect/endpoints", connect),
@@ -122,38 +141,38 @@ mod with_zenoh {
             ZenohCarrier::open(session.clone()).map_err(|e| anyhow!("qrm link: Zenoh: {e}"))?;
         let iox = ports::iox_config();
         let node = ports::node(&format!("{LINK_NODE_PREFIX}{}", a.instance))?;
-        let _services = InstanceServices::open_or_create(&node, &names)?;
+        let services = InstanceServices::open_or_create(&node, &names)?;
+        // `tick` is not bridged but rung here, after each sample brought in:
+        // the tunnel relays each service on its own, and a tick that crossed
+        // ahead of its sample would leave a client waiting on events with no
+        // sample to read and no tick to come.
+        let tick = services
+            .tick
+            .notifier_builder()
+            .create()
+            .map_err(|e| anyhow!("qrm link: a notifier on {}: {e:?}", names.tick))?;
         let mirror_config = InstanceServices::mirror_config(iox);
-        let bridged: Vec<ServiceName> = [
-            &names.sensors,
-            &names.road,
-            &names.damper,
-            &names.stats,
-            &names.tick,
-        ]
-        .iter()
-        .map(|n| ServiceName::new(n).map_err(|e| anyhow!("service name {n}: {e:?}")))
-        .collect::<Result<_>>()?;
+        let bridged: Vec<ServiceName> = [&names.sensors, &names.road, &names.damper, &names.stats]
+            .iter()
+            .map(|n| ServiceName::new(n).map_err(|e| anyhow!("service name {n}: {e:?}")))
+            .collect::<Result<_>>()?;
         let admitted = bridged.clone();
         let mut link = Link::new(node, Tunnel::new(carrier, &mirror_config))
             .with_filter(move |name| admitted.contains(name));
         let listener = link
             .listener()
             .map_err(|e| anyhow!("qrm link: its wake event: {e}"))?;
-        let local_plant = Arc::new(AtomicBool::new(false));
         let ticks = {
             let wake_service = format!("link/wake/{}", link.node().id());
             let (instance, tick) = (a.instance.clone(), names.tick.clone());
-            let local_plant = local_plant.clone();
             std::thread::Builder::new()
                 .name("qrm-link-tick".into())
-                .spawn(move || {
-                    super::ticks::relay(&instance, &tick, &wake_service, &local_plant, stop)
-                })?
+                .spawn(move || super::ticks::relay(&instance, &tick, &wake_service, stop))?
         };
         note!(
             "qrm link: instance {} on Zenoh {zid}, iceoryx2 config {}; bridging sensors, cmd/road, \
-             cmd/damper, stats and tick (params, request-response, stays local to the plant's host)",
+             cmd/damper and stats, ringing tick after each sample brought in (params, \
+             request-response, stays local to the plant's host)",
             a.instance,
             ports::iox_config_source()
         );
@@ -169,7 +188,6 @@ mod with_zenoh {
                     status.discovery_failed(e);
                 }
                 watch.open_missing(link.node());
-                local_plant.store(watch.local_plant(), Ordering::Relaxed);
                 status.show(&link, &bridged, iox, a.verbose);
                 if a.verbose {
                     status.every_second();
@@ -179,7 +197,11 @@ mod with_zenoh {
             if let Err(e) = link.propagate() {
                 status.propagation_failed(e);
             }
-            match watch.look(link.node().id(), window) {
+            let look = watch.look(link.node().id(), window);
+            if watch.sample_came_in() {
+                let _ = tick.notify_with_custom_event_id(EventId::new(LINK_TICK_EVENT));
+            }
+            match look {
                 Look::Waiting(waited) => {
                     if waited > SPIN_BEFORE_YIELD {
                         std::thread::yield_now();
@@ -211,7 +233,14 @@ mod with_zenoh {
                     Err(_) => {}
                 }
             }
-            let left = next_discovery.saturating_duration_since(Instant::now());
+            let mut left = next_discovery.saturating_duration_since(Instant::now());
+            if watch.late_answer_due() {
+                left = left.min(LATE_ANSWER_POLL);
+            }
+            // At least 1 µs: the wait's timeout becomes a socket's
+            // SO_RCVTIMEO in whole µs, where 0 means never time out (a link
+            // that hung there, with discovery due, was seen).
+            left = left.max(Duration::from_micros(1));
             match listener.timed_wait(|_| {}, left) {
                 Ok(0) => {}
                 Ok(_) => status.counts.wakes += 1,

@@ -2,10 +2,11 @@
 //! arrivals only, and a sample published here would otherwise wait for the
 //! next of them. A thread listens on `tick` (an ipc event) and rings the
 //! link's own wake event (a thread-safe local one, which the tunnel names
-//! after the link's node), while a plant runs on this host. The name,
-//! `link/wake/<node id>`, is the tunnel's own (iceoryx2-link 0.10.0, pinned):
-//! a later version that renames it leaves the tick relay saying so, and
-//! samples cross on the next Zenoh arrival instead.
+//! after the link's node) for every tick but the link's own (event id
+//! [`LINK_TICK_EVENT`], rung on a client's host after each sample brought
+//! in). The name, `link/wake/<node id>`, is the tunnel's own (iceoryx2-link
+//! 0.10.0, pinned): a later version that renames it leaves the tick relay
+//! saying so, and samples cross on the next Zenoh arrival instead.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -14,19 +15,12 @@ use anyhow::{anyhow, Result};
 use iceoryx2::prelude::*;
 use iceoryx2::service::local_threadsafe;
 use qrm_bridge::note;
-use qrm_bridge::ports::{self, LINK_NODE_PREFIX};
+use qrm_bridge::ports::{self, LINK_NODE_PREFIX, LINK_TICK_EVENT};
 
-/// Relays `tick` to the wake event `wake_service` while `local_plant` says
-/// a plant runs here (on a client's host the link itself rings `tick`,
-/// relaying the plant's: no use waking it for that), until `stop`.
-pub(super) fn relay(
-    instance: &str,
-    tick: &str,
-    wake_service: &str,
-    local_plant: &AtomicBool,
-    stop: &AtomicBool,
-) {
-    if let Err(e) = run(instance, tick, wake_service, local_plant, stop) {
+/// Relays the ticks of `tick` not rung by a link to the wake event
+/// `wake_service`, until `stop`.
+pub(super) fn relay(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) {
+    if let Err(e) = run(instance, tick, wake_service, stop) {
         note!(
             "qrm link: the tick relay stopped ({e}); samples then cross on the next Zenoh \
              arrival or within {:?}",
@@ -35,13 +29,7 @@ pub(super) fn relay(
     }
 }
 
-fn run(
-    instance: &str,
-    tick: &str,
-    wake_service: &str,
-    local_plant: &AtomicBool,
-    stop: &AtomicBool,
-) -> Result<()> {
+fn run(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) -> Result<()> {
     let wake_node = NodeBuilder::new()
         .config(ports::iox_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
@@ -59,10 +47,6 @@ fn run(
     let tick_name = ServiceName::new(tick).map_err(|e| anyhow!("{e:?}"))?;
     let idle = Duration::from_millis(20);
     while !stop.load(Ordering::Relaxed) {
-        if !local_plant.load(Ordering::Relaxed) {
-            std::thread::sleep(idle);
-            continue;
-        }
         let Ok(svc) = node.service_builder(&tick_name).event().open() else {
             std::thread::sleep(idle);
             continue;
@@ -71,12 +55,17 @@ fn run(
             .listener_builder()
             .create()
             .map_err(|e| anyhow!("tick listener: {e:?}"))?;
-        while !stop.load(Ordering::Relaxed) && local_plant.load(Ordering::Relaxed) {
-            match listener.timed_wait(|_| {}, Duration::from_millis(100)) {
-                Ok(0) => {}
-                Ok(_) => {
+        while !stop.load(Ordering::Relaxed) {
+            let mut plant_ticked = false;
+            let woke = listener.timed_wait(
+                |a| plant_ticked |= a.id.as_value() != LINK_TICK_EVENT,
+                Duration::from_millis(100),
+            );
+            match woke {
+                Ok(_) if plant_ticked => {
                     let _ = wake.notify();
                 }
+                Ok(_) => {}
                 Err(_) => break,
             }
         }

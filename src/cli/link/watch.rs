@@ -12,7 +12,8 @@ use iceoryx2::prelude::*;
 use qrm_bridge::ports::{ServiceNames, Sub, MAX_BUFFER};
 use qrm_bridge::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample};
 
-/// A publisher here that has not sent for this long is not waited for.
+/// A publisher here that has not sent for this long is not waited for; a
+/// lockstep sample brought in is looked after for as long.
 const ACTIVE_FOR: Duration = Duration::from_secs(1);
 
 /// What one look at a service found.
@@ -114,6 +115,12 @@ pub(super) struct Watch {
     /// within a round trip, so the link polls for it rather than sleep
     /// (a wake-up costs more than the poll), until then.
     arrival_until: Option<Instant>,
+    /// The last look found a sample brought in from the plant's host.
+    sample_came_in: bool,
+    /// A lockstep sample was brought in: its answers may come after the
+    /// window (a client starting, or descheduled), and the plant repeats it
+    /// only every 20 ms, so the link keeps looking, slowly, until then.
+    late_answer_until: Option<Instant>,
 }
 
 /// The outcome of one look.
@@ -140,6 +147,8 @@ impl Watch {
             since: now,
             until: now,
             arrival_until: None,
+            sample_came_in: false,
+            late_answer_until: None,
         }
     }
 
@@ -149,11 +158,6 @@ impl Watch {
         self.damper.open_missing(node);
     }
 
-    /// A plant on this host has published lately.
-    pub(super) fn local_plant(&self) -> bool {
-        self.sensors.active(Instant::now())
-    }
-
     /// Looks at every service, after the link has propagated: what it brought
     /// in may start a wait of `window`.
     pub(super) fn look(&mut self, link: &UniqueNodeId, window: Duration) -> Look {
@@ -161,8 +165,16 @@ impl Watch {
         let sensors = self.sensors.take(link, now);
         let road = self.road.take(link, now);
         let damper = self.damper.take(link, now);
+        self.sample_came_in = sensors.relayed;
         // A sample came from the plant's host: the clients here answer it.
         if sensors.relayed {
+            if self
+                .sensors
+                .newest
+                .is_some_and(|s| s.flags & sensor_flags::LOCKSTEP != 0)
+            {
+                self.late_answer_until = Some(now + ACTIVE_FOR);
+            }
             let (r, d) = (self.road.active(now), self.damper.active(now));
             if r || d {
                 self.start(Expect::Answers { road: r, damper: d }, now, window);
@@ -209,6 +221,25 @@ impl Watch {
                     self.waiting(now)
                 }
             }
+        }
+    }
+
+    /// The last look found a sample brought in from the plant's host (now
+    /// readable here: time to ring `tick`).
+    pub(super) fn sample_came_in(&self) -> bool {
+        self.sample_came_in
+    }
+
+    /// Lockstep: a sample brought in lately may still be waiting for its
+    /// answers here (look every millisecond).
+    pub(super) fn late_answer_due(&mut self) -> bool {
+        match self.late_answer_until {
+            Some(t) if Instant::now() < t => true,
+            Some(_) => {
+                self.late_answer_until = None;
+                false
+            }
+            None => false,
         }
     }
 
