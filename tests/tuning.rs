@@ -333,3 +333,34 @@ fn a_delay_profile_resimulation_of_a_tuned_realtime_run_is_bit_exact() {
         "{tuning}"
     );
 }
+
+/// A run shortened by `--duration-s` says which of its scenario's `[[tune]]`
+/// changes it will not reach, and applies the ones it does.
+#[test]
+fn a_shortened_run_names_the_tune_changes_it_will_not_apply() {
+    let inst = instance("tune-beyond");
+    let out = qrm(&[
+        "plant",
+        "--scenario",
+        "config/scenarios/tuning_steps.toml",
+        "--instance",
+        &inst,
+        "--mode",
+        "lockstep",
+        "--duration-s",
+        "3",
+        "--json",
+        "--no-plots",
+    ]);
+    let stdout = check(&out, "plant");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("3 of the scenario's [[tune]] changes will not be applied")
+            && err.contains("tune[1] at_s = 4")
+            && err.contains("tune[2] at_s = 6")
+            && !err.contains("tune[0]"),
+        "{err}"
+    );
+    let v: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    assert_eq!(v["counts"]["tuning"]["applied"], 1, "{v}");
+}

@@ -490,6 +490,26 @@ impl RunFolder {
     }
 }
 
+/// A `[[tune]]` change at or after the run's last step (the run shortened
+/// by `--duration-s`) is never applied: said, not silently dropped.
+fn note_tune_beyond_the_end(scenario: &Scenario, steps: u64) {
+    let beyond: Vec<String> = scenario
+        .tune
+        .iter()
+        .filter(|e| e.at_step >= steps)
+        .map(|e| format!("tune[{}] at_s = {} ({})", e.table, e.at_s, e.name))
+        .collect();
+    if !beyond.is_empty() {
+        crate::note!(
+            "qrm plant: the run ends at {} s, so {} of the scenario's [[tune]] changes will not be \
+             applied: {}",
+            steps as f64 * scenario.dt_ns as f64 * 1e-9,
+            beyond.len(),
+            beyond.join(", ")
+        );
+    }
+}
+
 /// Runs the plant service once.
 pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let cfg = &opts.config;
@@ -513,6 +533,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         Some(dir) => Schedule::from_log(&FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?)?,
         None => {
             let start = Settings::at_start(&opts.params, &scenario.controller, &run_cfg);
+            note_tune_beyond_the_end(&scenario, steps);
             Schedule::for_scenario(&scenario.tune, &start, &setup.plant)?
         }
     };
