@@ -70,12 +70,16 @@ pub enum Command {
 /// `qrm link`.
 #[derive(Debug, Args)]
 pub struct LinkArgs {
-    /// The instance whose services (sensors, cmd/road, cmd/damper, stats,
-    /// tick) are bridged; `params` (request-response) is not relayed by
-    /// iceoryx2 0.10's link and stays local to the plant's host.
+    /// The instance whose services (sensors, cmd/road, cmd/damper, stats)
+    /// are bridged, `tick` rung after each sample brought in; `params`
+    /// (request-response) is not relayed by iceoryx2 0.10's link and stays
+    /// local to the plant's host.
     #[arg(long)]
     pub instance: String,
-    /// A Zenoh configuration file (JSON5); --connect and --listen are added to it.
+    /// A Zenoh configuration file (JSON5), taken as it is; --connect and
+    /// --listen are added to it. Without one: Zenoh's defaults, its
+    /// low-latency transport (both peers must use it) and a reconnect after
+    /// 100 ms doubling to 1 s.
     #[arg(long, value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
     /// A Zenoh endpoint to connect to, e.g. tcp/192.168.1.10:7447 (repeatable).

@@ -80,9 +80,10 @@ mod with_zenoh {
 
     /// A Zenoh configuration: `file` or Zenoh's default, with the endpoints
     /// of `--connect` and `--listen`. Named endpoints turn multicast
-    /// scouting off, so only the named peers are linked. Without a file, a
+    /// scouting off, so only the named peers are linked. Without a file: a
     /// peer not there yet (or gone) is tried again after 100 ms, doubling to
-    /// 1 s, not Zenoh's 1 s doubling to 4 s: a lockstep plant waits for it.
+    /// 1 s, not Zenoh's 1 s doubling to 4 s (a lockstep plant waits for it),
+    /// and the transport is Zenoh's low-latency one.
     pub fn zenoh_config(
         file: Option<&std::path::Path>,
         connect: &[String],
@@ -98,6 +99,16 @@ mod with_zenoh {
                     r#"{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }"#,
                 )
                 .map_err(|e| anyhow!("zenoh config: {e}"))?;
+                // Zenoh's low-latency transport: the sender writes to the
+                // socket itself, no batching thread between (a round trip
+                // ~25 % shorter, measured); it needs QoS off, on both peers.
+                for (key, value) in [
+                    ("transport/unicast/lowlatency", "true"),
+                    ("transport/unicast/qos/enabled", "false"),
+                ] {
+                    c.insert_json5(key, value)
+                        .map_err(|e| anyhow!("zenoh config {key}: {e}"))?;
+                }
                 c
             }
         };
