@@ -233,26 +233,12 @@ impl Watch {
     /// Lockstep: a sample brought in lately may still be waiting for its
     /// answers here (look every millisecond).
     pub(super) fn late_answer_due(&mut self) -> bool {
-        match self.late_answer_until {
-            Some(t) if Instant::now() < t => true,
-            Some(_) => {
-                self.late_answer_until = None;
-                false
-            }
-            None => false,
-        }
+        still_due(&mut self.late_answer_until)
     }
 
     /// Lockstep: an answer from the other host is due (poll for it).
     pub(super) fn arrival_due(&mut self) -> bool {
-        match self.arrival_until {
-            Some(t) if Instant::now() < t => true,
-            Some(_) => {
-                self.arrival_until = None;
-                false
-            }
-            None => false,
-        }
+        still_due(&mut self.arrival_until)
     }
 
     /// What was due from the other host came.
@@ -273,5 +259,17 @@ impl Watch {
         } else {
             Look::Waiting(now - self.since)
         }
+    }
+}
+
+/// A deadline not reached yet; one that passed is cleared.
+fn still_due(until: &mut Option<Instant>) -> bool {
+    match *until {
+        Some(t) if Instant::now() < t => true,
+        Some(_) => {
+            *until = None;
+            false
+        }
+        None => false,
     }
 }
