@@ -186,11 +186,12 @@ fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
         &libdir,
     );
     let inst = common::instance("ctune");
+    // Long enough for a loaded machine; stopped once the tuner is done.
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
         "--duration-s",
-        "2",
+        "60",
         "--record",
         dir.join("run").to_str().unwrap(),
     ]);
@@ -199,7 +200,12 @@ fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
         .output()
         .unwrap();
     let text = String::from_utf8_lossy(&out.stdout);
-    assert_eq!(out.status.code(), Some(1), "{text}");
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     assert!(
         text.contains("c_s_nm_rad = 12000 N m/rad (was 10000) from step"),
         "{text}"
@@ -208,6 +214,7 @@ fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
         text.contains("refused m_c_kg: Refusal::NotTunable"),
         "{text}"
     );
+    common::signal(plant.pid(), 15);
     common::check(&plant.finish(std::time::Duration::from_secs(30)), "plant");
     let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
     assert_eq!(tuning.lines().count(), 2, "{tuning}");
