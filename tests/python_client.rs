@@ -561,11 +561,12 @@ fn a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would() {
 fn both_python_backends_tune_a_running_plant_and_raise_refusals() {
     let dir = scratch("py-tuner");
     let inst = instance("pytuner");
+    // Long enough for a loaded machine; stopped once both tuners are done.
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
         "--duration-s",
-        "3",
+        "60",
         "--record",
         dir.join("run").to_str().unwrap(),
     ]);
@@ -600,6 +601,7 @@ fn both_python_backends_tune_a_running_plant_and_raise_refusals() {
             "{text}"
         );
     }
+    common::signal(plant.pid(), 15);
     check(&plant.finish(Duration::from_secs(30)), "plant");
     let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
     assert!(
