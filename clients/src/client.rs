@@ -6,7 +6,7 @@ use hdrhistogram::Histogram;
 use qrm_plant::State;
 use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
 use qrm_protocol::histogram::HIGHEST_NS;
-use qrm_protocol::ports::{ClientPorts, Pub, ServiceError, Sub};
+use qrm_protocol::ports::{listener_timeout, ClientPorts, Pub, ServiceError, Sub};
 use qrm_protocol::wire::{
     command_flags, sensor_flags, DamperCommand, RoadCommand, SensorSample, OWNERSHIP_GRACE_SAMPLES,
     PROTOCOL_VERSION,
@@ -483,12 +483,9 @@ impl PlantClient {
             }
             match self.wait {
                 SampleWait::Event => {
-                    // At least 1 µs: iceoryx2 turns the timeout into a
-                    // socket's SO_RCVTIMEO in whole µs, and 0 there means
-                    // no timeout at all (the wait would never end).
-                    let left = Duration::from_nanos((deadline - now).clamp(1_000, 50_000_000));
+                    let left = Duration::from_nanos((deadline - now).min(50_000_000));
                     if let Some(tick) = &self.ports.tick {
-                        let _ = tick.timed_wait(|_| {}, left);
+                        let _ = tick.timed_wait(|_| {}, listener_timeout(left));
                     }
                 }
                 _ => {

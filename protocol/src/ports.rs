@@ -412,6 +412,14 @@ impl PlantPorts {
     }
 }
 
+/// `timeout` as a listener's `timed_wait` must get it: at least 1 µs.
+/// iceoryx2 turns it into a socket's `SO_RCVTIMEO` in whole µs, where 0
+/// means no timeout at all: a wait of less than 1 µs would never end (a
+/// `qrm link` was seen hung so, with its discovery due).
+pub fn listener_timeout(timeout: std::time::Duration) -> std::time::Duration {
+    timeout.max(std::time::Duration::from_micros(1))
+}
+
 /// Node `id` is a `qrm link`'s (its name starts with [`LINK_NODE_PREFIX`]).
 fn node_is_link(id: &UniqueNodeId) -> bool {
     use iceoryx2::node::NodeView;

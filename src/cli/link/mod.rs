@@ -94,15 +94,14 @@ mod with_zenoh {
                 .map_err(|e| anyhow!("--zenoh-config {}: {e}", p.display()))?,
             None => {
                 let mut c = zenoh::Config::default();
-                c.insert_json5(
-                    "connect/retry",
-                    r#"{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }"#,
-                )
-                .map_err(|e| anyhow!("zenoh config: {e}"))?;
                 // Zenoh's low-latency transport: the sender writes to the
                 // socket itself, no batching thread between (a round trip
                 // ~25 % shorter, measured); it needs QoS off, on both peers.
                 for (key, value) in [
+                    (
+                        "connect/retry",
+                        "{ period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2 }",
+                    ),
                     ("transport/unicast/lowlatency", "true"),
                     ("transport/unicast/qos/enabled", "false"),
                 ] {
@@ -248,11 +247,7 @@ mod with_zenoh {
             if watch.late_answer_due() {
                 left = left.min(LATE_ANSWER_POLL);
             }
-            // At least 1 µs: the wait's timeout becomes a socket's
-            // SO_RCVTIMEO in whole µs, where 0 means never time out (a link
-            // that hung there, with discovery due, was seen).
-            left = left.max(Duration::from_micros(1));
-            match listener.timed_wait(|_| {}, left) {
+            match listener.timed_wait(|_| {}, ports::listener_timeout(left)) {
                 Ok(0) => {}
                 Ok(_) => status.counts.wakes += 1,
                 // A signal: the loop looks at the stop flag.

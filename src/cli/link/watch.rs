@@ -165,14 +165,14 @@ impl Watch {
         let sensors = self.sensors.take(link, now);
         let road = self.road.take(link, now);
         let damper = self.damper.take(link, now);
+        let lockstep = self
+            .sensors
+            .newest
+            .is_some_and(|s| s.flags & sensor_flags::LOCKSTEP != 0);
         self.sample_came_in = sensors.relayed;
         // A sample came from the plant's host: the clients here answer it.
         if sensors.relayed {
-            if self
-                .sensors
-                .newest
-                .is_some_and(|s| s.flags & sensor_flags::LOCKSTEP != 0)
-            {
+            if lockstep {
                 self.late_answer_until = Some(now + ACTIVE_FOR);
             }
             let (r, d) = (self.road.active(now), self.damper.active(now));
@@ -191,10 +191,6 @@ impl Watch {
             self.start(Expect::Sample, now, window);
         }
         let local = sensors.local || road.local || damper.local;
-        let lockstep = self
-            .sensors
-            .newest
-            .is_some_and(|s| s.flags & sensor_flags::LOCKSTEP != 0);
         if local && lockstep {
             self.arrival_until = Some(now + window);
         }
