@@ -207,11 +207,16 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
                 .iter()
                 .find(|c| c["topic"] == topic)
                 .unwrap_or_else(|| panic!("the layout's {topic} is not advertised"));
-            let first = field.split('.').next().unwrap();
-            assert!(
-                first.is_empty() || c["schema"]["properties"][first].is_object(),
-                "the layout plots {path}, not in {topic}'s schema"
-            );
+            // Every step of the path, down to a leaf with its own type (a
+            // viewer types a field from the schema alone).
+            let mut at = &c["schema"];
+            for name in field.split('.').filter(|n| !n.is_empty()) {
+                at = &at["properties"][name];
+                assert!(
+                    at.is_object() && at["type"].is_string(),
+                    "the layout plots {path}, not typed in {topic}'s schema"
+                );
+            }
             plotted += 1;
         }
     }

@@ -21,7 +21,7 @@ impl FieldError {
     pub fn new(field: impl Into<String>, value: f64, allowed: impl Into<String>) -> Self {
         FieldError {
             field: field.into(),
-            value: value.to_string(),
+            value: show_number(value),
             allowed: allowed.into(),
         }
     }
@@ -57,6 +57,17 @@ impl fmt::Display for FieldError {
 }
 
 impl std::error::Error for FieldError {}
+
+/// A number as a user reads it in an error: `1e-300` or `2.5e12` rather than
+/// hundreds of digits, plain decimals (`0.8`, `-5000`) in between.
+pub fn show_number(v: f64) -> String {
+    let a = v.abs();
+    if a != 0.0 && a.is_finite() && !(1e-4..1e6).contains(&a) {
+        format!("{v:e}")
+    } else {
+        v.to_string()
+    }
+}
 
 /// Checks that `v` is finite and > 0.
 pub fn positive(field: &str, v: f64) -> Result<f64, FieldError> {
@@ -95,5 +106,26 @@ pub fn in_range(field: &str, v: f64, lo: f64, hi: f64) -> Result<f64, FieldError
             v,
             format!("finite and in [{lo}, {hi}]"),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn extreme_numbers_are_shown_in_scientific_notation() {
+        assert_eq!(show_number(1e-300), "1e-300");
+        assert_eq!(show_number(-2.5e12), "-2.5e12");
+        assert_eq!(show_number(0.8), "0.8");
+        assert_eq!(show_number(-5000.0), "-5000");
+        assert_eq!(show_number(0.0), "0");
+        assert_eq!(show_number(f64::NAN), "NaN");
+        assert_eq!(show_number(f64::INFINITY), "inf");
+        let e = FieldError::new("theta_w_kg_m2", 1e-300, "finite and in [1e-5, 1e5]");
+        assert_eq!(
+            e.to_string(),
+            "field `theta_w_kg_m2` = 1e-300 is not allowed: must be finite and in [1e-5, 1e5]"
+        );
     }
 }

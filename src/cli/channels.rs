@@ -78,7 +78,7 @@ pub struct Topic {
 }
 
 const COMMON: [(&str, &str, &str); 2] = [
-    ("step", "integer", "step index k"),
+    ("step", "integer", "step index k (>= 0)"),
     ("t_s", "number", "sim time k dt [s]"),
 ];
 
@@ -148,7 +148,12 @@ pub const LATENCY_TOPIC: &str = "/qrm/latency";
 pub fn schema(t: &Topic) -> Vec<u8> {
     let mut props = Map::new();
     for (name, ty, about) in COMMON.iter().chain(t.fields.iter()) {
-        props.insert(name.to_string(), json!({"type": ty, "description": about}));
+        let mut field = json!({"type": ty, "description": about});
+        if *ty == "integer" {
+            // Every integer here is a count: the viewers then type it unsigned.
+            field["minimum"] = json!(0);
+        }
+        props.insert(name.to_string(), field);
     }
     serde_json::to_vec(&json!({
         "title": t.schema_name,
@@ -160,13 +165,10 @@ pub fn schema(t: &Topic) -> Vec<u8> {
 
 /// The JSON schema of the latency topic.
 pub fn latency_schema() -> Vec<u8> {
-    let summary = json!({
-        "type": "object",
-        "properties": {
-            "count": {"type": "integer"},
-            "p50": {"type": "number"}, "p90": {"type": "number"}, "p99": {"type": "number"},
-            "p99_9": {"type": "number"}, "max": {"type": "number"}
-        }
+    let percentiles = json!({
+        "count": {"type": "integer", "minimum": 0},
+        "p50": {"type": "number"}, "p90": {"type": "number"}, "p99": {"type": "number"},
+        "p99_9": {"type": "number"}, "max": {"type": "number"}
     });
     let mut props = Map::new();
     for (k, about) in [
@@ -180,9 +182,16 @@ pub fn latency_schema() -> Vec<u8> {
         props.insert(k.into(), json!({"type": "number", "description": about}));
     }
     for name in HISTOGRAM_NAMES {
+        // Spelled out per histogram: Foxglove's and Lichtblick's schema
+        // parsers take a nested object only with its own `type` and
+        // `properties` (no `allOf` or `$ref`).
         props.insert(
             name.to_string(),
-            json!({"description": format!("{name}: percentiles in the histogram's unit (ns or steps)"), "allOf": [summary]}),
+            json!({
+                "type": "object",
+                "description": format!("{name}: percentiles in the histogram's unit (ns or steps)"),
+                "properties": percentiles,
+            }),
         );
     }
     serde_json::to_vec(&json!({"title": "qrm.Latency", "type": "object", "properties": props}))
@@ -248,4 +257,43 @@ pub fn latency_message(
         );
     }
     serde_json::to_vec(&Value::Object(m)).unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The rules of Foxglove's and Lichtblick's JSON-schema parser
+    /// (`parseJsonSchema`): an object has `"type": "object"`, and every
+    /// property a type it knows; a nested object follows the same rules.
+    fn check_viewer_schema(schema: &Value, path: &str) {
+        assert_eq!(schema["type"], "object", "{path}: not an object schema");
+        let props = schema["properties"].as_object().expect("properties");
+        assert!(!props.is_empty(), "{path}: no properties");
+        for (name, field) in props {
+            let at = format!("{path}.{name}");
+            match field["type"].as_str() {
+                Some("object") => check_viewer_schema(field, &at),
+                Some("integer") => assert!(
+                    field["minimum"].as_f64().is_some_and(|m| m >= 0.0),
+                    "{at}: an integer without minimum 0 is int32 in the viewer"
+                ),
+                Some("number" | "boolean" | "string") => {}
+                other => panic!("{at}: type {other:?} is not one the viewers parse"),
+            }
+        }
+    }
+
+    #[test]
+    fn every_schema_is_one_the_viewers_parse() {
+        for t in &STEP_TOPICS {
+            let s: Value = serde_json::from_slice(&schema(t)).unwrap();
+            check_viewer_schema(&s, t.topic);
+        }
+        let s: Value = serde_json::from_slice(&latency_schema()).unwrap();
+        check_viewer_schema(&s, LATENCY_TOPIC);
+        for name in HISTOGRAM_NAMES {
+            assert_eq!(s["properties"][name]["properties"]["p99"]["type"], "number");
+        }
+    }
 }

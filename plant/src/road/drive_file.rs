@@ -9,16 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use super::RoadSample;
-
-/// A plate trace.
-/// A number as a person reads it: 1e300, not 301 digits.
-fn show(v: f64) -> String {
-    if v.abs() >= 1e6 {
-        format!("{v:e}")
-    } else {
-        v.to_string()
-    }
-}
+use crate::error::show_number as show;
 
 /// Largest |u_m| a drive file may hold \[m\].
 pub const MAX_ABS_U_M: f64 = 1.0;
