@@ -523,7 +523,7 @@ fn a_rover_the_integrator_cannot_step_is_refused_with_the_numbers() {
         out.to_str().unwrap(),
     ]);
     assert!(
-        err.contains("theta_w_kg_m2") && err.contains("[1e-5, 1e5]"),
+        err.contains("`theta_w_kg_m2` = 1e-300 is not allowed") && err.contains("[1e-5, 1e5]"),
         "{err}"
     );
 }
