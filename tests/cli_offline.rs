@@ -448,6 +448,52 @@ fn simulate_out_dash_writes_the_csv_to_standard_output() {
     assert!(String::from_utf8_lossy(&out.stderr).contains("Ride metrics"));
 }
 
+#[test]
+fn simulate_duration_s_runs_the_scenario_shorter_as_the_plant_does() {
+    let dir = scratch("duration");
+    let sc = "config/scenarios/demo.toml";
+    let (full, short) = (dir.join("full.csv"), dir.join("short.csv"));
+    ok(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--out",
+        full.to_str().unwrap(),
+    ]);
+    let json = ok(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--out",
+        short.to_str().unwrap(),
+        "--duration-s",
+        "2",
+        "--json",
+    ]);
+    // The first 2 000 steps of the 5 s run, byte for byte (header + rows).
+    let full = std::fs::read_to_string(&full).unwrap();
+    let prefix: String = full.split_inclusive('\n').take(2001).collect();
+    assert_eq!(std::fs::read_to_string(&short).unwrap(), prefix);
+    // The ride window (1 .. 5 s in the scenario) cut to the run.
+    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    assert_eq!(v["steps"], 2000, "{v}");
+    assert_eq!(v["metrics"]["window_start_s"], 1.0, "{v}");
+    assert_eq!(v["metrics"]["window_end_s"], 2.0, "{v}");
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--out",
+        short.to_str().unwrap(),
+        "--duration-s",
+        "0.0005",
+    ]);
+    assert!(
+        err.contains("--duration-s") && err.contains("whole number (>= 1) of dt_s = 0.001 s"),
+        "{err}"
+    );
+}
+
 extern "C" {
     #[link_name = "geteuid"]
     fn libc_geteuid() -> u32;

@@ -321,7 +321,7 @@ fn inputs_applied(cfg: &PlantConfig, scenario: &Scenario) -> &'static str {
 /// The ride-metric window cut to the run's length (`--duration-s` may be
 /// shorter than the scenario); a run that ends before the window starts is
 /// measured whole. `summary.json` `ride` records the window used.
-fn window_within((start, end): (f64, f64), run_s: f64) -> (f64, f64) {
+pub fn window_within((start, end): (f64, f64), run_s: f64) -> (f64, f64) {
     let end = end.min(run_s);
     (if start < end { start } else { 0.0 }, end)
 }
@@ -491,8 +491,8 @@ impl RunFolder {
 }
 
 /// A `[[tune]]` change at or after the run's last step (the run shortened
-/// by `--duration-s`) is never applied: said, not silently dropped.
-fn note_tune_beyond_the_end(scenario: &Scenario, steps: u64) {
+/// by `--duration-s`) is never applied: said (by `who`), not silently dropped.
+pub fn note_tune_beyond_the_end(who: &str, scenario: &Scenario, steps: u64) {
     let beyond: Vec<String> = scenario
         .tune
         .iter()
@@ -501,7 +501,7 @@ fn note_tune_beyond_the_end(scenario: &Scenario, steps: u64) {
         .collect();
     if !beyond.is_empty() {
         crate::note!(
-            "qrm plant: the run ends at {} s, so {} of the scenario's [[tune]] changes will not be \
+            "{who}: the run ends at {} s, so {} of the scenario's [[tune]] changes will not be \
              applied: {}",
             steps as f64 * scenario.dt_ns as f64 * 1e-9,
             beyond.len(),
@@ -533,7 +533,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         Some(dir) => Schedule::from_log(&FlightLogReader::open(&dir.join(flight_log::FILE_NAME))?)?,
         None => {
             let start = Settings::at_start(&opts.params, &scenario.controller, &run_cfg);
-            note_tune_beyond_the_end(&scenario, steps);
+            note_tune_beyond_the_end("qrm plant", &scenario, steps);
             Schedule::for_scenario(&scenario.tune, &start, &setup.plant)?
         }
     };

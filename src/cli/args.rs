@@ -662,6 +662,10 @@ pub struct SimulateArgs {
     /// Step [s], overriding the scenario's dt_s (a whole number of ns).
     #[arg(long, value_name = "S")]
     pub dt: Option<f64>,
+    /// Run length [s], overriding the scenario's duration_s (a whole number
+    /// of steps): the offline twin of `qrm plant --duration-s`.
+    #[arg(long, value_name = "S")]
+    pub duration_s: Option<f64>,
     /// Integrator, overriding the scenario's.
     #[arg(long, value_parser = parse_integrator)]
     pub integrator: Option<IntegratorKind>,

@@ -9,6 +9,7 @@ use qrm_bridge::export::{trajectory_to, write_trajectory};
 use qrm_bridge::flight_log::{
     FlightLog, FlightLogReader, LogHeader, LogRecord, RunIdentity, StepSink,
 };
+use qrm_bridge::plant_service::{note_tune_beyond_the_end, window_within};
 use qrm_bridge::run_folder::{check_output, OutputKind};
 use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
 use qrm_bridge::tuning::{Schedule, Settings};
@@ -53,7 +54,14 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
     // into a flight log beside the output; the CSV is made from it after the last step.
     let setup = Setup::new(p, &scenario).context("cannot start the simulation")?;
     let eq = setup.equilibrium;
-    let steps = scenario.steps;
+    let steps = match a.duration_s {
+        Some(d) => qrm_plant::scenario::steps_in(d, scenario.dt_ns).context("--duration-s")?,
+        None => scenario.steps,
+    };
+    // As `qrm plant --duration-s`: the ride window cut to the run, and the
+    // scenario's changes past its end named.
+    let window_s = window_within(scenario.metrics_window_s, steps as f64 * scenario.dt_s());
+    note_tune_beyond_the_end("qrm simulate", &scenario, steps);
     let log_path = if to_stdout {
         temp_path(&std::env::temp_dir().join("qrm-simulate.qlog"))
     } else {
@@ -98,7 +106,7 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
     let written = log.finish().map_err(anyhow::Error::from).and_then(|_| {
         let reader = FlightLogReader::open(&log_path)?;
         let mut sink = Sink {
-            metrics: RideMetrics::new(scenario.metrics_window_s, scenario.dt_s(), p.a, &eq),
+            metrics: RideMetrics::new(window_s, scenario.dt_s(), p.a, &eq),
             series: plot_series(),
             stride: (steps / 20_000).max(1),
             z_st_m: eq.z_st_m,
