@@ -453,41 +453,30 @@ fn simulate_duration_s_runs_the_scenario_shorter_as_the_plant_does() {
     let dir = scratch("duration");
     let sc = "config/scenarios/demo.toml";
     let (full, short) = (dir.join("full.csv"), dir.join("short.csv"));
-    ok(&[
-        "simulate",
-        "--scenario",
-        sc,
-        "--out",
-        full.to_str().unwrap(),
-    ]);
-    let json = ok(&[
-        "simulate",
-        "--scenario",
-        sc,
-        "--out",
-        short.to_str().unwrap(),
-        "--duration-s",
-        "2",
-        "--json",
-    ]);
+    let simulate = |out: &Path, extra: &[&'static str]| {
+        let mut args = vec!["simulate", "--scenario", sc, "--out", out.to_str().unwrap()];
+        args.extend_from_slice(extra);
+        qrm(&args)
+    };
+    assert!(simulate(&full, &[]).status.success());
+    let out = simulate(&short, &["--duration-s", "2", "--json"]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     // The first 2 000 steps of the 5 s run, byte for byte (header + rows).
     let full = std::fs::read_to_string(&full).unwrap();
     let prefix: String = full.split_inclusive('\n').take(2001).collect();
     assert_eq!(std::fs::read_to_string(&short).unwrap(), prefix);
     // The ride window (1 .. 5 s in the scenario) cut to the run.
-    let v: serde_json::Value = serde_json::from_str(&json).unwrap();
+    let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["steps"], 2000, "{v}");
     assert_eq!(v["metrics"]["window_start_s"], 1.0, "{v}");
     assert_eq!(v["metrics"]["window_end_s"], 2.0, "{v}");
-    let err = fails(&[
-        "simulate",
-        "--scenario",
-        sc,
-        "--out",
-        short.to_str().unwrap(),
-        "--duration-s",
-        "0.0005",
-    ]);
+    let out = simulate(&short, &["--duration-s", "0.0005"]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         err.contains("--duration-s") && err.contains("whole number (>= 1) of dt_s = 0.001 s"),
         "{err}"
