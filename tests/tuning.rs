@@ -190,6 +190,14 @@ fn refused_requests_say_why_and_change_nothing() {
     let out = qrm(&["set", "--instance", &inst, "c_s=-3"]);
     assert_eq!(out.status.code(), Some(1));
     assert!(String::from_utf8_lossy(&out.stderr).contains("Refusal::OutOfRange"));
+    // An absurd value is shown as typed, not as 300 digits.
+    let out = qrm(&["set", "--instance", &inst, "c_s=1e-300"]);
+    assert_eq!(out.status.code(), Some(1));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("refused: c_s=1e-300: Refusal::OutOfRange: c_s_nm_rad = 1e-300 N m/rad"),
+        "{err}"
+    );
     let got = check(&qrm(&["get", "--instance", &inst, "c_s"]), "get");
     assert!(got.contains("c_s_nm_rad") && got.contains("10000"), "{got}");
     check(&plant.finish(Duration::from_secs(30)), "plant");
@@ -198,7 +206,7 @@ fn refused_requests_say_why_and_change_nothing() {
             .unwrap();
     assert_eq!(summary["end"]["reason"], "completed");
     assert_eq!(summary["steps"], 2000);
-    assert_eq!(summary["counts"]["tuning"]["refused"], 9);
+    assert_eq!(summary["counts"]["tuning"]["refused"], 10);
     assert_eq!(summary["counts"]["tuning"]["applied"], 0);
     assert!(!record.join("tuning.csv").exists());
     // Nothing applied: the run is the offline one.

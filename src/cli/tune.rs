@@ -4,7 +4,9 @@ use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
 use qrm_bridge::params::{param_flags, param_status, ParamRequest, ParamResponse};
+use qrm_bridge::tuning::with_unit;
 use qrm_clients::Tuner;
+use qrm_plant::error::show_number;
 use serde_json::json;
 
 fn timeout(s: f64) -> Result<Duration> {
@@ -32,7 +34,7 @@ fn show(v: f64) -> String {
     } else if v.is_infinite() {
         "off".into()
     } else {
-        format!("{v}")
+        show_number(v)
     }
 }
 
@@ -71,7 +73,7 @@ pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
     for (name, value) in changes {
         let r = tuner
             .request(ParamRequest::set(name, value, flags, 0))
-            .with_context(|| format!("{name}={value}"))?;
+            .with_context(|| format!("{name}={}", show_number(value)))?;
         if !r.ok() {
             refused += 1;
         }
@@ -79,15 +81,15 @@ pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
             println!("{}", as_json(&r));
         } else if r.ok() {
             println!(
-                "{} = {} {} (was {}) from step {}",
+                "{} = {}{} (was {}) from step {}",
                 r.name(),
                 show(r.value),
-                r.unit(),
+                with_unit(r.unit()),
                 show(r.previous),
                 r.step
             );
         } else {
-            eprintln!("refused: {name}={value}: {}", r.reason());
+            eprintln!("refused: {name}={}: {}", show_number(value), r.reason());
         }
     }
     Ok(i32::from(refused > 0))

@@ -12,5 +12,5 @@ mod settings;
 mod table;
 
 pub use schedule::{check_stability, Change, ChangeSource, Schedule, ScheduleError};
-pub use settings::{Refusal, Settings};
+pub use settings::{with_unit, Refusal, Settings};
 pub use table::{lookup, Knob, Tunable, TUNABLES};

@@ -1,10 +1,20 @@
 //! Everything tunable as one copy, with the rules a change must pass.
 
+use qrm_plant::error::show_number;
 use qrm_plant::{Controller, FieldError, Params};
 
 use super::table::{Knob, Tunable};
 use crate::params::param_status;
 use crate::safety::{Limit, LimitPolicy, Limits, Watchdog};
+
+/// ` unit` after a number, nothing for a dimensionless one (unit "1").
+pub fn with_unit(unit: &str) -> String {
+    if unit.is_empty() || unit == "1" {
+        String::new()
+    } else {
+        format!(" {unit}")
+    }
+}
 
 /// The tunable part of a running plant.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -43,7 +53,7 @@ pub enum Refusal {
         why: String,
     },
     /// NaN or infinite.
-    #[error("Refusal::NotFinite: {name} = {value}: the value must be a finite number")]
+    #[error("Refusal::NotFinite: {name} = {}: the value must be a finite number", show_number(*.value))]
     NotFinite {
         /// The name.
         name: String,
@@ -51,7 +61,7 @@ pub enum Refusal {
         value: f64,
     },
     /// Outside the range the config files allow.
-    #[error("Refusal::OutOfRange: {name} = {value} {unit}: must be {allowed}")]
+    #[error("Refusal::OutOfRange: {name} = {}{}: must be {allowed}", show_number(*.value), with_unit(.unit))]
     OutOfRange {
         /// The name.
         name: String,
@@ -63,7 +73,7 @@ pub enum Refusal {
         allowed: String,
     },
     /// The integrator would be unstable at the run's dt.
-    #[error("Refusal::Unstable: {name} = {value} {unit}: {detail}")]
+    #[error("Refusal::Unstable: {name} = {}{}: {detail}", show_number(*.value), with_unit(.unit))]
     Unstable {
         /// The name.
         name: String,
@@ -75,7 +85,7 @@ pub enum Refusal {
         detail: String,
     },
     /// A safety limit would become looser.
-    #[error("Refusal::LooserLimit: {name} = {value} {unit} is looser than the {current} {unit} in force; a running plant only tightens a limit, unless the request allows looser ones (qrm set --allow-looser)")]
+    #[error("Refusal::LooserLimit: {name} = {}{} is looser than the {}{} in force; a running plant only tightens a limit, unless the request allows looser ones (qrm set --allow-looser)", show_number(*.value), with_unit(.unit), show_number(*.current), with_unit(.unit))]
     LooserLimit {
         /// The name.
         name: String,
@@ -398,6 +408,14 @@ mod tests {
         );
         let e = set(&s, "mu", f64::NAN, false).unwrap_err();
         assert_eq!(e.status(), param_status::NOT_FINITE);
+        // Numbers as a reader takes them, and no unit for a pure number.
+        let e = set(&s, "c_s_nm_rad", 1e-300, false).unwrap_err();
+        assert!(
+            e.to_string().contains("c_s_nm_rad = 1e-300 N m/rad: must"),
+            "{e}"
+        );
+        let e = set(&s, "mu", -2.0, false).unwrap_err();
+        assert!(e.to_string().contains("mu = -2: must"), "{e}");
         let e = set(&s, "m_c_kg", 100.0, false).unwrap_err();
         assert_eq!(e.status(), param_status::NOT_TUNABLE);
         assert!(e.to_string().contains("static equilibrium"));
