@@ -331,6 +331,11 @@ fn bad_link_flags_are_refused_naming_the_flag() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--connect nonsense"), "{err}");
+    // Zenoh's message, not its source file.
+    assert!(
+        err.contains("Endpoints must be of the form") && !err.contains(".rs:"),
+        "{err}"
+    );
     let o = std::process::Command::new(common::QRM)
         .args(["link", "--instance", "a/b"])
         .output()
@@ -360,6 +365,10 @@ fn bad_link_flags_are_refused_naming_the_flag() {
         "{}",
         String::from_utf8_lossy(&o.stderr)
     );
-    assert!(String::from_utf8_lossy(&o.stderr).contains("Zenoh session did not open"));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        err.contains("Zenoh session did not open") && !err.contains(".rs:"),
+        "{err}"
+    );
     stop_link(first);
 }

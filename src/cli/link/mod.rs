@@ -121,8 +121,9 @@ mod with_zenoh {
             c.insert_json5(key, &serde_json::to_string(endpoints)?)
                 .map_err(|e| {
                     anyhow!(
-                        "{flag} {}: not a Zenoh endpoint (e.g. tcp/192.168.1.10:7447): {e}",
-                        endpoints.join(" ")
+                        "{flag} {}: not a Zenoh endpoint (e.g. tcp/192.168.1.10:7447): {}",
+                        endpoints.join(" "),
+                        zenoh_reason(&e)
                     )
                 })?;
         }
@@ -131,6 +132,23 @@ mod with_zenoh {
                 .map_err(|e| anyhow!("zenoh config: {e}"))?;
         }
         Ok(c)
+    }
+
+    /// A Zenoh error as a user reads it: its message, without the JSON5
+    /// wrapping and the " at <zenoh's source file>:<line>." it ends with.
+    fn zenoh_reason(e: &dyn std::fmt::Display) -> String {
+        let text = e.to_string();
+        let msg = match text.find("msg: \"") {
+            Some(i) => {
+                let rest = &text[i + 6..];
+                &rest[..rest.find('"').unwrap_or(rest.len())]
+            }
+            None => text.as_str(),
+        };
+        match msg.find(" at /") {
+            Some(i) => msg[..i].to_string(),
+            None => msg.to_string(),
+        }
     }
 
     /// `qrm link`.
@@ -144,7 +162,10 @@ mod with_zenoh {
         let stop = qrm_bridge::signals::install();
         let config = zenoh_config(a.zenoh_config.as_deref(), &a.connect, &a.listen)?;
         let session = zenoh::open(config).wait().map_err(|e| {
-            anyhow!("qrm link: the Zenoh session did not open (an endpoint in use or unreachable?): {e}")
+            anyhow!(
+                "qrm link: the Zenoh session did not open (an endpoint in use or unreachable?): {}",
+                zenoh_reason(&e)
+            )
         })?;
         let zid = session.zid();
         let carrier =
