@@ -517,10 +517,9 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             params,
             state: self.plant.state(),
             script,
-            road_ready: match self.road_ready.take() {
-                Some((at, r)) if at == k => Some(r),
-                _ => None,
-            },
+            // By reference: no copy of the 72-byte Option (its payload unset
+            // offline) into the struct at every step.
+            road_ready: &mut self.road_ready,
             flags: &mut self.pending_flags,
             records: &mut self.records,
             publishes: &self.publishes,

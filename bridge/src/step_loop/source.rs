@@ -87,8 +87,8 @@ pub struct StepInputs<'c> {
     pub state: &'c State,
     /// The recorded row of this step (replay).
     pub script: ScriptRow,
-    /// The scenario's road of this step, if already evaluated.
-    pub road_ready: Option<[RoadSample; 3]>,
+    /// The scenario's road, if already evaluated, with the step it is of.
+    pub road_ready: &'c mut Option<(u64, [RoadSample; 3])>,
     /// Flags of the next sample (limits set [`sensor_flags::LIMIT`]).
     pub flags: &'c mut u32,
     /// The histograms (age, round trip).
@@ -434,9 +434,10 @@ impl Actuator for Plate {
 
     #[inline]
     fn from_scenario(i: &mut StepInputs<'_>) -> Self::Value {
-        i.road_ready
-            .take()
-            .unwrap_or_else(|| i.feed.road_stages(i.k))
+        match i.road_ready.take() {
+            Some((at, r)) if at == i.k => r,
+            _ => i.feed.road_stages(i.k),
+        }
     }
 
     fn from_script(row: &ScriptRow, dt_s: f64) -> Self::Value {
