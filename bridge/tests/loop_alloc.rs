@@ -64,6 +64,9 @@ impl Transport for Attributed<'_> {
     fn publish_sample(&self, s: &SensorSample) -> bool {
         inside(|| self.0.publish_sample(s))
     }
+    fn prepare_next_sample(&self) {
+        inside(|| self.0.prepare_next_sample())
+    }
     fn take_road(&self) -> Option<(qrm_bridge::wire::RoadCommand, u128)> {
         inside(|| self.0.take_road())
     }

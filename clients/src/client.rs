@@ -6,7 +6,9 @@ use hdrhistogram::Histogram;
 use qrm_plant::State;
 use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
 use qrm_protocol::histogram::HIGHEST_NS;
-use qrm_protocol::ports::{listener_timeout, ClientPorts, Pub, ServiceError, Sub};
+use qrm_protocol::ports::{
+    listener_timeout, send_and_loan_next, ClientPorts, Loan, Pub, ServiceError, Sub,
+};
 use qrm_protocol::wire::{
     command_flags, sensor_flags, DamperCommand, RoadCommand, SensorSample, OWNERSHIP_GRACE_SAMPLES,
     PROTOCOL_VERSION,
@@ -194,6 +196,10 @@ pub struct PlantClient {
     last_damper_cmd: Option<DamperCommand>,
     resent: u64,
     wait: SampleWait,
+    // The chunk of each next command, loaned ahead (while the plant works
+    // on the last one); declared before their publishers.
+    road_next: Option<Loan<RoadCommand>>,
+    damper_next: Option<Loan<DamperCommand>>,
     road: Option<Pub<RoadCommand>>,
     damper: Option<Pub<DamperCommand>>,
     last_step: Option<u64>,
@@ -231,6 +237,8 @@ impl PlantClient {
             last_damper_cmd: None,
             resent: 0,
             wait,
+            road_next: None,
+            damper_next: None,
             road: None,
             damper: None,
             last_step: None,
@@ -253,6 +261,7 @@ impl PlantClient {
     /// restarted): waits up to `timeout` for a plant, keeps the publishers
     /// this client had, and takes the new plant's samples from its step 0.
     pub fn reconnect(&mut self, timeout: Duration) -> Result<(), ClientError> {
+        (self.road_next, self.damper_next) = (None, None);
         let had_road = self.road.take().is_some();
         let had_damper = self.damper.take().is_some();
         self.ports = open_retrying(
@@ -279,6 +288,7 @@ impl PlantClient {
         let name = self.ports.names.damper.clone();
         let publisher = self.ports.command_publisher::<DamperCommand>(&name)?;
         self.damper_watch = OwnerWatch::new(publisher.id().value());
+        self.damper_next = None;
         self.damper = Some(publisher);
         Ok(())
     }
@@ -288,6 +298,7 @@ impl PlantClient {
         let name = self.ports.names.road.clone();
         let publisher = self.ports.command_publisher::<RoadCommand>(&name)?;
         self.road_watch = OwnerWatch::new(publisher.id().value());
+        self.road_next = None;
         self.road = Some(publisher);
         Ok(())
     }
@@ -557,9 +568,7 @@ impl PlantClient {
             sent_time_ns: now,
             t_a_nm,
         };
-        publisher
-            .send_copy(cmd)
-            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        send_and_loan_next(publisher, &mut self.damper_next, cmd).map_err(ClientError::Send)?;
         self.last_damper_cmd = Some(cmd);
         self.stamp_reaction(now);
         Ok(())
@@ -640,9 +649,7 @@ impl PlantClient {
             u_m,
             u_dot_m_s,
         };
-        publisher
-            .send_copy(cmd)
-            .map_err(|e| ClientError::Send(format!("{e:?}")))?;
+        send_and_loan_next(publisher, &mut self.road_next, cmd).map_err(ClientError::Send)?;
         self.last_road_cmd = Some(cmd);
         self.stamp_reaction(now);
         Ok(())

@@ -326,6 +326,9 @@ pub fn node(name: &str) -> Result<Node<ipc::Service>, ServiceError> {
 
 /// The plant's side of an instance: it creates every service.
 pub struct PlantPorts {
+    /// The next sample's chunk, loaned ahead ([`PlantPorts::loan_next_sample`]);
+    /// declared first, so it goes back before its publisher drops.
+    next_sample: std::cell::RefCell<Option<SampleLoan>>,
     /// Publishes [`SensorSample`]s.
     pub sensors: Pub<SensorSample>,
     /// Receives [`RoadCommand`]s (latest value).
@@ -349,7 +352,69 @@ pub struct PlantPorts {
 type CommandService<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
 
+/// A loaned chunk of a `T` publisher, not written yet: loaned ahead, it
+/// takes the loan's work (the take-back of chunks that subscribers returned,
+/// a cache line another core wrote, and the allocation) off the moment of
+/// sending.
+pub type Loan<T> =
+    iceoryx2::sample_mut_uninit::SampleMutUninit<ipc::Service, std::mem::MaybeUninit<T>, ()>;
+
+type SampleLoan = Loan<SensorSample>;
+
+/// Sends `value` in the chunk loaned ahead in `next` (or a new one), then
+/// loans the next one: for a client, whose publisher idles while the plant
+/// works on the command.
+#[inline]
+pub fn send_and_loan_next<T: fmt::Debug + Copy + ZeroCopySend>(
+    publisher: &Pub<T>,
+    next: &mut Option<Loan<T>>,
+    value: T,
+) -> Result<(), String> {
+    send_in(publisher, next.take(), value)?;
+    *next = publisher.loan_uninit().ok();
+    Ok(())
+}
+
+/// Sends `value` in `loan`, or in a new chunk when there is none; iceoryx2's
+/// refusal as text.
+#[inline]
+pub fn send_in<T: fmt::Debug + Copy + ZeroCopySend>(
+    publisher: &Pub<T>,
+    loan: Option<Loan<T>>,
+    value: T,
+) -> Result<(), String> {
+    let chunk = match loan {
+        Some(c) => c,
+        None => publisher.loan_uninit().map_err(|e| format!("{e:?}"))?,
+    };
+    chunk
+        .write_payload(value)
+        .send()
+        .map(|_| ())
+        .map_err(|e| format!("{e:?}"))
+}
+
 impl PlantPorts {
+    /// Loans the chunk of the next sample now, while an answer is in flight:
+    /// the loan takes back the chunks subscribers returned (a cache line
+    /// another core wrote) and allocates, work that would otherwise sit
+    /// between an answer and the next sample.
+    #[inline]
+    pub fn loan_next_sample(&self) {
+        let mut next = self.next_sample.borrow_mut();
+        if next.is_none() {
+            *next = self.sensors.loan_uninit().ok();
+        }
+    }
+
+    /// Sends `s` in the chunk loaned ahead, or in a new one; false if
+    /// iceoryx2 refused it.
+    #[inline]
+    pub fn send_sample(&self, s: &SensorSample) -> bool {
+        let loan = self.next_sample.borrow_mut().take();
+        send_in(&self.sensors, loan, *s).is_ok()
+    }
+
     /// Publishers connected to `cmd/road`.
     pub fn road_publishers(&self) -> usize {
         self.road_svc.dynamic_config().number_of_publishers()
@@ -485,6 +550,7 @@ impl PlantPorts {
             .map_err(iox("params server"))?;
         Ok(PlantPorts {
             sensors,
+            next_sample: std::cell::RefCell::new(None),
             // The plant drains its command queues completely at every look, so
             // it still acts on the newest command, and every command is counted.
             road: road_svc

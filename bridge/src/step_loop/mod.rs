@@ -389,6 +389,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self.prepare_scenario_road(k);
         self.drain_internal_sources();
         self.keep_log_ahead_in_flight();
+        self.ports.prepare_next_sample();
         self.await_answers(k, &mut st, stop)?;
         self.note_owners();
         self.obey_estop_requests(k)?;

@@ -8,6 +8,9 @@ use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 pub trait Transport {
     /// Publishes a sample and rings `tick`; false if the transport refused it.
     fn publish_sample(&self, s: &SensorSample) -> bool;
+    /// Readies the next sample's publication while an answer is in flight
+    /// (nothing to do for most transports).
+    fn prepare_next_sample(&self) {}
     /// The next queued road command and its publisher's id, if any.
     fn take_road(&self) -> Option<(RoadCommand, u128)>;
     /// The next queued damper command and its publisher's id, if any.
@@ -51,9 +54,13 @@ pub trait Transport {
 impl Transport for PlantPorts {
     #[inline]
     fn publish_sample(&self, s: &SensorSample) -> bool {
-        let ok = self.sensors.send_copy(*s).is_ok();
+        let ok = self.send_sample(s);
         let _ = self.tick.notify();
         ok
+    }
+    #[inline]
+    fn prepare_next_sample(&self) {
+        self.loan_next_sample();
     }
     #[inline]
     fn take_road(&self) -> Option<(RoadCommand, u128)> {
