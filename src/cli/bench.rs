@@ -13,6 +13,7 @@ use anyhow::{bail, Context, Result};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use qrm_bridge::clock::monotonic_ns;
+use qrm_bridge::ports::{send_and_loan_next, send_in};
 use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
 use serde_json::{json, Value};
 
@@ -133,6 +134,7 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
             println!("ready");
             let mut last = u64::MAX;
             let mut spins = 0;
+            let mut next = None;
             loop {
                 let Some(s) = sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? else {
                     poll_wait(true, &mut spins);
@@ -150,7 +152,7 @@ pub fn serve(a: &BenchServeArgs) -> Result<()> {
                     seq: p.step + 1,
                     ..Default::default()
                 };
-                publ.send_copy(c).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                send_and_loan_next(&publ, &mut next, c).map_err(|e| anyhow::anyhow!(e))?;
                 if p.flags != 0 {
                     return Ok(());
                 }
@@ -232,6 +234,7 @@ fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
     first_line(&mut server)?;
     let mut h = histogram();
     let mut pace = Pace::new(period_ns);
+    let mut next = None;
     for i in 0..=n {
         pace.wait();
         let mut s = SensorSample::new();
@@ -243,7 +246,7 @@ fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
         let mut spins = 0;
         loop {
             if monotonic_ns() - sent_at > 50_000_000 {
-                publ.send_copy(s).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+                send_in(&publ, next.take(), s).map_err(|e| anyhow::anyhow!(e))?;
                 sent_at = monotonic_ns();
             }
             match sub.receive().map_err(|e| anyhow::anyhow!("{e:?}"))? {
@@ -254,6 +257,9 @@ fn ping_iox(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
         if i > 0 && i < n {
             h.saturating_record(monotonic_ns() - t0);
         }
+        // Raw at its best, as the plant publishes: the next chunk loaned
+        // between round trips.
+        next = publ.loan_uninit().ok();
     }
     server.wait()?;
     Ok(h)
