@@ -345,12 +345,21 @@ pub struct PlantPorts {
     pub names: ServiceNames,
     road_svc: CommandService<RoadCommand>,
     damper_svc: CommandService<DamperCommand>,
+    params_svc: ParamService,
     // Declared last: ports drop before their node.
     _node: Node<ipc::Service>,
 }
 
 type CommandService<T> =
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+
+type ParamService = iceoryx2::service::port_factory::request_response::PortFactory<
+    ipc::Service,
+    ParamRequest,
+    (),
+    ParamResponse,
+    (),
+>;
 
 /// A loaned chunk of a `T` publisher, not written yet: loaned ahead, it
 /// takes the loan's work (the take-back of chunks that subscribers returned,
@@ -413,6 +422,15 @@ impl PlantPorts {
     pub fn send_sample(&self, s: &SensorSample) -> bool {
         let loan = self.next_sample.borrow_mut().take();
         send_in(&self.sensors, loan, *s).is_ok()
+    }
+
+    /// A live-tuning request is waiting. Asked after every step: with no
+    /// tuning client on `params` (one counter in shared memory) the server's
+    /// look at every connection is skipped.
+    #[inline]
+    pub fn param_request_waiting(&self) -> bool {
+        self.params_svc.dynamic_config().number_of_clients() > 0
+            && self.params.has_requests().unwrap_or(false)
     }
 
     /// Publishers connected to `cmd/road`.
@@ -544,7 +562,8 @@ impl PlantPorts {
             tick: tick_svc,
         } = InstanceServices::open_or_create(&node, &names)?;
         let sensors = sensors_publisher(&sensors_svc, instance)?;
-        let params = params_service(&node, &names.params, true)?
+        let params_svc = params_service(&node, &names.params, true)?;
+        let params = params_svc
             .server_builder()
             .create()
             .map_err(iox("params server"))?;
@@ -575,6 +594,7 @@ impl PlantPorts {
             names,
             road_svc,
             damper_svc,
+            params_svc,
             _node: node,
         })
     }

@@ -101,7 +101,7 @@ impl Transport for PlantPorts {
     }
     #[inline]
     fn param_request_waiting(&self) -> bool {
-        self.params.has_requests().unwrap_or(false)
+        PlantPorts::param_request_waiting(self)
     }
     fn serve_param_request(&self, answer: &mut dyn FnMut(&ParamRequest) -> ParamResponse) -> bool {
         match self.params.receive() {
