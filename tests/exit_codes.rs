@@ -47,6 +47,52 @@ fn bad_input_exits_2_and_a_run_exits_0() {
         "{}",
         stderr(&o)
     );
+    // Waits and rates too large or too small for a Duration are refused by
+    // name before anything starts (they used to panic, exit 101).
+    for (args, said) in [
+        (
+            &["monitor", "--instance", "x", "--timeout-s", "1e300"][..],
+            "--timeout-s = 1e300 is not allowed: must be in (0, 86400] s",
+        ),
+        (
+            &[
+                "control",
+                "skyhook",
+                "--instance",
+                "x",
+                "--connect-timeout-s",
+                "1e300",
+            ][..],
+            "--connect-timeout-s = 1e300 is not allowed: must be in [0, 86400] s",
+        ),
+        (
+            &[
+                "rig",
+                "--instance",
+                "x",
+                "--scenario",
+                "config/scenarios/demo.toml",
+                "--resume-s=-1",
+            ][..],
+            "--resume-s = -1 is not allowed: must be in [0, 86400] s",
+        ),
+        (
+            &[
+                "monitor",
+                "--instance",
+                "x",
+                "--foxglove",
+                "127.0.0.1:1",
+                "--state-hz",
+                "1e-300",
+            ][..],
+            "--state-hz = 1e-300 is not allowed: must be in [0.01, 10000] Hz",
+        ),
+    ] {
+        let o = qrm(args);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {}", stderr(&o));
+        assert!(stderr(&o).contains(said), "{args:?}: {}", stderr(&o));
+    }
     let o = qrm(&["equilibrium"]);
     assert_eq!(o.status.code(), Some(0), "{}", stderr(&o));
 }

@@ -15,6 +15,7 @@ use iceoryx2::prelude::*;
 use qrm_bridge::clock::monotonic_ns;
 use qrm_bridge::ports::{send_and_loan_next, send_in};
 use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
+use qrm_plant::error::show_number;
 use serde_json::{json, Value};
 
 use super::args::{BenchJitterArgs, BenchLoopArgs, BenchServeArgs, BenchThroughputArgs};
@@ -500,7 +501,7 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
     anyhow::ensure!(
         a.flood_hz.is_finite() && (0.0..=1e6).contains(&a.flood_hz),
         "--flood-hz = {} is not allowed: must be in [0, 1e6] Hz",
-        a.flood_hz
+        show_number(a.flood_hz)
     );
     if a.via.is_some() {
         return via_zenoh(a);
@@ -1025,14 +1026,14 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             || (a.python_realtime_hz.is_finite()
                 && (10.0..=100_000.0).contains(&a.python_realtime_hz)),
         "--python-realtime-hz = {} is not allowed: 0 (off) or in [10, 100000] Hz",
-        a.python_realtime_hz
+        show_number(a.python_realtime_hz)
     );
     anyhow::ensure!(
         a.python_realtime_s.is_finite()
             && a.python_realtime_s > 0.0
             && a.python_realtime_s <= 3600.0,
         "--python-realtime-s = {} is not allowed: must be in (0, 3600] s",
-        a.python_realtime_s
+        show_number(a.python_realtime_s)
     );
     let realtime = match (&a.python, a.python_realtime_hz > 0.0) {
         (Some(_), true) => Some((

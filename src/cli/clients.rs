@@ -12,21 +12,9 @@ use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs
 
 fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
     let wait: SampleWait = c.wait.parse().map_err(anyhow::Error::msg)?;
-    anyhow::ensure!(
-        c.connect_timeout_s.is_finite() && c.connect_timeout_s >= 0.0,
-        "--connect-timeout-s = {} is not allowed: must be finite and >= 0",
-        c.connect_timeout_s
-    );
-    anyhow::ensure!(
-        c.resume_s.is_finite() && c.resume_s >= 0.0,
-        "--resume-s = {} is not allowed: must be finite and >= 0",
-        c.resume_s
-    );
-    anyhow::ensure!(
-        c.timeout_s.is_finite() && c.timeout_s > 0.0,
-        "--timeout-s = {} is not allowed: must be finite and > 0",
-        c.timeout_s
-    );
+    super::check_wait_s("--connect-timeout-s", c.connect_timeout_s, true)?;
+    super::check_wait_s("--resume-s", c.resume_s, true)?;
+    super::check_wait_s("--timeout-s", c.timeout_s, false)?;
     let node = format!("qrm-{role}-{}", std::process::id());
     let mut client = PlantClient::connect(
         &c.instance,
@@ -119,11 +107,7 @@ pub fn rig(a: &RigArgs) -> Result<i32> {
 /// Sends one e-stop request and waits for the plant's sample that says it
 /// tripped: exit 0 when it did, 1 when the plant ended otherwise or went silent.
 pub fn estop(a: &EstopArgs) -> Result<i32> {
-    anyhow::ensure!(
-        a.timeout_s.is_finite() && a.timeout_s > 0.0 && a.timeout_s <= 86_400.0,
-        "--timeout-s = {} is not allowed: must be in (0, 86400]",
-        a.timeout_s
-    );
+    super::check_wait_s("--timeout-s", a.timeout_s, false)?;
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-estop-{}", std::process::id());
     let mut client = PlantClient::connect(&a.instance, &node, SampleWait::Poll, timeout)?;

@@ -18,6 +18,7 @@ use foxglove::websocket::{ChannelView, Client, ServerListener};
 use foxglove::{Context as FoxContext, PartialMetadata, RawChannel, Schema, WebSocketServer};
 use qrm_bridge::ports::{ClientPorts, StatsPort};
 use qrm_bridge::wire::sensor_flags;
+use qrm_plant::error::show_number;
 
 use super::args::MonitorArgs;
 use super::channels::{
@@ -43,8 +44,15 @@ impl ServerListener for Viewers {
     }
 }
 
+/// A state rate the monitor serves, from the flag or a viewer: at least one
+/// sample per 100 s (slower ones would overflow the period's `Duration`; a
+/// viewer's 1e-300 crashed the monitor), at most 10 kHz.
+fn state_hz_allowed(v: f64) -> bool {
+    v.is_finite() && (0.01..=10_000.0).contains(&v)
+}
+
 /// The viewer sets the state rate (Foxglove's Parameters panel:
-/// `state_hz`, in (0, 10000] Hz); a refused value leaves it as it was.
+/// `state_hz`, in [0.01, 10000] Hz); a refused value leaves it as it was.
 struct StateRate(Arc<std::sync::atomic::AtomicU64>);
 
 impl StateRate {
@@ -80,12 +88,12 @@ impl foxglove::remote_common::ParameterHandler for StateRate {
                 Some(ParameterValue::Integer(i)) => i as f64,
                 _ => f64::NAN,
             };
-            if v.is_finite() && v > 0.0 && v <= 10_000.0 {
+            if state_hz_allowed(v) {
                 self.0.store(v.to_bits(), Ordering::Relaxed);
                 eprintln!("qrm monitor: a viewer set state_hz = {v}");
             } else {
                 eprintln!(
-                    "qrm monitor: a viewer asked for state_hz = {:?}: refused (must be in (0, 10000] Hz)",
+                    "qrm monitor: a viewer asked for state_hz = {:?}: refused (must be in [0.01, 10000] Hz)",
                     p.value
                 );
             }
@@ -136,10 +144,10 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
     let addr: SocketAddr = addr.parse().with_context(|| {
         format!("--foxglove `{addr}`: an address HOST:PORT, e.g. 127.0.0.1:8765")
     })?;
-    if !(a.state_hz.is_finite() && a.state_hz > 0.0 && a.state_hz <= 10_000.0) {
+    if !state_hz_allowed(a.state_hz) {
         bail!(
-            "--state-hz = {} is not allowed: must be in (0, 10000] Hz",
-            a.state_hz
+            "--state-hz = {} is not allowed: must be in [0.01, 10000] Hz",
+            show_number(a.state_hz)
         );
     }
     let _ = log::set_logger(&LOGGER).map(|_| log::set_max_level(log::LevelFilter::Warn));

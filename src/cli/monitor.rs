@@ -96,11 +96,7 @@ fn as_table(instance: &str, s: &LatencySnapshot) -> String {
 }
 
 pub fn run(a: &MonitorArgs) -> Result<()> {
-    anyhow::ensure!(
-        a.timeout_s.is_finite() && a.timeout_s > 0.0,
-        "--timeout-s = {} is not allowed: must be finite and > 0",
-        a.timeout_s
-    );
+    super::check_wait_s("--timeout-s", a.timeout_s, false)?;
     anyhow::ensure!(
         (1..=60_000).contains(&a.interval_ms),
         "--interval-ms = {} is not allowed: must be in 1..=60000",

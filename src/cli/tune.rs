@@ -11,7 +11,10 @@ use serde_json::json;
 
 fn timeout(s: f64) -> Result<Duration> {
     if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
-        bail!("--timeout-s {s}: must be in (0, 3600] s");
+        bail!(
+            "--timeout-s = {} is not allowed: must be in (0, 3600] s",
+            show_number(s)
+        );
     }
     Ok(Duration::from_secs_f64(s))
 }
