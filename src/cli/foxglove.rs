@@ -52,7 +52,7 @@ fn state_hz_allowed(v: f64) -> bool {
 }
 
 /// The viewer sets the state rate (Foxglove's Parameters panel:
-/// `state_hz`, in [0.01, 10000] Hz); a refused value leaves it as it was.
+/// `state_hz`, in \[0.01, 10000\] Hz); a refused value leaves it as it was.
 struct StateRate(Arc<std::sync::atomic::AtomicU64>);
 
 impl StateRate {

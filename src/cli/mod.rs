@@ -65,12 +65,12 @@ pub fn run(cli: Cli) -> Result<i32> {
 }
 
 /// The rover parameters: the file given, or the paper's Table 1.
-/// The longest wait a flag may ask for (one day) [s]: longer ones are
+/// The longest wait a flag may ask for (one day) \[s\]: longer ones are
 /// refused by name, not left to overflow a `Duration`.
 pub const MAX_WAIT_S: f64 = 86_400.0;
 
 /// Checks a wait given in seconds by flag `flag`: finite, in
-/// [0, MAX_WAIT_S] (`zero_ok`) or (0, MAX_WAIT_S].
+/// \[0, MAX_WAIT_S\] (`zero_ok`) or (0, MAX_WAIT_S\].
 pub fn check_wait_s(flag: &str, v: f64, zero_ok: bool) -> Result<()> {
     let above_zero = if zero_ok { v >= 0.0 } else { v > 0.0 };
     anyhow::ensure!(
