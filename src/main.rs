@@ -29,6 +29,8 @@ fn main() {
             std::path::absolute(file).unwrap_or(file.clone()),
         );
     }
+    // Before any thread: Zenoh reads it when its first runtime starts.
+    cli::link::lean_zenoh_runtime();
     match cli::run(args) {
         Ok(code) => std::process::exit(code),
         Err(e) => {

@@ -17,6 +17,9 @@ use qrm_protocol::wire::{
 /// How long a polling wait spins before it starts yielding \[ns\]: a
 /// lockstep round trip is a few µs, so a healthy loop never yields.
 const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
+/// A wait longer than this \[ns\] (a plant across a link, a paced one)
+/// makes the next one yield from the start.
+const LONG_WAIT_NS: u64 = 20_000;
 
 /// How a client waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -210,6 +213,10 @@ pub struct PlantClient {
     sample_age: Histogram<u64>,
     reaction: Histogram<u64>,
     received_at_ns: u64,
+    /// How long the next wait spins before it yields \[ns\]: none after a
+    /// long wait (a plant far away or paced), where spinning only keeps a
+    /// process sharing our core (a `qrm link`) from running.
+    spin_ns: u64,
     road_watch: OwnerWatch,
     damper_watch: OwnerWatch,
     take_over: bool,
@@ -249,6 +256,7 @@ impl PlantClient {
             sample_age: histogram(),
             reaction: histogram(),
             received_at_ns: 0,
+            spin_ns: SPIN_BEFORE_YIELD_NS,
             road_watch: OwnerWatch::default(),
             damper_watch: OwnerWatch::default(),
             take_over: false,
@@ -486,6 +494,11 @@ impl PlantClient {
         }
         loop {
             if let Some(s) = self.try_take()? {
+                self.spin_ns = if clock.now_ns() - t0 > LONG_WAIT_NS {
+                    0
+                } else {
+                    SPIN_BEFORE_YIELD_NS
+                };
                 return Ok(s);
             }
             let now = clock.now_ns();
@@ -503,7 +516,7 @@ impl PlantClient {
                     // Spin while a sample is due soon; past SPIN_BEFORE_YIELD_NS
                     // of waiting, yield each turn so that a process sharing
                     // our core (three on two in the demo) can run.
-                    if now - t0 > SPIN_BEFORE_YIELD_NS {
+                    if now - t0 >= self.spin_ns {
                         std::thread::yield_now();
                     } else {
                         std::hint::spin_loop();

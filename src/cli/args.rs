@@ -167,6 +167,15 @@ pub struct BenchLoopArgs {
     /// interleaved; the round of the median ratio is shown, every ratio listed.
     #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(1..=20))]
     pub rounds: u32,
+    /// With --via zenoh: give each emulated host a core of its own, as two
+    /// machines would have: host A (the plant, its `qrm link`, the raw
+    /// ping-pong's sender) the first CPU this process may use, host B (the
+    /// controller, its link, the echo) the second. Unpinned (the default),
+    /// the scheduler moves their threads about: on two cores lockstep rounds
+    /// then differ by up to 5x, while realtime runs are faster (a wake-up
+    /// finds an idle core).
+    #[arg(long)]
+    pub pin_hosts: bool,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

@@ -642,12 +642,26 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     // This machine's figures move by 2x from one second to the next: the
     // loop and its baseline alternate, and the round of the median ratio is
     // the one shown.
+    let hosts = super::bench_zenoh::Hosts::new(a.pin_hosts);
+    // The one-host reference first, before any Zenoh runtime thread of this
+    // process exists.
+    let steps = if a.lockstep {
+        (a.duration_s * 1000.0) as u64
+    } else {
+        (a.duration_s * a.rate_hz) as u64
+    };
+    let iox = ping_iox(
+        &format!("z{}i", std::process::id()),
+        steps.clamp(1000, 100_000),
+        poll,
+        period_ns,
+    )?;
     let mut rounds = Vec::new();
     for r in 0..a.rounds {
-        let lp = super::bench_zenoh::full_loop(a)?;
+        let lp = super::bench_zenoh::full_loop(a, hosts)?;
         let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
         let name = format!("z{}r{r}", std::process::id());
-        let raw = super::bench_zenoh::ping(&name, n, poll, period_ns)?;
+        let raw = super::bench_zenoh::ping(&name, n, poll, period_ns, hosts)?;
         let ratio = lp["p50_ns"].as_f64().unwrap_or(f64::NAN)
             / stats(&raw)["p50_ns"].as_f64().unwrap_or(f64::NAN);
         rounds.push((ratio, lp, raw));
@@ -664,8 +678,6 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
         .into_iter()
         .find(|r| r.0 == median || (r.0.is_nan() && median.is_nan()))
         .expect("the median is one of them");
-    let n = lp["count"].as_u64().unwrap_or(1000).max(1000);
-    let iox = ping_iox(&format!("z{}i", std::process::id()), n, poll, period_ns)?;
     let (cores, kernel) = machine();
     let r =
         |k: &str| lp[k].as_f64().unwrap_or(f64::NAN) / stats(&raw)[k].as_f64().unwrap_or(f64::NAN);
@@ -675,7 +687,7 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     let applied = &lp["counts"]["damper"];
     let out = json!({
         "loop_via_zenoh": lp, "raw_zenoh": stats(&raw), "raw_iceoryx2": stats(&iox),
-        "machine": {"cores": cores, "kernel": &kernel},
+        "machine": {"cores": cores, "kernel": &kernel}, "hosts": hosts.describe(),
         "wait": a.wait, "mode": if a.lockstep { "lockstep" } else { "realtime" },
         "rate_hz": if a.lockstep { Value::Null } else { json!(a.rate_hz) },
         "ratio_loop_to_raw_zenoh": {"p50": r("p50_ns"), "p99": r("p99_ns")},
@@ -687,10 +699,11 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
         return Ok(());
     }
     println!(
-        "machine: {cores} cores, Linux {}; wait {}; {}; two iceoryx2 domains, a `qrm link` each, Zenoh over tcp loopback",
+        "machine: {cores} cores, Linux {}; wait {}; {}; two iceoryx2 domains, a `qrm link` each, Zenoh over tcp loopback; {}",
         kernel,
         a.wait,
-        if a.lockstep { "lockstep".to_string() } else { format!("realtime {} Hz", a.rate_hz) }
+        if a.lockstep { "lockstep".to_string() } else { format!("realtime {} Hz", a.rate_hz) },
+        hosts.describe()
     );
     let named = [
         (
@@ -906,28 +919,45 @@ struct RealtimeControl {
     step_cost_ns: Option<(u64, u64)>,
 }
 
-/// The machine's own floor at `rate_hz`: the share of periods in which one
-/// thread, spinning alone on the clock for `seconds`, lost the CPU for over
-/// half a period (the VM or the kernel took it; no controller or plant does
-/// better than the CPU it is given).
-fn stalled_period_share(rate_hz: f64, seconds: f64) -> f64 {
+/// The machine's own floor at `rate_hz`: the share of periods in which
+/// one of `threads` threads, all spinning on the clock at once for
+/// `seconds`, lost the CPU for over half a period (the VM or the kernel
+/// took it; no controller or plant does better than the CPU it is given).
+/// One thread alone leaves the kernel a free core; two, as the plant and a
+/// controller, leave it none on two cores.
+fn stalled_period_share(rate_hz: f64, seconds: f64, threads: usize) -> f64 {
     let period = (1e9 / rate_hz) as u64;
     let periods = ((seconds * rate_hz) as usize).max(1);
-    let mut stalled = vec![false; periods];
     let t0 = monotonic_ns();
-    let end = t0 + periods as u64 * period;
-    let mut last = t0;
-    while last < end {
-        let now = monotonic_ns();
-        if now - last > period / 2 {
-            // Every period the stall touched lost half of itself or more.
-            let from = ((last - t0) / period) as usize;
-            let to = (((now - t0) / period) as usize).min(periods - 1);
-            stalled[from..=to].iter_mut().for_each(|p| *p = true);
+    let spin = || {
+        let mut stalled = vec![false; periods];
+        let end = t0 + periods as u64 * period;
+        let mut last = monotonic_ns();
+        while last < end {
+            let now = monotonic_ns();
+            if now - last > period / 2 {
+                // Every period the stall touched lost half of itself or more.
+                let from = (last.saturating_sub(t0) / period) as usize;
+                let to = (((now - t0) / period) as usize).min(periods - 1);
+                stalled[from.min(to)..=to]
+                    .iter_mut()
+                    .for_each(|p| *p = true);
+            }
+            last = now;
         }
-        last = now;
-    }
-    stalled.iter().filter(|&&p| p).count() as f64 / periods as f64
+        stalled
+    };
+    let all: Vec<Vec<bool>> = std::thread::scope(|s| {
+        let handles: Vec<_> = (0..threads.max(1)).map(|_| s.spawn(spin)).collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().unwrap_or_default())
+            .collect()
+    });
+    let lost = (0..periods)
+        .filter(|&i| all.iter().any(|t| t.get(i).copied().unwrap_or(false)))
+        .count();
+    lost as f64 / periods as f64
 }
 
 /// `step cost p50 N ns p99 N ns` in a controller's output.
@@ -1042,7 +1072,10 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
                 a.python_realtime_hz,
                 a.python_realtime_s,
             )?,
-            stalled_period_share(a.python_realtime_hz, a.python_realtime_s.min(5.0)),
+            (
+                stalled_period_share(a.python_realtime_hz, a.python_realtime_s.min(5.0), 1),
+                stalled_period_share(a.python_realtime_hz, a.python_realtime_s.min(5.0), 2),
+            ),
         )),
         (None, true) => anyhow::bail!("--python-realtime-hz needs --python PYTHON"),
         _ => None,
@@ -1066,8 +1099,9 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
                    "python_pure_steps_per_s": pure_med, "python_pure_runs": pure,
                    "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
                    "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds,
-                   "python_realtime": realtime.as_ref().map(|(r, floor)| json!({"rate_hz": a.python_realtime_hz,
-                       "lone_spinner_stalled_period_share": floor,
+                   "python_realtime": realtime.as_ref().map(|(r, (lone, pair))| json!({"rate_hz": a.python_realtime_hz,
+                       "lone_spinner_stalled_period_share": lone,
+                       "spinner_pair_stalled_period_share": pair,
                        "duration_s": a.python_realtime_s, "steps": r.steps, "age_one_steps": r.age_one,
                        "missed_with_the_plant_late": r.missed_plant_late,
                        "round_trip_p50_ns": r.round_trip_p50_ns, "round_trip_p99_ns": r.round_trip_p99_ns,
@@ -1101,7 +1135,7 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             );
         }
     }
-    if let Some((r, floor)) = realtime.as_ref().filter(|_| !a.json) {
+    if let Some((r, (lone, pair))) = realtime.as_ref().filter(|_| !a.json) {
         // Step 0 answers nothing: the steps that can carry an age-1 torque.
         let answerable = r.steps.saturating_sub(1).max(1);
         let share = 100.0 * r.age_one as f64 / answerable as f64;
@@ -1122,9 +1156,11 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             r.round_trip_p99_ns / 1e3
         );
         println!(
-            "  the machine: one thread spinning alone lost the CPU for over half a period in {:.3} % of periods \
-             (plant and controller each meet that)",
-            100.0 * floor
+            "  the machine: a thread spinning alone lost the CPU for over half a period in {:.3} % of periods; \
+             of two spinning at once and never pausing, one did in {:.3} % (kernel work has no free core \
+             then; the plant and a controller leave it a little, in yields and the plant's sleep)",
+            100.0 * lone,
+            100.0 * pair,
         );
         if let Some((p50, p99)) = r.step_cost_ns {
             println!(

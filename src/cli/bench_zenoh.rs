@@ -5,6 +5,7 @@
 //! loopback, publishers declared as the link's carrier declares its own
 //! (reliable, remote destinations only).
 
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::Duration;
@@ -116,7 +117,23 @@ pub fn serve(a: &BenchServeArgs, endpoint: &str) -> Result<()> {
 }
 
 /// The raw Zenoh ping-pong: `n` round trips, paced at `period_ns` (0: back to back).
-pub fn ping(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<u64>> {
+pub fn ping(
+    name: &str,
+    n: u64,
+    poll: bool,
+    period_ns: u64,
+    hosts: Hosts,
+) -> Result<Histogram<u64>> {
+    hosts.on(0, || ping_from_here(name, n, poll, period_ns, hosts))
+}
+
+fn ping_from_here(
+    name: &str,
+    n: u64,
+    poll: bool,
+    period_ns: u64,
+    hosts: Hosts,
+) -> Result<Histogram<u64>> {
     let port = free_port()?;
     let listen = format!("tcp/127.0.0.1:{port}");
     let s = session(None, Some(&listen))?;
@@ -131,7 +148,8 @@ pub fn ping(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
         .allowed_origin(Locality::Remote)
         .wait()
         .map_err(|e| anyhow!("{e}"))?;
-    let mut server = Command::new(std::env::current_exe()?)
+    let mut server = hosts
+        .command(&std::env::current_exe()?, 1)
         .args([
             "bench",
             "serve",
@@ -186,6 +204,96 @@ pub fn ping(name: &str, n: u64, poll: bool, period_ns: u64) -> Result<Histogram<
     Ok(h)
 }
 
+/// The two emulated hosts of the bench, each on a core of its own (or
+/// both unpinned).
+#[derive(Debug, Clone, Copy)]
+pub struct Hosts {
+    cpus: Option<[usize; 2]>,
+}
+
+impl Hosts {
+    /// Host A on the first CPU this process may use, host B on the second;
+    /// unpinned with `pin` false or fewer than two CPUs.
+    pub fn new(pin: bool) -> Hosts {
+        let cpus = if pin {
+            let allowed = allowed_cpus();
+            (allowed.len() >= 2).then(|| [allowed[0], allowed[1]])
+        } else {
+            None
+        };
+        Hosts { cpus }
+    }
+
+    /// What the bench prints about it.
+    pub fn describe(&self) -> String {
+        match self.cpus {
+            Some([a, b]) => format!("host A on CPU {a}, host B on CPU {b}"),
+            None => "the hosts unpinned".into(),
+        }
+    }
+
+    /// A command that runs on `host` (0: A, 1: B).
+    pub fn command(&self, exe: &Path, host: usize) -> Command {
+        let mut c = Command::new(exe);
+        if let Some(cpus) = self.cpus {
+            let cpu = cpus[host];
+            // SAFETY: the closure runs in the child between fork and exec
+            // and makes one async-signal-safe system call.
+            unsafe {
+                c.pre_exec(move || {
+                    pin_to(cpu).map_err(|e| std::io::Error::other(format!("cpu {cpu}: {e}")))
+                });
+            }
+        }
+        c
+    }
+
+    /// Runs `f` with the calling thread on `host`, then as it was.
+    pub fn on<R>(&self, host: usize, f: impl FnOnce() -> R) -> R {
+        let Some(cpus) = self.cpus else {
+            return f();
+        };
+        let before = allowed_cpus();
+        let _ = pin_to(cpus[host]);
+        let r = f();
+        let _ = set_affinity(&before);
+        r
+    }
+}
+
+fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is valid, and the kernel fills it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
+}
+
+fn pin_to(cpu: usize) -> std::io::Result<()> {
+    set_affinity(&[cpu])
+}
+
+fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
 /// Kills a child when dropped (the links run until stopped).
 struct Running(Child);
 
@@ -207,7 +315,7 @@ impl Drop for Running {
 
 /// The loop across the link: plant and `qrm link --listen` in domain A,
 /// `qrm link --connect` and the passive controller in domain B.
-pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
+pub fn full_loop(a: &BenchLoopArgs, hosts: Hosts) -> Result<Value> {
     let exe = std::env::current_exe()?;
     let instance = format!("bench-link-{}", std::process::id());
     let dir = std::env::temp_dir().join(&instance);
@@ -217,7 +325,8 @@ pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
     let endpoint = format!("tcp/127.0.0.1:{}", free_port()?);
     let link = |iox: &Path, flag: &str| -> Result<Running> {
         Ok(Running(
-            Command::new(&exe)
+            hosts
+                .command(&exe, usize::from(flag == "--connect"))
                 .arg("--iox-config")
                 .arg(iox)
                 .args(["link", "--instance", &instance, flag, &endpoint])
@@ -257,7 +366,8 @@ pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
     // The controller first: a realtime plant starts once a command publisher
     // shows (across the link, the relay's), and the controller's first
     // commands then find the link's bridges open.
-    let ctl = Command::new(&exe)
+    let ctl = hosts
+        .command(&exe, 1)
         .arg("--iox-config")
         .arg(&iox_b)
         .args([
@@ -273,7 +383,8 @@ pub fn full_loop(a: &BenchLoopArgs) -> Result<Value> {
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()?;
-    let plant = Command::new(&exe)
+    let plant = hosts
+        .command(&exe, 0)
         .arg("--iox-config")
         .arg(&iox_a)
         .args(&args)

@@ -13,7 +13,7 @@ mod demo;
 mod equilibrium;
 mod foxglove;
 mod latency;
-mod link;
+pub mod link;
 mod lockstep_run;
 mod mcap_export;
 mod monitor;

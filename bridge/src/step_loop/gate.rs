@@ -14,7 +14,11 @@ use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::wire::sensor_flags;
 
 /// How long lockstep spins for an answer before it yields each turn \[ns\].
-const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
+pub(super) const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
+/// An answer slower than this \[ns\] (a controller across a link) makes the
+/// next wait yield from the start: spinning then only keeps the processes
+/// that carry the answer (a `qrm link` sharing our core) from running.
+const LONG_WAIT_NS: u64 = 20_000;
 
 /// Lockstep: while the answer to sample k is late, sample k goes out again
 /// this often \[ns\]: a client that subscribed after it was published (one
@@ -31,6 +35,8 @@ pub enum Gate {
     Lockstep {
         /// Longest wait for one answer \[ns\].
         timeout_ns: u64,
+        /// How long the next wait spins before it yields \[ns\].
+        spin_ns: u64,
     },
     /// Nothing.
     Offline,
@@ -219,7 +225,11 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         st: &mut StepState,
         stop: &AtomicBool,
     ) -> Result<(), EndReason> {
-        let Gate::Lockstep { timeout_ns } = self.gate else {
+        let Gate::Lockstep {
+            timeout_ns,
+            spin_ns,
+        } = self.gate
+        else {
             return Ok(());
         };
         let mut republish_at = st.woke_ns + LOCKSTEP_REPUBLISH_NS;
@@ -227,6 +237,14 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             let now = self.clock.now_ns();
             self.poll_sources(now, true, k);
             let Some(source) = self.missing_answer(k) else {
+                let spin = if now - st.woke_ns > LONG_WAIT_NS {
+                    0
+                } else {
+                    SPIN_BEFORE_YIELD_NS
+                };
+                if let Gate::Lockstep { spin_ns, .. } = &mut self.gate {
+                    *spin_ns = spin;
+                }
                 return Ok(());
             };
             if now >= republish_at {
@@ -247,7 +265,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             }
             // A round trip is a few µs: spin; waiting longer than that means
             // the answerer shares our core (three processes on two cores), so yield.
-            if now - st.woke_ns > SPIN_BEFORE_YIELD_NS {
+            if now - st.woke_ns >= spin_ns {
                 self.clock.yield_now();
             } else {
                 self.clock.spin_once();

@@ -282,6 +282,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             Mode::Realtime => Gate::Realtime(Pacer::new(cfg.pacer, start_ns + cfg.start_delay_ns)),
             Mode::Lockstep => Gate::Lockstep {
                 timeout_ns: cfg.lockstep_timeout_ns,
+                spin_ns: gate::SPIN_BEFORE_YIELD_NS,
             },
             Mode::Offline => Gate::Offline,
         };
@@ -602,8 +603,17 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// Writes the staged step's record into the flight log, with the row's
     /// outputs computed now (by the same model: anything that changes the
     /// model between steps must come after this).
-    #[inline]
+    #[inline(always)]
     fn write_staged(&mut self) {
+        // Offline nothing is ever staged: the test stays in the step, the
+        // write (a model evaluation and the record) out of it.
+        if self.staged.is_some() {
+            self.write_staged_now();
+        }
+    }
+
+    #[inline(never)]
+    fn write_staged_now(&mut self) {
         if let Some(Staged {
             row,
             st,

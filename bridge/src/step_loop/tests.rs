@@ -1010,3 +1010,107 @@ fn lockstep_takes_the_answer_of_a_relay_that_remade_its_publisher() {
     assert_eq!((c.reopened_publisher, c.foreign_publisher), (1, 0), "{c:?}");
     assert!(rows.iter().skip(1).all(|r| r.inputs[2] == 5.0));
 }
+
+/// A clock that counts the busy wait's spins and yields; each costs 50 ns.
+#[derive(Default)]
+struct CountingClock {
+    now: std::cell::Cell<u64>,
+    spins: std::cell::Cell<u64>,
+    yields: std::cell::Cell<u64>,
+}
+
+impl Clock for CountingClock {
+    fn now_ns(&self) -> u64 {
+        self.now.get()
+    }
+    fn sleep_until_ns(&self, deadline_ns: u64) {
+        self.now.set(self.now.get().max(deadline_ns));
+    }
+    fn spin_once(&self) {
+        self.spins.set(self.spins.get() + 1);
+        self.now.set(self.now.get() + 50);
+    }
+    fn yield_now(&self) {
+        self.yields.set(self.yields.get() + 1);
+        self.now.set(self.now.get() + 50);
+    }
+}
+
+/// A controller whose answer reaches the plant `delay_ns` after the sample
+/// left (one across a link, or on this host).
+struct Answering<'c> {
+    clock: &'c CountingClock,
+    delay_ns: u64,
+    due: std::cell::RefCell<std::collections::VecDeque<(u64, DamperCommand)>>,
+}
+
+impl Transport for Answering<'_> {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        let at = self.clock.now_ns() + self.delay_ns;
+        self.due
+            .borrow_mut()
+            .push_back((at, torque(s, s.step + 1, 1.0)));
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        let mut due = self.due.borrow_mut();
+        match due.front() {
+            Some(&(at, c)) if at <= self.clock.now_ns() => {
+                due.pop_front();
+                Some((c, 2))
+            }
+            _ => None,
+        }
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        1
+    }
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
+        Some(4242)
+    }
+}
+
+/// Lockstep spins for an answer a few µs away (a controller on this host)
+/// and, once an answer took long (one across a link), yields from the
+/// start: a spin would only keep the link sharing its core from running.
+#[test]
+fn lockstep_yields_at_once_for_an_answer_from_far_away() {
+    let run = |delay_ns: u64| {
+        let (plant, internal) = flat_plant();
+        let cfg = config(
+            Mode::Lockstep,
+            50,
+            Source::Internal,
+            Source::External,
+            OverrunPolicy::default(),
+        );
+        let clock = CountingClock::default();
+        clock.now.set(1_000_000_000);
+        let t = Answering {
+            clock: &clock,
+            delay_ns,
+            due: Default::default(),
+        };
+        let (out, _) = StepLoop::new(plant, internal, &cfg, &t, &clock, Vec::new())
+            .run(&AtomicBool::new(false));
+        assert_eq!(out.end, EndReason::Completed);
+        (clock.spins.get(), clock.yields.get())
+    };
+    let (spins, yields) = run(1_000);
+    assert_eq!(yields, 0, "an answer 1 us away is spun for ({spins} spins)");
+    assert!(spins >= 50 * (1_000 / 50) - 50, "{spins} spins");
+    let (spins, yields) = run(100_000);
+    // Only the first wait spins its 5 us; every later one yields from the start.
+    assert!(
+        spins <= gate::SPIN_BEFORE_YIELD_NS / 50 + 1,
+        "{spins} spins for answers 100 us away"
+    );
+    assert!(yields >= 49 * (100_000 / 50) - 50, "{yields} yields");
+}

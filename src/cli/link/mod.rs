@@ -11,8 +11,8 @@
 //! - on the plant's host, the plant's `tick`, rung after every sample, wakes
 //!   it too (module `ticks`);
 //! - a client's commands, and a lockstep plant's next sample, raise no event:
-//!   after the link brings in what they answer, it polls for them (spinning
-//!   a few µs, then yielding) until they come or `--answer-window-us`
+//!   after the link brings in what they answer, it polls for them (yielding
+//!   each turn: what answers may share its core) until they come or `--answer-window-us`
 //!   (module `watch`); in lockstep, after it sends anything to the other
 //!   host, it polls its wake for the answer rather than sleep on it, for as
 //!   long (a wake-up on this VM costs tens of µs, a round trip ~100 µs);
@@ -20,7 +20,10 @@
 //!   start or descheduled past the window): the link looks again every
 //!   millisecond rather than wait for the plant's repeat 20 ms later;
 //! - `tick` is not relayed but rung on a client's host after each sample the
-//!   link brings in (a relayed tick could overtake its sample).
+//!   link brings in (a relayed tick could overtake its sample);
+//! - Zenoh's own threads: one receive worker, to which the acceptor and the
+//!   network tasks are handed over, unless `ZENOH_RUNTIME` says otherwise
+//!   ([`lean_zenoh_runtime`]): each thread a message crosses is a wake-up.
 //!
 //! Before anything is mirrored the link makes the instance's services here
 //! with the plant's own settings: the tunnel would make its mirrors with
@@ -35,6 +38,26 @@ mod ticks;
 mod watch;
 
 use super::args::LinkArgs;
+
+/// Zenoh's runtime for one peer and small messages: one receive worker, and
+/// the acceptor and network tasks handed over to it.
+///
+/// Zenoh's default (two receive workers, an acceptor and a network runtime
+/// of their own) passes each message through more threads, each a wake-up:
+/// measured on a 2-core VM, the raw Zenoh round trip of `qrm bench loop
+/// --via zenoh` is 69-79 µs with it and 20 µs with this one, and the loop
+/// across the link 107-119 µs against 85.
+pub const LEAN_ZENOH_RUNTIME: &str =
+    "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))";
+
+/// Sets `ZENOH_RUNTIME` to [`LEAN_ZENOH_RUNTIME`] unless the user set it.
+/// Zenoh reads it once, when its first runtime starts: call this before any
+/// thread exists (the processes this one starts inherit it).
+pub fn lean_zenoh_runtime() {
+    if cfg!(feature = "zenoh") && std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", LEAN_ZENOH_RUNTIME);
+    }
+}
 
 /// How often the link looks for services appearing or going on either side.
 #[cfg(feature = "zenoh")]
@@ -73,8 +96,6 @@ mod with_zenoh {
     use super::watch::{Look, Watch};
     use super::{LinkArgs, DISCOVERY_INTERVAL};
 
-    /// How long a wait for what answers spins before it yields each turn.
-    const SPIN_BEFORE_YIELD: Duration = Duration::from_micros(5);
     /// How often the link looks for a late lockstep answer.
     const LATE_ANSWER_POLL: Duration = Duration::from_millis(1);
 
@@ -233,12 +254,12 @@ mod with_zenoh {
                 let _ = tick.notify_with_custom_event_id(EventId::new(LINK_TICK_EVENT));
             }
             match look {
-                Look::Waiting(waited) => {
-                    if waited > SPIN_BEFORE_YIELD {
-                        std::thread::yield_now();
-                    } else {
-                        std::hint::spin_loop();
-                    }
+                // Yield at once: what answers here (the plant, a controller)
+                // may share our core, and a spin would keep it from running;
+                // with a core to itself a yield costs a system call, nothing
+                // beside a network round trip.
+                Look::Waiting(_) => {
+                    std::thread::yield_now();
                     continue;
                 }
                 // What answers goes out now, not at the next wake.

@@ -51,11 +51,20 @@ fn run(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) -> Res
             std::thread::sleep(idle);
             continue;
         };
+        // Only a plant on this host rings `tick` for the link to hear; on a
+        // host without one the link's own notifier is the only one, and its
+        // ticks (one per sample brought in) would wake this thread for nothing,
+        // on a core the clients need.
+        let plant_here = || svc.dynamic_config().number_of_notifiers() > 1;
+        if !plant_here() {
+            std::thread::sleep(idle);
+            continue;
+        }
         let listener = svc
             .listener_builder()
             .create()
             .map_err(|e| anyhow!("tick listener: {e:?}"))?;
-        while !stop.load(Ordering::Relaxed) {
+        while !stop.load(Ordering::Relaxed) && plant_here() {
             let mut plant_ticked = false;
             let woke = listener.timed_wait(
                 |a| plant_ticked |= a.id.as_value() != LINK_TICK_EVENT,
