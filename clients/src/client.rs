@@ -492,9 +492,12 @@ impl PlantClient {
                 }
             }
         }
+        // How long this wait has lasted, as of the last look: no extra clock
+        // read on the way out with the sample.
+        let mut waited = 0;
         loop {
             if let Some(s) = self.try_take()? {
-                self.spin_ns = if clock.now_ns() - t0 > LONG_WAIT_NS {
+                self.spin_ns = if waited > LONG_WAIT_NS {
                     0
                 } else {
                     SPIN_BEFORE_YIELD_NS
@@ -502,6 +505,7 @@ impl PlantClient {
                 return Ok(s);
             }
             let now = clock.now_ns();
+            waited = now - t0;
             if now >= deadline {
                 return Err(ClientError::Timeout(timeout));
             }
@@ -516,7 +520,7 @@ impl PlantClient {
                     // Spin while a sample is due soon; past SPIN_BEFORE_YIELD_NS
                     // of waiting, yield each turn so that a process sharing
                     // our core (three on two in the demo) can run.
-                    if now - t0 >= self.spin_ns {
+                    if waited >= self.spin_ns {
                         std::thread::yield_now();
                     } else {
                         std::hint::spin_loop();
