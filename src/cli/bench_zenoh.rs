@@ -124,16 +124,7 @@ pub fn ping(
     period_ns: u64,
     hosts: Hosts,
 ) -> Result<Histogram<u64>> {
-    hosts.on(0, || ping_from_here(name, n, poll, period_ns, hosts))
-}
-
-fn ping_from_here(
-    name: &str,
-    n: u64,
-    poll: bool,
-    period_ns: u64,
-    hosts: Hosts,
-) -> Result<Histogram<u64>> {
+    let _on_a = hosts.run_here_on(0);
     let port = free_port()?;
     let listen = format!("tcp/127.0.0.1:{port}");
     let s = session(None, Some(&listen))?;
@@ -248,16 +239,21 @@ impl Hosts {
         c
     }
 
-    /// Runs `f` with the calling thread on `host`, then as it was.
-    pub fn on<R>(&self, host: usize, f: impl FnOnce() -> R) -> R {
-        let Some(cpus) = self.cpus else {
-            return f();
-        };
+    /// Moves the calling thread to `host` until the guard goes.
+    pub fn run_here_on(&self, host: usize) -> Option<PinnedHere> {
+        let cpus = self.cpus?;
         let before = allowed_cpus();
-        let _ = pin_to(cpus[host]);
-        let r = f();
-        let _ = set_affinity(&before);
-        r
+        pin_to(cpus[host]).ok()?;
+        Some(PinnedHere(before))
+    }
+}
+
+/// Gives the calling thread back the CPUs it had.
+pub struct PinnedHere(Vec<usize>);
+
+impl Drop for PinnedHere {
+    fn drop(&mut self) {
+        let _ = set_affinity(&self.0);
     }
 }
 
