@@ -20,10 +20,9 @@ use std::path::Path;
 use std::sync::atomic::AtomicBool;
 use std::time::Instant;
 
-use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::export::{write_commands, write_trajectory};
 use qrm_bridge::flight_log::{FlightLogReader, LogRecord, StepSink};
-use qrm_bridge::step_loop::{Mode, Offline, RunConfig, StepLoop};
+use qrm_bridge::step_loop::{Mode, RunConfig, StepLoop};
 use qrm_plant::{InputSampling, Params, Scenario, Setup, Simulation};
 
 /// Keeps the last record only: the loop's own cost without the log's
@@ -51,15 +50,7 @@ fn median(mut v: Vec<f64>) -> f64 {
 /// Times the run of the loop over `sc` into `sink`, built first [s].
 fn time_loop<S: StepSink>(sc: &Scenario, sink: S) -> (f64, S) {
     let setup = Setup::new(Params::TABLE1, sc).unwrap();
-    let cfg = RunConfig::offline(sc.steps, sc.dt_ns);
-    let step_loop = StepLoop::new(
-        setup.plant,
-        setup.inputs,
-        &cfg,
-        &Offline,
-        &MonotonicClock,
-        sink,
-    );
+    let step_loop = StepLoop::offline(setup, &RunConfig::offline(sc.steps, sc.dt_ns), sink);
     let t0 = Instant::now();
     let (out, sink) = step_loop.run(&AtomicBool::new(false));
     let s = t0.elapsed().as_secs_f64();

@@ -16,10 +16,9 @@ use qrm_plant::delay_margin::{first_unstable, DelayMarginError, DelayedLoop, Rad
 use qrm_plant::{DelaySteps, Params, RideMetrics, Sample, Scenario, Setup};
 use serde::Serialize;
 
-use crate::clock::MonotonicClock;
 use crate::flight_log::{LogRecord, StepSink};
 use crate::safety::Watchdog;
-use crate::step_loop::{EndReason, Offline, RunConfig, StepLoop};
+use crate::step_loop::{EndReason, RunConfig, StepLoop};
 
 /// Length of the two windows the decay ratio compares \[s\].
 pub const DECAY_WINDOW_S: f64 = 2.0;
@@ -280,15 +279,7 @@ fn run_point(
         watchdog: Watchdog::default(),
         ..RunConfig::offline(scenario.steps, scenario.dt_ns)
     };
-    let (out, sink) = StepLoop::new(
-        setup.plant,
-        setup.inputs,
-        &cfg,
-        &Offline,
-        &MonotonicClock,
-        sink,
-    )
-    .run(&AtomicBool::new(false));
+    let (out, sink) = StepLoop::offline(setup, &cfg, sink).run(&AtomicBool::new(false));
     let stopped_by = (out.end != EndReason::Completed).then(|| out.end.to_string());
     Ok(sink.point(n, scenario.dt_s(), radius, stopped_by))
 }

@@ -4,14 +4,13 @@ use std::io::{IsTerminal, Write as _};
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::export::{trajectory_to, write_trajectory};
 use qrm_bridge::flight_log::{
     FlightLog, FlightLogReader, LogHeader, LogRecord, RunIdentity, StepSink,
 };
 use qrm_bridge::plant_service::{note_tune_beyond_the_end, window_within};
 use qrm_bridge::run_folder::{check_output, OutputKind};
-use qrm_bridge::step_loop::{EndReason, Offline, RunConfig, StepLoop};
+use qrm_bridge::step_loop::{EndReason, RunConfig, StepLoop};
 use qrm_bridge::tuning::{Schedule, Settings};
 use qrm_plant::road::load_phases;
 use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
@@ -92,16 +91,9 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         log,
         bar: progress(steps),
     };
-    let (outcome, Progress { log, bar }) = StepLoop::new(
-        setup.plant,
-        setup.inputs,
-        &cfg,
-        &Offline,
-        &MonotonicClock,
-        sink,
-    )
-    .with_schedule(schedule)
-    .run(stop);
+    let (outcome, Progress { log, bar }) = StepLoop::offline(setup, &cfg, sink)
+        .with_schedule(schedule)
+        .run(stop);
     bar.finish_and_clear();
     let written = log.finish().map_err(anyhow::Error::from).and_then(|_| {
         let reader = FlightLogReader::open(&log_path)?;

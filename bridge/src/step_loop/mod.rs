@@ -259,6 +259,22 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     tuning: tune::Tuning,
 }
 
+impl<S: StepSink> StepLoop<'static, Offline, crate::clock::MonotonicClock, S> {
+    /// An offline loop (`qrm simulate`, the studies, the benches): the
+    /// scenario's `setup` stepped as `cfg` says ([`RunConfig::offline`],
+    /// perhaps with delays or a watchdog), no IPC, no clock read.
+    pub fn offline(setup: qrm_plant::Setup, cfg: &RunConfig, sink: S) -> Self {
+        StepLoop::new(
+            setup.plant,
+            setup.inputs,
+            cfg,
+            &Offline,
+            &crate::clock::MonotonicClock,
+            sink,
+        )
+    }
+}
+
 impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// A loop over `plant` fed by the scenario's `feed` as `cfg` says,
     /// recording into `sink`.
