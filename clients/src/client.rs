@@ -4,7 +4,9 @@ use std::time::Duration;
 
 use hdrhistogram::Histogram;
 use qrm_plant::State;
-use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
+use qrm_protocol::clock::{
+    monotonic_ns, spin_after_wait_ns, Clock, MonotonicClock, SPIN_BEFORE_YIELD_NS,
+};
 use qrm_protocol::histogram::HIGHEST_NS;
 use qrm_protocol::ports::{
     listener_timeout, send_and_loan_next, ClientPorts, Loan, Pub, ServiceError, Sub,
@@ -13,13 +15,6 @@ use qrm_protocol::wire::{
     command_flags, sensor_flags, DamperCommand, RoadCommand, SensorSample, OWNERSHIP_GRACE_SAMPLES,
     PROTOCOL_VERSION,
 };
-
-/// How long a polling wait spins before it starts yielding \[ns\]: a
-/// lockstep round trip is a few µs, so a healthy loop never yields.
-const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
-/// A wait longer than this \[ns\] (a plant across a link, a paced one)
-/// makes the next one yield from the start.
-const LONG_WAIT_NS: u64 = 20_000;
 
 /// How a client waits for the next sample.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -497,11 +492,7 @@ impl PlantClient {
         let mut waited = 0;
         loop {
             if let Some(s) = self.try_take()? {
-                self.spin_ns = if waited > LONG_WAIT_NS {
-                    0
-                } else {
-                    SPIN_BEFORE_YIELD_NS
-                };
+                self.spin_ns = spin_after_wait_ns(waited);
                 return Ok(s);
             }
             let now = clock.now_ns();
@@ -517,9 +508,9 @@ impl PlantClient {
                     }
                 }
                 _ => {
-                    // Spin while a sample is due soon; past SPIN_BEFORE_YIELD_NS
-                    // of waiting, yield each turn so that a process sharing
-                    // our core (three on two in the demo) can run.
+                    // Spin while a sample is due soon; past the spin window
+                    // (none after a long wait), yield each turn so that a
+                    // process sharing our core (three on two in the demo) can run.
                     if waited >= self.spin_ns {
                         std::thread::yield_now();
                     } else {

@@ -2,6 +2,28 @@
 
 use std::cell::Cell;
 
+/// How long a busy wait for the other side (a lockstep plant's for its
+/// answers, a client's for the next sample) spins before it yields each
+/// turn \[ns\]: a round trip on one host is a few µs, so a healthy loop
+/// never yields.
+pub const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
+
+/// A wait longer than this \[ns\] (the other side across a link, or paced)
+/// makes the next one yield from the start: spinning then only keeps the
+/// processes that carry the answer (a `qrm link` sharing the core) from
+/// running.
+pub const LONG_WAIT_NS: u64 = 20_000;
+
+/// The spin of the wait after one that lasted `waited_ns`.
+#[inline]
+pub fn spin_after_wait_ns(waited_ns: u64) -> u64 {
+    if waited_ns > LONG_WAIT_NS {
+        0
+    } else {
+        SPIN_BEFORE_YIELD_NS
+    }
+}
+
 /// A monotonic clock that can sleep until an absolute time.
 pub trait Clock {
     /// Now \[ns\] (CLOCK_MONOTONIC for the real clock).

@@ -8,17 +8,10 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use super::source::{Damper, Input, Plate};
 use super::{EndReason, SourceKind, StepLoop, StepState, Transport, MAX_OVERRUN_LOG};
-use crate::clock::Clock;
+use crate::clock::{spin_after_wait_ns, Clock};
 use crate::flight_log::StepSink;
 use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::wire::sensor_flags;
-
-/// How long lockstep spins for an answer before it yields each turn \[ns\].
-pub(super) const SPIN_BEFORE_YIELD_NS: u64 = 5_000;
-/// An answer slower than this \[ns\] (a controller across a link) makes the
-/// next wait yield from the start: spinning then only keeps the processes
-/// that carry the answer (a `qrm link` sharing our core) from running.
-const LONG_WAIT_NS: u64 = 20_000;
 
 /// Lockstep: while the answer to sample k is late, sample k goes out again
 /// this often \[ns\]: a client that subscribed after it was published (one
@@ -237,13 +230,8 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             let now = self.clock.now_ns();
             self.poll_sources(now, true, k);
             let Some(source) = self.missing_answer(k) else {
-                let spin = if now - st.woke_ns > LONG_WAIT_NS {
-                    0
-                } else {
-                    SPIN_BEFORE_YIELD_NS
-                };
                 if let Gate::Lockstep { spin_ns, .. } = &mut self.gate {
-                    *spin_ns = spin;
+                    *spin_ns = spin_after_wait_ns(now - st.woke_ns);
                 }
                 return Ok(());
             };

@@ -298,7 +298,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             Mode::Realtime => Gate::Realtime(Pacer::new(cfg.pacer, start_ns + cfg.start_delay_ns)),
             Mode::Lockstep => Gate::Lockstep {
                 timeout_ns: cfg.lockstep_timeout_ns,
-                spin_ns: gate::SPIN_BEFORE_YIELD_NS,
+                spin_ns: crate::clock::SPIN_BEFORE_YIELD_NS,
             },
             Mode::Offline => Gate::Offline,
         };

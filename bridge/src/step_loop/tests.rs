@@ -1109,7 +1109,7 @@ fn lockstep_yields_at_once_for_an_answer_from_far_away() {
     let (spins, yields) = run(100_000);
     // Only the first wait spins its 5 us; every later one yields from the start.
     assert!(
-        spins <= gate::SPIN_BEFORE_YIELD_NS / 50 + 1,
+        spins <= crate::clock::SPIN_BEFORE_YIELD_NS / 50 + 1,
         "{spins} spins for answers 100 us away"
     );
     assert!(yields >= 49 * (100_000 / 50) - 50, "{yields} yields");
