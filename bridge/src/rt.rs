@@ -18,24 +18,12 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
     let mut out = Vec::new();
     let err = || std::io::Error::last_os_error();
     if !req.cpus.is_empty() {
-        // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays within it for cpu < CPU_SETSIZE.
-        let rc = unsafe {
-            let mut set: libc::cpu_set_t = std::mem::zeroed();
-            for &c in &req.cpus {
-                if c < libc::CPU_SETSIZE as usize {
-                    libc::CPU_SET(c, &mut set);
-                }
-            }
-            libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-        };
-        out.push(if rc == 0 {
-            format!("cpu affinity: pinned to {:?}", req.cpus)
-        } else {
-            format!(
-                "WARNING: cpu affinity {:?} refused by the OS: {}",
-                req.cpus,
-                err()
-            )
+        out.push(match set_affinity(&req.cpus) {
+            Ok(()) => format!("cpu affinity: pinned to {:?}", req.cpus),
+            Err(e) => format!(
+                "WARNING: cpu affinity {:?} refused by the OS: {e}",
+                req.cpus
+            ),
         });
     }
     if req.mlock {
@@ -64,4 +52,37 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
         });
     }
     out
+}
+
+/// Pins the calling thread (in a new process: the process) to `cpus`.
+/// Makes one system call and allocates nothing, so a child may call it
+/// between fork and exec.
+pub fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
+    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays within it for cpu < CPU_SETSIZE.
+    let rc = unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
+            libc::CPU_SET(c, &mut set);
+        }
+        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+    };
+    if rc == 0 {
+        Ok(())
+    } else {
+        Err(std::io::Error::last_os_error())
+    }
+}
+
+/// The CPUs the calling thread may run on (empty if the OS does not say).
+pub fn allowed_cpus() -> Vec<usize> {
+    // SAFETY: a zeroed cpu_set_t is valid, and the kernel fills it.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return Vec::new();
+        }
+        (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect()
+    }
 }

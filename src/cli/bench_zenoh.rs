@@ -13,6 +13,7 @@ use std::time::Duration;
 use anyhow::{anyhow, bail, Context, Result};
 use hdrhistogram::Histogram;
 use qrm_bridge::clock::monotonic_ns;
+use qrm_bridge::rt::{allowed_cpus, set_affinity};
 use qrm_bridge::wire::{DamperCommand, SensorSample};
 use serde_json::{json, Value};
 use zenoh::qos::Reliability;
@@ -228,12 +229,10 @@ impl Hosts {
         let mut c = Command::new(exe);
         if let Some(cpus) = self.cpus {
             let cpu = cpus[host];
-            // SAFETY: the closure runs in the child between fork and exec
-            // and makes one async-signal-safe system call.
+            // SAFETY: the closure runs in the child between fork and exec,
+            // makes one async-signal-safe system call and allocates nothing.
             unsafe {
-                c.pre_exec(move || {
-                    pin_to(cpu).map_err(|e| std::io::Error::other(format!("cpu {cpu}: {e}")))
-                });
+                c.pre_exec(move || set_affinity(&[cpu]));
             }
         }
         c
@@ -243,7 +242,7 @@ impl Hosts {
     pub fn run_here_on(&self, host: usize) -> Option<PinnedHere> {
         let cpus = self.cpus?;
         let before = allowed_cpus();
-        pin_to(cpus[host]).ok()?;
+        set_affinity(&[cpus[host]]).ok()?;
         Some(PinnedHere(before))
     }
 }
@@ -254,39 +253,6 @@ pub struct PinnedHere(Vec<usize>);
 impl Drop for PinnedHere {
     fn drop(&mut self) {
         let _ = set_affinity(&self.0);
-    }
-}
-
-fn allowed_cpus() -> Vec<usize> {
-    // SAFETY: a zeroed cpu_set_t is valid, and the kernel fills it.
-    unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
-            return Vec::new();
-        }
-        (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &set))
-            .collect()
-    }
-}
-
-fn pin_to(cpu: usize) -> std::io::Result<()> {
-    set_affinity(&[cpu])
-}
-
-fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
-    // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays inside it.
-    let rc = unsafe {
-        let mut set: libc::cpu_set_t = std::mem::zeroed();
-        for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
-            libc::CPU_SET(c, &mut set);
-        }
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
-    };
-    if rc == 0 {
-        Ok(())
-    } else {
-        Err(std::io::Error::last_os_error())
     }
 }
 
