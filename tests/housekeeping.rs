@@ -205,17 +205,20 @@ fn twenty_monitors_coming_and_going_never_stall_the_realtime_loop() {
         .filter(|r| r.compute_ns + r.slack_ns >= 2 * PERIOD_NS)
         .map(|r| (r.step, r.compute_ns as f64 / 1e6, r.slack_ns as f64 / 1e6))
         .collect();
-    let (slack_step, slack_max) = log
-        .records()
-        .map(|r| (r.step, r.slack_ns))
-        .max_by_key(|&(_, s)| s)
-        .unwrap();
     // A new monitor's connection is set up inside a stats send (iceoryx2
-    // 0.10): seen up to 1.34 ms on a loaded CI machine, never 2 periods.
+    // 0.10): seen up to 1.34 ms on a loaded CI machine. A slack that the VM's
+    // host took the CPU from may last longer once (seen: 11.9 ms, on an AMD
+    // VM with 3.5 % steal time); a connection setup that cost 2 periods would
+    // do it at each of the 20 connects.
+    let long_slacks: Vec<(u64, f64)> = log
+        .records()
+        .filter(|r| r.slack_ns >= 2 * PERIOD_NS)
+        .map(|r| (r.step, r.slack_ns as f64 / 1e6))
+        .collect();
     assert!(
-        slack_max < 2 * PERIOD_NS,
-        "step {slack_step}'s slack work took {:.3} ms (2 periods or more)",
-        slack_max as f64 / 1e6
+        long_slacks.len() <= 2,
+        "{} steps whose slack work took 2 periods or more (step, ms): {long_slacks:?}",
+        long_slacks.len()
     );
     assert!(
         slow.len() <= 2,

@@ -47,6 +47,22 @@ impl std::str::FromStr for SampleWait {
     }
 }
 
+/// When a hybrid wait stops sleeping: `margin_ns` before the next sample
+/// is due, a period after the last one (published at `publish_ns` on the
+/// plant's clock, taken at `received_ns` on ours).
+///
+/// The plant's clock is ours only on one host (or hosts whose clocks are
+/// kept in step): then the last sample came within a period of its
+/// publication, and the publication times the next one best. Across hosts
+/// without that, `publish_ns` means nothing here (a plant's clock ahead of
+/// ours would have the wait sleep to its timeout), and the next sample is
+/// due a period after we took the last.
+fn hybrid_wake_ns(publish_ns: u64, received_ns: u64, dt_ns: u64, margin_ns: u64) -> u64 {
+    let same_clock = publish_ns <= received_ns && received_ns - publish_ns < dt_ns;
+    let last = if same_clock { publish_ns } else { received_ns };
+    (last + dt_ns).saturating_sub(margin_ns)
+}
+
 /// Why a client call failed.
 #[derive(Debug, thiserror::Error)]
 pub enum ClientError {
@@ -480,8 +496,12 @@ impl PlantClient {
         // to sleep for, so hybrid polls (the LOCKSTEP flag of the last sample).
         if let SampleWait::Hybrid { margin_ns } = self.wait {
             if self.dt_ns > 0 && self.last_step.is_some() && !self.last_lockstep {
-                let due = self.last_publish_ns + self.dt_ns;
-                let wake = due.saturating_sub(margin_ns);
+                let wake = hybrid_wake_ns(
+                    self.last_publish_ns,
+                    self.received_at_ns,
+                    self.dt_ns,
+                    margin_ns,
+                );
                 if wake > clock.now_ns() {
                     clock.sleep_until_ns(wake.min(deadline));
                 }
@@ -723,6 +743,28 @@ mod tests {
             w.sent(s);
         }
         w
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn on_one_clock_a_hybrid_wait_wakes_a_margin_before_the_next_publication() {
+        // Published at 10 ms, taken 0.3 ms later: the next is due at 11 ms.
+        let wake = hybrid_wake_ns(10 * MS, 10 * MS + 300_000, MS, 150_000);
+        assert_eq!(wake, 11 * MS - 150_000);
+    }
+
+    #[test]
+    fn across_hosts_a_hybrid_wait_times_the_next_sample_on_its_own_clock() {
+        // The plant's clock an hour ahead of ours: its times would have the
+        // wait sleep for an hour (to its timeout).
+        let hour = 3_600_000 * MS;
+        let wake = hybrid_wake_ns(hour + 10 * MS, 10 * MS, MS, 150_000);
+        assert_eq!(wake, 11 * MS - 150_000);
+        // And an hour behind: the sample looks an hour old (it would poll
+        // through every period).
+        let wake = hybrid_wake_ns(10 * MS, hour + 10 * MS, MS, 150_000);
+        assert_eq!(wake, hour + 11 * MS - 150_000);
     }
 
     #[test]
