@@ -27,9 +27,13 @@
 //!
 //! Before anything is mirrored the link makes the instance's services here
 //! with the plant's own settings: the tunnel would make its mirrors with
-//! iceoryx2's defaults. Discovery (which services exist on either side) runs
-//! every 50 ms.
+//! iceoryx2's defaults. Discovery (which services exist on either side)
+//! runs every 50 ms while they settle, every second once they are bridged,
+//! and at once when a port on them comes or goes here (module `pace`): a
+//! discovery takes milliseconds, during which nothing crosses.
 
+#[cfg(feature = "zenoh")]
+mod pace;
 #[cfg(feature = "zenoh")]
 mod status;
 #[cfg(feature = "zenoh")]
@@ -58,10 +62,6 @@ pub fn lean_zenoh_runtime() {
         std::env::set_var("ZENOH_RUNTIME", LEAN_ZENOH_RUNTIME);
     }
 }
-
-/// How often the link looks for services appearing or going on either side.
-#[cfg(feature = "zenoh")]
-const DISCOVERY_INTERVAL: std::time::Duration = std::time::Duration::from_millis(50);
 
 #[cfg(not(feature = "zenoh"))]
 pub fn run(_: &LinkArgs) -> anyhow::Result<i32> {
@@ -92,9 +92,10 @@ mod with_zenoh {
     };
     use zenoh::Wait;
 
+    use super::pace::{DiscoveryPace, SETTLING_INTERVAL};
     use super::status::Status;
     use super::watch::{Look, Watch};
-    use super::{LinkArgs, DISCOVERY_INTERVAL};
+    use super::LinkArgs;
 
     /// How often the link looks for a late lockstep answer.
     const LATE_ANSWER_POLL: Duration = Duration::from_millis(1);
@@ -232,19 +233,20 @@ mod with_zenoh {
         let mut watch = Watch::new(&names);
         let mut status = Status::default();
         let window = Duration::from_micros(a.answer_window_us);
+        let mut pace = DiscoveryPace::new(Instant::now());
         let mut next_discovery = Instant::now();
         while !stop.load(Ordering::Relaxed) {
             let now = Instant::now();
-            if now >= next_discovery {
+            if pace.due(now, &services) {
                 if let Err(e) = link.discover() {
                     status.discovery_failed(e);
                 }
                 watch.open_missing(link.node());
-                status.show(&link, &bridged, iox, a.verbose);
+                let all_bridged = status.show(&link, &bridged, iox, a.verbose);
                 if a.verbose {
                     status.every_second();
                 }
-                next_discovery = now + DISCOVERY_INTERVAL;
+                next_discovery = pace.discovered(Instant::now(), all_bridged);
             }
             if let Err(e) = link.propagate() {
                 status.propagation_failed(e);
@@ -285,7 +287,11 @@ mod with_zenoh {
                     Err(_) => {}
                 }
             }
-            let mut left = next_discovery.saturating_duration_since(Instant::now());
+            // At most a settling interval asleep: the census of the ports is
+            // looked at when the loop turns.
+            let mut left = next_discovery
+                .saturating_duration_since(Instant::now())
+                .min(SETTLING_INTERVAL);
             if watch.late_answer_due() {
                 left = left.min(LATE_ANSWER_POLL);
             }

@@ -8,7 +8,7 @@ use iceoryx2::service::messaging_pattern::MessagingPattern;
 use iceoryx2_link::Link;
 use qrm_bridge::note;
 
-use super::DISCOVERY_INTERVAL;
+use super::pace::SETTLING_INTERVAL;
 
 /// What the loop did.
 #[derive(Default, Debug, Clone, Copy)]
@@ -36,7 +36,7 @@ impl Status {
     pub(super) fn discovery_failed(&mut self, e: iceoryx2_link::DiscoveryError) {
         self.discovery_failures += 1;
         if self.discovery_failures == 1 {
-            note!("qrm link: a discovery cycle failed ({e}); it is tried again every {DISCOVERY_INTERVAL:?}");
+            note!("qrm link: a discovery cycle failed ({e}); it is tried again within {SETTLING_INTERVAL:?}");
         }
     }
 
@@ -66,13 +66,14 @@ impl Status {
     }
 
     /// Prints which of the instance's services are bridged, when it changes.
+    /// Returns whether all of them are.
     pub(super) fn show<B: iceoryx2_link_backend::Backend<ipc::Service>>(
         &mut self,
         link: &Link<ipc::Service, B>,
         names: &[ServiceName],
         iox: &iceoryx2::config::Config,
         verbose: bool,
-    ) {
+    ) -> bool {
         let patterns = [
             MessagingPattern::PublishSubscribe,
             MessagingPattern::PublishSubscribe,
@@ -90,6 +91,7 @@ impl Status {
                 )
             })
             .collect();
+        let all = now.iter().all(|&b| b);
         if self.shown.as_ref() != Some(&now) {
             let list: Vec<&str> = names
                 .iter()
@@ -109,5 +111,6 @@ impl Status {
             }
             self.shown = Some(now);
         }
+        all
     }
 }

@@ -24,7 +24,7 @@ pub(super) fn relay(instance: &str, tick: &str, wake_service: &str, stop: &Atomi
         note!(
             "qrm link: the tick relay stopped ({e}); samples then cross on the next Zenoh \
              arrival or within {:?}",
-            super::DISCOVERY_INTERVAL
+            super::pace::SETTLING_INTERVAL
         );
     }
 }
