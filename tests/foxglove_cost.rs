@@ -10,9 +10,12 @@ use common::{check, qrm};
 fn the_live_view_with_a_viewer_costs_the_loop_nothing_measurable() {
     // `qrm bench loop --foxglove`: the same 1 kHz loop alone and with the
     // monitor serving a subscribed viewer. A VM steals whole periods now and
-    // then, so a p99 is noisy: a real cost shows in every attempt.
+    // then, so a p99 is noisy (on an AMD VM with 3.5 % steal time the loop
+    // alone gave 12-80 us in back-to-back runs, and ratios of 0.22-2.47x):
+    // a real cost shows in every attempt (the live view's work in the
+    // plant's step would cost it tens of times its p99).
     let mut ratios = Vec::new();
-    for _ in 0..3 {
+    for _ in 0..5 {
         let out = check(
             &qrm(&["bench", "loop", "--duration-s", "3", "--foxglove", "--json"]),
             "bench loop --foxglove",
@@ -33,9 +36,9 @@ fn the_live_view_with_a_viewer_costs_the_loop_nothing_measurable() {
             alone["p99_ns"], viewed["p99_ns"]
         );
         ratios.push(ratio);
-        if ratio <= 1.2 {
+        if ratio <= 1.5 {
             return;
         }
     }
-    panic!("the live view cost the loop's p99 more than 1.2x in every attempt: {ratios:?}");
+    panic!("the live view cost the loop's p99 more than 1.5x in every attempt: {ratios:?}");
 }
