@@ -234,19 +234,16 @@ mod with_zenoh {
         let mut status = Status::default();
         let window = Duration::from_micros(a.answer_window_us);
         let mut pace = DiscoveryPace::new(Instant::now());
-        let mut next_discovery = Instant::now();
         while !stop.load(Ordering::Relaxed) {
-            let now = Instant::now();
-            if pace.due(now, &services) {
-                if let Err(e) = link.discover() {
-                    status.discovery_failed(e);
-                }
+            if pace.due(Instant::now(), &services) {
+                let discovered = link.discover().map_err(|e| status.discovery_failed(e));
                 watch.open_missing(link.node());
                 let all_bridged = status.show(&link, &bridged, iox, a.verbose);
                 if a.verbose {
                     status.every_second();
                 }
-                next_discovery = pace.discovered(Instant::now(), all_bridged);
+                // A failed cycle is tried again at the settling pace.
+                pace.discovered(Instant::now(), discovered.is_ok() && all_bridged);
             }
             if let Err(e) = link.propagate() {
                 status.propagation_failed(e);
@@ -289,9 +286,7 @@ mod with_zenoh {
             }
             // At most a settling interval asleep: the census of the ports is
             // looked at when the loop turns.
-            let mut left = next_discovery
-                .saturating_duration_since(Instant::now())
-                .min(SETTLING_INTERVAL);
+            let mut left = pace.until_next(Instant::now()).min(SETTLING_INTERVAL);
             if watch.late_answer_due() {
                 left = left.min(LATE_ANSWER_POLL);
             }

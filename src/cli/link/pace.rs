@@ -80,10 +80,14 @@ impl DiscoveryPace {
     }
 
     /// A discovery ran at `now`, after which `all_bridged` said whether every
-    /// service of the instance is bridged. Returns when the next is due.
-    pub(super) fn discovered(&mut self, now: Instant, all_bridged: bool) -> Instant {
+    /// service of the instance is bridged.
+    pub(super) fn discovered(&mut self, now: Instant, all_bridged: bool) {
         self.next = now + self.interval(now, all_bridged);
-        self.next
+    }
+
+    /// How long until the next discovery is due by the clock.
+    pub(super) fn until_next(&self, now: Instant) -> Duration {
+        self.next.saturating_duration_since(now)
     }
 
     fn interval(&mut self, now: Instant, all_bridged: bool) -> Duration {
@@ -114,7 +118,8 @@ mod tests {
         let (mut p, t0) = pace();
         for i in 0..100 {
             let now = t0 + i * SETTLING_INTERVAL;
-            assert_eq!(p.discovered(now, false), now + SETTLING_INTERVAL);
+            p.discovered(now, false);
+            assert_eq!(p.until_next(now), SETTLING_INTERVAL);
         }
     }
 
@@ -124,9 +129,9 @@ mod tests {
         let mut now = t0;
         let mut intervals = Vec::new();
         while now < t0 + Duration::from_secs(5) {
-            let next = p.discovered(now, true);
-            intervals.push(next - now);
-            now = next;
+            p.discovered(now, true);
+            intervals.push(p.until_next(now));
+            now += p.until_next(now);
         }
         let settling = intervals
             .iter()
@@ -135,8 +140,10 @@ mod tests {
         assert_eq!(settling as u32, SETTLE_TIME.as_millis() as u32 / 50);
         assert!(intervals[settling..].iter().all(|&d| d == SETTLED_INTERVAL));
         // A service no longer bridged: back to 50 ms, and 2 s to settle again.
-        assert_eq!(p.discovered(now, false), now + SETTLING_INTERVAL);
+        p.discovered(now, false);
+        assert_eq!(p.until_next(now), SETTLING_INTERVAL);
         let later = now + SETTLING_INTERVAL;
-        assert_eq!(p.discovered(later, true), later + SETTLING_INTERVAL);
+        p.discovered(later, true);
+        assert_eq!(p.until_next(later), SETTLING_INTERVAL);
     }
 }
