@@ -134,8 +134,10 @@ pub struct BenchLoopArgs {
     /// Length of the loop run [s].
     #[arg(long, default_value_t = 5.0)]
     pub duration_s: f64,
-    /// How the controller and the baselines wait: poll or event.
-    #[arg(long, default_value = "poll", value_parser = ["poll", "event"])]
+    /// How the controller and the baselines wait: poll or event; or hybrid,
+    /// `qrm control`'s own default (in realtime it sleeps until shortly
+    /// before the next sample is due, then polls), the baselines polling.
+    #[arg(long, default_value = "poll", value_parser = ["poll", "event", "hybrid"])]
     pub wait: String,
     /// Realtime: how the plant waits for its deadlines (its own default is
     /// hybrid: sleep, then spin the last stretch). With spin, plant and

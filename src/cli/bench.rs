@@ -497,7 +497,8 @@ pub fn run_loop(a: &BenchLoopArgs) -> Result<()> {
         a.duration_s.is_finite() && a.duration_s > 0.0 && a.duration_s <= 3600.0,
         "--duration-s must be in (0, 3600]"
     );
-    let poll = a.wait == "poll";
+    // Hybrid is the controller's: its baselines poll.
+    let poll = a.wait != "event";
     anyhow::ensure!(
         a.flood_hz.is_finite() && (0.0..=1e6).contains(&a.flood_hz),
         "--flood-hz = {} is not allowed: must be in [0, 1e6] Hz",
@@ -638,7 +639,8 @@ fn via_zenoh(a: &BenchLoopArgs) -> Result<()> {
     } else {
         (1e9 / a.rate_hz) as u64
     };
-    let poll = a.wait == "poll";
+    // Hybrid is the controller's: its baselines poll.
+    let poll = a.wait != "event";
     // This machine's figures move by 2x from one second to the next: the
     // loop and its baseline alternate, and the round of the median ratio is
     // the one shown.

@@ -25,9 +25,12 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
     let (p, rover) = super::load_rover(&a.rover)?;
     let mut scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
     if let Some(dt) = a.dt {
-        scenario = scenario
-            .with_dt(dt)
-            .with_context(|| format!("--dt {dt} does not fit the scenario"))?;
+        scenario = scenario.with_dt(dt).with_context(|| {
+            format!(
+                "--dt {} does not fit the scenario",
+                qrm_plant::error::show_number(dt)
+            )
+        })?;
     }
     if let Some(i) = a.integrator {
         scenario.integrator = i;

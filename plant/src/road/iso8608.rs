@@ -13,6 +13,7 @@ use std::str::FromStr;
 use rand_chacha::ChaCha20Rng;
 use rand_core::{RngCore, SeedableRng};
 
+use super::rotate::{Harmonics, Kernel, LANES};
 use super::RoadSample;
 use crate::error::{in_range, positive, FieldError};
 
@@ -292,8 +293,6 @@ impl Iso8608Road {
     }
 }
 
-/// Lanes of the unrolled sums; the harmonics are padded to a multiple.
-const LANES: usize = 4;
 /// Grid points between direct re-evaluations; bounds the rotation's drift
 /// to about `ANCHOR_EVERY * eps` relative.
 const ANCHOR_EVERY: u64 = 1024;
@@ -313,6 +312,7 @@ pub(super) struct Phasors {
     rot_sin: Vec<f64>,
     /// Grid index `cos`/`sin` hold; None before the first point.
     at_j: Option<u64>,
+    kernel: Kernel,
 }
 
 impl Phasors {
@@ -343,6 +343,7 @@ impl Phasors {
             rot_cos: pad(rot_cos, 1.0),
             rot_sin: pad(rot_sin, 0.0),
             at_j: None,
+            kernel: Kernel::detect(),
         }
     }
 
@@ -375,27 +376,14 @@ impl Phasors {
 
     #[inline]
     fn rotate_and_sum(&mut self) -> RoadSample {
-        let mut acc_u = [0.0; LANES];
-        let mut acc_v = [0.0; LANES];
-        let chunks = self
-            .cos
-            .chunks_exact_mut(LANES)
-            .zip(self.sin.chunks_exact_mut(LANES))
-            .zip(self.rot_cos.chunks_exact(LANES))
-            .zip(self.rot_sin.chunks_exact(LANES))
-            .zip(self.amp_u.chunks_exact(LANES))
-            .zip(self.amp_v.chunks_exact(LANES));
-        for (((((c, s), rc), rs), au), av) in chunks {
-            for l in 0..LANES {
-                let (c0, s0) = (c[l], s[l]);
-                let c1 = c0 * rc[l] - s0 * rs[l];
-                let s1 = s0 * rc[l] + c0 * rs[l];
-                c[l] = c1;
-                s[l] = s1;
-                acc_u[l] += au[l] * s1;
-                acc_v[l] += av[l] * c1;
-            }
-        }
+        let (acc_u, acc_v) = self.kernel.rotate(Harmonics {
+            cos: &mut self.cos,
+            sin: &mut self.sin,
+            rot_cos: &self.rot_cos,
+            rot_sin: &self.rot_sin,
+            amp_u: &self.amp_u,
+            amp_v: &self.amp_v,
+        });
         if let Some(j) = self.at_j.as_mut() {
             *j += 1;
         }

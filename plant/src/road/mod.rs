@@ -10,6 +10,7 @@
 mod bump;
 mod drive_file;
 pub(crate) mod iso8608;
+mod rotate;
 mod sweep;
 
 pub use bump::{CosineBump, RectBump};
