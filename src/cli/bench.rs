@@ -891,7 +891,22 @@ fn plant_with_controller<R>(
     result
 }
 
+/// Where a lockstep step's time went, at the plant (medians \[ns\]).
+#[derive(Debug, Clone, Copy)]
+struct PlantSplit {
+    /// Sample published to the answer seen: the round trip, or the work
+    /// the plant does while the answer is in flight if that is longer.
+    answer_seen_ns: f64,
+    /// Sample published to the step's end (answer taken, integrated).
+    compute_ns: f64,
+}
+
 fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64> {
+    Ok(lockstep_run(controller, duration_s)?.0)
+}
+
+/// A lockstep run: its steps per second and the plant's split of a step.
+fn lockstep_run(controller: &mut Command, duration_s: f64) -> Result<(f64, PlantSplit)> {
     let extra = [
         "--mode".into(),
         "lockstep".into(),
@@ -899,9 +914,21 @@ fn lockstep_steps_per_s(controller: &mut Command, duration_s: f64) -> Result<f64
         duration_s.to_string(),
     ];
     plant_with_controller(controller, &extra, |v, _, _| {
-        v["achieved_rate_hz"]
-            .as_f64()
-            .context("no achieved_rate_hz")
+        let h = &v["histograms"];
+        let p50 = |name: &str| {
+            h[name]["p50"]
+                .as_f64()
+                .with_context(|| format!("no {name} p50 in the summary"))
+        };
+        Ok((
+            v["achieved_rate_hz"]
+                .as_f64()
+                .context("no achieved_rate_hz")?,
+            PlantSplit {
+                answer_seen_ns: p50("round_trip_damper_ns")?,
+                compute_ns: p50("compute_ns")?,
+            },
+        ))
     })
 }
 
@@ -1018,6 +1045,26 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         (1..=100).contains(&a.rounds),
         "--rounds must be in [1, 100]"
     );
+    // Every flag before the first run: a bad one is told at once, not after
+    // the rounds.
+    anyhow::ensure!(
+        a.python_realtime_hz == 0.0
+            || (a.python_realtime_hz.is_finite()
+                && (10.0..=100_000.0).contains(&a.python_realtime_hz)),
+        "--python-realtime-hz = {} is not allowed: 0 (off) or in [10, 100000] Hz",
+        show_number(a.python_realtime_hz)
+    );
+    anyhow::ensure!(
+        a.python_realtime_s.is_finite()
+            && a.python_realtime_s > 0.0
+            && a.python_realtime_s <= 3600.0,
+        "--python-realtime-s = {} is not allowed: must be in (0, 3600] s",
+        show_number(a.python_realtime_s)
+    );
+    anyhow::ensure!(
+        a.python.is_some() || a.python_realtime_hz == 0.0,
+        "--python-realtime-hz needs --python PYTHON"
+    );
     let exe = std::env::current_exe()?;
     let median = |mut v: Vec<f64>| {
         v.sort_by(|x, y| x.total_cmp(y));
@@ -1025,6 +1072,7 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
     };
     let (mut rust, mut native, mut pure, mut raw) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    let mut rust_split: Vec<PlantSplit> = Vec::new();
     let skyhook = |backend: &str| -> Result<Command> {
         let py = a.python.as_ref().context("no --python")?;
         let mut c = Command::new(std::path::absolute(py)?);
@@ -1042,10 +1090,12 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             0,
         )?;
         raw.push(h.value_at_quantile(0.5) as f64);
-        rust.push(lockstep_steps_per_s(
+        let (rate, split) = lockstep_run(
             Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
             a.duration_s,
-        )?);
+        )?;
+        rust.push(rate);
+        rust_split.push(split);
         if a.python.is_some() {
             native.push(lockstep_steps_per_s(&mut skyhook("native")?, a.duration_s)?);
             if !a.no_pure_python {
@@ -1053,20 +1103,6 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             }
         }
     }
-    anyhow::ensure!(
-        a.python_realtime_hz == 0.0
-            || (a.python_realtime_hz.is_finite()
-                && (10.0..=100_000.0).contains(&a.python_realtime_hz)),
-        "--python-realtime-hz = {} is not allowed: 0 (off) or in [10, 100000] Hz",
-        show_number(a.python_realtime_hz)
-    );
-    anyhow::ensure!(
-        a.python_realtime_s.is_finite()
-            && a.python_realtime_s > 0.0
-            && a.python_realtime_s <= 3600.0,
-        "--python-realtime-s = {} is not allowed: must be in (0, 3600] s",
-        show_number(a.python_realtime_s)
-    );
     let realtime = match (&a.python, a.python_realtime_hz > 0.0) {
         (Some(_), true) => Some((
             realtime_control(
@@ -1079,7 +1115,6 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
                 stalled_period_share(a.python_realtime_hz, a.python_realtime_s.min(5.0), 2),
             ),
         )),
-        (None, true) => anyhow::bail!("--python-realtime-hz needs --python PYTHON"),
         _ => None,
     };
     let raw_p50_ns = median(raw);
@@ -1097,6 +1132,8 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         println!(
             "{}",
             json!({"rust_steps_per_s": rust_med, "rust_runs": rust,
+                   "rust_answer_seen_p50_ns": rust_split.iter().map(|s| s.answer_seen_ns).collect::<Vec<_>>(),
+                   "rust_compute_p50_ns": rust_split.iter().map(|s| s.compute_ns).collect::<Vec<_>>(),
                    "python_native_steps_per_s": native_med, "python_native_runs": native,
                    "python_pure_steps_per_s": pure_med, "python_pure_runs": pure,
                    "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
@@ -1123,6 +1160,18 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             "  Rust `qrm control passive --wait poll`: {rust_med:.0} steps/s = {:.2} / p50 (runs: {})",
             rust_med * raw_p50_ns / 1e9,
             runs(&rust)
+        );
+        let (seen, compute) = (
+            median(rust_split.iter().map(|s| s.answer_seen_ns).collect()),
+            median(rust_split.iter().map(|s| s.compute_ns).collect()),
+        );
+        println!(
+            "    at the plant (medians of the runs' p50): answer seen {:.2} us after the sample's publication \
+             (the round trip, or the work done meanwhile if longer), the step done {:.2} us after it; \
+             a step every {:.2} us",
+            seen / 1e3,
+            compute / 1e3,
+            1e6 / rust_med
         );
         if let Some(p) = native_med {
             println!(
