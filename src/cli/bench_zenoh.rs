@@ -61,7 +61,7 @@ fn session(connect: Option<&str>, listen: Option<&str>) -> Result<zenoh::Session
     let config = super::link::zenoh_config(None, &connect, &listen)?;
     zenoh::open(config)
         .wait()
-        .map_err(|e| anyhow!("zenoh session: {e}"))
+        .map_err(|e| anyhow!("zenoh session: {}", super::link::zenoh_reason(&e)))
 }
 
 /// `qrm bench serve zenoh`: the echo side, connecting to `endpoint`.

@@ -72,7 +72,7 @@ pub fn run(_: &LinkArgs) -> anyhow::Result<i32> {
 }
 
 #[cfg(feature = "zenoh")]
-pub use with_zenoh::{run, zenoh_config};
+pub use with_zenoh::{run, zenoh_config, zenoh_reason};
 
 #[cfg(feature = "zenoh")]
 mod with_zenoh {
@@ -113,7 +113,7 @@ mod with_zenoh {
     ) -> Result<zenoh::Config> {
         let mut c = match file {
             Some(p) => zenoh::Config::from_file(p)
-                .map_err(|e| anyhow!("--zenoh-config {}: {e}", p.display()))?,
+                .map_err(|e| anyhow!("--zenoh-config {}: {}", p.display(), zenoh_reason(&e)))?,
             None => {
                 let mut c = zenoh::Config::default();
                 // Zenoh's low-latency transport: the sender writes to the
@@ -156,21 +156,55 @@ mod with_zenoh {
         Ok(c)
     }
 
-    /// A Zenoh error as a user reads it: its message, without the JSON5
-    /// wrapping and the " at <zenoh's source file>:<line>." it ends with.
-    fn zenoh_reason(e: &dyn std::fmt::Display) -> String {
+    /// A Zenoh error as a user reads it: its message, where in the file if
+    /// it says, without the JSON5 wrapping and the " at <zenoh's source
+    /// file>:<line>." it ends with.
+    pub fn zenoh_reason(e: &dyn std::fmt::Display) -> String {
         let text = e.to_string();
-        let msg = match text.find("msg: \"") {
-            Some(i) => {
-                let rest = &text[i + 6..];
-                &rest[..rest.find('"').unwrap_or(rest.len())]
-            }
-            None => text.as_str(),
+        let Some(i) = text.find("msg: \"") else {
+            return without_source_location(&text);
         };
-        match msg.find(" at /") {
-            Some(i) => msg[..i].to_string(),
-            None => msg.to_string(),
+        let rest = &text[i + 6..];
+        let msg = &rest[..rest.find('"').unwrap_or(rest.len())];
+        let number_after = |key: &str| -> Option<u64> {
+            let at = rest.find(key)? + key.len();
+            let digits: String = rest[at..]
+                .chars()
+                .take_while(char::is_ascii_digit)
+                .collect();
+            digits.parse().ok()
+        };
+        let msg = without_source_location(msg);
+        match (number_after("line: "), number_after("column: ")) {
+            (Some(l), Some(c)) => format!("{msg} (line {l}, column {c})"),
+            _ => msg.to_string(),
         }
+    }
+
+    /// `text` without the " at /path/to/file.rs:123." places in Zenoh's own
+    /// source that its errors carry (at the end, or before a closing bracket).
+    fn without_source_location(text: &str) -> String {
+        let mut out = String::with_capacity(text.len());
+        let mut rest = text;
+        while let Some(i) = rest.find(" at /") {
+            let after = &rest[i + 4..];
+            let end = after
+                .find(|c: char| c.is_whitespace() || c == ']' || c == ')')
+                .unwrap_or(after.len());
+            let place = after[..end].trim_end_matches('.');
+            let is_source = place.rsplit_once(':').is_some_and(|(file, line)| {
+                file.ends_with(".rs")
+                    && !line.is_empty()
+                    && line.chars().all(|c| c.is_ascii_digit())
+            });
+            out.push_str(&rest[..i]);
+            if !is_source {
+                out.push_str(&rest[i..i + 4 + end]);
+            }
+            rest = &after[end..];
+        }
+        out.push_str(rest);
+        out
     }
 
     /// `qrm link`.
@@ -190,8 +224,8 @@ mod with_zenoh {
             )
         })?;
         let zid = session.zid();
-        let carrier =
-            ZenohCarrier::open(session.clone()).map_err(|e| anyhow!("qrm link: Zenoh: {e}"))?;
+        let carrier = ZenohCarrier::open(session.clone())
+            .map_err(|e| anyhow!("qrm link: Zenoh: {}", zenoh_reason(&e)))?;
         let iox = ports::iox_config();
         let node = ports::node(&format!("{LINK_NODE_PREFIX}{}", a.instance))?;
         let services = InstanceServices::open_or_create(&node, &names)?;
@@ -308,5 +342,39 @@ mod with_zenoh {
             status.propagation_failures
         );
         Ok(0)
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::zenoh_reason;
+
+        #[test]
+        fn zenoh_errors_read_without_zenohs_source_places() {
+            let json = "JSON error: Message { msg: \"invalid type: integer `5`, expected list of \
+                        endpoints\", location: Some(Location { line: 1, column: 39 }) } at \
+                        /root/.cargo/registry/src/zenoh-config-1.10.2/src/lib.rs:1484.";
+            assert_eq!(
+                zenoh_reason(&json),
+                "invalid type: integer `5`, expected list of endpoints (line 1, column 39)"
+            );
+            let io = "No such file or directory (os error 2) at /root/.cargo/zenoh-config/src/lib.rs:1507.";
+            assert_eq!(zenoh_reason(&io), "No such file or directory (os error 2)");
+            let listen = "Can not create a new TCP listener bound to tcp/127.0.0.1:7447: Address \
+                          already in use (os error 98) at /home/z/zenoh-link-tcp/src/unicast.rs:354.";
+            assert_eq!(
+                zenoh_reason(&listen),
+                "Can not create a new TCP listener bound to tcp/127.0.0.1:7447: Address already in use (os error 98)"
+            );
+            // Nothing that only looks like a place is cut.
+            let plain = "the peer at /dev/ttyS0:3 went away";
+            assert_eq!(zenoh_reason(&plain), plain);
+            let bracketed =
+                "bound to tcp/127.0.0.1:1: [127.0.0.1:1: Address already in use (os error 98) \
+                             at /root/.cargo/zenoh-link-commons-1.10.2/src/tcp.rs:61.]";
+            assert_eq!(
+                zenoh_reason(&bracketed),
+                "bound to tcp/127.0.0.1:1: [127.0.0.1:1: Address already in use (os error 98)]"
+            );
+        }
     }
 }
