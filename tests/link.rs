@@ -379,3 +379,49 @@ fn bad_link_flags_are_refused_naming_the_flag() {
     );
     stop_link(first);
 }
+
+/// Stops a `qrm link` with SIGTERM and returns what it said on stderr.
+fn stop_link_saying(mut p: Proc) -> String {
+    common::signal(p.0.as_ref().unwrap().id(), 15);
+    let out = p.0.take().unwrap().wait_with_output().unwrap();
+    assert!(out.status.success(), "qrm link on SIGTERM: {}", out.status);
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}
+
+#[test]
+fn a_link_says_when_no_peer_came_and_when_one_connects() {
+    let _serial = serial();
+    let dir = scratch("link-peers");
+    let (a, b) = (domain(&dir, "a"), domain(&dir, "b"));
+    let inst = instance("lkpeers");
+    let endpoint = format!("tcp/127.0.0.1:{}", free_port());
+    // The clients' side first, with nothing to connect to for 4.5 s.
+    let link_b = link(&b, &inst, "--connect", &endpoint);
+    std::thread::sleep(Duration::from_millis(4500));
+    let link_a = link(&a, &inst, "--listen", &endpoint);
+    // Reconnects are tried every second at most; discovery runs at least as often.
+    std::thread::sleep(Duration::from_millis(3000));
+    let said_a = stop_link_saying(link_a);
+    std::thread::sleep(Duration::from_millis(1500));
+    let said_b = stop_link_saying(link_b);
+    assert!(
+        said_b.contains(&format!(
+            "no Zenoh peer after 3s (connecting to {endpoint}); is the other host's `qrm link` running"
+        )),
+        "{said_b}"
+    );
+    let says = |text: &str, end: &str| {
+        text.lines()
+            .any(|l| l.starts_with("qrm link: Zenoh peer ") && l.ends_with(end))
+    };
+    assert!(says(&said_b, " connected"), "{said_b}");
+    assert!(
+        says(&said_b, " gone; nothing crosses until a peer is back"),
+        "{said_b}"
+    );
+    // The listening side had its peer at once: it never said it had none.
+    assert!(
+        says(&said_a, " connected") && !said_a.contains("no Zenoh peer"),
+        "{said_a}"
+    );
+}

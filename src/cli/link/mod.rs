@@ -264,6 +264,14 @@ mod with_zenoh {
             ports::iox_config_source()
         );
 
+        let endpoints = match (a.connect.is_empty(), a.listen.is_empty()) {
+            (false, _) => format!("connecting to {}", a.connect.join(" ")),
+            (true, false) => format!("listening on {}", a.listen.join(" ")),
+            (true, true) => match &a.zenoh_config {
+                Some(f) => format!("the endpoints of {}", f.display()),
+                None => "multicast scouting on the local network".to_string(),
+            },
+        };
         let mut watch = Watch::new(&names);
         let mut status = Status::default();
         let window = Duration::from_micros(a.answer_window_us);
@@ -273,6 +281,13 @@ mod with_zenoh {
                 let discovered = link.discover().map_err(|e| status.discovery_failed(e));
                 watch.open_missing(link.node());
                 let all_bridged = status.show(&link, &bridged, iox, a.verbose);
+                let peers = session
+                    .info()
+                    .peers_zid()
+                    .wait()
+                    .map(|z| z.to_string())
+                    .collect();
+                status.show_peers(peers, &endpoints);
                 if a.verbose {
                     status.every_second();
                 }

@@ -1,5 +1,6 @@
-//! What a link says about itself: which services are bridged, its
-//! failures (each kind said once, or once a second), its loop counters.
+//! What a link says about itself: which services are bridged, which Zenoh
+//! peers it reaches, its failures (each kind said once, or once a second),
+//! its loop counters.
 
 use std::time::{Duration, Instant};
 
@@ -30,6 +31,19 @@ pub(super) struct Status {
     pub(super) discovery_failures: u64,
     pub(super) propagation_failures: u64,
     last_propagation_note: Option<Instant>,
+    peers: Peers,
+}
+
+/// After this long without a Zenoh peer the link says so, once.
+const NO_PEER_NOTE_AFTER: Duration = Duration::from_secs(3);
+
+/// The Zenoh peers the link reaches, as last said.
+#[derive(Default)]
+struct Peers {
+    known: Vec<String>,
+    /// When the link last had none (or started).
+    alone_since: Option<Instant>,
+    said_alone: bool,
 }
 
 impl Status {
@@ -52,6 +66,34 @@ impl Status {
                 self.propagation_failures
             );
         }
+    }
+
+    /// Says when a Zenoh peer comes or goes, and once when none came for
+    /// [`NO_PEER_NOTE_AFTER`]: the other host's link is what every sample
+    /// and command here crosses through.
+    pub(super) fn show_peers(&mut self, now_peers: Vec<String>, endpoints: &str) {
+        let p = &mut self.peers;
+        let now = Instant::now();
+        for zid in now_peers.iter().filter(|z| !p.known.contains(z)) {
+            note!("qrm link: Zenoh peer {zid} connected");
+        }
+        for zid in p.known.iter().filter(|z| !now_peers.contains(z)) {
+            note!("qrm link: Zenoh peer {zid} gone; nothing crosses until a peer is back");
+        }
+        if now_peers.is_empty() {
+            let since = *p.alone_since.get_or_insert(now);
+            if !p.said_alone && now - since >= NO_PEER_NOTE_AFTER {
+                p.said_alone = true;
+                note!(
+                    "qrm link: no Zenoh peer after {NO_PEER_NOTE_AFTER:?} ({endpoints}); is the other \
+                     host's `qrm link` running, and reachable from here?"
+                );
+            }
+        } else {
+            p.alone_since = None;
+            p.said_alone = false;
+        }
+        p.known = now_peers;
     }
 
     pub(super) fn every_second(&mut self) {
@@ -103,7 +145,12 @@ impl Status {
                 note!(
                     "qrm link: bridged: {}",
                     if list.is_empty() {
-                        "nothing yet".to_string()
+                        if self.shown.is_some() {
+                            "nothing now"
+                        } else {
+                            "nothing yet"
+                        }
+                        .to_string()
                     } else {
                         list.join(", ")
                     }
