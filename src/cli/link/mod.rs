@@ -157,8 +157,8 @@ mod with_zenoh {
     }
 
     /// A Zenoh error as a user reads it: its message, where in the file if
-    /// it says, without the JSON5 wrapping and the " at <zenoh's source
-    /// file>:<line>." it ends with.
+    /// it says, without the JSON5 wrapping and the place in Zenoh's own
+    /// source (`at /path/file.rs:123.`) it ends with.
     pub fn zenoh_reason(e: &dyn std::fmt::Display) -> String {
         let text = e.to_string();
         let Some(i) = text.find("msg: \"") else {
