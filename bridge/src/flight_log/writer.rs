@@ -40,7 +40,7 @@ pub trait StepSink {
     }
     /// Stores a live-tuning change (rare: a step boundary where one acts).
     fn note_change(&mut self, _change: &ChangeRecord) {}
-    /// A small bounded piece of the housekeeping (about a page), for a
+    /// A small bounded piece of the housekeeping (sixteen pages), for a
     /// loop with no slack: lockstep runs it while the answers are in flight.
     fn maintain_a_little(&mut self) {
         self.maintain();
@@ -331,9 +331,12 @@ impl StepSink for FlightLog {
     }
 
     fn maintain_a_little(&mut self) {
-        // A page faulted in per call outruns the writer 16 times (a record
-        // is 256 bytes); 16 pages released at once keep the calls rare.
-        self.keep_ahead(PAGE, 16 * PAGE);
+        // Sixteen pages a call (the writer fills one every 16 steps),
+        // released sixteen at once: a call costs ~10 us on a VM whatever it
+        // populates (the system call, the file system's locks), so one page
+        // a call took a long lockstep run's compute p99 to 18 us; sixteen,
+        // one call in 256 steps, leave it at 2-3 us and the run ~1.7x faster.
+        self.keep_ahead(16 * PAGE, 16 * PAGE);
     }
 }
 

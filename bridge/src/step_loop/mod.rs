@@ -478,7 +478,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     }
 
     /// Lockstep has no slack (the next step starts as the answers come):
-    /// the log's housekeeping runs a page at a time while they are in
+    /// the log's housekeeping runs sixteen pages at a time while they are in
     /// flight, instead of as one long stall in the round trip.
     #[inline]
     fn keep_log_ahead_in_flight(&mut self) {
