@@ -138,11 +138,19 @@ fn kernel_populates() -> bool {
 
 #[test]
 fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
-    // A long run: past the head, the log is populated ahead in the slack.
-    let steps = 2 * (super::writer::HEAD_BYTES / RECORD_BYTES) as u64;
+    // A long run (longer than a log faulted in whole): past the head, the
+    // log is populated ahead in the slack.
+    let head = super::writer::HEAD_BYTES;
+    let steps = 2 * (head / RECORD_BYTES) as u64;
     let dir = scratch("populate");
     let path = dir.join(FILE_NAME);
-    let mut log = FlightLog::create(&path, &LogHeader::new(identity(steps)), steps).unwrap();
+    let mut log = FlightLog::create_with_whole_head_up_to(
+        &path,
+        &LogHeader::new(identity(steps)),
+        steps,
+        head,
+    )
+    .unwrap();
     for k in 0..steps {
         log.begin(&record(k));
         log.commit(1);

@@ -63,8 +63,31 @@ impl StepSink for Vec<LogRecord> {
 }
 
 /// The head of the log faulted in when it is created, before the first
-/// step: a run of up to 262 144 steps takes no page work at all \[bytes\].
+/// step, when the whole log is larger than [`whole_head_limit`] \[bytes\].
 pub(super) const HEAD_BYTES: usize = 64 * 1024 * 1024;
+
+/// A log up to this size is faulted in whole when it is created: 1 GiB (4 M
+/// steps: 70 min at 1 kHz), but at most a quarter of the memory available
+/// then, and never less than [`HEAD_BYTES`] \[bytes\].
+///
+/// Faulting in from the loop costs more than its pages: once every 8 MiB a
+/// populate call of 64 KiB took 17-18 ms (ext4, Linux 6.18: the kernel's
+/// read-around allocating and zeroing its window at once), which a realtime
+/// step at 10 kHz took as an 18.5-20.9 ms slack; with the log faulted in
+/// whole the longest slack of the same 45 s runs was 2.2-3.5 ms. Creating
+/// costs ~1 ms per MB, before the first step.
+fn whole_head_limit() -> usize {
+    const WHOLE_LOG_MAX: usize = 1 << 30;
+    let available = std::fs::read_to_string("/proc/meminfo")
+        .ok()
+        .and_then(|t| {
+            let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
+            let kib: usize = line.split_whitespace().nth(1)?.parse().ok()?;
+            Some(kib * 1024)
+        })
+        .unwrap_or(0);
+    (available / 4).clamp(HEAD_BYTES, WHOLE_LOG_MAX)
+}
 /// Beyond the head, pages faulted in ahead of the writer, in the loop's
 /// slack, so that no step takes a page fault \[bytes\].
 const AHEAD_BYTES: usize = 256 * 1024;
@@ -100,6 +123,17 @@ impl FlightLog {
         path: &Path,
         header: &LogHeader,
         capacity: u64,
+    ) -> Result<FlightLog, FlightLogError> {
+        Self::create_with_whole_head_up_to(path, header, capacity, whole_head_limit())
+    }
+
+    /// [`Self::create`], faulting the whole log in at creation if it is no
+    /// larger than `whole_limit` bytes, else its first [`HEAD_BYTES`].
+    pub(super) fn create_with_whole_head_up_to(
+        path: &Path,
+        header: &LogHeader,
+        capacity: u64,
+        whole_limit: usize,
     ) -> Result<FlightLog, FlightLogError> {
         let io = |source| FlightLogError::Io {
             path: path.to_path_buf(),
@@ -176,7 +210,12 @@ impl FlightLog {
             faulted_by_hand: 0,
             closed: false,
         };
-        log.populate((data_offset + HEAD_BYTES).min(log.map.len()));
+        let head = if log.map.len() <= whole_limit {
+            log.map.len()
+        } else {
+            (data_offset + HEAD_BYTES).min(log.map.len())
+        };
+        log.populate(head);
         log.maintain();
         Ok(log)
     }
