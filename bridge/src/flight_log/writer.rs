@@ -40,8 +40,9 @@ pub trait StepSink {
     }
     /// Stores a live-tuning change (rare: a step boundary where one acts).
     fn note_change(&mut self, _change: &ChangeRecord) {}
-    /// A small bounded piece of the housekeeping (sixteen pages), for a
-    /// loop with no slack: lockstep runs it while the answers are in flight.
+    /// A small bounded piece of the housekeeping (the flight log's: sixteen
+    /// pages), for a loop with no slack: lockstep runs it while the answers
+    /// are in flight.
     fn maintain_a_little(&mut self) {
         self.maintain();
     }
@@ -88,6 +89,7 @@ fn whole_head_limit() -> usize {
         .unwrap_or(0);
     (available / 4).clamp(HEAD_BYTES, WHOLE_LOG_MAX)
 }
+
 /// Beyond the head, pages faulted in ahead of the writer, in the loop's
 /// slack, so that no step takes a page fault \[bytes\].
 const AHEAD_BYTES: usize = 256 * 1024;
