@@ -13,7 +13,7 @@ use std::str::FromStr;
 use rand_chacha::ChaCha20Rng;
 use rand_core::{RngCore, SeedableRng};
 
-use super::rotate::{Harmonics, Kernel, LANES};
+use super::rotate::{Harmonics, Kernel, LaneArray, LANES};
 use super::RoadSample;
 use crate::error::{in_range, positive, FieldError};
 
@@ -304,12 +304,12 @@ pub(super) struct Phasors {
     /// Omega_i v \[rad/s\].
     rate: Vec<f64>,
     phase: Vec<f64>,
-    amp_u: Vec<f64>,
-    amp_v: Vec<f64>,
-    cos: Vec<f64>,
-    sin: Vec<f64>,
-    rot_cos: Vec<f64>,
-    rot_sin: Vec<f64>,
+    amp_u: LaneArray,
+    amp_v: LaneArray,
+    cos: LaneArray,
+    sin: LaneArray,
+    rot_cos: LaneArray,
+    rot_sin: LaneArray,
     /// Grid index `cos`/`sin` hold; None before the first point.
     at_j: Option<u64>,
     kernel: Kernel,
@@ -324,7 +324,7 @@ impl Phasors {
             x
         };
         let rate: Vec<f64> = road.omega.iter().map(|o| o * v).collect();
-        let amp_v = road
+        let amp_v: Vec<f64> = road
             .amplitude
             .iter()
             .zip(&rate)
@@ -336,12 +336,12 @@ impl Phasors {
             grid_s,
             rate: pad(rate, 0.0),
             phase: pad(road.phase.clone(), 0.0),
-            amp_u: pad(road.amplitude.clone(), 0.0),
-            amp_v: pad(amp_v, 0.0),
-            cos: vec![1.0; n],
-            sin: vec![0.0; n],
-            rot_cos: pad(rot_cos, 1.0),
-            rot_sin: pad(rot_sin, 0.0),
+            amp_u: LaneArray::padded(&road.amplitude, n, 0.0),
+            amp_v: LaneArray::padded(&amp_v, n, 0.0),
+            cos: LaneArray::padded(&[], n, 1.0),
+            sin: LaneArray::padded(&[], n, 0.0),
+            rot_cos: LaneArray::padded(&rot_cos, n, 1.0),
+            rot_sin: LaneArray::padded(&rot_sin, n, 0.0),
             at_j: None,
             kernel: Kernel::detect(),
         }
@@ -399,8 +399,8 @@ impl Phasors {
         for (i, ((s, c), (au, av))) in self
             .sin
             .iter()
-            .zip(&self.cos)
-            .zip(self.amp_u.iter().zip(&self.amp_v))
+            .zip(self.cos.iter())
+            .zip(self.amp_u.iter().zip(self.amp_v.iter()))
             .enumerate()
         {
             acc_u[i % LANES] += au * s;

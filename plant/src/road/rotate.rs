@@ -12,6 +12,47 @@
 /// Lanes; the harmonics are padded to a multiple.
 pub(super) const LANES: usize = 4;
 
+/// Four lanes of one harmonic array, aligned to their own size: a
+/// four-lane load from an array of plain `f64`s (16-byte aligned by the
+/// allocator) straddles two cache lines every other time.
+#[derive(Debug, Clone, Copy, PartialEq)]
+#[repr(C, align(32))]
+struct Block([f64; LANES]);
+
+/// One harmonic array, padded to a multiple of [`LANES`] and stored in
+/// aligned four-lane blocks; read and written as a slice of `f64`.
+#[derive(Debug, Clone, PartialEq)]
+pub(super) struct LaneArray(Vec<Block>);
+
+impl LaneArray {
+    /// `values`, padded with `fill` to `n` (a multiple of [`LANES`], at
+    /// least `values.len()`).
+    pub(super) fn padded(values: &[f64], n: usize, fill: f64) -> LaneArray {
+        debug_assert!(n % LANES == 0 && n >= values.len());
+        let mut blocks = vec![Block([fill; LANES]); n / LANES];
+        for (i, &v) in values.iter().enumerate() {
+            blocks[i / LANES].0[i % LANES] = v;
+        }
+        LaneArray(blocks)
+    }
+}
+
+impl std::ops::Deref for LaneArray {
+    type Target = [f64];
+    fn deref(&self) -> &[f64] {
+        // SAFETY: a `Block` is LANES f64s with no padding (repr(C), size
+        // 32 = its alignment), so the blocks are LANES * len f64s in a row.
+        unsafe { std::slice::from_raw_parts(self.0.as_ptr().cast(), self.0.len() * LANES) }
+    }
+}
+
+impl std::ops::DerefMut for LaneArray {
+    fn deref_mut(&mut self) -> &mut [f64] {
+        // SAFETY: as in `deref`, with the unique borrow of the blocks.
+        unsafe { std::slice::from_raw_parts_mut(self.0.as_mut_ptr().cast(), self.0.len() * LANES) }
+    }
+}
+
 /// The harmonics' arrays, all of one length, a multiple of [`LANES`].
 pub(super) struct Harmonics<'a> {
     pub cos: &'a mut [f64],
@@ -191,6 +232,16 @@ mod tests {
                 "{kernel:?}, {n} harmonics"
             );
         }
+    }
+
+    #[test]
+    fn a_lane_array_is_padded_and_aligned_to_four_lanes() {
+        let mut a = LaneArray::padded(&[1.0, 2.0, 3.0, 4.0, 5.0], 8, -1.0);
+        assert_eq!(&a[..], &[1.0, 2.0, 3.0, 4.0, 5.0, -1.0, -1.0, -1.0]);
+        assert_eq!(a.as_ptr() as usize % 32, 0, "32-byte aligned");
+        a[5] = 6.0;
+        assert_eq!(a[5], 6.0);
+        assert_eq!(LaneArray::padded(&[], 4, 1.0)[..], [1.0; 4]);
     }
 
     #[test]
