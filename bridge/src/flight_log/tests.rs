@@ -153,6 +153,11 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
     .unwrap();
     for k in 0..steps {
         log.begin(&record(k));
+        // Housekeeping between a record's start and its commit, now and
+        // then: the pages it zeroes ahead must spare the staged record.
+        if k % 997 == 0 {
+            log.maintain();
+        }
         log.commit(1);
         if log.maintenance_due() {
             log.maintain();
@@ -164,6 +169,14 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
         assert_eq!(log.pages_faulted_by_hand(), 0);
     }
     assert_eq!(log.finish().unwrap(), steps);
+    // Pages ahead of the writer are zeroed with writes: none may reach a record.
+    let r = FlightLogReader::open(&path).unwrap();
+    assert_eq!(r.len(), steps);
+    for k in 0..steps {
+        let mut want = record(k);
+        want.compute_ns = 1;
+        assert_eq!(r.get(k), want, "record {k}");
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
 
