@@ -5,7 +5,8 @@
 //!
 //! Both sides are built before their clocks start (`Simulation::new`,
 //! `StepLoop::new`: the histograms, the buffers) and timed over their
-//! steps alone. Beside the ratio, where the loop's time goes: the same
+//! steps alone, and each is divided by the mean of the bare runs just
+//! before and after it (the machine's speed drifts). Beside the ratio, where the loop's time goes: the same
 //! loop keeping each record in one place (its own bookkeeping, no memory
 //! traffic), into a `Vec`, and the bare run reading every field of every
 //! sample (not only the one it sums).
@@ -58,6 +59,14 @@ fn time_loop<S: StepSink>(sc: &Scenario, sink: S) -> (f64, S) {
     (s, sink)
 }
 
+/// Times the bare run of `sc`, built first \[s\].
+fn time_bare(sc: &Scenario) -> f64 {
+    let sim = Simulation::new(Params::TABLE1, sc).unwrap();
+    let t0 = Instant::now();
+    black_box(sim.fold(0.0, |acc, s| acc + s.outputs.z_ddot_m_s2));
+    t0.elapsed().as_secs_f64()
+}
+
 fn main() {
     println!("machine: {}", common::machine());
     let rounds: usize = std::env::var("QRM_BENCH_ROUNDS")
@@ -68,53 +77,66 @@ fn main() {
     for inputs in [InputSampling::Sampled, InputSampling::Exact] {
         let mut sc = Scenario::from_toml_str(text, Path::new(".")).unwrap();
         sc.inputs = inputs;
-        let [mut bare, mut looped, mut created, mut one_slot, mut vec_sink, mut every_field] =
+        let mut bare: Vec<Vec<f64>> = Vec::with_capacity(rounds);
+        let [mut looped, mut created, mut one_slot, mut vec_sink, mut every_field] =
             std::array::from_fn(|_| Vec::with_capacity(rounds));
         for _ in 0..rounds {
-            let sim = Simulation::new(Params::TABLE1, &sc).unwrap();
-            let t0 = Instant::now();
-            black_box(sim.fold(0.0, |acc, s| acc + s.outputs.z_ddot_m_s2));
-            bare.push(t0.elapsed().as_secs_f64());
-
+            // Bare runs between the others: each other run is divided by the
+            // mean of the two bare runs around it, so a change of the
+            // machine's speed between rounds (on a VM: up to 2x, for
+            // seconds) cancels out of its ratio.
+            let mut b = vec![time_bare(&sc)];
             let t0 = Instant::now();
             let log = common::flight_log("offline", Mode::Offline, sc.dt_ns, sc.steps);
             created.push(t0.elapsed().as_secs_f64());
             let (s, log) = time_loop(&sc, log);
             looped.push(s);
             log.finish().unwrap();
-
+            b.push(time_bare(&sc));
             let (s, slot) = time_loop(&sc, OneSlot(Box::default()));
             one_slot.push(s);
             black_box(slot.0);
+            b.push(time_bare(&sc));
             let (s, v) = time_loop(&sc, Vec::<LogRecord>::with_capacity(sc.steps as usize));
             vec_sink.push(s);
             black_box(v);
-
+            b.push(time_bare(&sc));
             let sim = Simulation::new(Params::TABLE1, &sc).unwrap();
             let t0 = Instant::now();
             for s in sim {
                 black_box(&s);
             }
             every_field.push(t0.elapsed().as_secs_f64());
+            b.push(time_bare(&sc));
+            bare.push(b);
         }
-        let (b, l, c) = (median(bare), median(looped), median(created));
+        let ratio = |runs: &[f64], at: usize| {
+            median(
+                runs.iter()
+                    .zip(&bare)
+                    .map(|(t, b)| t / ((b[at] + b[at + 1]) / 2.0))
+                    .collect(),
+            )
+        };
+        let ms = |runs: &[f64]| median(runs.to_vec()) * 1e3;
+        let all_bare: Vec<f64> = bare.iter().flatten().copied().collect();
         println!(
-            "run/class_c_10s_at_10khz/{inputs}: bare Simulation {:.2} ms, loop + flight log {:.2} ms: ratio {:.3} (goal <= 1.1), {rounds} rounds, medians",
-            b * 1e3,
-            l * 1e3,
-            l / b
+            "run/class_c_10s_at_10khz/{inputs}: loop + flight log / bare Simulation: ratio {:.3} (goal <= 1.1), \
+             median of {rounds} rounds (bare {:.2} ms, loop {:.2} ms: medians)",
+            ratio(&looped, 0),
+            ms(&all_bare),
+            ms(&looped),
         );
         println!(
-            "  (where it goes: the loop keeping each record in one place {:.2} ms, into a preallocated Vec {:.2} ms; \
-             the bare run reading every field of every sample {:.2} ms)",
-            median(one_slot) * 1e3,
-            median(vec_sink) * 1e3,
-            median(every_field) * 1e3
+            "  (where it goes, as ratios the same way: the loop keeping each record in one place {:.3}, \
+             into a preallocated Vec {:.3}; the bare run reading every field of every sample {:.3})",
+            ratio(&one_slot, 1),
+            ratio(&vec_sink, 2),
+            ratio(&every_field, 3),
         );
         println!(
-            "  (before the run: creating the log, preallocated and its head faulted in: {:.2} ms; with it the ratio is {:.3})",
-            c * 1e3,
-            (l + c) / b
+            "  (before the run: creating the log, preallocated and its head faulted in: {:.2} ms)",
+            ms(&created)
         );
     }
     // The export of the last log: trajectory.csv and commands.csv of 100 000 rows.

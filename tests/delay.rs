@@ -267,8 +267,10 @@ fn a_realtime_run_with_every_command_at_age_one_is_lockstep_delayed_one_step() {
     // On a shared machine a realtime run may lose a period to the OS now
     // and then (a command then acts a step late): the runs must agree on
     // every row up to the first such step, and a run without one whole.
+    // Up to 30 runs: in a stalling stretch (seen: a lost period every
+    // 2-6 ms for a minute) twelve were not enough; the bar stays the same.
     let (mut best, mut total) = (0, 0);
-    for attempt in 0..12 {
+    for attempt in 0..30 {
         let mut args = vec!["--mode", "realtime"];
         args.extend_from_slice(&rate);
         let (run, _) = realtime_with_skyhook(&format!("rt{attempt}"), &dir, &args);

@@ -1081,15 +1081,17 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             .env("QRM_CLIENT_BACKEND", backend);
         Ok(c)
     };
+    // The same busy-poll ping-pong the loop bench uses, before every round
+    // and after the last: each run is set against the raw round trips just
+    // before and after it, since this machine's speed drifts (up to 2x
+    // between rounds seen on a VM) and a run on a fast stretch divided by a
+    // raw figure from a slow one says nothing.
+    let raw_p50 = |tag: &str| -> Result<f64> {
+        let h = ping_iox(&format!("tp{}{tag}", std::process::id()), 20_000, true, 0)?;
+        Ok(h.value_at_quantile(0.5) as f64)
+    };
     for round in 0..a.rounds {
-        // The same busy-poll ping-pong the loop bench uses, back to back.
-        let h = ping_iox(
-            &format!("tp{}r{round}", std::process::id()),
-            20_000,
-            true,
-            0,
-        )?;
-        raw.push(h.value_at_quantile(0.5) as f64);
+        raw.push(raw_p50(&format!("r{round}"))?);
         let (rate, split) = lockstep_run(
             Command::new(&exe).args(["control", "passive", "--wait", "poll", "--instance"]),
             a.duration_s,
@@ -1117,7 +1119,16 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         )),
         _ => None,
     };
-    let raw_p50_ns = median(raw);
+    raw.push(raw_p50("end")?);
+    // Steps per second times the round trip: the share of a round trip's
+    // rate a run reached, each run against the mean of its neighbours.
+    let rust_ratio = median(
+        rust.iter()
+            .enumerate()
+            .map(|(i, r)| r * (raw[i] + raw[i + 1]) / 2.0 / 1e9)
+            .collect(),
+    );
+    let raw_p50_ns = median(raw.clone());
     let goal = 0.7e9 / raw_p50_ns;
     let rust_med = median(rust.clone());
     let native_med = (!native.is_empty()).then(|| median(native.clone()));
@@ -1137,6 +1148,8 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
                    "python_native_steps_per_s": native_med, "python_native_runs": native,
                    "python_pure_steps_per_s": pure_med, "python_pure_runs": pure,
                    "raw_iceoryx2_round_trip_p50_ns": raw_p50_ns,
+                   "raw_iceoryx2_round_trip_p50_ns_rounds": raw,
+                   "rust_steps_per_round_trip": rust_ratio,
                    "goal_steps_per_s": goal, "duration_s": a.duration_s, "rounds": a.rounds,
                    "python_realtime": realtime.as_ref().map(|(r, (lone, pair))| json!({"rate_hz": a.python_realtime_hz,
                        "lone_spinner_stalled_period_share": lone,
@@ -1153,12 +1166,16 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             a.duration_s, a.rounds
         );
         println!(
-            "  raw iceoryx2 round trip p50 {:.2} us: goal 0.7 / p50 = {goal:.0} steps/s",
-            raw_p50_ns / 1e3
+            "  raw iceoryx2 round trip p50 {:.2} us (before each round and after the last: {}): goal 0.7 / p50 = {goal:.0} steps/s",
+            raw_p50_ns / 1e3,
+            raw.iter()
+                .map(|r| format!("{:.2}", r / 1e3))
+                .collect::<Vec<_>>()
+                .join(", ")
         );
         println!(
-            "  Rust `qrm control passive --wait poll`: {rust_med:.0} steps/s = {:.2} / p50 (runs: {})",
-            rust_med * raw_p50_ns / 1e9,
+            "  Rust `qrm control passive --wait poll`: {rust_med:.0} steps/s (runs: {}); \
+             {rust_ratio:.2} / p50, the median of each run against the raw p50 before and after it (goal 0.7)",
             runs(&rust)
         );
         let (seen, compute) = (
