@@ -2,8 +2,8 @@
 //! faulted in whole at creation (1.5 GiB of room, the head its first 64
 //! MiB) written a record every `QRM_BENCH_PACE_NS` (default 5 000 ns) for
 //! `QRM_BENCH_STEPS` steps (default 1 200 000: 236 MiB past the head), with
-//! the housekeeping run whenever it is due, as the realtime loop runs it in
-//! its slack. Prints how long those calls took past the head: a long one is
+//! the housekeeping run whenever it is due, a page at a time, as the
+//! realtime loop runs it in its slack. Prints how long those calls took past the head: a long one is
 //! a step's slack gone (at 10 kHz, a period is 100 us).
 //!
 //! `cargo bench --bench log_housekeeping` (needs ~1.5 GiB free in the temp
@@ -43,7 +43,8 @@ fn main() {
         });
         if log.maintenance_due() {
             let t = Instant::now();
-            log.maintain();
+            // One page a call, as the realtime loop's slack does.
+            log.maintain_pages(1);
             let ns = t.elapsed().as_nanos() as u64;
             if k > head_steps {
                 calls.record(ns.max(1)).expect("in range");

@@ -231,8 +231,8 @@ impl StepSink for Progress {
     fn maintain(&mut self) {
         self.log.maintain();
     }
-    fn maintain_a_little(&mut self) {
-        self.log.maintain_a_little();
+    fn maintain_pages(&mut self, pages: usize) {
+        self.log.maintain_pages(pages);
     }
     fn change_room(&self) -> bool {
         self.log.change_room()

@@ -154,9 +154,9 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
     for k in 0..steps {
         log.begin(&record(k));
         // Housekeeping between a record's start and its commit, now and
-        // then: the pages it zeroes ahead must spare the staged record.
+        // then, bounded as the loops run it: it must spare the staged record.
         if k % 997 == 0 {
-            log.maintain();
+            log.maintain_pages(1 + (k as usize % 16));
         }
         log.commit(1);
         if log.maintenance_due() {
@@ -169,7 +169,7 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
         assert_eq!(log.pages_faulted_by_hand(), 0);
     }
     assert_eq!(log.finish().unwrap(), steps);
-    // Pages ahead of the writer are zeroed with writes: none may reach a record.
+    // The pages read ahead and faulted in past the head hold every record.
     let r = FlightLogReader::open(&path).unwrap();
     assert_eq!(r.len(), steps);
     for k in 0..steps {

@@ -40,10 +40,10 @@ pub trait StepSink {
     }
     /// Stores a live-tuning change (rare: a step boundary where one acts).
     fn note_change(&mut self, _change: &ChangeRecord) {}
-    /// A small bounded piece of the housekeeping (the flight log's: sixteen
-    /// pages), for a loop with no slack: lockstep runs it while the answers
-    /// are in flight.
-    fn maintain_a_little(&mut self) {
+    /// A bounded piece of the housekeeping, for a loop with little or no
+    /// slack (the flight log's: at most `pages` pages faulted in).
+    fn maintain_pages(&mut self, pages: usize) {
+        let _ = pages;
         self.maintain();
     }
 }
@@ -72,8 +72,8 @@ pub(super) const HEAD_BYTES: usize = 64 * 1024 * 1024;
 /// then, and never less than [`HEAD_BYTES`] \[bytes\].
 ///
 /// Creating costs ~1 ms per MB, before the first step, and spares the loop
-/// its housekeeping (past the head: a ~60 us call every 256 steps, see
-/// [`FlightLog::zero_ahead`]).
+/// its housekeeping past the head (~10 us a page on the VM, see
+/// [`FlightLog::read_ahead`]).
 fn whole_head_limit() -> usize {
     const WHOLE_LOG_MAX: usize = 1 << 30;
     let available = std::fs::read_to_string("/proc/meminfo")
@@ -90,11 +90,8 @@ fn whole_head_limit() -> usize {
 /// Beyond the head, pages faulted in ahead of the writer, in the loop's
 /// slack, so that no step takes a page fault \[bytes\].
 const AHEAD_BYTES: usize = 256 * 1024;
-/// Faulted in at most per housekeeping call, past the part faulted in at
-/// creation \[bytes\]: sixteen pages (the writer fills one every 16 steps),
-/// ~50-60 us on the VM, almost all of it the zeroing of fresh pages, so
-/// that a call fits the slack of a 10 kHz step.
-const POPULATE_CHUNK_BYTES: usize = 16 * PAGE;
+/// Released at most per bounded housekeeping call \[bytes\].
+const RELEASE_CHUNK_BYTES: usize = 16 * PAGE;
 /// Written pages are unmapped (they stay in the page cache, dirty, and reach
 /// the disk as usual) once this far behind, so the resident size stays flat.
 const BEHIND_BYTES: usize = 1024 * 1024;
@@ -221,9 +218,9 @@ impl FlightLog {
         };
         log.populate(head);
         if log.faulted_to < log.map.len() {
-            // The rest is put in the page cache by `zero_ahead`; the head's
-            // read-ahead left a mark a window on that would read (and zero)
-            // the next 8 MiB at once when the loop reaches it, and the next.
+            // The rest is read ahead by `read_ahead`, a chunk at a time; the
+            // head's read-ahead left a mark a window on that would read (and
+            // zero) the next 8 MiB at once when the loop reaches it, and the next.
             // SAFETY: the whole map; advice only.
             unsafe {
                 libc::madvise(
@@ -383,15 +380,11 @@ impl StepSink for FlightLog {
     }
 
     fn maintain(&mut self) {
-        self.keep_ahead(POPULATE_CHUNK_BYTES, usize::MAX);
+        self.keep_ahead(usize::MAX, usize::MAX);
     }
 
-    fn maintain_a_little(&mut self) {
-        // Released sixteen pages at once too: a call costs ~10 us on a VM
-        // whatever it does (the system calls, the file system's locks), so
-        // one page a call took a long lockstep run's compute p99 to 18 us;
-        // sixteen, one call in 256 steps, left it at 2-3 us.
-        self.keep_ahead(POPULATE_CHUNK_BYTES, POPULATE_CHUNK_BYTES);
+    fn maintain_pages(&mut self, pages: usize) {
+        self.keep_ahead(pages * PAGE, RELEASE_CHUNK_BYTES);
     }
 }
 
@@ -403,7 +396,7 @@ impl FlightLog {
         let ahead = (at + AHEAD_BYTES).min(self.map.len());
         let page_start = self.faulted_to / PAGE * PAGE;
         let target = ahead.min(page_start.saturating_add(max_populate));
-        self.zero_ahead(at, target);
+        self.read_ahead(target);
         self.populate(target);
         let behind = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
         let release_to = behind.min(self.released_to.saturating_add(max_release));
@@ -423,32 +416,28 @@ impl FlightLog {
 }
 
 impl FlightLog {
-    /// Puts the pages from the last one faulted in up to byte `target` into
-    /// the page cache as zeros, with a write, before they are faulted in.
-    /// A fault on a page of the preallocated file that is not in the cache
-    /// makes the kernel read around it, allocating and zeroing its whole
-    /// read-ahead window at once: on the VM (`read_ahead_kb` 8192) a 17-18
-    /// ms call once every 8 MiB. A page written whole is made in the cache
-    /// without a read. Only pages wholly past `at` (the next record's
-    /// start) are written: no record is ever overwritten.
-    ///
-    /// Not at creation: zeros written there would be dirty pages the disk
-    /// gets twice in a long run (once as zeros after 30 s, once with the
-    /// records); here they are written at most 256 KiB ahead of the writer,
-    /// so the records come before the zeros leave for the disk.
-    fn zero_ahead(&mut self, at: usize, target: usize) {
-        use std::os::unix::fs::FileExt;
-        static ZEROS: [u8; 16 * PAGE] = [0; 16 * PAGE];
-        let from = self.faulted_to.max(at + RECORD_BYTES).div_ceil(PAGE) * PAGE;
+    /// Reads the pages from the last one faulted in up to byte `target` into
+    /// the page cache (`POSIX_FADV_WILLNEED`: a page of the preallocated
+    /// file is "read" as zeros) before they are faulted in. A fault on a
+    /// page that is not in the cache makes the kernel read around it,
+    /// allocating and zeroing its whole read-ahead window at once: on the VM
+    /// (`read_ahead_kb` 8192) a 17-18 ms call once every 8 MiB. The map is
+    /// advised `MADV_RANDOM` past the head, so that a fault reads no more
+    /// than its page; this reads exactly the range the call faults in.
+    fn read_ahead(&self, target: usize) {
+        let from = self.faulted_to / PAGE * PAGE;
         let to = (target.div_ceil(PAGE) * PAGE).min(self.map.len());
-        let mut off = from;
-        while off < to {
-            let n = (to - off).min(ZEROS.len());
-            // The map starts at the file's first byte. A failed write costs
-            // only the read-around it was to spare: the fault below does the rest.
-            match self.file.write_at(&ZEROS[..n], off as u64) {
-                Ok(0) | Err(_) => break,
-                Ok(w) => off += w,
+        if to > from {
+            // The map starts at the file's first byte. A refusal costs only
+            // the read-around it was to spare: the fault does the rest.
+            // SAFETY: advice on our own descriptor; no memory is touched.
+            unsafe {
+                libc::posix_fadvise(
+                    self.file.as_raw_fd(),
+                    from as libc::off_t,
+                    (to - from) as libc::off_t,
+                    libc::POSIX_FADV_WILLNEED,
+                );
             }
         }
     }

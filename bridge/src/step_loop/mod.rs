@@ -184,6 +184,14 @@ pub struct RunOutcome {
 
 const MAX_OVERRUN_LOG: usize = 100_000;
 
+/// The flight log's pages a lockstep step faults in at most while its
+/// answers are in flight (the writer fills one every 16 steps). A call has
+/// a fixed cost (~10-20 us on the 2-core VM: the system calls, the file
+/// system's locks) and ~10 us a page (the zeroing of fresh memory): one page
+/// a call took a long lockstep run's compute p99 to 18 us; sixteen, one call
+/// in 256 steps, left it at 2-3 us.
+const IN_FLIGHT_LOG_PAGES: usize = 16;
+
 /// What a step carries from stage to stage.
 #[derive(Debug, Clone, Copy)]
 struct StepState {
@@ -478,12 +486,12 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     }
 
     /// Lockstep has no slack (the next step starts as the answers come):
-    /// the log's housekeeping runs sixteen pages at a time while they are in
-    /// flight, instead of as one long stall in the round trip.
+    /// the log's housekeeping runs a bounded piece at a time while they are
+    /// in flight, instead of as one long stall in the round trip.
     #[inline]
     fn keep_log_ahead_in_flight(&mut self) {
         if matches!(self.gate, Gate::Lockstep { .. }) && self.sink.maintenance_due() {
-            self.sink.maintain_a_little();
+            self.sink.maintain_pages(IN_FLIGHT_LOG_PAGES);
         }
     }
 

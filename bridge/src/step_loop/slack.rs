@@ -12,6 +12,12 @@ use crate::wire::{LatencySnapshot, PROTOCOL_VERSION};
 /// Least room before the next deadline that slack work needs \[ns\].
 const MIN_BUDGET_NS: u64 = 20_000;
 
+/// The flight log's pages a realtime slack faults in at most: one, ~20-30 us
+/// on the 2-core VM, which fits a 10 kHz step's slack (sixteen took ~160 us
+/// and made an overrun of most calls); the writer fills a page every 16
+/// steps and a call can come every step.
+const SLACK_LOG_PAGES: usize = 1;
+
 /// When the next `stats` snapshot is due, and what slack work costs.
 pub struct Telemetry {
     interval_ns: u64,
@@ -89,7 +95,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             self.telemetry.last_step = k + 1;
         }
         if sink_due {
-            self.sink.maintain();
+            self.sink.maintain_pages(SLACK_LOG_PAGES);
         }
         if owners_due {
             self.check_owners_alive(now);
