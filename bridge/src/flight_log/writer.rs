@@ -413,9 +413,7 @@ impl FlightLog {
             self.released_to = release_to;
         }
     }
-}
 
-impl FlightLog {
     /// Reads the pages from the last one faulted in up to byte `target` into
     /// the page cache (`POSIX_FADV_WILLNEED`: a page of the preallocated
     /// file is "read" as zeros) before they are faulted in. A fault on a
