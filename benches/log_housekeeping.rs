@@ -1,10 +1,11 @@
 //! The flight log's housekeeping past its head: a log too large to be
 //! faulted in whole at creation (1.5 GiB of room, the head its first 64
 //! MiB) written a record every `QRM_BENCH_PACE_NS` (default 5 000 ns) for
-//! `QRM_BENCH_STEPS` steps (default 1 200 000: 236 MiB past the head), with
+//! `QRM_BENCH_STEPS` steps (default 1 200 000: 228 MiB past the head), with
 //! the housekeeping run whenever it is due, a page at a time, as the
-//! realtime loop runs it in its slack. Prints how long those calls took past the head: a long one is
-//! a step's slack gone (at 10 kHz, a period is 100 us).
+//! realtime loop runs it in its slack. Prints how long those calls took
+//! past the head: a long one is a step's slack gone (at 10 kHz, a period
+//! is 100 us).
 //!
 //! `cargo bench --bench log_housekeeping` (needs ~1.5 GiB free in the temp
 //! folder; the file is removed after).

@@ -6,10 +6,10 @@
 //! Both sides are built before their clocks start (`Simulation::new`,
 //! `StepLoop::new`: the histograms, the buffers) and timed over their
 //! steps alone, and each is divided by the mean of the bare runs just
-//! before and after it (the machine's speed drifts). Beside the ratio, where the loop's time goes: the same
-//! loop keeping each record in one place (its own bookkeeping, no memory
-//! traffic), into a `Vec`, and the bare run reading every field of every
-//! sample (not only the one it sums).
+//! before and after it (the machine's speed drifts). Beside the ratio,
+//! where the loop's time goes: the same loop keeping each record in one
+//! place (its own bookkeeping, no memory traffic), into a `Vec`, and the
+//! bare run reading every field of every sample (not only the one it sums).
 //!
 //! `cargo bench --bench offline_log` (QRM_BENCH_ROUNDS, default 11).
 

@@ -1105,6 +1105,8 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
             }
         }
     }
+    // Right after the last round, before any realtime run.
+    raw.push(raw_p50("end")?);
     let realtime = match (&a.python, a.python_realtime_hz > 0.0) {
         (Some(_), true) => Some((
             realtime_control(
@@ -1119,7 +1121,6 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         )),
         _ => None,
     };
-    raw.push(raw_p50("end")?);
     // Steps per second times the round trip: the share of a round trip's
     // rate a run reached, each run against the mean of its neighbours.
     let rust_ratio = median(

@@ -396,7 +396,7 @@ impl FlightLog {
         let ahead = (at + AHEAD_BYTES).min(self.map.len());
         let page_start = self.faulted_to / PAGE * PAGE;
         let target = ahead.min(page_start.saturating_add(max_populate));
-        self.read_ahead(target);
+        self.read_ahead(page_start, target);
         self.populate(target);
         let behind = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
         let release_to = behind.min(self.released_to.saturating_add(max_release));
@@ -414,7 +414,8 @@ impl FlightLog {
         }
     }
 
-    /// Reads the pages from the last one faulted in up to byte `target` into
+    /// Reads the pages from byte `from` (page-aligned: the page of the last
+    /// byte faulted in) up to byte `target` into
     /// the page cache (`POSIX_FADV_WILLNEED`: a page of the preallocated
     /// file is "read" as zeros) before they are faulted in. A fault on a
     /// page that is not in the cache makes the kernel read around it,
@@ -422,8 +423,7 @@ impl FlightLog {
     /// (`read_ahead_kb` 8192) a 17-18 ms call once every 8 MiB. The map is
     /// advised `MADV_RANDOM` past the head, so that a fault reads no more
     /// than its page; this reads exactly the range the call faults in.
-    fn read_ahead(&self, target: usize) {
-        let from = self.faulted_to / PAGE * PAGE;
+    fn read_ahead(&self, from: usize, target: usize) {
         let to = (target.div_ceil(PAGE) * PAGE).min(self.map.len());
         if to > from {
             // The map starts at the file's first byte. A refusal costs only
