@@ -6,33 +6,38 @@ mod common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Duration;
 
-use common::{scratch, QRM};
+use common::{scratch, Proc, QRM};
 
-/// target/<profile>, where cargo put the qrm binary and the C library.
-fn target_dir() -> PathBuf {
-    Path::new(QRM).parent().unwrap().to_path_buf()
+/// The folder of the C library (`libqrm_client_c.so`) that the workspace's
+/// test build made: `cargo test --workspace` compiles clients/c's library,
+/// cdylib and all, into target/<profile>/deps beside the test binaries. A
+/// build of its own here would compile part of the tree again with other
+/// features, while the tests run.
+fn c_library_dir() -> PathBuf {
+    let deps = Path::new(QRM).parent().unwrap().join("deps");
+    let lib = deps.join("libqrm_client_c.so");
+    assert!(
+        lib.is_file(),
+        "{} is missing: the C library is built with the workspace \
+         (`cargo test --release --workspace`, as CI runs it), not by `--test c_client` alone",
+        lib.display()
+    );
+    deps
 }
 
-fn build_c_library() -> PathBuf {
-    let release = target_dir().ends_with("release");
-    let mut args = vec!["build", "-p", "qrm-client-c"];
-    if release {
-        args.push("--release");
-    }
-    let out = Command::new(env!("CARGO"))
-        .args(&args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
+/// False (after saying so) where there is no C compiler to build `test`'s
+/// programs with (`.ci/run` installs gcc).
+fn have_cc(test: &str) -> bool {
+    let there = Command::new("cc")
+        .arg("--version")
         .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lib = target_dir().join("libqrm_client_c.so");
-    assert!(lib.exists(), "{}", lib.display());
-    target_dir()
+        .is_ok_and(|o| o.status.success());
+    if !there {
+        common::skip(&format!("c_client::{test}"), "no C compiler (`cc`)");
+    }
+    there
 }
 
 fn cc(src: &Path, exe: &Path, libdir: &Path) {
@@ -58,10 +63,13 @@ fn cc(src: &Path, exe: &Path, libdir: &Path) {
 
 #[test]
 fn the_header_layout_is_the_rust_layout() {
+    if !have_cc("the_header_layout_is_the_rust_layout") {
+        return;
+    }
     use qrm_bridge::wire::SensorSample;
     use std::mem::offset_of;
     let dir = scratch("c-layout");
-    let libdir = build_c_library();
+    let libdir = c_library_dir();
     let src = dir.join("layout.c");
     let fields = [
         "version",
@@ -149,8 +157,11 @@ fn the_header_layout_is_the_rust_layout() {
 
 #[test]
 fn a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit() {
+    if !have_cc("a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit") {
+        return;
+    }
     let dir = scratch("c-skyhook");
-    let libdir = build_c_library();
+    let libdir = c_library_dir();
     let exe = dir.join("skyhook");
     cc(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("clients/c/examples/skyhook.c"),
@@ -175,10 +186,40 @@ fn a_c_skyhook_controller_drives_a_lockstep_plant_bit_for_bit() {
     assert!(err.contains("ClientError::NotOwner"), "{err}");
 }
 
+/// A lockstep plant of the demo on `inst`, recorded into `record`, its
+/// damper answered by `qrm control passive` asleep on the plant's event,
+/// running until signalled; returned once the controller is the owner. A
+/// lockstep plant serves a tuning request after the step it came in,
+/// whatever the machine's load; a realtime one that is behind its deadlines
+/// serves none until it has caught up.
+fn plant_to_tune(inst: &str, record: &Path) -> (Proc, Proc) {
+    let plant = common::demo_plant(&[
+        "--instance",
+        inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
+        "--duration-s",
+        "600",
+        "--record",
+        record.to_str().unwrap(),
+    ]);
+    let control = Proc::spawn(
+        "control",
+        &["control", "passive", "--instance", inst, "--wait", "event"],
+    );
+    common::wait_owner(inst, common::Owned::Damper, control.pid());
+    (plant, control)
+}
+
 #[test]
 fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
+    if !have_cc("the_c_tuning_example_changes_a_running_plant_and_reports_refusals") {
+        return;
+    }
     let dir = scratch("c-tune");
-    let libdir = build_c_library();
+    let libdir = c_library_dir();
     let exe = dir.join("tune");
     cc(
         &Path::new(env!("CARGO_MANIFEST_DIR")).join("clients/c/examples/tune.c"),
@@ -186,15 +227,7 @@ fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
         &libdir,
     );
     let inst = common::instance("ctune");
-    // Long enough for a loaded machine; stopped once the tuner is done.
-    let plant = common::demo_plant(&[
-        "--instance",
-        &inst,
-        "--duration-s",
-        "60",
-        "--record",
-        dir.join("run").to_str().unwrap(),
-    ]);
+    let (plant, control) = plant_to_tune(&inst, &dir.join("run"));
     let out = Command::new(&exe)
         .args([&inst, "c_s", "12000", "m_c_kg", "100"])
         .output()
@@ -215,7 +248,8 @@ fn the_c_tuning_example_changes_a_running_plant_and_reports_refusals() {
         "{text}"
     );
     common::signal(plant.pid(), 15);
-    common::check(&plant.finish(std::time::Duration::from_secs(30)), "plant");
+    common::check(&plant.finish(Duration::from_secs(60)), "plant");
+    common::check(&control.finish(Duration::from_secs(60)), "control");
     let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
     assert_eq!(tuning.lines().count(), 2, "{tuning}");
     assert!(

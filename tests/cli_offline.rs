@@ -1,6 +1,8 @@
 //! End-to-end tests of the offline commands: `qrm equilibrium`, `qrm simulate`,
 //! `qrm study`, run as a user runs them.
 
+mod common;
+
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
@@ -349,46 +351,43 @@ fn study_writes_table_plot_and_findings() {
     assert!(err.contains("cs, ds, phi0, waviness"), "{err}");
 }
 
+/// `qrm simulate` of the 5 ms bump with `--out path` fails, naming the
+/// option, what it `found` there, and that nothing was written.
+fn refused_as(path: &Path, found: &str) {
+    let err = fails(&[
+        "simulate",
+        "--scenario",
+        "config/scenarios/cosine_bump_5ms.toml",
+        "--out",
+        path.to_str().unwrap(),
+    ]);
+    assert!(
+        err.contains("--out") && err.contains(found) && err.contains("nothing was written"),
+        "{err}"
+    );
+}
+
 #[test]
 fn an_output_path_that_is_not_a_regular_file_is_refused_untouched() {
     use std::os::unix::fs::FileTypeExt;
     let dir = scratch("outputs");
-    let sc = "config/scenarios/cosine_bump_5ms.toml";
-    // A FIFO, a symlink to a file, a folder; as root also /dev/null.
+    // A FIFO, a symlink to a file, a folder.
     let fifo = dir.join("fifo");
-    assert!(Command::new("mkfifo")
-        .arg(&fifo)
-        .status()
-        .unwrap()
-        .success());
+    let c_path = std::ffi::CString::new(fifo.to_str().unwrap()).unwrap();
+    // SAFETY: a NUL-terminated path that lives across the call.
+    assert_eq!(unsafe { libc::mkfifo(c_path.as_ptr(), 0o600) }, 0, "mkfifo");
     let target = dir.join("target.csv");
     std::fs::write(&target, "keep me\n").unwrap();
     let link = dir.join("link.csv");
     std::os::unix::fs::symlink(&target, &link).unwrap();
     let folder = dir.join("folder");
     std::fs::create_dir_all(&folder).unwrap();
-    let mut cases = vec![
-        (fifo.clone(), "a FIFO"),
-        (link.clone(), "a symbolic link"),
-        (folder.clone(), "a folder"),
-    ];
-    // SAFETY: geteuid has no preconditions.
-    let is_root = unsafe { libc_geteuid() } == 0;
-    if is_root {
-        cases.push((PathBuf::from("/dev/null"), "a character device"));
-    }
-    for (path, found) in &cases {
-        let err = fails(&[
-            "simulate",
-            "--scenario",
-            sc,
-            "--out",
-            path.to_str().unwrap(),
-        ]);
-        assert!(
-            err.contains("--out") && err.contains(found) && err.contains("nothing was written"),
-            "{err}"
-        );
+    for (path, found) in [
+        (&fifo, "a FIFO"),
+        (&link, "a symbolic link"),
+        (&folder, "a folder"),
+    ] {
+        refused_as(path, found);
     }
     assert!(std::fs::symlink_metadata(&fifo)
         .unwrap()
@@ -399,12 +398,6 @@ fn an_output_path_that_is_not_a_regular_file_is_refused_untouched() {
         .file_type()
         .is_symlink());
     assert_eq!(std::fs::read_to_string(&target).unwrap(), "keep me\n");
-    if is_root {
-        assert!(std::fs::metadata("/dev/null")
-            .unwrap()
-            .file_type()
-            .is_char_device());
-    }
     let err = fails(&[
         "study",
         "cs",
@@ -421,6 +414,26 @@ fn an_output_path_that_is_not_a_regular_file_is_refused_untouched() {
         .filter(|n| n.contains(".tmp"))
         .collect();
     assert!(left.is_empty(), "{left:?}");
+}
+
+#[test]
+fn a_character_device_as_output_is_refused_untouched() {
+    use std::os::unix::fs::FileTypeExt;
+    // Only root could replace /dev/null (a file renamed over it in /dev):
+    // as a user nothing could harm it, and the test would prove nothing.
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        common::skip(
+            "cli_offline::a_character_device_as_output_is_refused_untouched",
+            "needs root: only root could replace /dev/null",
+        );
+        return;
+    }
+    refused_as(Path::new("/dev/null"), "a character device");
+    assert!(std::fs::metadata("/dev/null")
+        .unwrap()
+        .file_type()
+        .is_char_device());
 }
 
 #[test]
@@ -481,11 +494,6 @@ fn simulate_duration_s_runs_the_scenario_shorter_as_the_plant_does() {
         err.contains("--duration-s") && err.contains("whole number (>= 1) of dt_s = 0.001 s"),
         "{err}"
     );
-}
-
-extern "C" {
-    #[link_name = "geteuid"]
-    fn libc_geteuid() -> u32;
 }
 
 /// config/rover.toml with one key replaced.

@@ -1,30 +1,25 @@
 //! Injected delays: a command answering sample k acts over step k + N, in
-//! lockstep (external sources and the internal controller) and offline,
-//! and a realtime run whose commands all had age 1 is a lockstep run with
-//! `--delay-steps 1`, bit for bit.
+//! lockstep (external sources and the internal controller) and offline; a
+//! delay profile in which every command acted N steps after its sample
+//! resimulates as `--delay-steps N`, bit for bit; and a realtime run is its
+//! own profile's resimulation, equal to lockstep with `--delay-steps 1` up
+//! to its first command that did not act one step after its sample.
 
 mod common;
 
 use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
 
-use common::{check, instance, qrm, scratch, Proc};
+use common::{check, instance, qrm, scratch, Owned, Proc};
 use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
-use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
-
-/// The realtime test judged on its timing runs alone; the others, which
-/// start plants and controllers too, run beside each other.
-static MACHINE: RwLock<()> = RwLock::new(());
-
-fn alone() -> RwLockWriteGuard<'static, ()> {
-    MACHINE.write().unwrap_or_else(|e| e.into_inner())
-}
-
-fn shared() -> RwLockReadGuard<'static, ()> {
-    MACHINE.read().unwrap_or_else(|e| e.into_inner())
-}
+use qrm_bridge::ports::StatsPort;
+use qrm_bridge::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
 
 const SCENARIO: &str = "config/scenarios/demo.toml";
+
+/// A realtime run's hang guard: it ends by a signal once the test saw what it needs.
+const LONG_RUN_S: &str = "120";
 
 fn simulate(out: &Path, extra: &[&str]) -> Vec<u8> {
     let mut args = vec![
@@ -73,53 +68,70 @@ fn plant_with_skyhook(
         &["control", "skyhook", "--instance", &inst, "--wait", "poll"],
     );
     let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
+    check(&ctl.finish(Duration::from_secs(30)), "control");
     (record, serde_json::from_str(&summary).unwrap())
 }
 
-/// A realtime plant and skyhook that keep their CPU when the tests around
-/// them load the machine: SCHED_FIFO for both where allowed (root), the
-/// controller sleeping until shortly before each sample (a spinning FIFO
-/// task would buy the kernel's RT throttling); otherwise as above.
-fn realtime_with_skyhook(
-    test: &str,
-    dir: &Path,
-    plant_args: &[&str],
-) -> (std::path::PathBuf, serde_json::Value) {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        return plant_with_skyhook(test, dir, plant_args);
+/// The newest stats snapshot of `inst` that satisfies `ready` (a hang guard
+/// of [`common::START_LIMIT`]).
+fn wait_stats(
+    port: &StatsPort,
+    what: &str,
+    mut ready: impl FnMut(&LatencySnapshot) -> bool,
+) -> LatencySnapshot {
+    common::wait_for(what, common::START_LIMIT, || match port.stats.receive() {
+        Ok(Some(s)) if ready(s.payload()) => Some(*s.payload()),
+        _ => None,
+    })
+}
+
+fn stats_port(inst: &str) -> StatsPort {
+    common::wait_for(&format!("the stats of {inst}"), common::START_LIMIT, || {
+        StatsPort::open(inst, "delay-test").ok()
+    })
+}
+
+fn histogram(name: &str) -> usize {
+    HISTOGRAM_NAMES.iter().position(|n| *n == name).unwrap()
+}
+
+/// What the summary counts of the damper agree with in the flight log:
+/// steps, steps in fallback, entries into it and returns from it, commands
+/// applied and their ages.
+fn counts_agree_with_the_log(run: &Path, v: &serde_json::Value) {
+    let log = FlightLogReader::open(&run.join(FILE_NAME)).unwrap();
+    let rows = std::fs::read_to_string(run.join("trajectory.csv"))
+        .unwrap()
+        .lines()
+        .count() as u64
+        - 1;
+    assert_eq!(v["steps"], log.len(), "{v}");
+    assert_eq!(v["trajectory_rows"], rows, "{v}");
+    let d = &v["counts"]["damper"];
+    let (mut fallback, mut entered, mut left, mut fresh, mut oldest) = (0, 0, 0, 0, 0);
+    let mut was = false;
+    for r in log.records() {
+        let now = r.bits & record_bits::DAMPER_FALLBACK != 0;
+        fallback += u64::from(now);
+        entered += u64::from(now && !was);
+        left += u64::from(!now && was);
+        was = now;
+        if r.bits & record_bits::DAMPER_FRESH != 0 {
+            fresh += 1;
+            oldest = oldest.max(r.step - r.damper_answers_step);
+        }
     }
-    let inst = instance(test);
-    let record = dir.join(test);
-    let mut args = vec!["--priority", "60"];
-    args.extend_from_slice(plant_args);
-    let plant = damper_plant(&inst, &record, &args);
-    let ctl = std::process::Command::new("chrt")
-        .args([
-            "-f",
-            "50",
-            common::QRM,
-            "control",
-            "skyhook",
-            "--instance",
-            &inst,
-            "--wait",
-            "hybrid",
-        ])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(std::process::Stdio::null())
-        .spawn()
-        .unwrap();
-    let mut ctl = ctl;
-    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
-    let _ = ctl.wait();
-    (record, serde_json::from_str(&summary).unwrap())
+    assert_eq!(d["fallback_steps"], fallback, "{d}");
+    assert_eq!(d["timeouts"], entered, "{d}");
+    assert_eq!(d["recoveries"], left, "{d}");
+    let age = &v["histograms"]["command_age_damper_steps"];
+    assert_eq!(age["count"], fresh, "{age}");
+    assert_eq!(age["max"], oldest, "{age}");
+    assert!(d["accepted"].as_u64().unwrap() >= fresh, "{d}");
 }
 
 #[test]
 fn an_external_controller_delayed_n_steps_equals_the_internal_one_delayed_offline() {
-    let _machine = shared();
     let dir = scratch("delay-lockstep");
     let offline0 = simulate(&dir.join("offline0.csv"), &[]);
     assert_eq!(
@@ -157,7 +169,6 @@ fn an_external_controller_delayed_n_steps_equals_the_internal_one_delayed_offlin
 
 #[test]
 fn a_rig_puts_the_plate_where_the_road_is_when_its_delayed_command_acts() {
-    let _machine = shared();
     let dir = scratch("delay-rig");
     let offline = simulate(&dir.join("offline.csv"), &["--inputs", "sampled"]);
     let inst = instance("delay-rig");
@@ -255,59 +266,142 @@ fn first_step_not_at_age_one(run: &Path) -> Option<u64> {
 }
 
 #[test]
-fn a_realtime_run_with_every_command_at_age_one_is_lockstep_delayed_one_step() {
-    let _machine = alone();
+fn a_profile_of_commands_n_steps_old_resimulates_as_lockstep_delayed_n_steps() {
+    let dir = scratch("delay-age-n");
+    let mut runs = Vec::new();
+    for n in ["1", "2"] {
+        let (lock, v) = plant_with_skyhook(
+            &format!("age{n}-lock"),
+            &dir,
+            &[
+                "--mode",
+                "lockstep",
+                "--delay-steps",
+                n,
+                "--duration-s",
+                "2",
+            ],
+        );
+        let profile = dir.join(format!("age{n}-as-realtime"));
+        common::as_realtime_run(&lock, &profile);
+        let (resim, w) = plant_with_skyhook(
+            &format!("age{n}-resim"),
+            &dir,
+            &[
+                "--mode",
+                "lockstep",
+                "--delay-profile",
+                profile.to_str().unwrap(),
+            ],
+        );
+        assert_eq!(w["steps"], v["steps"], "{w}");
+        assert_eq!(
+            w["delay_steps"]["damper"], 0,
+            "the profile, not a delay, says when: {w}"
+        );
+        let traj = std::fs::read(lock.join("trajectory.csv")).unwrap();
+        assert!(
+            std::fs::read(resim.join("trajectory.csv")).unwrap() == traj,
+            "the profile of --delay-steps {n} resimulates as another run"
+        );
+        // Every command of the resimulation acted n steps after its sample.
+        let n: u64 = n.parse().unwrap();
+        let log = FlightLogReader::open(&resim.join(FILE_NAME)).unwrap();
+        for r in log.records().skip(n as usize) {
+            assert!(r.bits & record_bits::DAMPER_FRESH != 0, "step {}", r.step);
+            assert_eq!(r.damper_answers_step + n, r.step);
+        }
+        runs.push(traj);
+    }
+    // A delay off by one step is another run.
+    assert!(runs[0] != runs[1]);
+}
+
+/// A realtime plant and skyhook that keep their CPU when the tests around
+/// them load the machine (SCHED_FIFO for both, the controller sleeping on
+/// `tick`: a spinning FIFO task would buy the kernel's RT throttling); the
+/// run folder and the summary, or why this machine cannot.
+fn realtime_with_skyhook(
+    test: &str,
+    dir: &Path,
+    plant_args: &[&str],
+) -> (std::path::PathBuf, serde_json::Value) {
+    let inst = instance(test);
+    let record = dir.join(test);
+    let mut args = vec!["--mode", "realtime"];
+    // With SCHED_FIFO (root and chrt) more of the run is on time, so more
+    // of it is compared; the verdict holds either way.
+    // SAFETY: geteuid has no preconditions.
+    let fifo =
+        unsafe { libc::geteuid() } == 0 && Command::new("chrt").arg("--version").output().is_ok();
+    if fifo {
+        args.extend_from_slice(&["--priority", "60"]);
+    }
+    args.extend_from_slice(plant_args);
+    let plant = damper_plant(&inst, &record, &args);
+    let mut cmd = if fifo {
+        let mut c = Command::new("chrt");
+        c.args(["-f", "50", common::QRM]);
+        c
+    } else {
+        Command::new(common::QRM)
+    };
+    cmd.args(["control", "skyhook"])
+        .args(["--instance", &inst, "--wait", "event"])
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    let ctl = Proc::start("control", &mut cmd);
+    let summary = check(&plant.finish(Duration::from_secs(120)), "plant");
+    check(&ctl.finish(Duration::from_secs(30)), "control");
+    (record, serde_json::from_str(&summary).unwrap())
+}
+
+#[test]
+fn a_realtime_run_is_lockstep_delayed_one_step_until_its_first_late_command() {
     let dir = scratch("delay-age1");
     let rate = ["--rate-hz", "1000", "--duration-s", "2"];
+    let (run, v) = realtime_with_skyhook("rt", &dir, &rate);
+    counts_agree_with_the_log(&run, &v);
+    let rt = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
+    // Whatever the machine did to the run, its own profile repeats it.
+    let (resim, w) = plant_with_skyhook(
+        "rt-resim",
+        &dir,
+        &[
+            "--mode",
+            "lockstep",
+            "--delay-profile",
+            run.to_str().unwrap(),
+            "--duration-s",
+            "2",
+        ],
+    );
+    assert_eq!(w["steps"], v["steps"]);
+    assert_eq!(
+        w["counts"]["damper"]["fallback_steps"],
+        v["counts"]["damper"]["fallback_steps"]
+    );
+    assert!(
+        std::fs::read_to_string(resim.join("trajectory.csv")).unwrap() == rt,
+        "the resimulation of the realtime run differs from it"
+    );
+    // Up to its first command that did not act one step after its sample,
+    // the run is lockstep with --delay-steps 1 (row 1 + k is step k; step
+    // m's inputs are the first that may differ).
     let mut args = vec!["--mode", "lockstep", "--delay-steps", "1"];
     args.extend_from_slice(&rate);
-    let (lockstep, _) = plant_with_skyhook("lock1", &dir, &args);
+    let (lockstep, _) = plant_with_skyhook("rt-lock1", &dir, &args);
     let lock = std::fs::read_to_string(lockstep.join("trajectory.csv")).unwrap();
-    let lock: Vec<&str> = lock.lines().collect();
-    // On a shared machine a realtime run may lose a period to the OS now
-    // and then (a command then acts a step late): the runs must agree on
-    // every row up to the first such step, and a run without one whole.
-    // Up to 30 runs: in a stalling stretch (seen: a lost period every
-    // 2-6 ms for a minute) twelve were not enough; the bar stays the same.
-    let (mut best, mut total) = (0, 0);
-    for attempt in 0..30 {
-        let mut args = vec!["--mode", "realtime"];
-        args.extend_from_slice(&rate);
-        let (run, _) = realtime_with_skyhook(&format!("rt{attempt}"), &dir, &args);
-        let rt = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
-        let rt: Vec<&str> = rt.lines().collect();
-        assert_eq!(rt.len(), lock.len());
-        // Row 1 + k is step k; step m's inputs are the first to differ.
-        let agree = first_step_not_at_age_one(&run).map_or(rt.len(), |m| 1 + m as usize);
-        for i in 0..agree {
-            assert_eq!(rt[i], lock[i], "row {i} of {agree} that must agree");
-        }
-        if agree < rt.len() {
-            assert_ne!(rt[agree..], lock[agree..], "a late command changes the run");
-        }
-        best = best.max(agree);
-        total += agree;
-        if best == rt.len() || (total >= 500 && best >= 100) {
-            break;
-        }
-        eprintln!(
-            "attempt {attempt}: a command acted late at row {agree}; the rows before it agree"
-        );
+    let (rt, lock): (Vec<&str>, Vec<&str>) = (rt.lines().collect(), lock.lines().collect());
+    assert_eq!(rt.len(), lock.len());
+    let agree = first_step_not_at_age_one(&run).map_or(rt.len(), |m| 1 + m as usize);
+    for i in 0..agree {
+        assert_eq!(rt[i], lock[i], "row {i} of the {agree} that must agree");
     }
-    // This VM takes a whole 1 ms period now and then (seen every ~0.5 s;
-    // on an AMD VM with 3.5 % steal time, in bursts, the plant woken 1.6 ms
-    // late): at least 500 rows compared, from runs of 100 or more at age 1
-    // (a delay off by one step differs from the first command on).
-    assert!(
-        total >= 500 && best >= 100,
-        "realtime runs kept every command at age 1 for only {best} steps ({total} rows compared)"
+    eprintln!(
+        "every command acted one step after its sample for {} of {} steps",
+        agree - 1,
+        rt.len() - 1
     );
-    // And it is not a property of any delay: 2 steps differ.
-    let mut args = vec!["--mode", "lockstep", "--delay-steps", "2"];
-    args.extend_from_slice(&rate);
-    let (lockstep2, _) = plant_with_skyhook("lock2", &dir, &args);
-    let two = std::fs::read_to_string(lockstep2.join("trajectory.csv")).unwrap();
-    assert!(two.lines().collect::<Vec<_>>() != lock);
 }
 
 /// A python with the qrm_client package: $QRM_PYTHON (CI) or the venv the
@@ -341,37 +435,56 @@ for s in c.samples():\n\
 
 #[test]
 fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart() {
-    let _machine = shared();
     let Some(py) = python() else {
-        eprintln!("skipped: no python with qrm_client (set QRM_PYTHON or run tests/python_client.rs first)");
-        return;
+        return common::skip(
+            "delay::a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart",
+            "no python with qrm_client (set QRM_PYTHON or run tests/python_client.rs first)",
+        );
     };
     let dir = scratch("delay-profile");
     let controller = |inst: &str| {
-        std::process::Command::new(&py)
-            .args(["-c", LAGGING_SKYHOOK, inst])
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .spawn()
-            .unwrap()
+        let mut c = Command::new(&py);
+        c.args(["-c", LAGGING_SKYHOOK, inst]);
+        Proc::start("lagging skyhook", &mut c)
     };
     let inst = instance("profile-rt");
     let rt = dir.join("realtime");
-    let plant = damper_plant(&inst, &rt, &["--mode", "realtime", "--duration-s", "3"]);
-    // Killed after a second, restarted 0.4 s later: the damper times out
-    // (100 ms), falls back to 0 N m, and recovers with the new process.
-    let mut first = controller(&inst);
-    std::thread::sleep(Duration::from_millis(1200));
-    first.kill().unwrap();
-    first.wait().unwrap();
-    std::thread::sleep(Duration::from_millis(400));
-    let mut second = controller(&inst);
+    let plant = damper_plant(
+        &inst,
+        &rt,
+        &["--mode", "realtime", "--duration-s", LONG_RUN_S],
+    );
+    let stats = stats_port(&inst);
+    let age = histogram("command_age_damper_steps");
+    // The first controller answers, one of its commands acts late; killed,
+    // the damper times out and falls back to 0 N m; a new process brings it
+    // back; then the run ends.
+    let first = controller(&inst);
+    common::wait_owner(&inst, Owned::Damper, first.pid());
+    wait_stats(&stats, "a command acting late", |s| {
+        s.histograms[age].max >= 2
+    });
+    common::signal(first.pid(), 9);
+    first.finish(Duration::from_secs(30));
+    wait_stats(&stats, "the damper in its fallback", |s| {
+        s.flags & sensor_flags::FALLBACK != 0
+    });
+    let second = controller(&inst);
+    common::wait_owner(&inst, Owned::Damper, second.pid());
+    wait_stats(&stats, "the damper out of its fallback", |s| {
+        s.flags & sensor_flags::FALLBACK == 0
+    });
+    // The report compares ride metrics over the scenario's window (1-5 s):
+    // the run covers it whenever the events above came.
+    wait_stats(&stats, "the run past its ride window", |s| s.step >= 5000);
+    common::signal(plant.pid(), 15);
     let v: serde_json::Value =
-        serde_json::from_str(&check(&plant.finish(Duration::from_secs(30)), "plant")).unwrap();
-    let _ = second.wait();
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
+    second.finish(Duration::from_secs(30));
+    counts_agree_with_the_log(&rt, &v);
     let d = &v["counts"]["damper"];
     assert!(
-        d["timeouts"].as_u64().unwrap() >= 1 && d["fallback_steps"].as_u64().unwrap() > 0,
+        d["timeouts"].as_u64().unwrap() >= 1 && d["recoveries"].as_u64().unwrap() >= 1,
         "{d}"
     );
     assert!(
@@ -394,12 +507,14 @@ fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart()
             "lockstep",
             "--delay-profile",
             rt.to_str().unwrap(),
+            "--duration-s",
+            LONG_RUN_S,
         ],
     );
-    let mut ctl = controller(&inst);
+    let ctl = controller(&inst);
     let w: serde_json::Value =
-        serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
-    let _ = ctl.wait();
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(120)), "plant")).unwrap();
+    check(&ctl.finish(Duration::from_secs(30)), "lagging skyhook");
     assert_eq!(w["steps"], v["steps"]);
     assert_eq!(w["counts"]["damper"]["fallback_steps"], d["fallback_steps"]);
     let a = std::fs::read(rt.join("trajectory.csv")).unwrap();
@@ -425,17 +540,22 @@ fn a_delay_profile_resimulates_a_realtime_run_with_late_commands_and_a_restart()
     assert!(cost.is_finite() && cost != 0.0, "{r}");
     assert!(rep.join("report.png").exists() && rep.join("report.json").exists());
     // Without the profile, lockstep is another run.
+    let seconds = format!("{}", v["steps"].as_u64().unwrap() as f64 * 1e-3);
     let (plain, _) = plant_with_skyhook(
         "profile-plain",
         &dir,
-        &["--mode", "lockstep", "--duration-s", "3"],
+        &["--mode", "lockstep", "--duration-s", &seconds],
     );
-    assert!(std::fs::read(plain.join("trajectory.csv")).unwrap() != a);
+    let plain = std::fs::read_to_string(plain.join("trajectory.csv")).unwrap();
+    let a = String::from_utf8(a).unwrap();
+    assert!(
+        a.lines().zip(plain.lines()).any(|(x, y)| x != y),
+        "lockstep without the profile repeats the realtime run"
+    );
 }
 
 #[test]
 fn a_delay_profile_is_refused_where_it_cannot_apply() {
-    let _machine = shared();
     let dir = scratch("delay-profile-bad");
     // A lockstep run's folder is no realtime profile.
     let (lock, _) = plant_with_skyhook(

@@ -5,10 +5,8 @@
 
 mod common;
 
+use common::{instance, qrm, scratch, Proc, QRM, START_LIMIT};
 use std::process::Command;
-use std::time::{Duration, Instant};
-
-use common::{instance, qrm, scratch, QRM};
 
 fn stderr(o: &std::process::Output) -> String {
     String::from_utf8_lossy(&o.stderr).into_owned()
@@ -184,14 +182,24 @@ fn a_stray_iceoryx2_config_in_the_working_directory_is_not_used() {
 
 #[test]
 fn a_bad_flag_to_the_demo_is_said_once_at_once() {
-    let t0 = Instant::now();
-    let o = qrm(&["demo", "--rate-hz", "0", "--out", "/tmp/qrm-never-written"]);
+    let dir = scratch("demo-bad-flag");
+    let out = dir.join("never-written");
+    // "At once": the demo sees its plant refuse and starts neither client.
+    // Started, the rig and the controller would wait out their connect
+    // timeout for a plant that never comes and say so on this stderr.
+    let o = Proc::spawn(
+        "demo",
+        &["demo", "--rate-hz", "0", "--out", out.to_str().unwrap()],
+    )
+    .finish(START_LIMIT);
     assert_eq!(o.status.code(), Some(2));
-    assert!(t0.elapsed() < Duration::from_secs(5), "{:?}", t0.elapsed());
     let err = stderr(&o);
     assert_eq!(
         err.matches("`rate_hz` = 0 is not allowed").count(),
         1,
         "{err}"
     );
+    assert!(err.contains("the plant did not start"), "{err}");
+    assert!(!err.contains("NoPlant"), "a client was started: {err}");
+    assert!(!out.exists(), "the refused run wrote {}", out.display());
 }

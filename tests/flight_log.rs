@@ -5,9 +5,9 @@ mod common;
 
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
-use common::{check, instance, qrm, scratch, signal, Proc};
+use common::{check, instance, qrm, scratch, signal, Proc, START_LIMIT};
 
 fn csv_rows(path: &Path) -> Vec<String> {
     std::fs::read_to_string(path)
@@ -34,7 +34,7 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
             "--rate-hz",
             "1000",
             "--duration-s",
-            "30",
+            "60",
             "--damper",
             "external",
             "--connect-timeout-s",
@@ -45,39 +45,24 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
     );
     let ctl = Proc::spawn(
         "control",
-        &[
-            "control",
-            "skyhook",
-            "--instance",
-            &inst,
-            "--wait",
-            "hybrid",
-        ],
+        &["control", "skyhook", "--instance", &inst, "--wait", "event"],
     );
+    common::wait_owner(&inst, common::Owned::Damper, ctl.pid());
     // Our own subscriber: the newest sample it has seen when the plant dies.
-    let t0 = Instant::now();
-    let ports = loop {
-        match qrm_bridge::ports::ClientPorts::open(&inst, "kill-probe", false) {
-            Ok(p) => break p,
-            Err(_) if t0.elapsed() < Duration::from_secs(20) => {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("no plant: {e}"),
-        }
-    };
+    let ports = common::wait_for("the plant's samples", START_LIMIT, || {
+        qrm_bridge::ports::ClientPorts::open(&inst, "kill-probe", false).ok()
+    });
     let mut seen = 0u64;
-    let until = Instant::now() + Duration::from_secs(2);
-    while Instant::now() < until {
+    common::wait_for("a sample past step 1000", START_LIMIT, || {
         if let Ok(Some(s)) = ports.sensors.receive() {
             seen = seen.max(s.payload().step);
         }
-        std::thread::sleep(Duration::from_micros(200));
-    }
+        (seen > 1000).then_some(())
+    });
     signal(plant.pid(), 9);
     let out = plant.finish(Duration::from_secs(10));
     assert_eq!(out.status.code(), None, "killed by a signal");
     drop(ctl);
-    assert!(seen > 1000, "the run got going: {seen} steps seen");
     assert!(
         !rec.join("trajectory.csv").exists(),
         "no CSV before the export"
@@ -109,7 +94,28 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
         h["compute_ns"]["count"].as_u64().unwrap(),
         rows.len() as u64
     );
-    assert!(h["round_trip_damper_ns"]["count"].as_u64().unwrap() > 500);
+    // The rebuilt round trips are the log's, one per command applied that
+    // answered a sample the plant still knew; the samples named the
+    // controller the owner before the kill, so its commands are in the log.
+    let log =
+        qrm_bridge::flight_log::FlightLogReader::open(&rec.join(qrm_bridge::flight_log::FILE_NAME))
+            .unwrap();
+    let applied = log
+        .records()
+        .filter(|r| r.bits & qrm_bridge::flight_log::record_bits::DAMPER_FRESH != 0)
+        .count() as u64;
+    let round_trips = log
+        .records()
+        .filter(|r| r.damper_round_trip_ns != qrm_bridge::flight_log::NONE_NS)
+        .count() as u64;
+    assert!(
+        applied > 0 && round_trips <= applied,
+        "{round_trips} of {applied}"
+    );
+    assert_eq!(
+        h["round_trip_damper_ns"]["count"].as_u64().unwrap(),
+        round_trips
+    );
 
     let replayed = qrm(&["replay", rec.to_str().unwrap()]);
     let text = check(&replayed, "replay");
@@ -131,19 +137,17 @@ fn a_run_the_disk_cannot_hold_is_refused_before_it_starts() {
             mnt.to_str().unwrap(),
         ])
         .output();
+    const TEST: &str = "flight_log::a_run_the_disk_cannot_hold_is_refused_before_it_starts";
     match mounted {
         Ok(o) if o.status.success() => {}
         Ok(o) => {
-            println!(
-                "skipped: cannot mount a 1 MiB tmpfs here ({})",
+            let why = format!(
+                "cannot mount a 1 MiB tmpfs here ({})",
                 String::from_utf8_lossy(&o.stderr).trim()
             );
-            return;
+            return common::skip(TEST, &why);
         }
-        Err(e) => {
-            println!("skipped: no mount command ({e})");
-            return;
-        }
+        Err(e) => return common::skip(TEST, &format!("no mount command ({e})")),
     }
     struct Unmount<'a>(&'a Path);
     impl Drop for Unmount<'_> {
@@ -153,25 +157,36 @@ fn a_run_the_disk_cannot_hold_is_refused_before_it_starts() {
     }
     let _unmount = Unmount(&mnt);
     let rec = mnt.join("run");
-    let t0 = Instant::now();
-    let out = qrm(&[
+    // The space is checked before the plant waits for its sources: a plant
+    // that got past the check would wait here for a damper that never
+    // connects, and the hang guard would say so.
+    let out = Proc::spawn(
         "plant",
-        "--scenario",
-        "config/scenarios/demo.toml",
-        "--instance",
-        &instance("tmpfs"),
-        "--duration-s",
-        "10",
-        "--record",
-        rec.to_str().unwrap(),
-    ]);
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &instance("tmpfs"),
+            "--duration-s",
+            "10",
+            "--damper",
+            "external",
+            "--connect-timeout-s",
+            "600",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    )
+    .finish(START_LIMIT);
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(err.contains("NoSpace") && err.contains("needs"), "{err}");
     assert!(err.contains(rec.to_str().unwrap()), "names where: {err}");
     assert!(
-        t0.elapsed() < Duration::from_secs(5),
-        "refused at start, not after a run"
+        out.stdout.is_empty(),
+        "no run summary: {}",
+        String::from_utf8_lossy(&out.stdout)
     );
     let left: Vec<_> = std::fs::read_dir(&mnt).unwrap().collect();
     assert!(left.is_empty(), "nothing left behind: {left:?}");

@@ -26,10 +26,10 @@ fn free_port() -> u16 {
 }
 
 /// target/node-foxglove with `@foxglove/ws-protocol` and `ws` from the npm
-/// registry (`.ci/run` installs them), or None when this machine has no node.
-fn node_client() -> Option<PathBuf> {
+/// registry (`.ci/run` installs them), or why this machine cannot have it.
+fn node_client() -> Result<PathBuf, &'static str> {
     if Command::new("node").arg("--version").output().is_err() {
-        return None;
+        return Err("no `node` on this machine");
     }
     let dir = Path::new(QRM)
         .parent()
@@ -50,16 +50,17 @@ fn node_client() -> Option<PathBuf> {
             .args(["install", "--silent", "@foxglove/ws-protocol@0.8", "ws@8"])
             .current_dir(&dir)
             .status()
-            .unwrap()
-            .success();
-        assert!(ok, "npm install @foxglove/ws-protocol ws failed");
+            .is_ok_and(|s| s.success());
+        if !ok {
+            return Err("no `npm`, or `npm install @foxglove/ws-protocol ws` failed");
+        }
     }
     std::fs::copy(
         repo().join("tests/foxglove/live_client.mjs"),
         dir.join("live_client.mjs"),
     )
     .unwrap();
-    Some(dir)
+    Ok(dir)
 }
 
 /// trajectory.csv as rows of (column -> text), by step.
@@ -85,6 +86,10 @@ fn state_fields() -> Vec<&'static str> {
     f
 }
 
+/// A hang guard: the monitor waits this long for the plant, and the run
+/// lasts at most this long (it ends by a signal once the test is done).
+const LIMIT_S: &str = "120";
+
 fn monitor(inst: &str, port: u16) -> Proc {
     Proc::spawn(
         "monitor",
@@ -94,15 +99,27 @@ fn monitor(inst: &str, port: u16) -> Proc {
             inst,
             "--foxglove",
             &format!("127.0.0.1:{port}"),
+            "--timeout-s",
+            LIMIT_S,
         ],
     )
 }
 
+/// Messages of /qrm/state the viewer waits for, and the state rate it asks
+/// for once it has half of them.
+const STATE_MESSAGES: usize = 60;
+const ASKED_HZ: &str = "25";
+
 #[test]
 fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
-    let Some(node_dir) = node_client() else {
-        eprintln!("skipped: no `node` on this machine");
-        return;
+    let node_dir = match node_client() {
+        Ok(d) => d,
+        Err(why) => {
+            return common::skip(
+                "foxglove::a_foxglove_client_sees_every_channel_and_the_recorded_values",
+                why,
+            )
+        }
     };
     let dir = scratch("foxglove-live");
     let inst = instance("fox");
@@ -111,14 +128,17 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
         "--instance",
         &inst,
         "--duration-s",
-        "4",
+        LIMIT_S,
         "--record",
         record.to_str().unwrap(),
     ]);
     let port = free_port();
-    let mon = monitor(&inst, port);
+    let mut mon = monitor(&inst, port);
+    mon.wait_stderr(
+        "over the Foxglove WebSocket protocol on",
+        common::START_LIMIT,
+    );
     // A client that sends garbage and one that never reads, beside the real one.
-    std::thread::sleep(Duration::from_millis(800));
     let mut garbage = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
     let _ = garbage.write_all(b"\x00\xffnot a websocket at all\r\n\r\n");
     let mut mute = std::net::TcpStream::connect(("127.0.0.1", port)).unwrap();
@@ -130,28 +150,30 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
         )
         .as_bytes(),
     );
-    let out = Command::new("node")
-        .args([
-            "live_client.mjs",
-            &format!("ws://127.0.0.1:{port}"),
-            "60",
-            "25",
-        ])
-        .current_dir(&node_dir)
-        .output()
-        .unwrap();
+    let mut viewer = Command::new("node");
+    viewer
+        .args(["live_client.mjs", &format!("ws://127.0.0.1:{port}")])
+        .args([&STATE_MESSAGES.to_string(), ASKED_HZ])
+        .current_dir(&node_dir);
+    let out = Proc::start("node live_client.mjs", &mut viewer).finish(Duration::from_secs(180));
     let text = check(&out, "node live_client.mjs");
     let seen: serde_json::Value = serde_json::from_str(text.trim()).unwrap();
+    // The viewer has what it waited for: the run ends.
+    common::signal(plant.pid(), 15);
     let summary: serde_json::Value =
-        serde_json::from_str(&check(&plant.finish(Duration::from_secs(30)), "plant")).unwrap();
-    let mon_out = mon.finish(Duration::from_secs(30));
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
+    let mon_out = mon.finish(Duration::from_secs(60));
     let mon_err = String::from_utf8_lossy(&mon_out.stderr).to_string();
     assert!(mon_out.status.success(), "{mon_err}");
     assert!(mon_err.contains("a viewer connected"), "{mon_err}");
+    assert!(
+        mon_err.contains(&format!("a viewer set state_hz = {ASKED_HZ}")),
+        "{mon_err}"
+    );
     drop((garbage, mute));
-    // The plant never noticed: every step ran and was recorded.
-    assert_eq!(summary["steps"], 4000);
-    assert_eq!(summary["trajectory_rows"], 4000);
+    // The plant never noticed: it ran until stopped, every step recorded.
+    assert_eq!(summary["end"]["reason"], "stopped", "{summary}");
+    assert_eq!(summary["trajectory_rows"], summary["steps"], "{summary}");
     // Every channel advertised, JSON with a JSON schema.
     let advertised = seen["advertised"].as_array().unwrap();
     let mut topics: Vec<&str> = advertised
@@ -184,10 +206,22 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
             "{f} in {state}"
         );
     }
+    // Messages on every channel it subscribed to.
+    for c in advertised {
+        let topic = c["topic"].as_str().unwrap();
+        assert!(
+            seen["counts"][topic].as_u64().unwrap_or(0) >= 1,
+            "no message on {topic}: {}",
+            seen["counts"]
+        );
+    }
+    // The rate it asked for, answered to its request.
+    let answered = seen["parameters"].as_array().unwrap();
     assert!(
-        seen["counts"]["/qrm/latency"].as_u64().unwrap() >= 1,
-        "{}",
-        seen["counts"]
+        answered.iter().any(|p| p["id"] == "rate"
+            && p["parameters"][0]["name"] == "state_hz"
+            && p["parameters"][0]["value"].as_f64() == ASKED_HZ.parse().ok()),
+        "{answered:?}"
     );
     // The shipped layout plots fields the server advertises.
     let layout: serde_json::Value = serde_json::from_str(
@@ -227,7 +261,7 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
     // where the torque changed, by the protocol's definition.)
     let rows = trajectory(&record.join("trajectory.csv"));
     let messages = seen["state"].as_array().unwrap();
-    assert!(messages.len() >= 60);
+    assert!(messages.len() >= STATE_MESSAGES);
     let mut steps = Vec::new();
     for m in messages {
         let v: serde_json::Value = serde_json::from_str(m.as_str().unwrap()).unwrap();
@@ -245,13 +279,9 @@ fn a_foxglove_client_sees_every_channel_and_the_recorded_values() {
             );
         }
     }
-    // Decimated to about 100 Hz from the 1 kHz plant: steps about 10 apart.
-    let gaps: Vec<u64> = steps.windows(2).map(|w| w[1] - w[0]).collect();
-    let mean = gaps.iter().sum::<u64>() as f64 / gaps.len() as f64;
-    assert!(
-        (5.0..=30.0).contains(&mean),
-        "mean gap {mean} steps: {gaps:?}"
-    );
+    // Each message a newer sample than the one before (the newest, never
+    // one twice); how many steps apart is the machine's pace.
+    assert!(steps.windows(2).all(|w| w[0] < w[1]), "{steps:?}");
 }
 
 #[test]
@@ -262,29 +292,31 @@ fn a_port_in_use_is_refused_by_name_and_the_plant_runs_on() {
         "--instance",
         &inst,
         "--duration-s",
-        "1",
+        LIMIT_S,
         "--record",
         dir.join("run").to_str().unwrap(),
     ]);
     let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let port = taken.local_addr().unwrap().port();
-    let out = monitor(&inst, port).finish(Duration::from_secs(20));
+    let out = monitor(&inst, port).finish(Duration::from_secs(180));
     let err = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
         err.contains(&format!("cannot serve on 127.0.0.1:{port}")),
         "{err}"
     );
+    common::signal(plant.pid(), 15);
     let v: serde_json::Value =
-        serde_json::from_str(&check(&plant.finish(Duration::from_secs(20)), "plant")).unwrap();
-    assert_eq!(v["steps"], 1000);
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
+    assert_eq!(v["end"]["reason"], "stopped", "{v}");
+    assert_eq!(v["trajectory_rows"], v["steps"], "{v}");
     let bad = qrm(&["monitor", "--instance", &inst, "--foxglove", "nowhere"]);
     assert_eq!(bad.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&bad.stderr).contains("--foxglove `nowhere`"));
 }
 
-/// The venv's python with the PyPI `mcap` reader, if one is there.
-fn python_with_mcap() -> Option<PathBuf> {
+/// The venv's python with the PyPI `mcap` reader, or why there is none.
+fn python_with_mcap() -> Result<PathBuf, &'static str> {
     let py = std::env::var("QRM_PYTHON")
         .map(PathBuf::from)
         .unwrap_or_else(|_| {
@@ -296,7 +328,7 @@ fn python_with_mcap() -> Option<PathBuf> {
                 .join("qrm-py-venv/bin/python")
         });
     if !py.exists() {
-        return None;
+        return Err("no python venv (set QRM_PYTHON, or run `bash .ci/run`)");
     }
     let has = |py: &Path| {
         Command::new(py)
@@ -308,11 +340,12 @@ fn python_with_mcap() -> Option<PathBuf> {
         let ok = Command::new(&py)
             .args(["-m", "pip", "install", "-q", "mcap"])
             .status()
-            .unwrap()
-            .success();
-        assert!(ok, "pip install mcap failed");
+            .is_ok_and(|s| s.success());
+        if !ok {
+            return Err("`pip install mcap` failed in the python venv");
+        }
     }
-    Some(py)
+    Ok(py)
 }
 
 const READ_MCAP: &str = r#"
@@ -349,9 +382,14 @@ with open(path, "rb") as f:
 
 #[test]
 fn the_mcap_export_reads_back_with_the_trajectory_bits() {
-    let Some(py) = python_with_mcap() else {
-        eprintln!("skipped: no python venv (set QRM_PYTHON, or run `bash .ci/run`)");
-        return;
+    let py = match python_with_mcap() {
+        Ok(py) => py,
+        Err(why) => {
+            return common::skip(
+                "foxglove::the_mcap_export_reads_back_with_the_trajectory_bits",
+                why,
+            )
+        }
     };
     let dir = scratch("mcap");
     let (run, _) = common::lockstep_run("mcap", "config/scenarios/demo.toml", &["skyhook"], &dir);

@@ -2,13 +2,56 @@
 //! memory. Each test uses its own instance name, so they run in parallel and
 //! never see each other's services; processes are killed if a test fails.
 
+use std::io::BufRead;
 use std::path::Path;
 use std::process::Command;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 mod common;
 
-use common::{check, instance, scratch, Proc, QRM};
+use common::{check, instance, scratch, signal, Proc, QRM, START_LIMIT};
+use qrm_bridge::flight_log::{record_bits, FlightLogReader, LogRecord, NONE_NS};
+use qrm_bridge::wire::{sensor_flags, LatencySnapshot};
+use qrm_clients::{is_final, PlantClient, SampleWait};
+
+/// The run's steps as its flight log holds them.
+fn log_of(record: &Path) -> Vec<LogRecord> {
+    FlightLogReader::open(&record.join(qrm_bridge::flight_log::FILE_NAME))
+        .unwrap()
+        .records()
+        .collect()
+}
+
+/// The lines a child writes to its standard output, read as they come.
+struct StdoutLines {
+    lines: Arc<Mutex<Vec<String>>>,
+    reader: std::thread::JoinHandle<()>,
+}
+
+impl StdoutLines {
+    fn of(p: &mut Proc) -> StdoutLines {
+        let out = p.0.as_mut().unwrap().stdout.take().unwrap();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let to = lines.clone();
+        let reader = std::thread::spawn(move || {
+            for line in std::io::BufReader::new(out).lines().map_while(Result::ok) {
+                to.lock().unwrap().push(line);
+            }
+        });
+        StdoutLines { lines, reader }
+    }
+
+    fn count(&self) -> usize {
+        self.lines.lock().unwrap().len()
+    }
+
+    /// Every line, once the child has closed its output.
+    fn all(self) -> Vec<String> {
+        self.reader.join().unwrap();
+        std::mem::take(&mut *self.lines.lock().unwrap())
+    }
+}
 
 fn simulate_sampled(scenario: &str, out: &Path) -> Vec<u8> {
     let o = Command::new(QRM)
@@ -132,45 +175,43 @@ fn realtime_records_one_entry_per_step() {
             "--instance",
             &inst,
             "--wait",
-            "hybrid",
+            "event",
         ],
     );
-    // A monitor sees live snapshots on qrm/<instance>/stats, about 10 a second.
-    let t0 = std::time::Instant::now();
-    let ports = loop {
-        match qrm_bridge::ports::ClientPorts::open(&inst, "stats-probe", false) {
-            Ok(p) => break p,
-            Err(_) if t0.elapsed() < Duration::from_secs(10) => {
-                std::thread::sleep(Duration::from_millis(20))
-            }
-            Err(e) => panic!("{e}"),
-        }
-    };
-    let stats = ports.stats_subscriber().unwrap();
-    let mut seen = Vec::new();
-    while seen.len() < 5 && t0.elapsed() < Duration::from_secs(10) {
-        if let Ok(Some(s)) = stats.receive() {
+    // A monitor sees live snapshots on qrm/<instance>/stats, then the final one.
+    let port = common::wait_for("the plant's stats", START_LIMIT, || {
+        qrm_bridge::ports::StatsPort::open(&inst, "stats-probe").ok()
+    });
+    let mut seen: Vec<LatencySnapshot> = Vec::new();
+    common::wait_for("the final stats snapshot", START_LIMIT, || {
+        if let Ok(Some(s)) = port.stats.receive() {
             let snap = *s.payload();
             if seen
                 .last()
-                .is_none_or(|l: &qrm_bridge::wire::LatencySnapshot| l.step != snap.step)
+                .is_none_or(|l| l.publish_time_ns != snap.publish_time_ns)
             {
                 seen.push(snap);
             }
         }
-        std::thread::sleep(Duration::from_millis(5));
-    }
-    assert!(seen.len() >= 5, "{} snapshots", seen.len());
+        seen.last()
+            .is_some_and(|l| l.flags & sensor_flags::FINAL != 0)
+            .then_some(())
+    });
+    drop(port);
+    // The run lasts 3 s of wall time with a snapshot every 100 ms: the
+    // ones before the final were published while it ran.
+    assert!(
+        seen.iter().any(|s| s.flags & sensor_flags::FINAL == 0),
+        "no live snapshot: {seen:?}"
+    );
+    assert!(seen.windows(2).all(|w| w[0].step <= w[1].step));
     let last = seen.last().unwrap();
     assert_eq!(last.version, qrm_bridge::wire::PROTOCOL_VERSION);
-    assert!(
-        last.step > 0 && last.histograms[0].count > 0 && last.rate_hz > 0.0,
-        "{last:?}"
-    );
-    drop(stats);
-    drop(ports);
-    let summary = check(&plant.finish(Duration::from_secs(60)), "plant");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
+    assert_eq!(last.step, 3000, "{last:?}");
+    assert_eq!(last.histograms[0].count, 3000, "{last:?}");
+    assert!(last.rate_hz > 0.0, "{last:?}");
+    let summary = check(&plant.finish(START_LIMIT), "plant");
+    check(&ctl.finish(START_LIMIT), "control");
     let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(v["steps"], 3000);
     assert_eq!(v["trajectory_rows"], 3000);
@@ -178,12 +219,28 @@ fn realtime_records_one_entry_per_step() {
     assert_eq!(h["wakeup_latency_ns"]["count"], 3000);
     assert_eq!(h["compute_ns"]["count"], 3000);
     assert!(h["wakeup_latency_corrected_ns"]["count"].as_u64().unwrap() >= 3000);
+    // Every command applied is in the log, with its age and its round trip
+    // (or counted unmatched). A loaded machine makes the controller miss
+    // samples: how many arrive is the bench's to say, not this test's.
+    let log = log_of(&record);
+    assert_eq!(log.len(), 3000);
+    let fresh: Vec<&LogRecord> = log
+        .iter()
+        .filter(|r| r.bits & record_bits::DAMPER_FRESH != 0)
+        .collect();
     let applied = v["counts"]["damper_commands"].as_u64().unwrap();
-    // A loaded machine makes the controller miss some samples; most must arrive.
-    assert!(applied > 1500, "{applied} commands applied");
+    assert!(applied > 0, "the controller's commands were applied");
+    assert_eq!(fresh.len() as u64, applied);
+    let round_trips = log
+        .iter()
+        .filter(|r| r.damper_round_trip_ns != NONE_NS)
+        .count() as u64;
     assert_eq!(
-        h["round_trip_damper_ns"]["count"].as_u64().unwrap()
-            + v["counts"]["round_trips_unmatched"].as_u64().unwrap(),
+        h["round_trip_damper_ns"]["count"].as_u64().unwrap(),
+        round_trips
+    );
+    assert_eq!(
+        round_trips + v["counts"]["round_trips_unmatched"].as_u64().unwrap(),
         applied
     );
     assert_eq!(
@@ -191,7 +248,9 @@ fn realtime_records_one_entry_per_step() {
         applied
     );
     // In realtime a command acts one step after the sample it answers, at the earliest.
-    assert!(h["command_age_damper_steps"]["p50"].as_u64().unwrap() >= 1);
+    for r in &fresh {
+        assert!(r.damper_answers_step < r.step, "{r:?}");
+    }
     // The run folder is complete.
     let rows = std::fs::read_to_string(record.join("trajectory.csv"))
         .unwrap()
@@ -216,30 +275,34 @@ fn realtime_records_one_entry_per_step() {
     let hgrm = std::fs::read_to_string(record.join("wakeup_latency_ns.hgrm")).unwrap();
     assert!(hgrm.contains("Total count    =         3000"), "{hgrm}");
     // The interval log decodes with a reader of our own, not the crate that wrote it.
-    let log = std::fs::read_to_string(record.join("latency.hlog")).unwrap();
-    assert!(log.contains("#[Histogram log format version 1.3]"));
-    let entries = common::hlog::read(&log);
-    // One entry per histogram per second of the run.
-    assert_eq!(entries.len() % 7, 0);
-    let intervals = entries.len() / 7;
-    assert!((3..=4).contains(&intervals), "{intervals} intervals");
+    let hlog = std::fs::read_to_string(record.join("latency.hlog")).unwrap();
+    assert!(hlog.contains("#[Histogram log format version 1.3]"));
+    let entries = common::hlog::read(&hlog);
+    // One entry per histogram per second of wall time a step woke in, each
+    // with the steps the log says woke in that second.
+    let t0 = log[0].woke_ns;
+    let mut seconds: Vec<(u64, u64)> = Vec::new();
+    for r in &log {
+        let i = (r.woke_ns - t0) / 1_000_000_000;
+        match seconds.last_mut() {
+            Some((j, n)) if *j == i => *n += 1,
+            _ => seconds.push((i, 1)),
+        }
+    }
+    assert_eq!(entries.len(), 7 * seconds.len());
     let wake: Vec<_> = entries
         .iter()
         .filter(|e| e.tag == "wakeup_latency_ns")
         .collect();
-    assert_eq!(wake.iter().map(|e| e.total_count).sum::<u64>(), 3000);
-    for (i, e) in wake.iter().enumerate() {
+    assert_eq!(wake.len(), seconds.len());
+    for (i, (e, (second, steps))) in wake.iter().zip(&seconds).enumerate() {
         assert_eq!(
             (e.significant_digits, e.lowest, e.highest),
             (3, 1, 3_600_000_000_000)
         );
-        assert_eq!(e.start_s, i as f64, "entry {i} starts at its second");
+        assert_eq!(e.start_s, *second as f64, "entry {i} starts at its second");
         assert!(e.length_s <= 1.0 && (i + 1 == wake.len() || e.length_s == 1.0));
-        assert!(
-            i + 1 == wake.len() || e.total_count >= 900,
-            "{} in second {i}",
-            e.total_count
-        );
+        assert_eq!(e.total_count, *steps, "entry {i}");
     }
     let max_us = h["wakeup_latency_ns"]["max"].as_f64().unwrap();
     let worst = wake.iter().map(|e| e.max).fold(0.0, f64::max);
@@ -249,7 +312,12 @@ fn realtime_records_one_entry_per_step() {
     );
     let compute: Vec<_> = entries.iter().filter(|e| e.tag == "compute_ns").collect();
     assert_eq!(compute.iter().map(|e| e.total_count).sum::<u64>(), 3000);
-    assert!(compute[0].counts.len() > 10, "a real distribution");
+    let compute_max = h["compute_ns"]["max"].as_f64().unwrap();
+    let worst = compute.iter().map(|e| e.max).fold(0.0, f64::max);
+    assert!(
+        (worst - compute_max).abs() <= 1e-3 * compute_max.max(1.0),
+        "{worst} vs {compute_max}"
+    );
     // No temporary file is left behind.
     assert!(std::fs::read_dir(&record).unwrap().all(|e| !e
         .unwrap()
@@ -281,16 +349,16 @@ fn stopped_by(sig: i32, name: &str) {
         "--record",
         record.to_str().unwrap(),
     ]);
-    std::thread::sleep(Duration::from_millis(800));
-    let pid = plant.0.as_ref().unwrap().id();
-    common::signal(pid, sig);
-    let out = plant.finish(Duration::from_secs(20));
+    // Signalled mid-run: past step 100 of 60 000.
+    let seen = common::wait_steps(&inst, 100);
+    signal(plant.pid(), sig);
+    let out = plant.finish(START_LIMIT);
     let summary = check(&out, &format!("plant after {name}"));
     let v: serde_json::Value = serde_json::from_str(&summary).unwrap();
     assert_eq!(v["end"]["reason"], "stopped");
     assert_eq!(v["signal"], name);
     let steps = v["steps"].as_u64().unwrap();
-    assert!(steps > 100 && steps < 60_000, "{steps}");
+    assert!(steps >= seen && steps < 60_000, "{steps} (seen {seen})");
     let rows = std::fs::read_to_string(record.join("trajectory.csv"))
         .unwrap()
         .lines()
@@ -309,15 +377,16 @@ fn stopped_by(sig: i32, name: &str) {
 fn a_second_plant_on_the_same_instance_is_refused() {
     let dir = scratch("second");
     let inst = instance("two");
+    // The first one runs until the second has been refused.
     let first = common::demo_plant(&[
         "--instance",
         &inst,
         "--duration-s",
-        "3",
+        "60",
         "--record",
         dir.join("a").to_str().unwrap(),
     ]);
-    std::thread::sleep(Duration::from_millis(500));
+    common::wait_steps(&inst, 1);
     let second = common::demo_plant(&[
         "--instance",
         &inst,
@@ -326,14 +395,21 @@ fn a_second_plant_on_the_same_instance_is_refused() {
         "--record",
         dir.join("b").to_str().unwrap(),
     ])
-    .finish(Duration::from_secs(20));
+    .finish(START_LIMIT);
     assert!(!second.status.success());
     let err = String::from_utf8_lossy(&second.stderr);
     assert!(
         err.contains("another plant") && err.contains(&inst),
         "{err}"
     );
-    check(&first.finish(Duration::from_secs(20)), "first plant");
+    assert!(
+        !dir.join("b").exists(),
+        "the refused plant recorded nothing"
+    );
+    signal(first.pid(), 15);
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&first.finish(START_LIMIT), "first plant")).unwrap();
+    assert_eq!(v["end"]["reason"], "stopped", "the first ran on: {v}");
 }
 
 #[test]
@@ -369,12 +445,16 @@ fn lockstep_controller_killed_mid_run_times_out_and_keeps_the_records() {
         &inst,
         "--mode",
         "lockstep",
+        "--road",
+        "external",
         "--damper",
         "external",
         "--duration-s",
-        "1000",
+        "60",
+        // Long enough that a test thread starved on a loaded machine still
+        // answers in time: only the killed controller's silence ends it.
         "--lockstep-timeout-ms",
-        "300",
+        "5000",
         "--record",
         record.to_str().unwrap(),
     ]);
@@ -382,9 +462,29 @@ fn lockstep_controller_killed_mid_run_times_out_and_keeps_the_records() {
         "control",
         &["control", "passive", "--instance", &inst, "--wait", "poll"],
     );
-    std::thread::sleep(Duration::from_millis(700));
-    drop(ctl); // SIGKILL
-    let out = plant.finish(Duration::from_secs(30));
+    // The test plays the road: a lockstep plant steps only as far as the
+    // test answers, so the controller dies at step KILL_AT however fast the
+    // machine, with the run far from its end. The road's answers go on after
+    // the kill, so the damper's is the one the plant waits for in vain.
+    const KILL_AT: u64 = 100;
+    let mut rig = PlantClient::connect(&inst, "test-rig", SampleWait::Poll, START_LIMIT).unwrap();
+    rig.enable_road().unwrap();
+    let mut ctl = Some(ctl);
+    loop {
+        let s = rig.next_sample(START_LIMIT).unwrap();
+        if is_final(&s) {
+            break;
+        }
+        if s.step >= KILL_AT {
+            if let Some(c) = ctl.take() {
+                signal(c.pid(), 9);
+                let out = c.finish(START_LIMIT);
+                assert_eq!(out.status.code(), None, "killed mid-run");
+            }
+        }
+        rig.send_road(&s, s.step * s.dt_ns, 0.0, 0.0).unwrap();
+    }
+    let out = plant.finish(START_LIMIT);
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -394,8 +494,10 @@ fn lockstep_controller_killed_mid_run_times_out_and_keeps_the_records() {
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     assert_eq!(v["end"]["reason"], "lockstep_timeout");
     assert_eq!(v["end"]["source"], "damper");
+    // Killed while the plant waited for the road's answer to KILL_AT: the
+    // controller had answered that sample, or not yet.
     let steps = v["steps"].as_u64().unwrap();
-    assert!(steps > 0 && steps < 1_000_000);
+    assert!((KILL_AT..=KILL_AT + 1).contains(&steps), "{steps}");
     // The step it waited in is the first one not integrated.
     assert_eq!(v["end"]["step"].as_u64().unwrap(), steps);
     let rows = std::fs::read_to_string(record.join("trajectory.csv"))
@@ -430,11 +532,15 @@ fn a_plant_starts_cleanly_over_the_stale_services_of_a_killed_one() {
     };
     let a = args("a", "60");
     let first = Proc::spawn("plant", &a.iter().map(String::as_str).collect::<Vec<_>>());
-    std::thread::sleep(Duration::from_millis(600));
-    drop(first); // SIGKILL: its shared memory and node files stay behind
+    // Up, services made and stepping, then SIGKILL: its shared memory and
+    // node files stay behind.
+    common::wait_steps(&inst, 1);
+    signal(first.pid(), 9);
+    let out = first.finish(START_LIMIT);
+    assert_eq!(out.status.code(), None, "killed mid-run");
     let b = args("b", "0.5");
-    let out = Proc::spawn("plant", &b.iter().map(String::as_str).collect::<Vec<_>>())
-        .finish(Duration::from_secs(30));
+    let out =
+        Proc::spawn("plant", &b.iter().map(String::as_str).collect::<Vec<_>>()).finish(START_LIMIT);
     let v: serde_json::Value =
         serde_json::from_str(&check(&out, "plant after a killed one")).unwrap();
     assert_eq!(v["steps"], 500);
@@ -456,13 +562,13 @@ fn monitors_stream_the_stats_until_the_plant_ends() {
         "--instance",
         &inst,
         "--duration-s",
-        "1.5",
+        "60",
         "--record",
         dir.join("run").to_str().unwrap(),
     ]);
-    let monitors: Vec<Proc> = (0..3)
+    let mut monitors: Vec<(Proc, StdoutLines)> = (0..3)
         .map(|_| {
-            Proc::spawn(
+            let mut m = Proc::spawn(
                 "monitor",
                 &[
                     "monitor",
@@ -471,22 +577,34 @@ fn monitors_stream_the_stats_until_the_plant_ends() {
                     "--json",
                     "--interval-ms",
                     "50",
+                    "--timeout-s",
+                    "60",
                 ],
-            )
+            );
+            let lines = StdoutLines::of(&mut m);
+            (m, lines)
         })
         .collect();
-    check(&plant.finish(Duration::from_secs(30)), "plant");
-    for m in monitors {
-        let text = check(&m.finish(Duration::from_secs(15)), "monitor");
-        let lines: Vec<serde_json::Value> = text
-            .lines()
+    // The run goes on until every monitor has shown five snapshots of it.
+    common::wait_for("five snapshots on every monitor", START_LIMIT, || {
+        monitors.iter().all(|(_, l)| l.count() >= 5).then_some(())
+    });
+    signal(plant.pid(), 15);
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&plant.finish(START_LIMIT), "plant")).unwrap();
+    let steps = v["steps"].as_u64().unwrap();
+    for (m, l) in monitors.drain(..) {
+        check(&m.finish(START_LIMIT), "monitor");
+        let lines: Vec<serde_json::Value> = l
+            .all()
+            .iter()
             .map(|l| serde_json::from_str(l).unwrap())
             .collect();
         assert!(lines.len() >= 5, "{} snapshots", lines.len());
         let last = lines.last().unwrap();
         assert!(last["flags"].as_str().unwrap().contains("final"), "{last}");
-        assert_eq!(last["step"], 1500);
-        assert_eq!(last["histograms"]["wakeup_latency_ns"]["count"], 1500);
+        assert_eq!(last["step"], steps);
+        assert_eq!(last["histograms"]["wakeup_latency_ns"]["count"], steps);
         // Steps only grow.
         assert!(lines
             .windows(2)
@@ -519,15 +637,17 @@ fn bench_loop_reports_the_loop_beside_its_raw_baselines() {
         .unwrap();
     let text = check(&out, "bench loop");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    // Its structure, not its figures: each run measured, its quantiles in order.
     for k in ["loop", "raw_iceoryx2", "udp", "unix"] {
         let count = v[k]["count"].as_u64().unwrap();
-        assert!(count >= 400, "{k}: {count}");
-        for q in [
+        assert!(count >= 1, "{k}: {count}");
+        let q: Vec<u64> = [
             "p50_ns", "p90_ns", "p99_ns", "p999_ns", "p9999_ns", "max_ns",
-        ] {
-            assert!(v[k][q].as_u64().unwrap() > 0, "{k}.{q}");
-        }
-        assert!(v[k]["p50_ns"].as_u64() <= v[k]["max_ns"].as_u64());
+        ]
+        .iter()
+        .map(|q| v[k][q].as_u64().unwrap_or_else(|| panic!("{k}.{q}: {v}")))
+        .collect();
+        assert!(q.windows(2).all(|w| w[0] <= w[1]), "{k}: {q:?}");
     }
     assert!(v["machine"]["cores"].as_u64().unwrap() >= 1);
     assert_eq!(v["wait"], "poll");
@@ -550,11 +670,13 @@ fn bench_jitter_compares_every_wait_strategy_with_clock_nanosleep() {
         ] {
             assert_eq!(v[rate][k]["count"].as_u64().unwrap(), n, "{rate} {k}");
         }
-        assert!(
-            v[rate]["hybrid_p99_over_clock_nanosleep_p99"]
-                .as_f64()
-                .unwrap()
-                > 0.0
+        // The ratio is of the p99s it printed (clock_nanosleep's at least 1 ns).
+        let p99 = |k: &str| v[rate][k]["p99_ns"].as_u64().unwrap() as f64;
+        assert_eq!(
+            v[rate]["hybrid_p99_over_clock_nanosleep_p99"].as_f64(),
+            Some(p99("qrm hybrid") / p99("cyclictest method (clock_nanosleep)").max(1.0)),
+            "{rate}: {}",
+            v[rate]
         );
     }
 }

@@ -13,6 +13,19 @@ fn study(args: &[&str]) -> serde_json::Value {
     serde_json::from_str(&check(&out, "study latency")).unwrap()
 }
 
+/// The delay of the sweep whose W_k RMS is nearest `wk` (the first of equals).
+fn nearest_delay(study: &serde_json::Value, wk: f64) -> u64 {
+    let points = study["points"].as_array().unwrap();
+    let distance = |p: &serde_json::Value| (p["wk_rms_m_s2"].as_f64().unwrap() - wk).abs();
+    let mut best = &points[0];
+    for p in points {
+        if distance(p) < distance(best) {
+            best = p;
+        }
+    }
+    best["delay_steps"].as_u64().unwrap()
+}
+
 #[test]
 fn the_linear_radius_without_feedback_is_the_slowest_mode_of_qrm_equilibrium() {
     let dir = scratch("lat-open");
@@ -205,12 +218,13 @@ fn a_recorded_runs_delay_profile_takes_its_place_among_the_fixed_delays() {
             "400",
             "--instance",
             &inst,
+            // Beside a realtime plant: asleep on `tick` between samples.
             "--wait",
-            "poll",
+            "event",
         ],
     );
-    check(&plant.finish(std::time::Duration::from_secs(30)), "plant");
-    check(&ctl.finish(std::time::Duration::from_secs(10)), "control");
+    check(&plant.finish(std::time::Duration::from_secs(60)), "plant");
+    check(&ctl.finish(std::time::Duration::from_secs(30)), "control");
     let v = study(&[
         "study",
         "latency",
@@ -225,11 +239,83 @@ fn a_recorded_runs_delay_profile_takes_its_place_among_the_fixed_delays() {
         "--json",
     ]);
     let p = &v["profile"];
-    // The replay is the run again, and it sits at some fixed delay of the sweep.
+    // The replay is the run again, and it sits at the fixed delay of the
+    // sweep nearest it.
     assert_eq!(
         p["point"]["wk_rms_m_s2"], p["realtime_run"]["wk_rms_m_s2"],
         "{p}"
     );
     let n = p["equivalent_delay_steps"].as_u64().expect("a fixed delay");
-    assert!(n <= 8, "{p}");
+    let wk = p["point"]["wk_rms_m_s2"].as_f64().unwrap();
+    assert_eq!(n, nearest_delay(&v["study"], wk), "{p}");
+}
+
+#[test]
+fn a_profile_of_commands_three_steps_old_sits_at_the_fixed_delay_of_three() {
+    // A lockstep run with --delay-steps 3, as a realtime run: every command
+    // acted three steps after its sample, so its replay is the sweep's point
+    // at 3, bit for bit.
+    let dir = scratch("lat-profile3");
+    let inst = common::instance("lat-profile3");
+    let lock = dir.join("lockstep");
+    let plant = common::Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            "config/scenarios/demo.toml",
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--damper",
+            "external",
+            "--delay-steps",
+            "3",
+            "--record",
+            lock.to_str().unwrap(),
+            "--no-plots",
+            "--json",
+        ],
+    );
+    let ctl = common::Proc::spawn(
+        "control",
+        &[
+            "control",
+            "skyhook",
+            "--max-torque-nm",
+            "400",
+            "--instance",
+            &inst,
+            "--wait",
+            "poll",
+        ],
+    );
+    check(&plant.finish(std::time::Duration::from_secs(120)), "plant");
+    check(&ctl.finish(std::time::Duration::from_secs(30)), "control");
+    let run = dir.join("as-realtime");
+    common::as_realtime_run(&lock, &run);
+    let v = study(&[
+        "study",
+        "latency",
+        "--scenario",
+        "config/scenarios/demo.toml",
+        "--delays",
+        "0..8",
+        "--profile",
+        run.to_str().unwrap(),
+        "--out",
+        dir.join("study").to_str().unwrap(),
+        "--json",
+    ]);
+    let p = &v["profile"];
+    assert_eq!(p["equivalent_delay_steps"], 3, "{p}");
+    let three = v["study"]["points"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|q| q["delay_steps"] == 3)
+        .unwrap();
+    assert_eq!(p["point"]["wk_rms_m_s2"], three["wk_rms_m_s2"], "{p}");
+    assert_eq!(p["point"]["wk_rms_m_s2"], p["realtime_run"]["wk_rms_m_s2"]);
 }

@@ -5,17 +5,28 @@
 
 mod common;
 
-use std::time::Duration;
+use std::path::Path;
 
-use common::{instance, scratch, Proc};
+use common::{instance, scratch, signal, wait_owner, Owned, Proc, START_LIMIT};
 
-fn plant(inst: &str, record: &std::path::Path, damper: &str, seconds: &str) -> Proc {
-    let rec = record.to_str().unwrap();
+/// A realtime plant of the demo scenario whose external sources keep their
+/// owner however long it is starved on a loaded machine (the timeout that
+/// would release a silent owner is a minute): who owns a source changes
+/// here only by what the test does.
+fn plant(inst: &str, dir: &Path, damper: &str, seconds: &str) -> Proc {
+    let cfg = dir.join("plant.toml");
+    std::fs::write(
+        &cfg,
+        "[limits.road]\ntimeout_ms = 60000.0\n[limits.damper]\ntimeout_ms = 60000.0\n",
+    )
+    .unwrap();
     common::demo_plant(&[
+        "--config",
+        cfg.to_str().unwrap(),
         "--instance",
         inst,
         "--record",
-        rec,
+        dir.join("run").to_str().unwrap(),
         "--damper",
         damper,
         "--duration-s",
@@ -24,7 +35,7 @@ fn plant(inst: &str, record: &std::path::Path, damper: &str, seconds: &str) -> P
 }
 
 fn control(inst: &str, extra: &[&str]) -> Proc {
-    let mut args = vec!["control", "skyhook", "--instance", inst, "--wait", "poll"];
+    let mut args = vec!["control", "skyhook", "--instance", inst, "--wait", "event"];
     args.extend_from_slice(extra);
     Proc::spawn("control", &args)
 }
@@ -33,24 +44,21 @@ fn text(b: &[u8]) -> String {
     String::from_utf8_lossy(b).into_owned()
 }
 
-/// Waits until the plant's samples show an owner of cmd/damper.
-fn settle() {
-    std::thread::sleep(Duration::from_millis(400));
-}
-
 #[test]
 fn a_second_controller_is_refused_naming_the_owner_and_take_over_is_explicit() {
     let dir = scratch("ownership");
     let inst = instance("own");
-    let record = dir.join("run");
-    let p = plant(&inst, &record, "external", "4");
+    // Long enough for any machine; it is stopped once the test has seen it all.
+    let p = plant(&inst, &dir, "external", "60");
     let first = control(&inst, &[]);
     let first_pid = first.pid();
-    settle();
+    wait_owner(&inst, Owned::Damper, first_pid);
     // A second controller: its commands are dropped, the samples name the
     // first one, and it fails within the grace instead of "answering" for the
     // whole run.
-    let second = control(&inst, &[]).finish(Duration::from_secs(10));
+    let second = control(&inst, &[]);
+    let second_pid = second.pid();
+    let second = second.finish(START_LIMIT);
     let err = text(&second.stderr);
     assert_eq!(second.status.code(), Some(1), "{err}");
     assert!(
@@ -60,7 +68,7 @@ fn a_second_controller_is_refused_naming_the_owner_and_take_over_is_explicit() {
     // Taking over is explicit: the third one takes the source, the first is told.
     let third = control(&inst, &["--take-over"]);
     let third_pid = third.pid();
-    let first = first.finish(Duration::from_secs(10));
+    let first = first.finish(START_LIMIT);
     let err = text(&first.stderr);
     assert_eq!(first.status.code(), Some(1), "{err}");
     assert!(
@@ -68,32 +76,56 @@ fn a_second_controller_is_refused_naming_the_owner_and_take_over_is_explicit() {
             && err.contains(&format!("process {third_pid} took cmd/damper over")),
         "{err}"
     );
-    let third = third.finish(Duration::from_secs(10));
+    wait_owner(&inst, Owned::Damper, third_pid);
+    signal(p.pid(), 15);
+    let third = third.finish(START_LIMIT);
     assert!(third.status.success(), "{}", text(&third.stderr));
     assert!(text(&third.stdout).contains("ended: final sample"));
-    let out = p.finish(Duration::from_secs(20));
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    let out = p.finish(START_LIMIT);
+    let plant_err = text(&out.stderr);
+    assert!(out.status.success(), "{plant_err}");
     let summary: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert_eq!(summary["end"]["reason"], "stopped");
     let d = &summary["counts"]["damper"];
     assert_eq!(d["taken_over"], 1, "{d}");
-    assert!(d["foreign_publisher"].as_u64().unwrap() > 100, "{d}");
+    // The second one sent before it gave up (its grace counts samples after
+    // its first command), and the plant said whose commands it dropped.
+    assert!(d["foreign_publisher"].as_u64().unwrap() >= 1, "{d}");
+    assert!(
+        plant_err.contains(&format!(
+            "a second damper publisher (process {second_pid}) is sending while the owner (process {first_pid}) is alive"
+        )),
+        "{plant_err}"
+    );
+    assert!(
+        plant_err.contains(&format!(
+            "process {third_pid} takes the damper source over from process {first_pid}"
+        )),
+        "{plant_err}"
+    );
 }
 
 fn estop_against(damper: &str, service: &str, owner_named: bool) {
     let dir = scratch(&format!("estop-{damper}-{service}"));
     let inst = instance(&format!("estop-{damper}-{service}"));
-    let record = dir.join("run");
-    let p = plant(&inst, &record, damper, "20");
+    // The e-stop ends the run; its length is only a bound.
+    let p = plant(&inst, &dir, damper, "60");
     let ctl = (damper == "external").then(|| control(&inst, &[]));
-    settle();
+    match &ctl {
+        // The e-stop comes from a publisher other than the source's owner.
+        Some(c) => wait_owner(&inst, Owned::Damper, c.pid()),
+        None => {
+            common::wait_steps(&inst, 1);
+        }
+    }
     let estop = Proc::spawn(
         "estop",
         &["estop", "--instance", &inst, "--service", service],
     );
     let estop_pid = estop.pid();
-    let e = estop.finish(Duration::from_secs(10));
+    let e = estop.finish(START_LIMIT);
     assert!(e.status.success(), "{}", text(&e.stderr));
-    let out = p.finish(Duration::from_secs(10));
+    let out = p.finish(START_LIMIT);
     assert_eq!(
         out.status.code(),
         Some(1),
@@ -115,7 +147,7 @@ fn estop_against(damper: &str, service: &str, owner_named: bool) {
     assert_eq!(summary["counts"][service]["estop_requests"], 1);
     if let Some(c) = ctl {
         // The controller sees the final sample and ends cleanly.
-        let c = c.finish(Duration::from_secs(10));
+        let c = c.finish(START_LIMIT);
         assert!(c.status.success(), "{}", text(&c.stderr));
     }
 }

@@ -14,58 +14,54 @@ use std::time::Duration;
 
 use common::{check, instance, scratch, Proc, QRM};
 
-/// The venv's python: $QRM_PYTHON, or target/qrm-py-venv made on first use,
-/// with iceoryx2==0.10.0, numpy and this repository's `qrm_client` package
-/// (`.ci/run` makes it before the tests; here the package is built into a
-/// target folder of its own, so as not to wait on this test run's cargo).
-fn python() -> &'static PathBuf {
-    static PY: OnceLock<PathBuf> = OnceLock::new();
+/// The venv's python, with iceoryx2==0.10.0, numpy and this repository's
+/// `qrm_client` package: $QRM_PYTHON (`.ci/run` makes the venv before the
+/// tests), else target/qrm-py-venv if it was made as `.ci/run` makes it;
+/// `None` without either (the tests say so and skip).
+fn python() -> Option<&'static PathBuf> {
+    static PY: OnceLock<Option<PathBuf>> = OnceLock::new();
     PY.get_or_init(|| {
-        if let Ok(p) = std::env::var("QRM_PYTHON") {
-            return PathBuf::from(p);
+        if let Some(p) = std::env::var_os("QRM_PYTHON") {
+            let p = PathBuf::from(p);
+            // Named on purpose (CI): one that cannot run the client is an
+            // error of the set-up, not a test to skip.
+            assert!(
+                has_client(&p),
+                "QRM_PYTHON={} cannot import iceoryx2, numpy and qrm_client._native",
+                p.display()
+            );
+            return Some(p);
         }
         let target = Path::new(QRM).parent().unwrap().parent().unwrap();
-        let venv = target.join("qrm-py-venv");
-        let py = venv.join("bin/python");
-        if !py.exists() {
-            let ok = Command::new("python3")
-                .arg("-m")
-                .arg("venv")
-                .arg(&venv)
-                .status()
-                .unwrap()
-                .success();
-            assert!(ok, "python3 -m venv failed");
-        }
-        let has = |module: &str| {
-            Command::new(&py)
-                .args(["-c", &format!("import {module}")])
-                .current_dir(target)
-                .status()
-                .unwrap()
-                .success()
-        };
-        if !has("iceoryx2, numpy") {
-            let ok = Command::new(&py)
-                .args(["-m", "pip", "install", "-q", "iceoryx2==0.10.0", "numpy"])
-                .status()
-                .unwrap()
-                .success();
-            assert!(ok, "pip install iceoryx2==0.10.0 numpy failed");
-        }
-        if !has("qrm_client._native") {
-            eprintln!("building the qrm_client package into {}", venv.display());
-            let ok = Command::new(&py)
-                .args(["-m", "pip", "install", "-q"])
-                .arg(repo().join("clients/python"))
-                .env("CARGO_TARGET_DIR", target.join("qrm-py-build"))
-                .status()
-                .unwrap()
-                .success();
-            assert!(ok, "pip install ./clients/python failed");
-        }
-        py
+        let py = target.join("qrm-py-venv/bin/python");
+        has_client(&py).then_some(py)
     })
+    .as_ref()
+}
+
+/// `py` runs and imports every module the tests use (from a folder that
+/// holds no `qrm_client`, so the installed package is the one found).
+fn has_client(py: &Path) -> bool {
+    py.exists()
+        && Command::new(py)
+            .args(["-c", "import iceoryx2, numpy, qrm_client._native"])
+            .current_dir(std::env::temp_dir())
+            .output()
+            .is_ok_and(|o| o.status.success())
+}
+
+/// False (after saying so) where there is no python to run `test` with.
+fn have_python(test: &str) -> bool {
+    let there = python().is_some();
+    if !there {
+        common::skip(
+            &format!("python_client::{test}"),
+            "no python with qrm_client: set QRM_PYTHON, or make target/qrm-py-venv as .ci/run does \
+             (python3 -m venv target/qrm-py-venv; pip install iceoryx2==0.10.0 numpy mcap; \
+             pip install ./clients/python)",
+        );
+    }
+    there
 }
 
 fn repo() -> &'static Path {
@@ -84,7 +80,7 @@ enum Backend {
 
 /// `python ARGS` in clients/python, importing `backend`.
 fn py(backend: Backend) -> Command {
-    let mut c = Command::new(python());
+    let mut c = Command::new(python().expect("checked by have_python"));
     c.current_dir(client_dir());
     match backend {
         Backend::Native => c.env("QRM_CLIENT_BACKEND", "native"),
@@ -101,6 +97,9 @@ fn client_dir() -> PathBuf {
 
 #[test]
 fn the_ctypes_twins_have_the_rust_layout() {
+    if !have_python("the_ctypes_twins_have_the_rust_layout") {
+        return;
+    }
     use qrm_bridge::wire::{DamperCommand, RoadCommand, SensorSample};
     use std::mem::{offset_of, size_of};
     let script = "import qrm_client as q\n\
@@ -170,36 +169,11 @@ fn the_ctypes_twins_have_the_rust_layout() {
     check(&out, "native fields");
 }
 
-fn run_python_skyhook(mode: &[&str], test: &str, dir: &Path) -> serde_json::Value {
-    let inst = instance(test);
-    let record = dir.join("run");
-    let mut args = vec![
-        "plant",
-        "--scenario",
-        "config/scenarios/demo.toml",
-        "--instance",
-        &inst,
-        "--damper",
-        "external",
-        "--record",
-        record.to_str().unwrap(),
-        "--no-plots",
-        "--json",
-    ];
-    args.extend_from_slice(mode);
-    let plant = Proc::spawn("plant", &args);
-    let out = py(Backend::Native)
-        .arg("skyhook.py")
-        .arg(&inst)
-        .output()
-        .unwrap();
-    let text = check(&out, "skyhook.py");
-    assert!(text.contains("step cost p50"), "{text}");
-    serde_json::from_str(&check(&plant.finish(Duration::from_secs(120)), "plant")).unwrap()
-}
-
 #[test]
 fn the_native_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
+    if !have_python("the_native_python_skyhook_drives_a_lockstep_plant_bit_for_bit") {
+        return;
+    }
     let mut c = py(Backend::Native);
     c.arg("skyhook.py");
     common::external_skyhook_matches_offline("pylock-native", &mut c);
@@ -207,68 +181,173 @@ fn the_native_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
 
 #[test]
 fn the_pure_python_skyhook_drives_a_lockstep_plant_bit_for_bit() {
+    if !have_python("the_pure_python_skyhook_drives_a_lockstep_plant_bit_for_bit") {
+        return;
+    }
     let mut c = py(Backend::PureFromSource);
     c.arg("skyhook.py");
     common::external_skyhook_matches_offline("pylock-pure", &mut c);
 }
 
+/// skyhook.py as it is, its client waiting on the plant's `tick` event
+/// (`wait="event"`): beside a realtime plant it sleeps between samples
+/// rather than taking a core from the plant.
+const EVENT_SKYHOOK: &str = "import functools, runpy, sys\n\
+import qrm_client\n\
+qrm_client.PlantClient = functools.partial(qrm_client.PlantClient, wait='event')\n\
+sys.argv = ['skyhook.py'] + sys.argv[1:]\n\
+runpy.run_path('skyhook.py', run_name='__main__')\n";
+
 #[test]
-fn the_python_skyhook_keeps_up_with_a_realtime_plant() {
+fn the_python_skyhook_in_realtime_is_the_skyhook_delayed_one_step_until_a_late_command() {
+    if !have_python(
+        "the_python_skyhook_in_realtime_is_the_skyhook_delayed_one_step_until_a_late_command",
+    ) {
+        return;
+    }
+    use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
     let dir = scratch("py-realtime");
-    let v = run_python_skyhook(
-        &[
-            "--mode",
-            "realtime",
-            "--rate-hz",
-            "1000",
+    let inst = instance("pyrt");
+    let record = dir.join("run");
+    // The plant waits for the controller's publisher before its first step.
+    let plant = common::demo_plant(&[
+        "--instance",
+        &inst,
+        "--damper",
+        "external",
+        "--connect-timeout-s",
+        "60",
+        "--record",
+        record.to_str().unwrap(),
+        "--mode",
+        "realtime",
+        "--rate-hz",
+        "1000",
+        "--duration-s",
+        "2",
+    ]);
+    let out = py(Backend::Native)
+        .args(["-c", EVENT_SKYHOOK, &inst])
+        .output()
+        .unwrap();
+    let text = check(&out, "skyhook.py");
+    assert!(text.contains("step cost p50"), "{text}");
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(120)), "plant")).unwrap();
+    assert_eq!(v["end"]["reason"], "completed", "{v}");
+    assert_eq!(v["steps"], 2000);
+    // However many commands came in time, the summary and the log agree.
+    let log: Vec<_> = FlightLogReader::open(&record.join(FILE_NAME))
+        .unwrap()
+        .records()
+        .collect();
+    assert_eq!(log.len(), 2000);
+    let with = |bit: u32| log.iter().filter(|r| r.bits & bit != 0).count() as u64;
+    let counts = &v["counts"];
+    let applied = counts["damper_commands"].as_u64().unwrap();
+    assert_eq!(applied, with(record_bits::DAMPER_FRESH), "{counts}");
+    let damper = &counts["damper"];
+    assert_eq!(
+        damper["fallback_steps"].as_u64().unwrap(),
+        with(record_bits::DAMPER_FALLBACK)
+    );
+    let still_out = log.last().unwrap().bits & record_bits::DAMPER_FALLBACK != 0;
+    assert_eq!(
+        damper["timeouts"].as_u64().unwrap(),
+        damper["recoveries"].as_u64().unwrap() + u64::from(still_out),
+        "{damper}"
+    );
+    let age = &v["histograms"]["command_age_damper_steps"];
+    assert_eq!(age["count"].as_u64(), Some(applied), "{age}");
+    for csv in ["trajectory.csv", "commands.csv"] {
+        let rows = std::fs::read_to_string(record.join(csv))
+            .unwrap()
+            .lines()
+            .count();
+        assert_eq!(rows, 2001, "{csv}: a header and a row per step");
+    }
+    // Up to the first step whose command was not the answer to the sample
+    // before it, the run is the internal skyhook delayed one step, bit for
+    // bit (however early that step came).
+    let offline = dir.join("offline.csv");
+    check(
+        &common::qrm(&[
+            "simulate",
+            "--scenario",
+            "config/scenarios/demo.toml",
             "--duration-s",
             "2",
-        ],
-        "pyrt",
-        &dir,
+            "--delay-steps",
+            "1",
+            "--out",
+            offline.to_str().unwrap(),
+        ]),
+        "simulate",
     );
-    assert_eq!(v["end"]["reason"], "completed");
-    assert_eq!(v["steps"], 2000);
-    let applied = v["counts"]["damper_commands"].as_u64().unwrap();
-    assert!(applied > 1000, "{applied} commands applied");
-    assert!(
-        v["histograms"]["command_age_damper_steps"]["p50"]
-            .as_u64()
-            .unwrap()
-            >= 1
+    let first_late = log
+        .iter()
+        .skip(1)
+        .find(|r| r.bits & record_bits::DAMPER_FRESH == 0 || r.damper_answers_step + 1 != r.step)
+        .map_or(log.len(), |r| r.step as usize);
+    let rt = std::fs::read_to_string(record.join("trajectory.csv")).unwrap();
+    let sim = std::fs::read_to_string(&offline).unwrap();
+    eprintln!("python skyhook in realtime: {first_late} steps before the first late command");
+    // Line 1 + k is step k: its state is x_k, its torque the one over step k.
+    let agree = 1 + first_late;
+    let (rt, sim): (Vec<&str>, Vec<&str>) = (rt.lines().collect(), sim.lines().collect());
+    assert_eq!(
+        rt[..agree],
+        sim[..agree],
+        "the {first_late} steps before the first late command"
     );
 }
 
 #[test]
 fn the_native_python_recorder_yields_numpy_batches_of_every_sample() {
+    if !have_python("the_native_python_recorder_yields_numpy_batches_of_every_sample") {
+        return;
+    }
     recorder_yields_every_sample(Backend::Native, "pyrec-native");
 }
 
 #[test]
 fn the_pure_python_recorder_yields_numpy_batches_of_every_sample() {
+    if !have_python("the_pure_python_recorder_yields_numpy_batches_of_every_sample") {
+        return;
+    }
     recorder_yields_every_sample(Backend::PureFromSource, "pyrec-pure");
 }
 
-fn recorder_yields_every_sample(backend: Backend, test: &str) {
-    let dir = scratch(test);
-    let inst = instance(test);
-    let record = dir.join("run");
-    let rec = record.to_str().unwrap();
-    let plant = common::demo_plant(&["--instance", &inst, "--record", rec, "--duration-s", "2"]);
-    let script = "import sys\n\
-                  from qrm_client import PlantClient\n\
-                  c = PlantClient(sys.argv[1], 'qrm-py-recorder')\n\
-                  for a in c.samples(batch=250):\n\
-                  \x20   assert a.dtype.itemsize == 208 and len(a) <= 250\n\
-                  \x20   for r in a:\n\
-                  \x20       print(int(r['step']), repr(float(r['z_m'])), repr(float(r['beta_rad'])), len(a))\n\
-                  print('missed', c.recorder_missed)\n";
-    let out = py(backend).args(["-c", script, &inst]).output().unwrap();
-    let text = check(&out, "recorder");
-    check(&plant.finish(Duration::from_secs(20)), "plant");
-    let (samples, missed) = text.trim_end().rsplit_once('\n').unwrap();
-    assert_eq!(missed, "missed 0");
-    let rows: Vec<(u64, f64, f64, usize)> = samples
+/// A recorder of `batch`-sample batches on `inst`: each sample's step,
+/// z and beta (and its batch's length) into the file `argv[2]`, `reading
+/// STEP` on stderr after the first batch, and at the end `missed N` (the
+/// client's count) on stdout. With `pause`, it stops after the first batch
+/// until a line comes on stdin.
+fn recorder_script(batch: usize, pause: bool) -> String {
+    format!(
+        "import sys\n\
+         from qrm_client import PlantClient\n\
+         c = PlantClient(sys.argv[1], 'qrm-py-recorder', wait='event')\n\
+         out = open(sys.argv[2], 'w')\n\
+         for i, a in enumerate(c.samples(batch={batch})):\n\
+         \x20   assert a.dtype.itemsize == 208 and len(a) <= {batch}\n\
+         \x20   for r in a:\n\
+         \x20       out.write(f\"{{int(r['step'])}} {{float(r['z_m'])!r}} {{float(r['beta_rad'])!r}} {{len(a)}}\\n\")\n\
+         \x20   out.flush()\n\
+         \x20   if i == 0:\n\
+         \x20       print('reading', int(a['step'][-1]), file=sys.stderr, flush=True)\n\
+         \x20       if {pause}:\n\
+         \x20           sys.stdin.readline()\n\
+         out.close()\n\
+         print('missed', c.recorder_missed)\n",
+        pause = if pause { "True" } else { "False" }
+    )
+}
+
+/// What a recorder wrote: (step, z, beta, batch length) per sample.
+fn recorded(path: &Path) -> Vec<(u64, f64, f64, usize)> {
+    std::fs::read_to_string(path)
+        .unwrap()
         .lines()
         .map(|l| {
             let f: Vec<&str> = l.split(' ').collect();
@@ -279,18 +358,65 @@ fn recorder_yields_every_sample(backend: Backend, test: &str) {
                 f[3].parse().unwrap(),
             )
         })
-        .collect();
-    assert!(rows.len() > 1000, "{} samples", rows.len());
+        .collect()
+}
+
+/// Steps lost between the samples recorded.
+fn gaps(rows: &[(u64, f64, f64, usize)]) -> u64 {
+    rows.windows(2).map(|w| w[1].0 - w[0].0 - 1).sum()
+}
+
+/// The `missed N` a recorder printed.
+fn missed(out: &std::process::Output) -> u64 {
+    let text = check(out, "recorder");
+    text.trim()
+        .strip_prefix("missed ")
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no `missed N` in {text}"))
+}
+
+fn recorder_yields_every_sample(backend: Backend, test: &str) {
+    let dir = scratch(test);
+    let inst = instance(test);
+    let record = dir.join("run");
+    let rec = record.to_str().unwrap();
+    // Stopped by a signal once the recorder has read a few batches.
+    let plant = common::demo_plant(&["--instance", &inst, "--record", rec, "--duration-s", "60"]);
+    let file = dir.join("recorded.txt");
+    let mut cmd = py(backend);
+    cmd.args([
+        "-c",
+        &recorder_script(250, false),
+        &inst,
+        file.to_str().unwrap(),
+    ]);
+    let mut recorder = Proc::start("recorder", &mut cmd);
+    let said = recorder.wait_stderr("reading ", common::START_LIMIT);
+    let first: u64 = said
+        .split("reading ")
+        .nth(1)
+        .and_then(|t| t.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no step after `reading`: {said}"));
+    // Four batches more from the plant, whatever the recorder makes of them.
+    common::wait_steps(&inst, first + 1000);
+    common::signal(plant.pid(), 15);
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
+    let missed = missed(&recorder.finish(Duration::from_secs(60)));
+    let rows = recorded(&file);
+    // The plant's last sample (its final state, flagged FINAL) ends the recording.
+    let last_step = v["steps"].as_u64().unwrap();
+    assert_eq!(rows.last().unwrap().0, last_step);
+    // Every sample from the first one seen to the last, or each one lost
+    // counted: a recorder starved of the CPU past its buffer loses some.
+    assert_eq!(gaps(&rows), missed, "gaps in step and recorder_missed");
+    assert_eq!(rows.len() as u64 + missed, last_step - rows[0].0 + 1);
     let last_batch = rows.last().unwrap().3;
     assert!(
         rows[..rows.len() - last_batch].iter().all(|r| r.3 == 250),
         "every batch but the last is full"
     );
-    // Every sample from the first one seen to the plant's last, none skipped.
-    for w in rows.windows(2) {
-        assert_eq!(w[1].0, w[0].0 + 1, "a gap after step {}", w[0].0);
-    }
-    assert_eq!(rows.last().unwrap().0, 2000);
     // And each is the recorded state at its step, bit for bit.
     let csv = std::fs::read_to_string(record.join("trajectory.csv")).unwrap();
     let traj: Vec<Vec<f64>> = csv
@@ -298,6 +424,7 @@ fn recorder_yields_every_sample(backend: Backend, test: &str) {
         .skip(1)
         .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
         .collect();
+    assert_eq!(traj.len() as u64, last_step);
     for (step, z, beta, _) in &rows[..rows.len() - 1] {
         let row = &traj[*step as usize];
         assert_eq!((row[1], row[2]), (*z, *beta), "step {step}");
@@ -308,37 +435,68 @@ fn recorder_yields_every_sample(backend: Backend, test: &str) {
 /// samples, and says how many: the gaps in `step` and `recorder_missed` agree.
 #[test]
 fn a_python_recorder_that_falls_behind_counts_what_it_missed() {
+    if !have_python("a_python_recorder_that_falls_behind_counts_what_it_missed") {
+        return;
+    }
     for (backend, test) in [
         (Backend::Native, "pyrec-behind-native"),
         (Backend::PureFromSource, "pyrec-behind-pure"),
     ] {
+        let dir = scratch(test);
         let inst = instance(test);
-        let plant = common::demo_plant(&["--instance", &inst, "--duration-s", "2.5"]);
-        // 1.3 s asleep at 1 kHz: more than the 1024 samples the buffer holds.
-        let script = "import sys, time\n\
-                      from qrm_client import PlantClient\n\
-                      c = PlantClient(sys.argv[1], 'qrm-py-recorder')\n\
-                      steps = []\n\
-                      for i, a in enumerate(c.samples(batch=100)):\n\
-                      \x20   steps += [int(s) for s in a['step']]\n\
-                      \x20   if i == 0: time.sleep(1.3)\n\
-                      gaps = sum(b - a - 1 for a, b in zip(steps, steps[1:]))\n\
-                      print(gaps, c.recorder_missed, steps[-1])\n";
-        let out = py(backend).args(["-c", script, &inst]).output().unwrap();
-        let text = check(&out, "recorder");
-        check(&plant.finish(Duration::from_secs(20)), "plant");
-        let f: Vec<u64> = text
-            .split_whitespace()
-            .map(|x| x.parse().unwrap())
-            .collect();
-        assert!(f[0] > 100, "{backend:?}: {} samples lost", f[0]);
-        assert_eq!(f[0], f[1], "{backend:?}: gaps and recorder_missed");
-        assert_eq!(f[2], 2500, "{backend:?}: the last sample");
+        // Stopped by a signal once the recorder has read again.
+        let plant = common::demo_plant(&["--instance", &inst, "--duration-s", "60"]);
+        let file = dir.join("recorded.txt");
+        let mut cmd = py(backend);
+        cmd.args([
+            "-c",
+            &recorder_script(100, true),
+            &inst,
+            file.to_str().unwrap(),
+        ])
+        .stdin(std::process::Stdio::piped());
+        let mut recorder = Proc::start("recorder", &mut cmd);
+        let said = recorder.wait_stderr("reading ", common::START_LIMIT);
+        let first: u64 = said
+            .split("reading ")
+            .nth(1)
+            .and_then(|t| t.split_whitespace().next())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or_else(|| panic!("no step after `reading`: {said}"));
+        // While it waits, the plant publishes 1500 samples past its first
+        // batch: more than the recorder's buffer holds (RECORDER_BUFFER, 1024).
+        common::wait_steps(&inst, first + 1500);
+        let mut stdin = recorder.0.as_mut().unwrap().stdin.take().unwrap();
+        std::io::Write::write_all(&mut stdin, b"go on\n").unwrap();
+        drop(stdin);
+        // It reads again: its next batch is on file before the plant stops.
+        common::wait_for("the recorder's second batch", common::START_LIMIT, || {
+            let lines = std::fs::read_to_string(&file).map_or(0, |t| t.matches('\n').count());
+            (lines > 100).then_some(())
+        });
+        common::signal(plant.pid(), 15);
+        let v: serde_json::Value =
+            serde_json::from_str(&check(&plant.finish(Duration::from_secs(60)), "plant")).unwrap();
+        let missed = missed(&recorder.finish(Duration::from_secs(60)));
+        let rows = recorded(&file);
+        let lost = gaps(&rows);
+        // Samples first + 1 ..= first + 1499 were out before it read again,
+        // and its buffer keeps the newest 1024.
+        assert!(lost >= 1499 - 1024, "{backend:?}: {lost} samples lost");
+        assert_eq!(lost, missed, "{backend:?}: gaps and recorder_missed");
+        assert_eq!(
+            rows.last().unwrap().0,
+            v["steps"].as_u64().unwrap(),
+            "{backend:?}: the last sample"
+        );
     }
 }
 
 #[test]
 fn a_second_python_controller_is_told_the_owner() {
+    if !have_python("a_second_python_controller_is_told_the_owner") {
+        return;
+    }
     for (backend, test) in [
         (Backend::Native, "py-second-native"),
         (Backend::PureFromSource, "py-second-pure"),
@@ -352,6 +510,9 @@ fn a_second_python_controller_is_told_the_owner() {
 
 #[test]
 fn the_backend_choice_is_checked() {
+    if !have_python("the_backend_choice_is_checked") {
+        return;
+    }
     let out = py(Backend::PureFromSource)
         .env("QRM_CLIENT_BACKEND", "native")
         .args(["-c", "import qrm_client"])
@@ -377,12 +538,16 @@ fn the_backend_choice_is_checked() {
 
 #[test]
 fn the_native_module_refuses_bad_arguments_by_name() {
+    if !have_python("the_native_module_refuses_bad_arguments_by_name") {
+        return;
+    }
     let inst = instance("py-bad-args");
+    // Stopped by a signal once the client reads on to the plant's last sample.
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
         "--duration-s",
-        "2",
+        "60",
         "--mode",
         "realtime",
     ]);
@@ -401,7 +566,7 @@ fn the_native_module_refuses_bad_arguments_by_name() {
                   \x20   raise AssertionError('no NoPlant')\n\
                   except q.NoPlant as e:\n\
                   \x20   assert 'nobody-' in str(e)\n\
-                  c = q.PlantClient(sys.argv[1], damper=False)\n\
+                  c = q.PlantClient(sys.argv[1], damper=False, wait='event')\n\
                   refused(lambda: c.send(torque_nm=1.0), 'no sample to answer yet')\n\
                   refused(lambda: c.next_sample(timeout_s=-1), 'timeout_s = -1', '> 0')\n\
                   refused(lambda: c.samples(batch=-3), 'batch = -3', '>= 1')\n\
@@ -409,6 +574,7 @@ fn the_native_module_refuses_bad_arguments_by_name() {
                   refused(lambda: c.reaction_ns(1.5), 'q = 1.5')\n\
                   b = bytes(s)\n\
                   assert len(b) == 208 and int.from_bytes(b[8:16], 'little') == s.step\n\
+                  print('reading to the end', file=sys.stderr, flush=True)\n\
                   for s in c.samples():\n\
                   \x20   pass\n\
                   assert s.flags & q.FINAL\n\
@@ -418,18 +584,31 @@ fn the_native_module_refuses_bad_arguments_by_name() {
                   except q.Timeout as e:\n\
                   \x20   assert 'no new sample' in str(e)\n\
                   print('ok')\n";
-    let out = py(Backend::Native)
-        .args(["-c", script, &inst])
-        .output()
-        .unwrap();
+    let mut cmd = py(Backend::Native);
+    cmd.args(["-c", script, &inst]);
+    let mut client = Proc::start("client", &mut cmd);
+    client.wait_stderr("reading to the end", common::START_LIMIT);
+    common::signal(plant.pid(), 15);
+    let out = client.finish(Duration::from_secs(60));
     assert!(check(&out, "native arguments").contains("ok"));
-    check(&plant.finish(Duration::from_secs(20)), "plant");
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+}
+
+/// The state letter of process `pid` (`R`, `S`, ...), from /proc.
+fn process_state(pid: u32) -> Option<char> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // After the command's closing parenthesis: " S ..."
+    stat.rsplit_once(')')?.1.trim_start().chars().next()
 }
 
 #[test]
 fn a_waiting_native_client_obeys_ctrl_c() {
+    if !have_python("a_waiting_native_client_obeys_ctrl_c") {
+        return;
+    }
     // A lockstep plant waiting for an answer that never comes: the client
-    // waits for the next sample in Rust, with the GIL released.
+    // waits for the next sample in Rust, with the GIL released, asleep on
+    // the plant's event, for up to an hour: only the signal ends it.
     let inst = instance("py-sigint");
     let plant = common::demo_plant(&[
         "--instance",
@@ -440,44 +619,48 @@ fn a_waiting_native_client_obeys_ctrl_c() {
         "external",
     ]);
     let script = "import sys, time, qrm_client as q\n\
-                  c = q.PlantClient(sys.argv[1])\n\
+                  c = q.PlantClient(sys.argv[1], wait='event')\n\
                   c.next_sample()\n\
-                  print('waiting', flush=True)\n\
                   t0 = time.monotonic()\n\
                   try:\n\
+                  \x20   print('waiting', file=sys.stderr, flush=True)\n\
                   \x20   while True:\n\
-                  \x20       c.next_sample(timeout_s=30)\n\
+                  \x20       c.next_sample(timeout_s=3600)\n\
                   except KeyboardInterrupt:\n\
                   \x20   print(f'interrupted after {time.monotonic() - t0:.3f} s', flush=True)\n";
-    let mut child = py(Backend::Native)
-        .args(["-c", script, &inst])
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut stdout, &mut line).unwrap();
-    assert_eq!(line.trim(), "waiting");
-    std::thread::sleep(Duration::from_millis(700));
-    unsafe { libc::kill(child.id() as i32, libc::SIGINT) };
-    let t0 = std::time::Instant::now();
-    let status = child.wait().unwrap();
-    let waited = t0.elapsed();
-    line.clear();
-    std::io::Read::read_to_string(&mut stdout, &mut line).unwrap();
-    assert!(status.success(), "{status}: {line}");
-    assert!(line.contains("interrupted after"), "{line}");
-    // Seen within a signal check (50 ms), far before the 30 s timeout.
-    assert!(waited < Duration::from_secs(5), "{waited:?}");
-    let _ = plant.finish(Duration::from_secs(20));
+    let mut cmd = py(Backend::Native);
+    cmd.args(["-c", script, &inst]);
+    let mut client = Proc::start("client", &mut cmd);
+    client.wait_stderr("waiting", common::START_LIMIT);
+    // Asleep: in the wait, not on its way to it.
+    let pid = client.pid();
+    common::wait_for(
+        "the client asleep in next_sample",
+        common::START_LIMIT,
+        || (process_state(pid) == Some('S')).then_some(()),
+    );
+    common::signal(pid, libc::SIGINT);
+    // A signal check every 50 ms ends the wait; the hang guard is far
+    // short of the hour the wait would last without it.
+    let out = client.finish(Duration::from_secs(60));
+    let said = check(&out, "client");
+    assert!(said.contains("interrupted after"), "{said}");
+    common::signal(plant.pid(), 15);
+    let _ = plant.finish(Duration::from_secs(60));
 }
 
 #[test]
 fn bench_throughput_measures_the_rust_and_python_controllers() {
+    if !have_python("bench_throughput_measures_the_rust_and_python_controllers") {
+        return;
+    }
     let out = Command::new(QRM)
         .args([
             "bench",
             "throughput",
+            // The output's shape is judged, not its figures: one round does.
+            "--rounds",
+            "1",
             "--duration-s",
             "2",
             "--json",
@@ -487,7 +670,7 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
             "1",
             "--python",
         ])
-        .arg(python())
+        .arg(python().expect("checked by have_python"))
         .current_dir(env!("CARGO_MANIFEST_DIR"))
         .output()
         .unwrap();
@@ -497,8 +680,11 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
     assert!(v["python_pure_steps_per_s"].as_f64().unwrap() > 0.0);
     let rt = &v["python_realtime"];
     assert_eq!(rt["steps"], 1000, "{rt}");
+    // How many answers came in time is the bench's figure, not a verdict;
+    // the steps it counts at age 1 and those it blames on the plant are apart.
     let age_one = rt["age_one_steps"].as_u64().unwrap();
-    assert!(age_one > 0 && age_one <= 1000, "{rt}");
+    let missed_late = rt["missed_with_the_plant_late"].as_u64().unwrap();
+    assert!(age_one + missed_late <= 1000, "{rt}");
     assert!(rt["round_trip_p99_ns"].as_f64().unwrap() >= rt["round_trip_p50_ns"].as_f64().unwrap());
     let (p50, p99) = (
         rt["step_cost_p50_ns"].as_u64().unwrap(),
@@ -511,6 +697,9 @@ fn bench_throughput_measures_the_rust_and_python_controllers() {
 
 #[test]
 fn a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would() {
+    if !have_python("a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would") {
+        return;
+    }
     let dir = scratch("py-tune");
     // The demo with the same change scheduled at step 1000, run offline.
     let demo = std::fs::read_to_string(repo().join("config/scenarios/demo.toml")).unwrap();
@@ -559,17 +748,32 @@ fn a_python_controller_tunes_a_lockstep_plant_as_a_schedule_would() {
 
 #[test]
 fn both_python_backends_tune_a_running_plant_and_raise_refusals() {
+    if !have_python("both_python_backends_tune_a_running_plant_and_raise_refusals") {
+        return;
+    }
     let dir = scratch("py-tuner");
     let inst = instance("pytuner");
-    // Long enough for a loaded machine; stopped once both tuners are done.
+    // A lockstep plant answered by `qrm control passive`, asleep on the
+    // plant's event, until signalled: it serves a request after the step it
+    // came in, whatever the load (a realtime plant behind its deadlines
+    // serves none until it has caught up).
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
+        "--mode",
+        "lockstep",
+        "--damper",
+        "external",
         "--duration-s",
-        "60",
+        "600",
         "--record",
         dir.join("run").to_str().unwrap(),
     ]);
+    let control = Proc::spawn(
+        "control",
+        &["control", "passive", "--instance", &inst, "--wait", "event"],
+    );
+    common::wait_owner(&inst, common::Owned::Damper, control.pid());
     let script = "import sys, qrm_client as q\n\
                   t = q.Tuner(sys.argv[1], timeout_s=10.0)\n\
                   print(q.BACKEND, 'before', t.get('c_s')['value'])\n\
@@ -602,7 +806,8 @@ fn both_python_backends_tune_a_running_plant_and_raise_refusals() {
         );
     }
     common::signal(plant.pid(), 15);
-    check(&plant.finish(Duration::from_secs(30)), "plant");
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    check(&control.finish(Duration::from_secs(60)), "control");
     let tuning = std::fs::read_to_string(dir.join("run/tuning.csv")).unwrap();
     assert!(
         tuning.contains(",c_s_nm_rad,12000.0,10000.0,request"),

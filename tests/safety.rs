@@ -7,8 +7,12 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{check, demo_plant as plant, instance, scratch, signal, Proc, QRM};
-use qrm_bridge::wire::{sensor_flags, DamperCommand, PROTOCOL_VERSION};
+use common::{
+    check, demo_plant as plant, instance, scratch, signal, wait_owner, Owned, Proc, QRM,
+    START_LIMIT,
+};
+use qrm_bridge::flight_log::{record_bits, FlightLogReader, LogRecord};
+use qrm_bridge::wire::{sensor_flags, DamperCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_clients::{is_final, PlantClient, SampleWait};
 
 fn json(out: &std::process::Output) -> serde_json::Value {
@@ -21,103 +25,183 @@ fn json(out: &std::process::Output) -> serde_json::Value {
     })
 }
 
+/// Waits until a sample of the plant on `inst` passes `ready` (`what` names
+/// it for the hang guard).
+fn wait_sample(inst: &str, what: &str, ready: impl Fn(&SensorSample) -> bool) -> SensorSample {
+    let ports = common::wait_for(
+        &format!("the plant's samples on {inst}"),
+        START_LIMIT,
+        || qrm_bridge::ports::ClientPorts::open(inst, "test-sample", false).ok(),
+    );
+    common::wait_for(what, START_LIMIT, || match ports.sensors.receive() {
+        Ok(Some(s)) if ready(s.payload()) => Some(*s.payload()),
+        _ => None,
+    })
+}
+
+/// The run's steps as its flight log holds them.
+fn log_of(rec: &Path) -> Vec<LogRecord> {
+    FlightLogReader::open(&rec.join(qrm_bridge::flight_log::FILE_NAME))
+        .unwrap()
+        .records()
+        .collect()
+}
+
+/// The `flags` column of commands.csv, row by row.
+fn csv_flags(rec: &Path) -> Vec<u32> {
+    std::fs::read_to_string(rec.join("commands.csv"))
+        .unwrap()
+        .lines()
+        .skip(1)
+        .map(|l| l.rsplit(',').next().unwrap().parse().unwrap())
+        .collect()
+}
+
+/// The damper's timeouts, recoveries and fallback steps as the log shows
+/// them, checked against the summary's counts: the log flags every step run
+/// in fallback; a timeout starts a run of them (or, the plant stalled
+/// between a command's arrival and its step, restarts one at a fresh
+/// command); a fresh command after a fallback step is a recovery. The
+/// samples' FALLBACK flag (commands.csv) says the step before it ran in
+/// fallback. Returns the log.
+fn damper_fallbacks_agree(rec: &Path, v: &serde_json::Value) -> Vec<LogRecord> {
+    let log = log_of(rec);
+    assert_eq!(log.len() as u64, v["steps"].as_u64().unwrap());
+    let fb = |k: usize| log[k].bits & record_bits::DAMPER_FALLBACK != 0;
+    let fresh = |k: usize| log[k].bits & record_bits::DAMPER_FRESH != 0;
+    let n = log.len();
+    let entered = (0..n)
+        .filter(|&k| fb(k) && (k == 0 || !fb(k - 1) || fresh(k)))
+        .count() as u64;
+    let recovered = (1..n).filter(|&k| fb(k - 1) && fresh(k)).count() as u64;
+    let d = &v["counts"]["damper"];
+    let got = |k: &str| d[k].as_u64().unwrap();
+    assert_eq!(
+        got("fallback_steps"),
+        (0..n).filter(|&k| fb(k)).count() as u64,
+        "{d}"
+    );
+    assert_eq!(got("timeouts"), entered, "{d}");
+    assert_eq!(got("recoveries"), recovered, "{d}");
+    // Every timeout ended in a recovery, but one still on when the run ended.
+    assert_eq!(got("timeouts") - got("recoveries"), fb(n - 1) as u64, "{d}");
+    let flags = csv_flags(rec);
+    assert_eq!(flags.len(), n);
+    for (k, f) in flags.iter().enumerate() {
+        let flagged = f & sensor_flags::FALLBACK != 0;
+        assert_eq!(flagged, k > 0 && fb(k - 1), "commands.csv row of step {k}");
+    }
+    log
+}
+
 #[test]
 fn a_killed_controller_falls_back_and_a_new_one_recovers() {
     let dir = scratch("kill-ctl");
     let inst = instance("killctl");
     let rec = dir.join("run");
+    // Ended by a signal once B owns the source.
     let p = plant(&[
         "--instance",
         &inst,
         "--rate-hz",
         "1000",
         "--duration-s",
-        "4",
+        "60",
         "--damper",
         "external",
         "--record",
         rec.to_str().unwrap(),
     ]);
-    let a = Proc::spawn(
-        "controller A",
-        &[
-            "control",
-            "skyhook",
-            "--instance",
-            &inst,
-            "--wait",
-            "hybrid",
-        ],
-    );
-    std::thread::sleep(Duration::from_millis(1200));
-    drop(a); // SIGKILL
-    std::thread::sleep(Duration::from_millis(1000));
-    let b = Proc::spawn(
-        "controller B",
-        &[
-            "control",
-            "skyhook",
-            "--instance",
-            &inst,
-            "--wait",
-            "hybrid",
-        ],
-    );
-    let out = p.finish(Duration::from_secs(30));
-    check(&b.finish(Duration::from_secs(10)), "controller B");
+    let skyhook = |name| {
+        Proc::spawn(
+            name,
+            &["control", "skyhook", "--instance", &inst, "--wait", "event"],
+        )
+    };
+    let a = skyhook("controller A");
+    wait_owner(&inst, Owned::Damper, a.pid());
+    signal(a.pid(), 9);
+    assert_eq!(a.finish(START_LIMIT).status.code(), None, "A killed");
+    wait_sample(&inst, "a sample flagged FALLBACK", |s| {
+        s.flags & sensor_flags::FALLBACK != 0
+    });
+    let b = skyhook("controller B");
+    // B's commands are taken: the step that took the first one left fallback.
+    let s = wait_sample(&inst, "a sample naming B the damper's owner", |s| {
+        s.damper_owner_pid == b.pid()
+    });
+    assert_eq!(s.flags & sensor_flags::FALLBACK, 0, "{s:?}");
+    signal(p.pid(), 15);
+    let out = p.finish(START_LIMIT);
+    check(&b.finish(START_LIMIT), "controller B");
     let v = json(&out);
-    assert_eq!(v["end"]["reason"], "completed", "the plant never stops");
+    assert_eq!(
+        v["end"]["reason"], "stopped",
+        "the plant never stops for it"
+    );
     let d = &v["counts"]["damper"];
     assert!(
-        d["timeouts"].as_u64().unwrap() >= 1 && d["recoveries"] == d["timeouts"],
+        d["timeouts"].as_u64().unwrap() >= 1 && d["recoveries"].as_u64().unwrap() >= 1,
         "{d}"
     );
-    let fb = d["fallback_steps"].as_u64().unwrap();
-    assert!((500..=1500).contains(&fb), "{fb} steps in fallback");
-    // From commands.csv: fallback starts within the timeout (100 ms) of the last command of A.
-    let text = std::fs::read_to_string(rec.join("commands.csv")).unwrap();
-    let rows: Vec<Vec<u64>> = text
-        .lines()
-        .skip(1)
-        .map(|l| {
-            l.split(',')
-                .enumerate()
-                .filter(|(i, _)| ![1, 2, 3, 4].contains(i))
-                .map(|(_, v)| v.parse().unwrap())
-                .collect()
-        })
-        .collect();
-    // rows: step, road_seq, road_answers, damper_seq, damper_answers, flags
-    let first_fb = rows
-        .iter()
-        .position(|r| r[5] as u32 & sensor_flags::FALLBACK != 0)
-        .unwrap();
-    let last_seq_before = rows[first_fb][3];
-    let last_a = rows.iter().position(|r| r[3] == last_seq_before).unwrap();
-    assert!(
-        first_fb - last_a <= 100 + 5,
-        "fallback {} steps after A's last command",
-        first_fb - last_a
+    let log = damper_fallbacks_agree(&rec, &v);
+    // Every fallback began within the timeout of the last command applied,
+    // counted in steps. The timeout is wall time; each step waits for its
+    // own deadline, and after a stall catch_up runs at most max_burst
+    // deadlines already past: so at most timeout + max_burst + 2 steps.
+    assert_eq!(v["limits"]["damper"]["timeout_ms"], 100.0);
+    assert_eq!(v["dt_ns"], 1_000_000);
+    assert_eq!(v["overrun_policy"], "CatchUp { max_burst: 10 }");
+    // Clamp policies: every command the intake takes is applied.
+    assert_eq!(
+        d["amplitude_rejected"].as_u64().unwrap() + d["rate_rejected"].as_u64().unwrap(),
+        0,
+        "{d}"
     );
-    // And it ends: the last rows are out of fallback with B's commands.
-    let last = rows.last().unwrap();
-    assert!(last[5] as u32 & sensor_flags::FALLBACK == 0);
+    const BOUND: usize = 100 + 10 + 2;
+    let fb = |k: usize| log[k].bits & record_bits::DAMPER_FALLBACK != 0;
+    for k in (1..log.len()).filter(|&k| fb(k) && !fb(k - 1)) {
+        // The command held: first applied at step j (none yet: from the start).
+        let seq = log[k].damper_seq;
+        let mut j = k;
+        while j > 0 && log[j - 1].damper_seq == seq {
+            j -= 1;
+        }
+        assert!(
+            seq == 0 || log[j].bits & record_bits::DAMPER_FRESH != 0,
+            "step {j}"
+        );
+        assert!(
+            k - j <= BOUND,
+            "fallback at step {k}, {} steps after the last command (step {j})",
+            k - j
+        );
+    }
+    // And it ends: B's commands brought it out of fallback.
+    let first = (0..log.len()).find(|&k| fb(k)).unwrap();
+    assert!(
+        (first..log.len()).any(|k| !fb(k) && log[k].bits & record_bits::DAMPER_FRESH != 0),
+        "no recovery after step {first}"
+    );
 }
 
 #[test]
 fn a_new_plant_replaces_a_killed_one_and_the_controller_resumes() {
     let dir = scratch("kill-plant");
     let inst = instance("killplant");
-    let a = plant(&[
-        "--instance",
-        &inst,
-        "--duration-s",
-        "60",
-        "--damper",
-        "external",
-        "--record",
-        dir.join("a").to_str().unwrap(),
-    ]);
+    let plant_on = |d: &str| {
+        plant(&[
+            "--instance",
+            &inst,
+            "--duration-s",
+            "60",
+            "--damper",
+            "external",
+            "--record",
+            dir.join(d).to_str().unwrap(),
+        ])
+    };
+    let a = plant_on("a");
     let ctl = Proc::spawn(
         "controller",
         &[
@@ -126,35 +210,34 @@ fn a_new_plant_replaces_a_killed_one_and_the_controller_resumes() {
             "--instance",
             &inst,
             "--wait",
-            "hybrid",
+            "event",
             "--timeout-s",
             "0.5",
             "--resume-s",
-            "20",
+            "60",
         ],
     );
-    std::thread::sleep(Duration::from_millis(1000));
-    drop(a); // SIGKILL: stale shared memory and a dead node stay behind
-    std::thread::sleep(Duration::from_millis(300));
-    let b = plant(&[
-        "--instance",
-        &inst,
-        "--duration-s",
-        "1.5",
-        "--damper",
-        "external",
-        "--record",
-        dir.join("b").to_str().unwrap(),
-    ]);
-    let out = b.finish(Duration::from_secs(30));
+    wait_owner(&inst, Owned::Damper, ctl.pid());
+    signal(a.pid(), 9); // stale shared memory and a dead node stay behind
+    assert_eq!(a.finish(START_LIMIT).status.code(), None, "killed mid-run");
+    let b = plant_on("b");
+    // The controller answers the new plant: its samples name it the owner
+    // (only the new plant publishes now).
+    wait_owner(&inst, Owned::Damper, ctl.pid());
+    signal(b.pid(), 15);
+    let out = b.finish(START_LIMIT);
     let v = json(&out);
-    assert_eq!(v["end"]["reason"], "completed");
+    assert_eq!(v["end"]["reason"], "stopped");
     let applied = v["counts"]["damper_commands"].as_u64().unwrap();
+    let fresh = log_of(&dir.join("b"))
+        .iter()
+        .filter(|r| r.bits & record_bits::DAMPER_FRESH != 0)
+        .count() as u64;
     assert!(
-        applied > 500,
-        "the controller answered the new plant: {applied} commands"
+        applied > 0 && applied == fresh,
+        "{applied} applied, {fresh} in the log"
     );
-    let c = ctl.finish(Duration::from_secs(30));
+    let c = ctl.finish(START_LIMIT);
     let text = check(&c, "controller");
     assert!(text.contains("final sample"), "{text}");
 }
@@ -380,8 +463,9 @@ fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
     let (ok, text) = replay(&rec);
     assert!(ok && text.contains("every row identical"), "{text}");
 
-    // Realtime with late and missing commands: the controller starts late
-    // and is killed before the end.
+    // Realtime with late and missing commands: the rig and the controller
+    // start once the plant has stepped without them, and the controller is
+    // killed before the end.
     let dir = scratch("replay-rt");
     let inst = instance("rprt");
     let rt = dir.join("run");
@@ -389,7 +473,7 @@ fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
         "--instance",
         &inst,
         "--duration-s",
-        "2.5",
+        "60",
         "--road",
         "external",
         "--damper",
@@ -399,7 +483,7 @@ fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
         "--record",
         rt.to_str().unwrap(),
     ]);
-    std::thread::sleep(Duration::from_millis(300));
+    common::wait_steps(&inst, 200);
     let rig = Proc::spawn(
         "rig",
         &[
@@ -409,18 +493,32 @@ fn replay_reproduces_lockstep_and_realtime_runs_bit_for_bit() {
             "--scenario",
             "config/scenarios/demo.toml",
             "--wait",
-            "hybrid",
+            "event",
         ],
     );
     let ctl = Proc::spawn(
         "control",
         &["control", "skyhook", "--instance", &inst, "--wait", "event"],
     );
-    std::thread::sleep(Duration::from_millis(1500));
-    drop(ctl);
-    let v = json(&p.finish(Duration::from_secs(30)));
-    let _ = rig.finish(Duration::from_secs(10));
+    wait_owner(&inst, Owned::Road, rig.pid());
+    wait_owner(&inst, Owned::Damper, ctl.pid());
+    signal(ctl.pid(), 9);
+    assert_eq!(
+        ctl.finish(START_LIMIT).status.code(),
+        None,
+        "killed mid-run"
+    );
+    // Steps without it (past its timeout into fallback), and past the step
+    // tampered with below; then the run is stopped.
+    let killed_at = common::wait_steps(&inst, 0);
+    common::wait_steps(&inst, (killed_at + 200).max(1100));
+    signal(p.pid(), 15);
+    let v = json(&p.finish(START_LIMIT));
+    check(&rig.finish(START_LIMIT), "rig");
+    assert_eq!(v["end"]["reason"], "stopped");
     assert!(v["counts"]["steps_without_command"].as_u64().unwrap() > 0);
+    // Silent past the timeout before the controller came and after its kill.
+    assert!(v["counts"]["damper"]["timeouts"].as_u64().unwrap() >= 2);
     let (ok, text) = replay(&rt);
     assert!(ok && text.contains("every row identical"), "{text}");
 
@@ -536,27 +634,24 @@ fn bad_plant_config_is_named_and_refused() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert!(err.contains(needle), "{needle}: {err}");
     }
-    let _ = signal;
 }
 
 /// `qrm plant` started from `cwd` (a folder with no config/plant.toml).
 fn plant_elsewhere(cwd: &Path, args: &[&str]) -> Proc {
     let scenario = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/scenarios/demo.toml");
-    let child = Command::new(QRM)
-        .args([
-            "plant",
-            "--scenario",
-            scenario.to_str().unwrap(),
-            "--json",
-            "--no-plots",
-        ])
-        .args(args)
-        .current_dir(cwd)
-        .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::piped())
-        .spawn()
-        .unwrap();
-    Proc(Some(child), "plant")
+    Proc::start(
+        "plant",
+        Command::new(QRM)
+            .args([
+                "plant",
+                "--scenario",
+                scenario.to_str().unwrap(),
+                "--json",
+                "--no-plots",
+            ])
+            .args(args)
+            .current_dir(cwd),
+    )
 }
 
 #[test]
@@ -570,7 +665,7 @@ fn without_a_config_file_the_rig_still_has_its_interlocks() {
             "--instance",
             &inst,
             "--duration-s",
-            "2",
+            "60",
             "--damper",
             "external",
             "--record",
@@ -586,11 +681,22 @@ fn without_a_config_file_the_rig_still_has_its_interlocks() {
             "900",
             "--instance",
             &inst,
+            "--wait",
+            "event",
         ],
     );
-    std::thread::sleep(Duration::from_millis(1000));
-    drop(ctl); // SIGKILL: its last torque must not be held
-    let out = p.finish(Duration::from_secs(30));
+    wait_owner(&inst, Owned::Damper, ctl.pid());
+    signal(ctl.pid(), 9); // its last torque must not be held
+    assert_eq!(
+        ctl.finish(START_LIMIT).status.code(),
+        None,
+        "killed mid-run"
+    );
+    wait_sample(&inst, "a sample flagged FALLBACK", |s| {
+        s.flags & sensor_flags::FALLBACK != 0
+    });
+    signal(p.pid(), 15);
+    let out = p.finish(START_LIMIT);
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
     let v = json(&out);
     assert!(
@@ -601,9 +707,24 @@ fn without_a_config_file_the_rig_still_has_its_interlocks() {
     assert_eq!(v["limits"]["damper"]["timeout_ms"], 100.0);
     assert_eq!(v["limits"]["damper"]["torque_nm"]["limit"], 1000.0);
     assert_eq!(v["watchdog"]["max_abs_z_m"], 0.5);
+    // The 900 N m went through, then the run ended in fallback at T_a = 0.
+    let log = damper_fallbacks_agree(&rec, &v);
     let d = &v["counts"]["damper"];
-    assert_eq!(d["timeouts"], 1, "{d}");
-    assert!(d["fallback_steps"].as_u64().unwrap() > 500, "{d}");
+    assert_eq!(
+        d["timeouts"].as_u64().unwrap(),
+        d["recoveries"].as_u64().unwrap() + 1,
+        "{d}"
+    );
+    assert!(
+        log.iter().any(|r| r.inputs[2] == 900.0),
+        "900 N m never applied"
+    );
+    let fallback: Vec<&LogRecord> = log
+        .iter()
+        .filter(|r| r.bits & record_bits::DAMPER_FALLBACK != 0)
+        .collect();
+    assert!(!fallback.is_empty());
+    assert!(fallback.iter().all(|r| r.inputs[2] == 0.0));
 
     // Off takes a word: --no-limits, printed and recorded.
     let p = plant_elsewhere(
@@ -681,10 +802,9 @@ fn a_run_folder_is_never_overwritten_unasked_nor_shared() {
         "--record",
         rec_s,
     ]);
-    let t0 = std::time::Instant::now();
-    while !rec.join(".qrm-run.lock").exists() && t0.elapsed() < Duration::from_secs(10) {
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    common::wait_for("the long run's lock", START_LIMIT, || {
+        rec.join(".qrm-run.lock").exists().then_some(())
+    });
     let out = plant(&[
         "--instance",
         &instance("rec4"),

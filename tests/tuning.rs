@@ -9,7 +9,7 @@ use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{check, instance, qrm, scratch, Proc, QRM};
+use common::{check, instance, qrm, scratch, signal, Proc, QRM, START_LIMIT};
 use qrm_bridge::params::{param_status, ParamRequest};
 use qrm_clients::Tuner;
 
@@ -47,6 +47,30 @@ fn simulate(scenario: &str, out: &Path) -> Vec<u8> {
 
 fn rows(csv: &[u8]) -> Vec<&[u8]> {
     csv.split(|&b| b == b'\n').collect()
+}
+
+/// The header and the first `steps` rows of a trajectory CSV: what a run
+/// stopped after that many steps recorded.
+fn first_rows(csv: &[u8], steps: u64) -> &[u8] {
+    let mut end = 0;
+    for _ in 0..=steps {
+        end += csv[end..].iter().position(|&b| b == b'\n').unwrap() + 1;
+    }
+    &csv[..end]
+}
+
+/// Stops the realtime plant with SIGTERM once it has run step `step`, and
+/// returns its summary.json: a run as long as the test needs on any machine.
+fn stop_after(plant: Proc, inst: &str, step: u64, record: &Path) -> serde_json::Value {
+    common::wait_steps(inst, step + 1);
+    signal(plant.pid(), 15);
+    check(&plant.finish(START_LIMIT), "plant");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(record.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["end"]["reason"], "stopped");
+    assert!(summary["steps"].as_u64().unwrap() > step, "{summary}");
+    summary
 }
 
 #[test]
@@ -126,9 +150,10 @@ fn refused_requests_say_why_and_change_nothing() {
     let dir = scratch("tune-refused");
     let inst = instance("tune-rf");
     let record = dir.join("run");
-    let scenario = tuned_scenario(&dir, "short.toml", 2.0, "");
+    // Stopped once the requests are answered.
+    let scenario = tuned_scenario(&dir, "long.toml", 60.0, "");
     let plant = realtime_plant(&inst, &record, &scenario);
-    let mut tuner = Tuner::connect(&inst, Duration::from_secs(10)).unwrap();
+    let mut tuner = Tuner::connect(&inst, START_LIMIT).unwrap();
     let cases: [(ParamRequest, u32, &str); 8] = [
         (
             ParamRequest::set("c_q", 1.0, 0, 0),
@@ -200,18 +225,14 @@ fn refused_requests_say_why_and_change_nothing() {
     );
     let got = check(&qrm(&["get", "--instance", &inst, "c_s"]), "get");
     assert!(got.contains("c_s_nm_rad") && got.contains("10000"), "{got}");
-    check(&plant.finish(Duration::from_secs(30)), "plant");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(record.join("summary.json")).unwrap())
-            .unwrap();
-    assert_eq!(summary["end"]["reason"], "completed");
-    assert_eq!(summary["steps"], 2000);
+    let summary = stop_after(plant, &inst, 0, &record);
     assert_eq!(summary["counts"]["tuning"]["refused"], 10);
     assert_eq!(summary["counts"]["tuning"]["applied"], 0);
     assert!(!record.join("tuning.csv").exists());
-    // Nothing applied: the run is the offline one.
+    // Nothing applied: the run is the offline one, as far as it went.
     let offline = simulate(&scenario, &dir.join("offline.csv"));
-    assert!(offline == std::fs::read(record.join("trajectory.csv")).unwrap());
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(first_rows(&offline, steps) == std::fs::read(record.join("trajectory.csv")).unwrap());
 }
 
 #[test]
@@ -219,8 +240,9 @@ fn a_hundred_realtime_changes_each_act_once_where_their_answer_said() {
     let dir = scratch("tune-realtime");
     let inst = instance("tune-rt");
     let record = dir.join("run");
-    let plant = realtime_plant(&inst, &record, &tuned_scenario(&dir, "short.toml", 3.0, ""));
-    let mut tuner = Tuner::connect(&inst, Duration::from_secs(10)).unwrap();
+    // Stopped once the last change has acted.
+    let plant = realtime_plant(&inst, &record, &tuned_scenario(&dir, "long.toml", 60.0, ""));
+    let mut tuner = Tuner::connect(&inst, START_LIMIT).unwrap();
     let mut said = Vec::new();
     for i in 0..100 {
         let (name, value) = match i % 3 {
@@ -231,7 +253,7 @@ fn a_hundred_realtime_changes_each_act_once_where_their_answer_said() {
         let r = tuner.set(name, value).unwrap();
         said.push((r.step, name, value));
     }
-    check(&plant.finish(Duration::from_secs(30)), "plant");
+    let summary = stop_after(plant, &inst, said.last().unwrap().0, &record);
     // Every change in the log once, at the step its answer named, in order.
     let tuning = std::fs::read_to_string(record.join("tuning.csv")).unwrap();
     let logged: Vec<(u64, String, f64)> = tuning
@@ -271,9 +293,10 @@ fn a_hundred_realtime_changes_each_act_once_where_their_answer_said() {
             }
         })
         .collect();
-    let scenario = tuned_scenario(&dir, "tuned.toml", 3.0, &tune);
+    let scenario = tuned_scenario(&dir, "tuned.toml", 60.0, &tune);
     let offline = simulate(&scenario, &dir.join("offline.csv"));
-    assert!(offline == std::fs::read(record.join("trajectory.csv")).unwrap());
+    let steps = summary["steps"].as_u64().unwrap();
+    assert!(first_rows(&offline, steps) == std::fs::read(record.join("trajectory.csv")).unwrap());
     let replay = check(&qrm(&["replay", record.to_str().unwrap()]), "replay");
     assert!(replay.contains("every row identical"), "{replay}");
 }
@@ -281,8 +304,10 @@ fn a_hundred_realtime_changes_each_act_once_where_their_answer_said() {
 #[test]
 fn a_delay_profile_resimulation_of_a_tuned_realtime_run_is_bit_exact() {
     let dir = scratch("tune-profile");
-    let scenario = tuned_scenario(&dir, "short.toml", 2.0, "");
-    let run = |inst: &str, record: &Path, extra: &[&str]| {
+    // The realtime run is stopped once both changes have acted; the
+    // resimulation runs as many steps as it did.
+    let scenario = tuned_scenario(&dir, "long.toml", 60.0, "");
+    let run = |inst: &str, record: &Path, wait: &str, extra: &[&str]| {
         let mut args = vec![
             "plant",
             "--scenario",
@@ -299,27 +324,29 @@ fn a_delay_profile_resimulation_of_a_tuned_realtime_run_is_bit_exact() {
         let plant = Proc::spawn("plant", &args);
         let ctl = Proc::spawn(
             "control",
-            &["control", "skyhook", "--instance", inst, "--wait", "poll"],
+            &["control", "skyhook", "--instance", inst, "--wait", wait],
         );
         (plant, ctl)
     };
     let inst = instance("tune-prt");
     let rt = dir.join("realtime");
-    let (plant, ctl) = run(&inst, &rt, &[]);
-    let mut tuner = Tuner::connect(&inst, Duration::from_secs(10)).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    let (plant, ctl) = run(&inst, &rt, "event", &[]);
+    let mut tuner = Tuner::connect(&inst, START_LIMIT).unwrap();
+    // Both changes while the controller's commands act, some steps apart.
+    common::wait_owner(&inst, common::Owned::Damper, ctl.pid());
     let a = tuner.set("c_s", 13000.0).unwrap();
-    std::thread::sleep(Duration::from_millis(300));
+    common::wait_steps(&inst, a.step + 1);
     let b = tuner.set("d_s", 1200.0).unwrap();
     assert!(a.step < b.step, "{} then {}", a.step, b.step);
-    check(&plant.finish(Duration::from_secs(30)), "plant");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
+    stop_after(plant, &inst, b.step, &rt);
+    check(&ctl.finish(START_LIMIT), "control");
     // The lockstep resimulation acts the commands and the changes where the run did.
     let inst = instance("tune-pls");
     let ls = dir.join("lockstep");
     let (plant, ctl) = run(
         &inst,
         &ls,
+        "poll",
         &[
             "--mode",
             "lockstep",
@@ -327,8 +354,8 @@ fn a_delay_profile_resimulation_of_a_tuned_realtime_run_is_bit_exact() {
             rt.to_str().unwrap(),
         ],
     );
-    check(&plant.finish(Duration::from_secs(60)), "plant");
-    check(&ctl.finish(Duration::from_secs(10)), "control");
+    check(&plant.finish(START_LIMIT), "plant");
+    check(&ctl.finish(START_LIMIT), "control");
     let x = std::fs::read(rt.join("trajectory.csv")).unwrap();
     let y = std::fs::read(ls.join("trajectory.csv")).unwrap();
     assert!(

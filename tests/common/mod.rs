@@ -46,19 +46,66 @@ pub fn scratch(name: &str) -> Scratch {
     Scratch(dir)
 }
 
-/// A child process that is killed if the test panics.
-pub struct Proc(pub Option<Child>, pub &'static str);
+/// A child process that is killed if the test panics. Its standard error is
+/// read as it comes (so a test can wait for a line), its standard output
+/// when it ends.
+pub struct Proc(pub Option<Child>, pub &'static str, StderrTap);
+
+/// The child's standard error, collected by a thread as it is written.
+#[derive(Default)]
+pub struct StderrTap {
+    text: std::sync::Arc<std::sync::Mutex<Vec<u8>>>,
+    reader: Option<std::thread::JoinHandle<()>>,
+}
+
+impl StderrTap {
+    fn start(child: &mut Child) -> StderrTap {
+        let text = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+        let reader = child.stderr.take().map(|mut err| {
+            let text = text.clone();
+            std::thread::spawn(move || {
+                use std::io::Read;
+                let mut buf = [0u8; 4096];
+                while let Ok(n) = err.read(&mut buf) {
+                    if n == 0 {
+                        break;
+                    }
+                    text.lock().unwrap().extend_from_slice(&buf[..n]);
+                }
+            })
+        });
+        StderrTap { text, reader }
+    }
+
+    fn now(&self) -> String {
+        String::from_utf8_lossy(&self.text.lock().unwrap()).into_owned()
+    }
+
+    /// Everything the child wrote, once its end of the pipe is closed.
+    fn all(&mut self) -> Vec<u8> {
+        if let Some(r) = self.reader.take() {
+            let _ = r.join();
+        }
+        std::mem::take(&mut *self.text.lock().unwrap())
+    }
+}
 
 impl Proc {
     pub fn spawn(role: &'static str, args: &[&str]) -> Proc {
-        let child = Command::new(QRM)
-            .args(args)
-            .current_dir(env!("CARGO_MANIFEST_DIR"))
+        let mut cmd = Command::new(QRM);
+        cmd.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
+        Proc::start(role, &mut cmd)
+    }
+
+    /// Starts `cmd` (any program) with its output piped.
+    pub fn start(role: &'static str, cmd: &mut Command) -> Proc {
+        let mut child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
-            .expect("qrm starts");
-        Proc(Some(child), role)
+            .unwrap_or_else(|e| panic!("{role} starts: {e}"));
+        let tap = StderrTap::start(&mut child);
+        Proc(Some(child), role, tap)
     }
 
     /// Waits up to `limit`; kills on overrun.
@@ -67,19 +114,59 @@ impl Proc {
         let t0 = Instant::now();
         loop {
             if child.try_wait().unwrap().is_some() {
-                return child.wait_with_output().unwrap();
+                let mut out = child.wait_with_output().unwrap();
+                out.stderr = self.2.all();
+                return out;
             }
             if t0.elapsed() > limit {
                 let _ = child.kill();
-                let out = child.wait_with_output().unwrap();
+                let _ = child.wait_with_output();
                 panic!(
-                    "{} did not finish in {limit:?}: {}",
+                    "{} did not finish in {limit:?} (a hang guard): {}",
                     self.1,
-                    String::from_utf8_lossy(&out.stderr)
+                    String::from_utf8_lossy(&self.2.all())
                 );
             }
             std::thread::sleep(Duration::from_millis(10));
         }
+    }
+
+    /// Waits until the child's standard error contains `needle` (a hang
+    /// guard of `limit`); returns what it wrote so far. Panics, with that
+    /// text, if the child ends first.
+    pub fn wait_stderr(&mut self, needle: &str, limit: Duration) -> String {
+        let t0 = Instant::now();
+        loop {
+            let text = self.2.now();
+            if text.contains(needle) {
+                return text;
+            }
+            let ended = self
+                .0
+                .as_mut()
+                .is_some_and(|c| c.try_wait().ok().flatten().is_some());
+            if ended {
+                // Read what it wrote last before judging.
+                let text = String::from_utf8_lossy(&self.2.all()).into_owned();
+                assert!(
+                    text.contains(needle),
+                    "{} ended before writing {needle:?}: {text}",
+                    self.1
+                );
+                return text;
+            }
+            assert!(
+                t0.elapsed() < limit,
+                "{} wrote no {needle:?} in {limit:?} (a hang guard): {text}",
+                self.1
+            );
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    /// What the child has written to standard error so far.
+    pub fn stderr_now(&self) -> String {
+        self.2.now()
     }
 }
 
@@ -119,6 +206,95 @@ pub fn signal(pid: u32, sig: i32) {
     }
     // SAFETY: plain syscall on a child we started.
     unsafe { kill(pid as i32, sig) };
+}
+
+/// Polls `ready` every 5 ms until it gives a value; `limit` is a hang
+/// guard, never a verdict: past it the test fails naming `what`.
+pub fn wait_for<T>(what: &str, limit: Duration, mut ready: impl FnMut() -> Option<T>) -> T {
+    let t0 = Instant::now();
+    loop {
+        if let Some(v) = ready() {
+            return v;
+        }
+        assert!(
+            t0.elapsed() < limit,
+            "waited {limit:?} (a hang guard) for {what}"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// The hang guard of a start-up wait: a plant starts in a fraction of a
+/// second; this is for a machine loaded many times over.
+pub const START_LIMIT: Duration = Duration::from_secs(60);
+
+/// Waits until the plant on `inst` has published a stats snapshot at or
+/// past `step` (its services are up and it is stepping); returns the step.
+/// Stats come in the plant's slack, every 100 ms of wall time by default.
+pub fn wait_steps(inst: &str, step: u64) -> u64 {
+    let port = wait_for(&format!("the plant's stats on {inst}"), START_LIMIT, || {
+        qrm_bridge::ports::StatsPort::open(inst, "test-readiness").ok()
+    });
+    wait_for(
+        &format!("a stats snapshot of {inst} at step {step} or later"),
+        START_LIMIT,
+        || match port.stats.receive() {
+            Ok(Some(s)) if s.payload().step >= step => Some(s.payload().step),
+            _ => None,
+        },
+    )
+}
+
+/// The source whose owner [`wait_owner`] waits for.
+#[derive(Clone, Copy, Debug)]
+pub enum Owned {
+    Road,
+    Damper,
+}
+
+/// Waits until a sample of the plant on `inst` names process `pid` as the
+/// owner of `source` (the client is connected and its commands are taken).
+pub fn wait_owner(inst: &str, source: Owned, pid: u32) {
+    let ports = wait_for(
+        &format!("the plant's samples on {inst}"),
+        START_LIMIT,
+        || qrm_bridge::ports::ClientPorts::open(inst, "test-owner", false).ok(),
+    );
+    wait_for(
+        &format!("a sample of {inst} naming process {pid} as the {source:?} owner"),
+        START_LIMIT,
+        || match ports.sensors.receive() {
+            Ok(Some(s)) => {
+                let s = s.payload();
+                let owner = match source {
+                    Owned::Road => s.road_owner_pid,
+                    Owned::Damper => s.damper_owner_pid,
+                };
+                (owner == pid).then_some(())
+            }
+            _ => None,
+        },
+    );
+}
+
+/// The file every skipped test adds its line to; `.ci/run` empties it
+/// before the tests and counts its lines after them.
+pub const SKIPS_FILE: &str = concat!(env!("CARGO_TARGET_TMPDIR"), "/skipped-tests.txt");
+
+/// A test that cannot run here says so: `SKIP test: why` on standard error
+/// (written past the harness's capture, so it shows for a passing test too)
+/// and in [`SKIPS_FILE`]. The caller returns right after.
+pub fn skip(test: &str, why: &str) {
+    use std::io::Write;
+    let line = format!("SKIP {test}: {why}\n");
+    let _ = std::io::stderr().write_all(line.as_bytes());
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(SKIPS_FILE)
+    {
+        let _ = f.write_all(line.as_bytes());
+    }
 }
 
 impl Proc {
@@ -269,7 +445,7 @@ pub fn a_second_controller_is_told_the_owner(test: &str, controller: &mut Comman
         "--damper",
         "external",
         "--duration-s",
-        "3",
+        "60",
     ]);
     let owner = Proc::spawn(
         "owner",
@@ -284,7 +460,7 @@ pub fn a_second_controller_is_told_the_owner(test: &str, controller: &mut Comman
             "poll",
         ],
     );
-    std::thread::sleep(Duration::from_millis(400));
+    wait_owner(&inst, Owned::Damper, owner.pid());
     let out = controller
         .arg(&inst)
         .current_dir(env!("CARGO_MANIFEST_DIR"))
@@ -296,7 +472,35 @@ pub fn a_second_controller_is_told_the_owner(test: &str, controller: &mut Comman
         err.contains(&format!("process {} owns", owner.pid())),
         "the owner is named: {err}"
     );
-    check(&owner.finish(Duration::from_secs(10)), "owner");
-    check(&plant.finish(Duration::from_secs(10)), "plant");
+    // The plant ends when the test has seen what it needs; its owner with it.
+    signal(plant.pid(), 15);
+    check(&plant.finish(START_LIMIT), "plant");
+    check(&owner.finish(START_LIMIT), "owner");
     err
+}
+
+/// Run folder `run` copied to `to` as a realtime run: its records, under a
+/// header that says realtime. A plant takes a delay profile from a realtime
+/// run only, and the records of a lockstep run with `--delay-steps N` are
+/// those of a realtime run in which every command acted N steps after its
+/// sample.
+pub fn as_realtime_run(run: &std::path::Path, to: &std::path::Path) {
+    use qrm_bridge::flight_log::{FlightLog, FlightLogReader, StepSink, FILE_NAME};
+    std::fs::create_dir_all(to).unwrap();
+    for f in ["scenario.toml", "rover.toml"] {
+        std::fs::copy(run.join(f), to.join(f)).unwrap();
+    }
+    let log = FlightLogReader::open(&run.join(FILE_NAME)).unwrap();
+    let mut header = log.header().clone();
+    assert_eq!(header.run.mode, qrm_bridge::step_loop::Mode::Lockstep);
+    header.run.mode = qrm_bridge::step_loop::Mode::Realtime;
+    let mut out = FlightLog::create(&to.join(FILE_NAME), &header, log.len()).unwrap();
+    for c in log.changes() {
+        out.note_change(&c);
+    }
+    for r in log.records() {
+        out.begin(&r);
+        out.commit(r.compute_ns);
+    }
+    assert_eq!(out.finish().unwrap(), log.len());
 }

@@ -53,4 +53,5 @@ client.on("parameterValues", ({ parameters, id }) => {
 });
 client.on("error", (e) => console.error("client error:", e?.message ?? e));
 ws.on("close", () => done(out.state.length >= want ? 0 : 1));
-setTimeout(() => done(1), 30000);
+// A hang guard: the test waits for the messages, however long the machine takes.
+setTimeout(() => done(1), 120000);

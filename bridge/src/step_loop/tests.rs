@@ -1114,3 +1114,543 @@ fn lockstep_yields_at_once_for_an_answer_from_far_away() {
     );
     assert!(yields >= 49 * (100_000 / 50) - 50, "{yields} yields");
 }
+
+/// The demo's skyhook (2000 N s/m on Table 1's arm, at most 400 N m), from
+/// a sample as a client computes it: the same operations as the internal
+/// controller, so the same bits.
+fn skyhook(s: &SensorSample) -> f64 {
+    (2000.0 * s.z_dot_m_s * Params::TABLE1.a * s.beta_rad.cos()).clamp(-400.0, 400.0)
+}
+
+/// An external skyhook on the fake clock: its answer to sample k is sent
+/// `latency(k)` after the sample went out (`None`: it never answers that
+/// one) and is there to take from then on, in the order sent; it stops at
+/// the plant's FINAL sample and answers a copy of a sample only once.
+struct Timed<'c, L: Fn(u64) -> Option<u64>> {
+    clock: &'c FakeClock,
+    latency: L,
+    due: std::cell::RefCell<std::collections::VecDeque<(u64, DamperCommand)>>,
+    samples: std::cell::RefCell<Vec<SensorSample>>,
+    answered: std::cell::Cell<Option<u64>>,
+    sent: std::cell::Cell<u64>,
+}
+
+impl<'c, L: Fn(u64) -> Option<u64>> Timed<'c, L> {
+    fn new(clock: &'c FakeClock, latency: L) -> Self {
+        Timed {
+            clock,
+            latency,
+            due: Default::default(),
+            samples: Default::default(),
+            answered: Default::default(),
+            sent: Default::default(),
+        }
+    }
+}
+
+impl<L: Fn(u64) -> Option<u64>> Transport for Timed<'_, L> {
+    fn publish_sample(&self, s: &SensorSample) -> bool {
+        self.samples.borrow_mut().push(*s);
+        let again = self.answered.get().is_some_and(|a| a >= s.step);
+        if s.flags & sensor_flags::FINAL != 0 || again {
+            return true;
+        }
+        let Some(latency) = (self.latency)(s.step) else {
+            return true;
+        };
+        self.answered.set(Some(s.step));
+        self.sent.set(self.sent.get() + 1);
+        let at = self.clock.now_ns() + latency;
+        let cmd = DamperCommand {
+            sent_time_ns: at,
+            ..torque(s, self.sent.get(), skyhook(s))
+        };
+        let mut due = self.due.borrow_mut();
+        let i = due.partition_point(|(t, _)| *t <= at);
+        due.insert(i, (at, cmd));
+        true
+    }
+    fn take_road(&self) -> Option<(RoadCommand, u128)> {
+        None
+    }
+    fn take_damper(&self) -> Option<(DamperCommand, u128)> {
+        let mut due = self.due.borrow_mut();
+        match due.front() {
+            Some(&(at, c)) if at <= self.clock.now_ns() => {
+                due.pop_front();
+                Some((c, 2))
+            }
+            _ => None,
+        }
+    }
+    fn publish_stats(&self, _: &LatencySnapshot) {}
+    fn road_publishers(&self) -> usize {
+        0
+    }
+    fn damper_publishers(&self) -> usize {
+        1
+    }
+    fn publisher_pid(&self, _: u128) -> Option<u32> {
+        Some(4242)
+    }
+}
+
+/// The demo's rover and road with the damper on [`Timed`]: `cfg` with an
+/// external damper, on a fake clock that only the waits move (the first
+/// deadline at 1 s + dt, then one every dt).
+fn run_timed(
+    cfg: &RunConfig,
+    latency: impl Fn(u64) -> Option<u64>,
+) -> (RunOutcome, Vec<LogRecord>, Vec<SensorSample>) {
+    let (plant, internal) = bumpy_plant();
+    let cfg = RunConfig {
+        damper: Source::External,
+        ..*cfg
+    };
+    let clock = FakeClock::new(1_000_000_000);
+    let t = Timed::new(&clock, latency);
+    let (out, rows) =
+        StepLoop::new(plant, internal, &cfg, &t, &clock, Vec::new()).run(&AtomicBool::new(false));
+    let samples = t.samples.borrow().clone();
+    (out, rows, samples)
+}
+
+/// A realtime run of `steps` steps on the fake clock with an external damper.
+fn realtime(steps: u64) -> RunConfig {
+    config(
+        Mode::Realtime,
+        steps,
+        Source::Internal,
+        Source::External,
+        OverrunPolicy::default(),
+    )
+}
+
+/// State and inputs of every row, as bits.
+fn row_bits(rows: &[LogRecord]) -> Vec<([u64; 7], [u64; 3])> {
+    rows.iter()
+        .map(|r| (r.state.map(f64::to_bits), r.inputs.map(f64::to_bits)))
+        .collect()
+}
+
+/// Steps whose record has `bit` set.
+fn steps_with(rows: &[LogRecord], bit: u32) -> Vec<u64> {
+    rows.iter()
+        .filter(|r| r.bits & bit != 0)
+        .map(|r| r.step)
+        .collect()
+}
+
+/// The samples whose flags carry `flag`.
+fn samples_with(samples: &[SensorSample], flag: u32) -> Vec<u64> {
+    samples
+        .iter()
+        .filter(|s| s.flags & flag != 0)
+        .map(|s| s.step)
+        .collect()
+}
+
+/// Three tenths of a step: an answer sent this long after its sample is in
+/// before the next deadline, and after the quarter period the slack waits
+/// for it (so it is always taken at the next deadline, never earlier).
+const ON_TIME: u64 = 3 * DT / 10;
+
+#[test]
+fn realtime_answers_at_age_one_are_lockstep_delayed_one_step_bit_for_bit() {
+    const N: u64 = 1500;
+    let (rt, rt_rows, rt_samples) = run_timed(&realtime(N), |_| Some(ON_TIME));
+    let delayed = RunConfig {
+        delay: DelaySteps {
+            road: 0,
+            damper: 1,
+            uniform: false,
+        },
+        ..config(
+            Mode::Lockstep,
+            N,
+            Source::Internal,
+            Source::External,
+            OverrunPolicy::default(),
+        )
+    };
+    let (lock, lock_rows, _) = run_timed(&delayed, |_| Some(ON_TIME));
+    for (mode, out, rows) in [("realtime", &rt, &rt_rows), ("lockstep", &lock, &lock_rows)] {
+        assert_eq!(out.end, EndReason::Completed, "{mode}");
+        assert_eq!(rows.len() as u64, N, "{mode}");
+        // Step 0 runs before any answer; every later one on the answer to
+        // the sample before it, applied there for the first time.
+        assert_eq!(rows[0].bits & record_bits::DAMPER_FRESH, 0, "{mode}");
+        for r in &rows[1..] {
+            assert!(
+                r.bits & record_bits::DAMPER_FRESH != 0,
+                "{mode} step {}",
+                r.step
+            );
+            assert_eq!(r.damper_answers_step, r.step - 1, "{mode}");
+            assert_eq!(
+                r.damper_seq, r.step,
+                "{mode}: the answer to sample k is the (k+1)th"
+            );
+        }
+        assert!(
+            steps_with(rows, record_bits::DAMPER_FALLBACK).is_empty(),
+            "{mode}"
+        );
+        let age = out.records.get(Hist::AgeDamper);
+        assert_eq!((age.len(), age.count_at(1)), (N - 1, N - 1), "{mode}");
+        assert_eq!(out.counts.damper_commands, N - 1, "{mode}");
+        assert_eq!(out.counts.steps_without_command, 1, "{mode}");
+        let c = out.counts.damper;
+        assert_eq!(
+            (c.timeouts, c.fallback_steps, c.faults()),
+            (0, 0, 0),
+            "{mode}"
+        );
+    }
+    assert_eq!(rt.pace.overruns, 0);
+    assert!(samples_with(&rt_samples, sensor_flags::OVERRUN | sensor_flags::FALLBACK).is_empty());
+    // Realtime's one step of lag is lockstep's injected one, bit for bit.
+    assert_eq!(row_bits(&rt_rows), row_bits(&lock_rows));
+    // And the scenario's own skyhook delayed one step offline: the same law.
+    let (plant, internal) = bumpy_plant();
+    let offline = RunConfig {
+        delay: delayed.delay,
+        ..RunConfig::offline(N, DT)
+    };
+    let (_, off_rows) = StepLoop::new(
+        plant,
+        internal,
+        &offline,
+        &Offline,
+        &crate::clock::MonotonicClock,
+        Vec::new(),
+    )
+    .run(&AtomicBool::new(false));
+    assert_eq!(row_bits(&off_rows), row_bits(&rt_rows));
+}
+
+/// Realtime with answers [`ON_TIME`] but for the samples `odd` times.
+fn one_late(odd: impl Fn(u64) -> Option<Option<u64>>) -> (RunOutcome, Vec<LogRecord>) {
+    let (out, rows, samples) = run_timed(&realtime(60), |k| odd(k).unwrap_or(Some(ON_TIME)));
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(rows.len(), 60);
+    // The controller was late, not the plant: no overrun, no fallback.
+    assert_eq!(out.pace.overruns, 0);
+    assert!(samples_with(&samples, sensor_flags::OVERRUN | sensor_flags::FALLBACK).is_empty());
+    assert!(steps_with(&rows, record_bits::DAMPER_FALLBACK).is_empty());
+    (out, rows)
+}
+
+/// The steps whose command was not applied fresh, and each fresh one's age.
+fn ages(rows: &[LogRecord]) -> (Vec<u64>, Vec<(u64, u64)>) {
+    let held = rows
+        .iter()
+        .filter(|r| r.bits & record_bits::DAMPER_FRESH == 0)
+        .map(|r| r.step)
+        .collect();
+    let old = rows
+        .iter()
+        .filter(|r| r.bits & record_bits::DAMPER_FRESH != 0 && r.damper_answers_step + 1 != r.step)
+        .map(|r| (r.step, r.step - r.damper_answers_step))
+        .collect();
+    (held, old)
+}
+
+#[test]
+fn an_answer_past_its_deadline_acts_one_step_late_and_its_age_says_so() {
+    // The answer to sample 20 is sent 1.5 dt after it, past step 21's
+    // deadline; busy with it, the controller never answers sample 21.
+    let (out, rows) = one_late(|k| match k {
+        20 => Some(Some(3 * DT / 2)),
+        21 => Some(None),
+        _ => None,
+    });
+    let (held, old) = ages(&rows);
+    // Step 21 holds the answer to sample 19; step 22 applies the late one.
+    assert_eq!(held, [0, 21]);
+    assert_eq!(rows[21].damper_answers_step, 19);
+    assert_eq!(rows[21].inputs[2].to_bits(), rows[20].inputs[2].to_bits());
+    assert_eq!(old, [(22, 2)]);
+    assert_eq!(rows[23].damper_answers_step, 22, "then age 1 again");
+    // Its round trip, from its sample out to its send (seen at the wake-up
+    // after a sleep, the send time bounds it), is the 1.5 dt it took.
+    assert_eq!(rows[22].damper_round_trip_ns, 3 * DT / 2);
+    assert_eq!(rows[23].damper_round_trip_ns, ON_TIME);
+    let age = out.records.get(Hist::AgeDamper);
+    assert_eq!((age.count_at(2), age.count_at(1)), (1, 57));
+    // 59 answers sent, the last sample's after the run: 58 taken, every
+    // one of them applied.
+    let c = out.counts.damper;
+    assert_eq!((c.accepted, out.counts.damper_commands), (58, 58));
+    assert_eq!(age.len(), out.counts.damper_commands);
+    assert_eq!((c.timeouts, c.faults()), (0, 0));
+}
+
+#[test]
+fn a_late_answer_overtaken_by_the_next_one_is_never_applied() {
+    // Sent 1.2 dt after sample 20: after step 21's deadline but before the
+    // answer to sample 21; both are taken at step 22, the newer one acts.
+    let (out, rows) = one_late(|k| (k == 20).then_some(Some(6 * DT / 5)));
+    let (held, old) = ages(&rows);
+    assert_eq!(held, [0, 21]);
+    assert!(old.is_empty(), "{old:?}");
+    assert_eq!(rows[22].damper_answers_step, 21);
+    let c = out.counts.damper;
+    assert_eq!(
+        (c.accepted, out.counts.damper_commands),
+        (59, 58),
+        "accepted as the newest, then replaced before any step took it"
+    );
+    assert_eq!(c.faults(), 0);
+    assert_eq!(out.records.get(Hist::AgeDamper).len(), 58);
+    // Sent 2.5 dt after sample 20: after the answer to sample 21, which
+    // step 22 has applied: it answers an older sample, dropped as such.
+    let (out, rows) = one_late(|k| (k == 20).then_some(Some(5 * DT / 2)));
+    let (held, old) = ages(&rows);
+    assert_eq!(held, [0, 21]);
+    assert!(old.is_empty(), "{old:?}");
+    let c = out.counts.damper;
+    assert_eq!((c.out_of_order, c.faults()), (1, 1));
+    assert_eq!((c.accepted, out.counts.damper_commands), (58, 58));
+    assert_eq!(c.received, c.accepted + c.out_of_order);
+}
+
+/// Realtime, damper timeout `timeout_ms`, answers [`ON_TIME`] but to the
+/// samples in `silent`.
+fn silent(
+    silent: std::ops::Range<u64>,
+    timeout_ms: f64,
+) -> (RunOutcome, Vec<LogRecord>, Vec<SensorSample>) {
+    let mut cfg = realtime(60);
+    cfg.limits.damper.timeout_ms = Some(timeout_ms);
+    let (out, rows, samples) = run_timed(&cfg, |k| (!silent.contains(&k)).then_some(ON_TIME));
+    assert_eq!(out.end, EndReason::Completed, "the plant never stops");
+    assert_eq!(rows.len(), 60);
+    // Whatever happened, the counts and the log agree.
+    let c = out.counts.damper;
+    let fallback = steps_with(&rows, record_bits::DAMPER_FALLBACK);
+    assert_eq!(c.fallback_steps, fallback.len() as u64);
+    assert!(fallback.iter().all(|&k| rows[k as usize].inputs[2] == 0.0));
+    assert_eq!(c.recoveries, c.timeouts, "every timeout ended");
+    // A sample says FALLBACK when the step before it ran in fallback.
+    let flagged: Vec<u64> = fallback.iter().map(|k| k + 1).collect();
+    assert_eq!(samples_with(&samples, sensor_flags::FALLBACK), flagged);
+    (out, rows, samples)
+}
+
+#[test]
+fn a_source_silent_for_exactly_its_timeout_does_not_fall_back() {
+    // The answer to sample 9 acts at step 10 (taken at its deadline); none
+    // after it until step k is k - 10 dt of silence at step k's check.
+    // Samples 10..15 unanswered: step 15 is 5 ms after it, not more; step
+    // 16 has the answer to sample 15.
+    let (out, rows, _) = silent(10..15, 5.0);
+    let c = out.counts.damper;
+    assert_eq!((c.timeouts, c.fallback_steps), (0, 0), "{c:?}");
+    assert_eq!(ages(&rows).0, [0, 11, 12, 13, 14, 15]);
+    assert_eq!(rows[16].damper_answers_step, 15);
+    // One nanosecond less of timeout, and the same silence trips at step
+    // 15: the rule is "more than the timeout since the last fresh command".
+    let (out, rows, _) = silent(10..15, 4.999_999);
+    let c = out.counts.damper;
+    assert_eq!(
+        (c.timeouts, c.recoveries, c.fallback_steps),
+        (1, 1, 1),
+        "{c:?}"
+    );
+    assert_eq!(steps_with(&rows, record_bits::DAMPER_FALLBACK), [15]);
+}
+
+#[test]
+fn a_source_silent_one_step_past_its_timeout_falls_back_there_and_recovers() {
+    // Samples 10..16 unanswered: step 16 is 6 ms after the last fresh
+    // command and has none: fallback from there, T_a = 0 over step 16; the
+    // answer to sample 16 ends it at step 17.
+    let (out, rows, samples) = silent(10..16, 5.0);
+    let c = out.counts.damper;
+    assert_eq!(
+        (c.timeouts, c.recoveries, c.fallback_steps),
+        (1, 1, 1),
+        "{c:?}"
+    );
+    assert_eq!(steps_with(&rows, record_bits::DAMPER_FALLBACK), [16]);
+    assert_eq!(
+        rows[15].damper_answers_step, 9,
+        "held to the last step within it"
+    );
+    assert_ne!(rows[15].inputs[2], 0.0);
+    assert_eq!(rows[16].inputs[2], 0.0);
+    assert!(rows[17].bits & record_bits::DAMPER_FRESH != 0);
+    assert_eq!(rows[17].damper_answers_step, 16);
+    assert_eq!(samples_with(&samples, sensor_flags::FALLBACK), [17]);
+}
+
+#[test]
+fn a_source_silent_from_the_start_times_out_from_the_loop_start() {
+    // The clock starts at the loop's creation, the first deadline a step
+    // later: step k's check is (k + 1) dt in, more than 5 ms from step 5.
+    // The first answer, to sample 10, ends the fallback at step 11.
+    let (out, rows, _) = silent(0..10, 5.0);
+    let c = out.counts.damper;
+    assert_eq!((c.timeouts, c.recoveries), (1, 1), "{c:?}");
+    assert_eq!(
+        steps_with(&rows, record_bits::DAMPER_FALLBACK),
+        (5..11).collect::<Vec<u64>>()
+    );
+    assert_eq!(
+        out.counts.steps_without_command, 5,
+        "steps 0..5, before the fallback"
+    );
+    assert_eq!(rows[11].damper_answers_step, 10);
+}
+
+/// Records rows and moves the fake clock by what each step costs:
+/// `cost(k)` for step k (its record is written in step k + 1, after that
+/// step's sample is out, so row k - 1's write stands for step k's work).
+struct CostSink<'a, F: Fn(u64) -> u64> {
+    clock: &'a FakeClock,
+    cost: F,
+    rows: Vec<LogRecord>,
+}
+
+impl<F: Fn(u64) -> u64> StepSink for CostSink<'_, F> {
+    fn begin(&mut self, row: &LogRecord) {
+        self.rows.push(*row);
+        self.clock.advance((self.cost)(row.step + 1));
+    }
+    fn commit(&mut self, compute_ns: u64) {
+        self.rows.commit(compute_ns);
+    }
+}
+
+/// A realtime run of 40 steps under `policy`, with internal sources, whose
+/// steps cost a tenth of a period but those `slow` says.
+fn burst(policy: OverrunPolicy, slow: impl Fn(u64) -> Option<u64>) -> (RunOutcome, Vec<LogRecord>) {
+    let (plant, internal) = flat_plant();
+    let cfg = config(
+        Mode::Realtime,
+        40,
+        Source::Internal,
+        Source::Internal,
+        policy,
+    );
+    let clock = FakeClock::new(1_000_000_000);
+    let sink = CostSink {
+        clock: &clock,
+        cost: |k| slow(k).unwrap_or(DT / 10),
+        rows: Vec::new(),
+    };
+    let (out, sink) =
+        StepLoop::new(plant, internal, &cfg, &Offline, &clock, sink).run(&AtomicBool::new(false));
+    let rows = sink.rows;
+    // Whatever the policy, the counters and the log agree.
+    let flagged: Vec<u64> = rows
+        .iter()
+        .filter(|r| r.flags & sensor_flags::OVERRUN != 0)
+        .map(|r| r.step)
+        .collect();
+    let logged: Vec<u64> = out
+        .overrun_steps
+        .iter()
+        .copied()
+        .filter(|&k| k < rows.len() as u64)
+        .collect();
+    assert_eq!(flagged, logged);
+    assert_eq!(out.pace.overruns, out.overrun_steps.len() as u64);
+    for r in &rows {
+        let before = out.overrun_steps.iter().filter(|&&k| k <= r.step).count();
+        assert_eq!(r.overruns, before as u64, "step {}", r.step);
+    }
+    assert_eq!(out.records.get(Hist::Wakeup).len(), out.pace.wakeups);
+    (out, rows)
+}
+
+/// The first deadline of [`config`]'s runs on a clock started at 1 s.
+const T0: u64 = 1_000_000_000 + DT;
+
+#[test]
+fn catch_up_runs_a_burst_back_to_back_up_to_max_burst_and_skips_the_rest() {
+    // Step 10 takes 7.5 periods: step 11 wakes 6.5 periods late, 6 ticks
+    // behind. With max_burst 3, three are skipped and the other three run
+    // back to back: steps 11, 12, 13 overrun, step 14 is within its period.
+    let (out, rows) = burst(OverrunPolicy::CatchUp { max_burst: 3 }, |k| {
+        (k == 10).then_some(15 * DT / 2)
+    });
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(out.counts.steps, 40, "ticks are skipped, steps are not");
+    assert_eq!(out.overrun_steps, [11, 12, 13]);
+    assert_eq!((out.pace.skipped_ticks, out.pace.max_consecutive), (3, 3));
+    let woke: Vec<u64> = rows[11..=15].iter().map(|r| r.woke_ns - T0).collect();
+    let at = |ticks_tenths: u64| ticks_tenths * DT / 10;
+    assert_eq!(woke, [at(175), at(176), at(177), at(178), at(180)]);
+    // From then on sim time lags wall time by the ticks skipped.
+    assert!(rows[15..]
+        .iter()
+        .all(|r| r.woke_ns - T0 == r.t_ns + 3 * DT && r.wakeup_latency_ns == 0));
+    // The same stall with room for the whole burst: nothing skipped, steps
+    // 11..=17 run back to back, and sim time is wall time again at 18.
+    let (out, rows) = burst(OverrunPolicy::CatchUp { max_burst: 10 }, |k| {
+        (k == 10).then_some(15 * DT / 2)
+    });
+    assert_eq!(out.overrun_steps, (11..=17).collect::<Vec<u64>>());
+    assert_eq!((out.pace.skipped_ticks, out.pace.max_consecutive), (0, 7));
+    assert!(rows[19..].iter().all(|r| r.woke_ns - T0 == r.t_ns));
+}
+
+#[test]
+fn skip_drops_the_ticks_of_every_step_in_a_burst() {
+    // Steps 10, 11, 12 take 2.4 periods each: each next step wakes behind
+    // (1, 1, 2 ticks), runs at once, and the ticks it missed are dropped.
+    let (out, rows) = burst(OverrunPolicy::Skip {}, |k| {
+        (10..13).contains(&k).then_some(12 * DT / 5)
+    });
+    assert_eq!(out.end, EndReason::Completed);
+    assert_eq!(out.counts.steps, 40);
+    assert_eq!(out.overrun_steps, [11, 12, 13]);
+    assert_eq!((out.pace.skipped_ticks, out.pace.max_consecutive), (4, 3));
+    let woke: Vec<u64> = rows[11..=14].iter().map(|r| r.woke_ns - T0).collect();
+    assert_eq!(woke, [124 * DT / 10, 148 * DT / 10, 172 * DT / 10, 18 * DT]);
+    assert!(rows[14..]
+        .iter()
+        .all(|r| r.woke_ns - T0 == r.t_ns + 4 * DT && r.wakeup_latency_ns == 0));
+}
+
+#[test]
+fn halt_stops_at_the_first_burst_as_long_as_its_limit_not_before() {
+    // Step 4 takes 3.5 periods: steps 5 and 6 overrun, 7 does not (a burst
+    // of 2). Steps 10..13 take 2.4 periods each: 11, 12 and 13 overrun, and
+    // catching up without bound so do 14, 15 and 16 (a burst of 6).
+    let slow = |k: u64| match k {
+        4 => Some(7 * DT / 2),
+        10..=12 => Some(12 * DT / 5),
+        _ => None,
+    };
+    let (out, rows) = burst(OverrunPolicy::Halt { consecutive: 3 }, slow);
+    assert_eq!(
+        out.end,
+        EndReason::Halted {
+            step: 13,
+            consecutive: 3
+        }
+    );
+    assert_eq!(out.overrun_steps, [5, 6, 11, 12, 13]);
+    assert_eq!((out.pace.skipped_ticks, out.pace.max_consecutive), (0, 3));
+    assert_eq!((out.counts.steps, rows.len()), (13, 13), "steps 0..=12 ran");
+    // No tick dropped: sim time is wall time once the burst is made up.
+    assert!(rows.iter().all(|r| r.woke_ns - T0 >= r.t_ns));
+    assert_eq!(rows[8].woke_ns - T0, rows[8].t_ns);
+    // The limit at the longest burst stops the run at its last step; one
+    // more, and the run completes.
+    let (out, _) = burst(OverrunPolicy::Halt { consecutive: 6 }, slow);
+    assert_eq!(
+        out.end,
+        EndReason::Halted {
+            step: 16,
+            consecutive: 6
+        }
+    );
+    let (out, rows) = burst(OverrunPolicy::Halt { consecutive: 7 }, slow);
+    assert_eq!(out.end, EndReason::Completed, "{:?}", out.overrun_steps);
+    assert_eq!(out.overrun_steps, [5, 6, 11, 12, 13, 14, 15, 16]);
+    assert_eq!((out.pace.max_consecutive, rows.len()), (6, 40));
+}
