@@ -117,7 +117,15 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
         round_trips
     );
 
-    let replayed = qrm(&["replay", rec.to_str().unwrap()]);
+    // No summary.json vouches for the files of a killed run: said, and
+    // replayed when told to go without the digests.
+    let refused = qrm(&["replay", rec.to_str().unwrap()]);
+    assert!(
+        String::from_utf8_lossy(&refused.stdout).contains("summary.json is missing"),
+        "{}",
+        String::from_utf8_lossy(&refused.stdout)
+    );
+    let replayed = qrm(&["replay", rec.to_str().unwrap(), "--ignore-digests"]);
     let text = check(&replayed, "replay");
     assert!(text.contains("every row identical"), "{text}");
 }

@@ -73,14 +73,22 @@ fn twenty_monitors_coming_and_going_leave_the_realtime_run_to_its_end() {
     let dir = scratch("housekeeping");
     std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o777)).unwrap();
     let root = dir.join("iox");
-    std::fs::create_dir(&root).unwrap();
-    std::fs::set_permissions(&root, std::fs::Permissions::from_mode(0o777)).unwrap();
+    // The root folder and iceoryx2's own folders in it are root's, open to
+    // all, as an administrator sets up a shared root: a folder of the
+    // plant's user would be refused to root as a foreign root before root's
+    // monitor could learn whose plant it is.
+    for d in [root.clone(), root.join("nodes"), root.join("services")] {
+        std::fs::create_dir(&d).unwrap();
+        std::fs::set_permissions(&d, std::fs::Permissions::from_mode(0o777)).unwrap();
+    }
     let iox = dir.join("iceoryx2.toml");
+    let shm = common::ShmPrefix(format!("hk{}_", std::process::id()));
     std::fs::write(
         &iox,
         format!(
-            "[global]\nroot-path = \"{}/\"\nprefix = \"hk_\"\n",
-            root.display()
+            "[global]\nroot-path = \"{}/\"\nprefix = \"{}\"\n",
+            root.display(),
+            shm.0
         ),
     )
     .unwrap();

@@ -17,8 +17,20 @@ use qrm_bridge::flight_log::{record_bits, FlightLogReader};
 /// clients, two Zenoh sessions among them, on what may be a 2-core machine.
 static SERIAL: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    SERIAL.lock().unwrap_or_else(|e| e.into_inner())
+/// Held for a test: the file's lock, and the shared memory of both domains,
+/// removed when it ends (fields drop in order: the lock goes last).
+struct Serial {
+    _domains: [common::ShmPrefix; 2],
+    _lock: std::sync::MutexGuard<'static, ()>,
+}
+
+fn serial() -> Serial {
+    let lock = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let prefix = |side: &str| common::ShmPrefix(format!("t{}{side}_", std::process::id()));
+    Serial {
+        _domains: [prefix("a"), prefix("b")],
+        _lock: lock,
+    }
 }
 
 /// The hang guard of anything that crosses the link: a round trip takes
@@ -416,9 +428,9 @@ fn bad_link_flags_are_refused_naming_the_flag() {
     assert_eq!(o.status.code(), Some(2));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("--connect nonsense"), "{err}");
-    // Zenoh's message, not its source file.
+    // Checked before Zenoh sees it: the form, and no source file of Zenoh's.
     assert!(
-        err.contains("Endpoints must be of the form") && !err.contains(".rs:"),
+        err.contains("the form is tcp/HOST:PORT") && !err.contains(".rs:"),
         "{err}"
     );
     let o = std::process::Command::new(common::QRM)

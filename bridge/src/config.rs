@@ -185,10 +185,11 @@ pub enum PlantConfigError {
 impl PlantConfig {
     /// Reads and validates a plant config.
     pub fn load(path: &Path) -> Result<PlantConfig, PlantConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| PlantConfigError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = qrm_plant::input_file::read_text(path, qrm_plant::input_file::MAX_TEXT_BYTES)
+            .map_err(|source| PlantConfigError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         let cfg: PlantConfig = toml::from_str(&text).map_err(|e| PlantConfigError::Parse {
             path: path.to_path_buf(),
             source: Box::new(e),

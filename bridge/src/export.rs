@@ -11,7 +11,6 @@ use qrm_plant::{RideMetrics, RideSummary, Sample};
 
 use crate::flight_log::{record_bits, FlightLogError, FlightLogReader, LogRecord, NONE_NS};
 use crate::records::{Hist, LatencyRecords};
-use crate::run_folder::temp_path;
 
 /// Columns of `commands.csv`.
 pub const COMMAND_COLUMNS: &str =
@@ -23,6 +22,20 @@ pub enum ExportError {
     /// The log is missing or not readable.
     #[error("ExportError::Log: {0}")]
     Log(#[from] FlightLogError),
+    /// The log holds fewer steps than an existing CSV of the folder:
+    /// rewriting it would lose rows.
+    #[error(
+        "ExportError::FewerRows: {} has {existing} rows and the log {log} steps; it is kept \
+         (with --force it is replaced by the log's {log})", path.display()
+    )]
+    FewerRows {
+        /// The CSV.
+        path: PathBuf,
+        /// Its rows now.
+        existing: u64,
+        /// The log's complete records.
+        log: u64,
+    },
     /// A file could not be written.
     #[error("ExportError::Io: {}: {source}", path.display())]
     Io {
@@ -51,9 +64,9 @@ fn write_via_temp(
         path: path.to_path_buf(),
         source,
     };
-    let tmp = temp_path(path);
+    let (tmp, file) = crate::run_folder::create_temp(path).map_err(err)?;
     let result = (|| {
-        let mut w = BufWriter::with_capacity(1 << 20, File::create(&tmp)?);
+        let mut w = BufWriter::with_capacity(1 << 20, file);
         f(&mut w)?;
         w.into_inner().map_err(|e| e.into_error())?.sync_data()?;
         std::fs::rename(&tmp, path)
@@ -251,10 +264,25 @@ fn clear_stale_lock(dir: &Path) {
     }
 }
 
-/// `qrm export RUN_DIR`: the CSVs, `.hgrm` files and `latency.hlog` of a run folder from its log.
-pub fn export_run(dir: &Path) -> Result<ExportReport, ExportError> {
+/// `qrm export RUN_DIR`: the CSVs, `.hgrm` files and `latency.hlog` of a
+/// run folder from its log. A CSV with more rows than the log has steps is
+/// kept unless `force`.
+pub fn export_run(dir: &Path, force: bool) -> Result<ExportReport, ExportError> {
     clear_stale_lock(dir);
     let log = FlightLogReader::open(&dir.join(crate::flight_log::FILE_NAME))?;
+    if !force {
+        for name in ["trajectory.csv", "commands.csv"] {
+            let path = dir.join(name);
+            let existing = crate::run_folder::csv_rows(&path);
+            if existing > log.len() {
+                return Err(ExportError::FewerRows {
+                    path,
+                    existing,
+                    log: log.len(),
+                });
+            }
+        }
+    }
     let metrics = folder_metrics(dir, log.header().dt_ns);
     let exported = export_csvs(&log, dir, metrics)?;
     let records = rebuild_histograms(&log);

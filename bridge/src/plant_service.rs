@@ -91,6 +91,24 @@ pub enum PlantError {
         holder: String,
     },
     /// The run folder could not be written.
+    /// The run's steps are in its flight log, but the files made from it
+    /// after the run (CSVs, histograms, summary) could not all be written.
+    #[error(
+        "PlantError::AfterRun: the run ({end}) and its {steps} steps are intact in {}; the files \
+         made from them after the run could not all be written ({source}); make room, then \
+         `qrm export {}` makes them from the log",
+        dir.join(flight_log::FILE_NAME).display(), dir.display()
+    )]
+    AfterRun {
+        /// The run folder.
+        dir: PathBuf,
+        /// Steps in the log.
+        steps: u64,
+        /// Why the run ended.
+        end: EndReason,
+        /// What failed.
+        source: Box<PlantError>,
+    },
     #[error("PlantError::Record: {}: {source}", dir.display())]
     Record {
         /// The folder.
@@ -386,13 +404,15 @@ fn lock_folder(dir: &Path) -> Result<std::fs::File, PlantError> {
         dir: dir.to_path_buf(),
         source,
     };
-    let mut f = std::fs::OpenOptions::new()
-        .read(true)
-        .write(true)
-        .create(true)
-        .truncate(false)
-        .open(&path)
-        .map_err(io)?;
+    let mut f = crate::run_folder::open_no_follow(
+        &path,
+        std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false),
+    )
+    .map_err(io)?;
     // SAFETY: an open descriptor.
     if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         let mut holder = String::new();
@@ -429,7 +449,11 @@ impl RunFolder {
         };
         let created = !dir.exists();
         if !created && !opts.overwrite {
-            if let Some(f) = RUN_FILES.iter().find(|f| dir.join(f).exists()) {
+            // A dangling link counts: it is something the run would replace.
+            if let Some(f) = RUN_FILES
+                .iter()
+                .find(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())
+            {
                 return Err(PlantError::RunExists {
                     dir,
                     file: f.to_string(),
@@ -587,30 +611,40 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     let (outcome, log) = lp.run(stop);
     // The loop is over: from here on nothing is in front of a deadline.
     let log_records = log.finish()?;
-    let reader = FlightLogReader::open(&folder.dir.join(flight_log::FILE_NAME))?;
-    let metrics = RideMetrics::new(
-        window_within(scenario.metrics_window_s, steps as f64 * scenario.dt_s()),
-        scenario.dt_s(),
-        opts.params.a,
-        &setup.equilibrium,
-    );
-    let exported = export_csvs(&reader, &folder.dir, Some(metrics))?;
-    crate::run_folder::write_interval_log(&folder.dir, &reader, started, HLOG_INTERVAL).map_err(
-        |source| PlantError::Record {
-            dir: folder.dir.clone(),
-            source,
-        },
-    )?;
-    let run = FinishedRun {
-        tuning: AppliedChange::all(&reader),
-        steps_planned: steps,
-        outcome,
-        rows: exported.rows,
-        ride: exported.ride,
-        log_records,
-        realtime_setup,
-    };
-    finish_folder(opts, &scenario, &folder.dir, run)
+    // The steps are safe in the log; what follows is made from it, and a
+    // failure here (a full disk) says so and how to make it again.
+    let end = outcome.end;
+    let made = (|| {
+        let reader = FlightLogReader::open(&folder.dir.join(flight_log::FILE_NAME))?;
+        let metrics = RideMetrics::new(
+            window_within(scenario.metrics_window_s, steps as f64 * scenario.dt_s()),
+            scenario.dt_s(),
+            opts.params.a,
+            &setup.equilibrium,
+        );
+        let exported = export_csvs(&reader, &folder.dir, Some(metrics))?;
+        crate::run_folder::write_interval_log(&folder.dir, &reader, started, HLOG_INTERVAL)
+            .map_err(|source| PlantError::Record {
+                dir: folder.dir.clone(),
+                source,
+            })?;
+        let run = FinishedRun {
+            tuning: AppliedChange::all(&reader),
+            steps_planned: steps,
+            outcome,
+            rows: exported.rows,
+            ride: exported.ride,
+            log_records,
+            realtime_setup,
+        };
+        finish_folder(opts, &scenario, &folder.dir, run)
+    })();
+    made.map_err(|source| PlantError::AfterRun {
+        dir: folder.dir.clone(),
+        steps: log_records,
+        end,
+        source: Box::new(source),
+    })
 }
 
 /// What the loop and the export left for the summary.

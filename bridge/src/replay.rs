@@ -96,7 +96,7 @@ fn format_err(path: &Path, line: usize, what: impl Into<String>) -> ReplayError 
 type FileLines = Lines<BufReader<std::fs::File>>;
 
 fn open_lines(path: &Path) -> Result<FileLines, ReplayError> {
-    Ok(BufReader::new(std::fs::File::open(path).map_err(io_err(path))?).lines())
+    Ok(BufReader::new(qrm_plant::input_file::open_regular(path).map_err(io_err(path))?).lines())
 }
 
 /// The rows of `commands.csv` as the loop's script.
@@ -207,7 +207,9 @@ impl StepSink for Comparer {
 fn load_inputs(dir: &Path, log: &FlightLogReader) -> Result<(Scenario, Params), ReplayError> {
     let run = &log.header().run;
     let scenario_path = dir.join("scenario.toml");
-    let text = std::fs::read_to_string(&scenario_path).map_err(io_err(&scenario_path))?;
+    let text =
+        qrm_plant::input_file::read_text(&scenario_path, qrm_plant::input_file::MAX_TEXT_BYTES)
+            .map_err(io_err(&scenario_path))?;
     let bad = |e: &dyn std::fmt::Display| format_err(&scenario_path, 1, e.to_string());
     let mut scenario = Scenario::from_toml_str(&text, dir).map_err(|e| bad(&e))?;
     if scenario.dt_ns != run.dt_ns {
@@ -241,22 +243,19 @@ struct FolderCheck {
 
 /// The folder check: both CSVs hold exactly the run's steps (`summary.json`,
 /// else the log's records), and with `digests` every file `summary.json`
-/// lists has its recorded length and SHA-256.
+/// lists has its recorded length and SHA-256. A `summary.json` that is not
+/// the plant's (not JSON, not an object, no `steps`) is an error; one whose
+/// digests cannot be checked is a problem that only `--ignore-digests`
+/// (`digests` false) passes.
 fn check_folder(
     dir: &Path,
     log: &FlightLogReader,
     digests: bool,
 ) -> Result<FolderCheck, ReplayError> {
     let summary_path = dir.join("summary.json");
-    let summary: Option<serde_json::Value> = match std::fs::read_to_string(&summary_path) {
-        Ok(t) => Some(
-            serde_json::from_str(&t)
-                .map_err(|e| format_err(&summary_path, e.line(), e.to_string()))?,
-        ),
-        Err(_) => None,
-    };
-    let (steps, from) = match summary.as_ref().and_then(|v| v["steps"].as_u64()) {
-        Some(s) => (s, "summary.json"),
+    let summary = read_summary(&summary_path)?;
+    let (steps, from) = match &summary {
+        Some(v) => (v.steps, "summary.json"),
         None => (log.len(), "steps.qlog"),
     };
     let mut problems = Vec::new();
@@ -272,22 +271,21 @@ fn check_folder(
             ));
         }
     }
-    let listed = summary
-        .as_ref()
-        .and_then(|v| v.get("files"))
-        .and_then(|f| f.as_object());
-    if let (true, Some(files)) = (digests, listed) {
-        for (name, want) in files {
-            let want: crate::run_folder::FileDigest = serde_json::from_value(want.clone())
-                .map_err(|e| format_err(&summary_path, 1, format!("files.{name}: {e}")))?;
-            match crate::run_folder::digest(&dir.join(name)) {
-                Ok(got) if got == want => {}
-                Ok(got) => problems.push(format!(
-                    "{name}: {} bytes, SHA-256 {}; summary.json recorded {} bytes, SHA-256 {}",
-                    got.bytes, got.sha256, want.bytes, want.sha256
-                )),
-                Err(e) => problems.push(format!("{name}: listed in summary.json, {e}")),
-            }
+    if digests {
+        match &summary {
+            Some(s) => problems.extend(digest_problems(dir, s.files.as_ref())),
+            // A killed plant, or one whose disk filled, wrote none; a
+            // folder may also have lost it: either way nothing vouches for
+            // the files.
+            None => problems.push(format!(
+                "summary.json is missing ({}): the digests cannot be checked \
+                 (--ignore-digests replays without them)",
+                if log.closed() {
+                    "its plant closed the log, so it wrote one unless its disk was full"
+                } else {
+                    "its plant was killed before writing one"
+                }
+            )),
         }
     }
     Ok(FolderCheck {
@@ -295,6 +293,100 @@ fn check_folder(
         trajectory_rows,
         problems,
     })
+}
+
+/// What the folder check reads of `summary.json`.
+struct SummaryFiles {
+    steps: u64,
+    /// `files`, if it is an object.
+    files: Option<serde_json::Map<String, serde_json::Value>>,
+}
+
+/// `summary.json`, if the folder has one; an error naming it if it is not
+/// a JSON object with the run's `steps`.
+fn read_summary(path: &Path) -> Result<Option<SummaryFiles>, ReplayError> {
+    let bytes = match qrm_plant::input_file::read_bytes(path, qrm_plant::input_file::MAX_TEXT_BYTES)
+    {
+        Ok(b) => b,
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(None),
+        Err(e) => return Err(io_err(path)(e)),
+    };
+    let text = std::str::from_utf8(&bytes)
+        .map_err(|e| format_err(path, 1, format!("not UTF-8 text ({e})")))?;
+    let v: serde_json::Value =
+        serde_json::from_str(text).map_err(|e| format_err(path, e.line(), e.to_string()))?;
+    let serde_json::Value::Object(mut o) = v else {
+        return Err(format_err(
+            path,
+            1,
+            "not a JSON object: not the plant's summary",
+        ));
+    };
+    let steps = o.get("steps").and_then(|s| s.as_u64()).ok_or_else(|| {
+        format_err(
+            path,
+            1,
+            "no `steps` (a whole number): not the plant's summary",
+        )
+    })?;
+    let files = match o.remove("files") {
+        Some(serde_json::Value::Object(f)) => Some(f),
+        _ => None,
+    };
+    Ok(Some(SummaryFiles { steps, files }))
+}
+
+/// Every file whose length or SHA-256 is not what `files` recorded, every
+/// digested file present but not listed, and a `files` that is missing.
+fn digest_problems(
+    dir: &Path,
+    files: Option<&serde_json::Map<String, serde_json::Value>>,
+) -> Vec<String> {
+    let Some(files) = files else {
+        return vec![
+            "summary.json has no `files` object: the digests cannot be checked \
+             (--ignore-digests replays without them)"
+                .into(),
+        ];
+    };
+    let mut problems = Vec::new();
+    for (name, want) in files {
+        let want: crate::run_folder::FileDigest = match serde_json::from_value(want.clone()) {
+            Ok(w) => w,
+            Err(e) => {
+                problems.push(format!("summary.json: files.{name}: {e}"));
+                continue;
+            }
+        };
+        match crate::run_folder::digest(&dir.join(name)) {
+            Ok(got) if got == want => {}
+            Ok(got) => problems.push(format!(
+                "{name}: {} bytes, SHA-256 {}; summary.json recorded {} bytes, SHA-256 {}",
+                got.bytes, got.sha256, want.bytes, want.sha256
+            )),
+            Err(e) => problems.push(format!("{name}: listed in summary.json, {e}")),
+        }
+    }
+    for name in crate::run_folder::DIGESTED {
+        if !files.contains_key(name) && std::fs::symlink_metadata(dir.join(name)).is_ok() {
+            problems.push(format!(
+                "{name}: in the folder, but summary.json records no digest of it"
+            ));
+        }
+    }
+    problems
+}
+
+/// What is not as the plant wrote it in the run folder `dir` of `log`:
+/// row counts, and with `digests` every file's length and SHA-256 against
+/// `summary.json` (an error if `summary.json` is not the plant's). Empty:
+/// the folder is the run's.
+pub fn folder_problems(
+    dir: &Path,
+    log: &FlightLogReader,
+    digests: bool,
+) -> Result<Vec<String>, ReplayError> {
+    check_folder(dir, log, digests).map(|c| c.problems)
 }
 
 /// Replays `dir` and compares, after checking the folder (`digests`: the

@@ -73,6 +73,62 @@ pub fn check_output(path: &Path, kind: OutputKind) -> Result<(), OutputPathError
     }
 }
 
+/// An output path that is one of a run folder's own files.
+#[derive(Debug, thiserror::Error)]
+#[error("OutputPathError::RunFile: {} is {}, a file of the run itself; nothing was written (give a path outside the run's files)", path.display(), file.display())]
+pub struct RunFileError {
+    /// The output path.
+    pub path: PathBuf,
+    /// The run's file it is.
+    pub file: PathBuf,
+}
+
+/// Refuses an output `out` that is one of the files in the run folder
+/// `dir` (its log, CSVs, summary, copies, histograms): writing it would
+/// replace the run's own input. The same file by any path counts (device
+/// and inode). Files named `*.mcap` are outputs, not the run's.
+pub fn check_not_a_run_file(dir: &Path, out: &Path) -> Result<(), RunFileError> {
+    use std::os::unix::fs::MetadataExt;
+    let Ok(o) = std::fs::metadata(out) else {
+        return Ok(());
+    };
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return Ok(());
+    };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.extension().is_some_and(|x| x == "mcap") {
+            continue;
+        }
+        if let Ok(m) = std::fs::metadata(&p) {
+            if m.dev() == o.dev() && m.ino() == o.ino() {
+                return Err(RunFileError {
+                    path: out.to_path_buf(),
+                    file: p,
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Rows of a CSV file with a header line (0 if it cannot be read).
+pub fn csv_rows(path: &Path) -> u64 {
+    use std::io::Read;
+    let Ok(mut f) = std::fs::File::open(path) else {
+        return 0;
+    };
+    let mut buf = vec![0u8; 1 << 16];
+    let mut lines = 0u64;
+    while let Ok(n) = f.read(&mut buf) {
+        if n == 0 {
+            break;
+        }
+        lines += buf[..n].iter().filter(|&&b| b == b'\n').count() as u64;
+    }
+    lines.saturating_sub(1)
+}
+
 /// A temporary name beside `path`, unique to this process.
 pub fn temp_path(path: &Path) -> PathBuf {
     let mut name = path.file_name().unwrap_or_default().to_os_string();
@@ -80,10 +136,46 @@ pub fn temp_path(path: &Path) -> PathBuf {
     path.with_file_name(name)
 }
 
+/// Opens `path` as `opts` say, never through a symbolic link at its end: a
+/// link planted where a run file goes would make the writer (often root)
+/// write, or create, wherever it points. A link is refused by name.
+pub fn open_no_follow(path: &Path, opts: &mut std::fs::OpenOptions) -> io::Result<std::fs::File> {
+    use std::os::unix::fs::OpenOptionsExt;
+    opts.custom_flags(libc::O_NOFOLLOW)
+        .open(path)
+        .map_err(|e| match e.raw_os_error() {
+            Some(libc::ELOOP) => io::Error::other(format!(
+                "{} is a symbolic link: refused, nothing is written through it (remove the link)",
+                path.display()
+            )),
+            _ => e,
+        })
+}
+
+/// Creates the temporary file of `path` ([`temp_path`]) as a new file of
+/// this process's: one left by a killed run is removed first, and a link
+/// or anything else planted under that name is never written through.
+pub fn create_temp(path: &Path) -> io::Result<(PathBuf, std::fs::File)> {
+    let t = temp_path(path);
+    let create = || open_no_follow(&t, std::fs::OpenOptions::new().write(true).create_new(true));
+    let file = match create() {
+        Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {
+            std::fs::remove_file(&t)?;
+            create()?
+        }
+        other => other?,
+    };
+    Ok((t, file))
+}
+
 /// Writes `bytes` to `path` through a temporary file and a rename.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> io::Result<()> {
-    let t = temp_path(path);
-    let r = std::fs::write(&t, bytes).and_then(|_| std::fs::rename(&t, path));
+    use std::io::Write;
+    let (t, mut f) = create_temp(path)?;
+    let r = f.write_all(bytes).and_then(|_| {
+        drop(f);
+        std::fs::rename(&t, path)
+    });
     if r.is_err() {
         let _ = std::fs::remove_file(&t);
     }
@@ -131,7 +223,7 @@ pub struct FileDigest {
 pub fn digest(path: &Path) -> io::Result<FileDigest> {
     use sha2::{Digest, Sha256};
     use std::io::Read;
-    let mut f = std::fs::File::open(path)?;
+    let mut f = qrm_plant::input_file::open_regular(path)?;
     let mut h = Sha256::new();
     let mut buf = vec![0u8; 1 << 20];
     let mut bytes = 0u64;
@@ -233,4 +325,35 @@ pub fn histogram_summaries(
         .named()
         .map(|(n, h)| (n, SummaryJson::from(crate::records::summarize(h))))
         .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_file_written_atomically_never_goes_through_a_planted_link() {
+        let dir = std::env::temp_dir().join(format!("qrm-atomic-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let victim = dir.join("victim");
+        std::fs::write(&victim, b"precious").unwrap();
+        let out = dir.join("summary.json");
+        // The temporary name is predictable: a link planted there is removed, not followed.
+        std::os::unix::fs::symlink(&victim, temp_path(&out)).unwrap();
+        write_atomic(&out, b"{}").unwrap();
+        assert_eq!(std::fs::read(&out).unwrap(), b"{}");
+        assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
+        assert!(std::fs::symlink_metadata(temp_path(&out)).is_err());
+        // A link at the file itself is replaced by the rename, its target untouched.
+        std::fs::remove_file(&out).unwrap();
+        std::os::unix::fs::symlink(&victim, &out).unwrap();
+        write_atomic(&out, b"[]").unwrap();
+        assert!(!std::fs::symlink_metadata(&out)
+            .unwrap()
+            .file_type()
+            .is_symlink());
+        assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }

@@ -3,9 +3,17 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::error::{finite, non_negative, positive, FieldError};
+use crate::error::{in_range, positive, FieldError};
 use crate::params::Params;
 use crate::state::State;
+
+/// The largest skyhook gain a controller takes \[N s/m\]: far above any
+/// that the rover's actuator could follow, small enough that a sample's
+/// torque stays a number.
+pub const MAX_C_SKY_N_S_M: f64 = 1e6;
+
+/// The largest torque (a saturation, a constant) a controller takes \[N m\].
+pub const MAX_TORQUE_NM: f64 = 1e6;
 
 /// An active-torque law T_a = f(sample).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
@@ -45,13 +53,16 @@ impl Controller {
                 c_sky_n_s_m,
                 max_torque_nm,
             } => {
-                non_negative("c_sky_n_s_m", c_sky_n_s_m)?;
+                in_range("c_sky_n_s_m", c_sky_n_s_m, 0.0, MAX_C_SKY_N_S_M)?;
                 if let Some(m) = max_torque_nm {
                     positive("max_torque_nm", m)?;
+                    in_range("max_torque_nm", m, 0.0, MAX_TORQUE_NM)?;
                 }
                 Ok(())
             }
-            Controller::Constant { torque_nm } => finite("torque_nm", torque_nm).map(|_| ()),
+            Controller::Constant { torque_nm } => {
+                in_range("torque_nm", torque_nm, -MAX_TORQUE_NM, MAX_TORQUE_NM).map(|_| ())
+            }
         }
     }
 

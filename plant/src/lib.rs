@@ -15,6 +15,7 @@ pub mod delay;
 pub mod delay_margin;
 pub mod equilibrium;
 pub mod error;
+pub mod input_file;
 pub mod integrator;
 pub mod linearize;
 pub mod metrics;

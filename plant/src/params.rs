@@ -229,10 +229,12 @@ impl Params {
 
     /// Loads and validates `rover.toml`.
     pub fn load(path: &Path) -> Result<Params, LoadParamsError> {
-        let text = std::fs::read_to_string(path).map_err(|source| LoadParamsError {
-            path: path.to_path_buf(),
-            kind: ParamsError::Io(source),
-        })?;
+        let text = crate::input_file::read_text(path, crate::input_file::MAX_TEXT_BYTES).map_err(
+            |source| LoadParamsError {
+                path: path.to_path_buf(),
+                kind: ParamsError::Io(source),
+            },
+        )?;
         Params::from_toml_str(&text).map_err(|kind| LoadParamsError {
             path: path.to_path_buf(),
             kind,

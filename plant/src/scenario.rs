@@ -315,7 +315,8 @@ impl Scenario {
             path: path.to_path_buf(),
             kind,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| wrap(ScenarioError::Io(e)))?;
+        let text = crate::input_file::read_text(path, crate::input_file::MAX_TEXT_BYTES)
+            .map_err(|e| wrap(ScenarioError::Io(e)))?;
         let base = path.parent().unwrap_or(Path::new("."));
         Scenario::from_toml_str(&text, base).map_err(wrap)
     }
@@ -341,6 +342,7 @@ impl Scenario {
             .validate()
             .map_err(|e| e.within("controller"))?;
         let road = build_road(&mut file.road, base_dir, file.duration_s)?;
+        below_nyquist(&file.road, dt_ns)?;
         let initial_state = match (file.initial, file.initial_state) {
             (InitialKind::State, Some(s)) => {
                 // Bounds of a rover that is still a rover: the arm within
@@ -460,6 +462,36 @@ impl Scenario {
             )),
         }
     }
+}
+
+/// A sine sweep is sampled once a step: a frequency at or above half the
+/// step rate would alias into another one, a road nobody asked for.
+fn below_nyquist(spec: &RoadSpec, dt_ns: u64) -> Result<(), ScenarioError> {
+    let RoadSpec::SineSweep {
+        f_start_hz,
+        f_end_hz,
+        ..
+    } = spec
+    else {
+        return Ok(());
+    };
+    let nyquist_hz = 0.5e9 / dt_ns as f64;
+    for (field, f) in [("f_start_hz", *f_start_hz), ("f_end_hz", *f_end_hz)] {
+        if f >= nyquist_hz {
+            return Err(ScenarioError::Invalid(
+                FieldError::new(
+                    field,
+                    f,
+                    format!(
+                        "below the step's Nyquist frequency 1/(2 dt_s) = {} Hz",
+                        crate::error::show_number(nyquist_hz)
+                    ),
+                )
+                .within("road"),
+            ));
+        }
+    }
+    Ok(())
 }
 
 fn build_road(
@@ -597,6 +629,30 @@ start_m = 1.0
         assert_eq!(s.dt_s(), 0.001);
         assert_eq!(s.controller, Controller::Passive {});
         assert_eq!(s.metrics_window_s, (0.0, 3.0));
+    }
+
+    #[test]
+    fn a_sweep_at_or_above_the_nyquist_frequency_is_refused() {
+        let sweep = |f_end: &str, dt: &str| {
+            format!(
+                "duration_s = 2.0\ndt_s = {dt}\n[road]\nkind = \"sine_sweep\"\namplitude_m = 0.01\n\
+                 f_start_hz = 1.0\nf_end_hz = {f_end}\n"
+            )
+        };
+        assert!(parse(&sweep("499.0", "0.001")).is_ok());
+        let e = parse(&sweep("500.0", "0.001")).unwrap_err().to_string();
+        assert!(
+            e.contains("road.f_end_hz") && e.contains("Nyquist frequency 1/(2 dt_s) = 500 Hz"),
+            "{e}"
+        );
+        let e = parse(&sweep("1e9", "0.001")).unwrap_err().to_string();
+        assert!(
+            e.contains("road.f_end_hz") && !e.contains("unstable"),
+            "{e}"
+        );
+        // The same sweep at a finer step is fine, and one made coarser is refused.
+        let fine = parse(&sweep("2000.0", "0.0001")).unwrap();
+        assert!(fine.with_dt(0.001).is_err());
     }
 
     #[test]

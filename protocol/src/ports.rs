@@ -132,6 +132,20 @@ pub enum ServiceError {
         /// This process's effective user.
         my_uid: u32,
     },
+    /// iceoryx2's root folder (or one of its folders) belongs to another
+    /// user than this process's and root: that user could delete or plant
+    /// the files every service lives by.
+    #[error("ServiceError::ForeignRoot: {} belongs to uid {owner} (mode {mode:o}), not to this process's uid {my_uid} nor to root: that user could remove or plant iceoryx2's files under it; remove it (it is made again), or give this process its own iceoryx2 root with --iox-config FILE ([global] root-path)", path.display())]
+    ForeignRoot {
+        /// The folder.
+        path: PathBuf,
+        /// Its owner.
+        owner: u32,
+        /// Its permission bits.
+        mode: u32,
+        /// This process's effective user.
+        my_uid: u32,
+    },
     /// An iceoryx2 call failed.
     #[error("ServiceError::Iceoryx: {what}: {detail}")]
     Iceoryx {
@@ -260,6 +274,110 @@ pub fn permission_problem(config: &Config) -> Option<String> {
     None
 }
 
+/// Refuses iceoryx2's root folder, or its `nodes` or `services` folder,
+/// where another user than this process's (and root) owns it.
+pub fn check_root_owner(config: &Config) -> Result<(), ServiceError> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    let root = iox_root(config);
+    for path in [root.clone(), root.join("nodes"), root.join("services")] {
+        // Not followed: a link is judged by its own owner.
+        let Ok(meta) = std::fs::symlink_metadata(&path) else {
+            continue;
+        };
+        if meta.uid() != me && meta.uid() != 0 {
+            return Err(ServiceError::ForeignRoot {
+                path,
+                owner: meta.uid(),
+                mode: meta.mode() & 0o7777,
+                my_uid: me,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// The longest an iceoryx2 set-up (a node, an instance's services) may
+/// take: it is milliseconds, and one that hangs (a management file of
+/// iceoryx2's truncated by another user, read in a loop) would otherwise
+/// hold the process silently for ever.
+pub const SETUP_LIMIT: std::time::Duration = std::time::Duration::from_secs(15);
+
+/// iceoryx2's files of this process's configuration that another process
+/// may have broken: in `/dev/shm` under its prefix, empty, not this user's,
+/// or writable by every user (iceoryx2 0.10 makes its node management file
+/// so), with their size, owner and mode.
+pub fn suspect_files(config: &Config) -> Vec<String> {
+    use std::os::unix::fs::MetadataExt;
+    // SAFETY: geteuid cannot fail.
+    let me = unsafe { libc::geteuid() };
+    let prefix = config.global.prefix.to_string();
+    let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+        return Vec::new();
+    };
+    let mut out: Vec<String> = entries
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(&prefix))
+        .filter_map(|e| {
+            let m = std::fs::symlink_metadata(e.path()).ok()?;
+            let open_to_all = m.mode() & 0o002 != 0;
+            (m.len() == 0 || m.uid() != me || !m.is_file() || open_to_all).then(|| {
+                format!(
+                    "{} ({} bytes, uid {}, mode {:o})",
+                    e.path().display(),
+                    m.len(),
+                    m.uid(),
+                    m.mode() & 0o7777
+                )
+            })
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+/// Runs the iceoryx2 set-up `what`; past [`SETUP_LIMIT`] the process says
+/// which files may be broken and exits with status 2 (the call cannot be
+/// cancelled, and a process that waits on it forever tells nobody).
+fn guarded<T>(what: &str, setup: impl FnOnce() -> T) -> T {
+    let (done, finished) = std::sync::mpsc::channel::<()>();
+    let what = what.to_string();
+    let watch = std::thread::Builder::new()
+        .name("qrm-iox-setup".into())
+        .spawn(move || {
+            if let Err(std::sync::mpsc::RecvTimeoutError::Timeout) =
+                finished.recv_timeout(SETUP_LIMIT)
+            {
+                let config = iox_config();
+                let suspects = suspect_files(config);
+                eprintln!(
+                    "ServiceError::Stalled: {what} has not finished in {} s: one of iceoryx2's \
+                     files is likely broken (truncated or changed by another process): {}; \
+                     with no iceoryx2 process of this setup running, remove them, or give this \
+                     one its own iceoryx2 root with --iox-config FILE",
+                    SETUP_LIMIT.as_secs(),
+                    if suspects.is_empty() {
+                        format!(
+                            "none under /dev/shm/{}* is empty or another user's; look under {}",
+                            config.global.prefix,
+                            iox_root(config).display()
+                        )
+                    } else {
+                        suspects.join(", ")
+                    }
+                );
+                std::process::exit(2);
+            }
+        });
+    let v = setup();
+    drop(done);
+    if let Ok(w) = watch {
+        let _ = w.join();
+    }
+    v
+}
+
 /// The names of one instance's services.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct ServiceNames {
@@ -315,13 +433,28 @@ pub fn quiet_iceoryx_logs() {
 /// A node for this process; signals are left to the caller.
 pub fn node(name: &str) -> Result<Node<ipc::Service>, ServiceError> {
     quiet_iceoryx_logs();
+    check_root_owner(iox_config())?;
     let node_name: NodeName = name.try_into().map_err(iox(format!("node name {name}")))?;
-    NodeBuilder::new()
-        .name(&node_name)
-        .config(iox_config())
-        .signal_handling_mode(SignalHandlingMode::Disabled)
-        .create::<ipc::Service>()
-        .map_err(iox("create node"))
+    guarded(&format!("creating the iceoryx2 node {name}"), || {
+        NodeBuilder::new()
+            .name(&node_name)
+            .config(iox_config())
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<ipc::Service>()
+    })
+    .map_err(|e| {
+        let suspects = suspect_files(iox_config());
+        let mut err = iox("create node")(e);
+        if let ServiceError::Iceoryx { detail, .. } = &mut err {
+            if !suspects.is_empty() {
+                detail.push_str(&format!(
+                    "; iceoryx2 files that may be broken: {}",
+                    suspects.join(", ")
+                ));
+            }
+        }
+        err
+    })
 }
 
 /// The plant's side of an instance: it creates every service.
@@ -550,6 +683,17 @@ impl PlantPorts {
     pub fn create(instance: &str) -> Result<PlantPorts, ServiceError> {
         let names = ServiceNames::new(instance)?;
         let node = node(&format!("qrm-plant-{instance}"))?;
+        guarded(
+            &format!("creating the services of instance {instance}"),
+            || Self::create_on(node, names, instance),
+        )
+    }
+
+    fn create_on(
+        node: Node<ipc::Service>,
+        names: ServiceNames,
+        instance: &str,
+    ) -> Result<PlantPorts, ServiceError> {
         // Open or create: the services of a killed plant live on while a
         // client still has them open, and the new plant takes them over, so
         // waiting clients resume without reconnecting. A live plant is
@@ -850,6 +994,17 @@ impl Opened {
     fn services(instance: &str, node_name: &str) -> Result<Opened, ServiceError> {
         let names = ServiceNames::new(instance)?;
         let node = node(node_name)?;
+        guarded(
+            &format!("opening the services of instance {instance}"),
+            || Self::services_on(node, names, instance),
+        )
+    }
+
+    fn services_on(
+        node: Node<ipc::Service>,
+        names: ServiceNames,
+        instance: &str,
+    ) -> Result<Opened, ServiceError> {
         // The plant creates its services one after another: any of them
         // missing means "no plant (yet)", which the caller may retry.
         let no_plant = || ServiceError::NoPlant(instance.to_string());

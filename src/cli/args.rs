@@ -359,6 +359,11 @@ pub struct ExportArgs {
     /// and tuning attached) for Foxglove, Lichtblick or PlotJuggler.
     #[arg(long, value_name = "FILE.mcap")]
     pub mcap: Option<PathBuf>,
+    /// Replace trajectory.csv and commands.csv even where they hold more
+    /// rows than the log has steps (without it they are kept, and the
+    /// export stops saying so).
+    #[arg(long)]
+    pub force: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,
@@ -606,13 +611,10 @@ pub enum EstopService {
 /// `qrm demo`.
 #[derive(Debug, Args)]
 pub struct DemoArgs {
-    /// Scenario the plant and the rig play.
-    #[arg(
-        long,
-        value_name = "FILE",
-        default_value = "config/scenarios/demo.toml"
-    )]
-    pub scenario: PathBuf,
+    /// Scenario the plant and the rig play (default: the demo's own, built
+    /// into qrm: config/scenarios/demo.toml, so the demo runs from any folder).
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
     /// Run length [s].
     #[arg(long, default_value_t = 5.0)]
     pub duration_s: f64,
@@ -790,6 +792,11 @@ pub struct ReportArgs {
     /// Folder for report.json, report.png and the two resimulations (default RUN_DIR/report).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
+    /// Report on a folder whose files' SHA-256 are not the ones its
+    /// summary.json recorded (or cannot be checked); without it such a
+    /// folder is refused, as by `qrm replay`.
+    #[arg(long)]
+    pub ignore_digests: bool,
     /// Print the report as JSON.
     #[arg(long)]
     pub json: bool,

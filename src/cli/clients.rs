@@ -111,18 +111,45 @@ pub fn estop(a: &EstopArgs) -> Result<i32> {
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-estop-{}", std::process::id());
     let mut client = PlantClient::connect(&a.instance, &node, SampleWait::Poll, timeout)?;
-    match a.service {
-        EstopService::Road => client.enable_road()?,
-        EstopService::Damper => client.enable_damper()?,
-    }
+    // The e-stop gets through whenever a way is open: the service asked
+    // for, else the other one (a process may hold every publisher a
+    // service allows), and says which it took.
+    let other = match a.service {
+        EstopService::Road => EstopService::Damper,
+        EstopService::Damper => EstopService::Road,
+    };
+    let name = |s: EstopService| match s {
+        EstopService::Road => "road",
+        EstopService::Damper => "damper",
+    };
+    let mut enable = |s: EstopService| match s {
+        EstopService::Road => client.enable_road(),
+        EstopService::Damper => client.enable_damper(),
+    };
+    let service = match enable(a.service) {
+        Ok(()) => name(a.service),
+        Err(first) => {
+            eprintln!(
+                "qrm estop: qrm/{}/cmd/{} is closed to this process ({first}); sending on cmd/{} \
+                 instead",
+                a.instance,
+                name(a.service),
+                name(other)
+            );
+            enable(other).map_err(|second| {
+                anyhow::anyhow!(
+                    "qrm estop: no way to the plant is open: cmd/{}: {first}; cmd/{}: {second}",
+                    name(a.service),
+                    name(other)
+                )
+            })?;
+            name(other)
+        }
+    };
     // A request is obeyed from any publisher: this one owns nothing.
     client.ignore_ownership();
     let s = client.next_sample(timeout)?;
     client.send_estop(&s)?;
-    let service = match a.service {
-        EstopService::Road => "road",
-        EstopService::Damper => "damper",
-    };
     eprintln!(
         "qrm estop: e-stop requested on qrm/{}/cmd/{service} at sample {}",
         a.instance, s.step

@@ -25,22 +25,99 @@ use super::channels::{
     latency_message, latency_schema, messages, schema, Row, LATENCY_TOPIC, STEP_TOPICS,
 };
 
+/// Lines of one kind said on standard error in one window; the rest are
+/// counted and said as one line when the window is over: a viewer that
+/// subscribes to a channel 10 000 times, or 300 that connect and vanish,
+/// cannot flood the monitor's log.
+const LINES_PER_WINDOW: u32 = 20;
+
+/// The window of [`LINES_PER_WINDOW`].
+const LINE_WINDOW: Duration = Duration::from_secs(10);
+
+/// A rate-limited kind of line on standard error.
+struct Said {
+    kind: &'static str,
+    window: std::sync::Mutex<Window>,
+}
+
+/// One window of a [`Said`]: when it began, lines shown and not shown.
+struct Window {
+    start: Option<std::time::Instant>,
+    shown: u32,
+    hidden: u64,
+}
+
+impl Said {
+    const fn new(kind: &'static str) -> Said {
+        Said {
+            kind,
+            window: std::sync::Mutex::new(Window {
+                start: None,
+                shown: 0,
+                hidden: 0,
+            }),
+        }
+    }
+
+    fn say(&self, line: impl FnOnce() -> String) {
+        let mut w = self.window.lock().unwrap_or_else(|e| e.into_inner());
+        let (hidden_before, show) = w.admit(std::time::Instant::now());
+        if let Some(n) = hidden_before {
+            eprintln!(
+                "qrm monitor: {n} more {} lines in the last {} s, not shown",
+                self.kind,
+                LINE_WINDOW.as_secs()
+            );
+        }
+        if show {
+            eprintln!("qrm monitor: {}", line());
+        }
+    }
+}
+
+impl Window {
+    /// One more line at `now`: the lines the window that ended hid (to say
+    /// once), and whether this one is shown.
+    fn admit(&mut self, now: std::time::Instant) -> (Option<u64>, bool) {
+        let mut hidden_before = None;
+        if self
+            .start
+            .is_none_or(|t| now.duration_since(t) >= LINE_WINDOW)
+        {
+            hidden_before = (self.hidden > 0).then_some(self.hidden);
+            *self = Window {
+                start: Some(now),
+                shown: 0,
+                hidden: 0,
+            };
+        }
+        if self.shown < LINES_PER_WINDOW {
+            self.shown += 1;
+            (hidden_before, true)
+        } else {
+            self.hidden += 1;
+            (hidden_before, false)
+        }
+    }
+}
+
+static CONNECTIONS: Said = Said::new("viewer connection");
+static SUBSCRIPTIONS: Said = Said::new("subscription");
+static PARAMETERS: Said = Said::new("state_hz");
+static SDK: Said = Said::new("foxglove server");
+
 /// Says on standard error what the viewers do.
 struct Viewers;
 
 impl ServerListener for Viewers {
     fn on_client_connect(&self) {
-        eprintln!("qrm monitor: a viewer connected");
+        CONNECTIONS.say(|| "a viewer connected".into());
     }
     fn on_client_disconnect(&self) {
-        eprintln!("qrm monitor: a viewer disconnected");
+        CONNECTIONS.say(|| "a viewer disconnected".into());
     }
     fn on_subscribe(&self, client: Client, channel: ChannelView) {
-        eprintln!(
-            "qrm monitor: viewer {} subscribed to {}",
-            client.id(),
-            channel.topic()
-        );
+        SUBSCRIPTIONS.say(|| format!("viewer {} subscribed to {}", client.id(), channel.topic()));
     }
 }
 
@@ -76,7 +153,7 @@ impl foxglove::remote_common::ParameterHandler for StateRate {
     }
     fn set(
         &self,
-        _client: foxglove::remote_common::AnyClient,
+        client: foxglove::remote_common::AnyClient,
         parameters: Vec<foxglove::remote_common::Parameter>,
         _request_id: Option<String>,
         responder: foxglove::remote_common::SetParametersResponder,
@@ -90,12 +167,16 @@ impl foxglove::remote_common::ParameterHandler for StateRate {
             };
             if state_hz_allowed(v) {
                 self.0.store(v.to_bits(), Ordering::Relaxed);
-                eprintln!("qrm monitor: a viewer set state_hz = {v}");
+                PARAMETERS.say(|| format!("a viewer set state_hz = {v}"));
             } else {
-                eprintln!(
-                    "qrm monitor: a viewer asked for state_hz = {:?}: refused (must be in [0.01, 10000] Hz)",
-                    p.value
+                let why = format!(
+                    "state_hz = {:?} refused: must be in [0.01, 10000] Hz; it stays {}",
+                    p.value,
+                    self.now()
                 );
+                // The viewer is told too (a status message), not only the log.
+                client.send_warning(format!("qrm monitor: {why}"));
+                PARAMETERS.say(|| format!("a viewer asked for {why}"));
             }
         }
         responder.respond(vec![self.param()]);
@@ -112,7 +193,7 @@ impl log::Log for StderrLog {
     }
     fn log(&self, r: &log::Record) {
         if self.enabled(r.metadata()) {
-            eprintln!("qrm monitor: foxglove server: {}", r.args());
+            SDK.say(|| format!("foxglove server: {}", r.args()));
         }
     }
     fn flush(&self) {}
@@ -148,6 +229,19 @@ pub fn serve(a: &MonitorArgs, addr: &str) -> Result<()> {
         bail!(
             "--state-hz = {} is not allowed: must be in [0.01, 10000] Hz",
             show_number(a.state_hz)
+        );
+    }
+    if !addr.ip().is_loopback() {
+        eprintln!(
+            "qrm monitor: warning: serving on {}{}: any host that reaches this machine can watch \
+             the plant (the Foxglove protocol has no authentication); 127.0.0.1 keeps it to this \
+             machine",
+            addr.ip(),
+            if addr.ip().is_unspecified() {
+                " (every interface)"
+            } else {
+                ""
+            }
         );
     }
     let _ = log::set_logger(&LOGGER).map(|_| log::set_max_level(log::LevelFilter::Warn));
@@ -319,4 +413,28 @@ pub fn viewer(a: &super::args::BenchViewerArgs) -> Result<()> {
     }
     println!("{}", serde_json::to_string(&counts)?);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_flood_of_lines_is_cut_to_a_few_and_a_count() {
+        let mut w = Window {
+            start: None,
+            shown: 0,
+            hidden: 0,
+        };
+        let t0 = std::time::Instant::now();
+        let shown = (0..10_000).filter(|_| w.admit(t0).1).count();
+        assert_eq!(shown, LINES_PER_WINDOW as usize);
+        // The next window says what the last one hid, once, and shows again.
+        let later = t0 + LINE_WINDOW;
+        assert_eq!(
+            w.admit(later),
+            (Some(10_000 - LINES_PER_WINDOW as u64), true)
+        );
+        assert_eq!(w.admit(later), (None, true));
+    }
 }

@@ -11,7 +11,8 @@ use anyhow::{Context, Result};
 use qrm_bridge::export::record_step;
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
 use qrm_bridge::records::LatencyRecords;
-use qrm_bridge::run_folder::{check_output, temp_path, OutputKind};
+use qrm_bridge::run_folder::{check_not_a_run_file, check_output, create_temp, OutputKind};
+use qrm_plant::input_file::{read_bytes, MAX_TEXT_BYTES};
 use serde::Serialize;
 
 use super::channels::{
@@ -37,9 +38,9 @@ const LATENCY_EVERY_NS: u64 = 100_000_000;
 pub fn export_mcap(dir: &Path, out: &Path) -> Result<McapReport> {
     let log = FlightLogReader::open(&dir.join(FILE_NAME)).context("cannot read the run's log")?;
     check_output(out, OutputKind::File).context("--mcap")?;
-    let tmp = temp_path(out);
-    let file =
-        std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+    check_not_a_run_file(dir, out).context("--mcap")?;
+    let (tmp, file) =
+        create_temp(out).with_context(|| format!("cannot write {}", out.display()))?;
     let written = write(&log, dir, BufWriter::new(file));
     match written {
         Ok(mut r) => {
@@ -140,8 +141,11 @@ fn write<W: std::io::Write + std::io::Seek>(
         ("rover.toml", "application/toml"),
         ("tuning.csv", "text/csv"),
     ] {
-        let Ok(data) = std::fs::read(dir.join(name)) else {
-            continue;
+        let path = dir.join(name);
+        let data = match read_bytes(&path, MAX_TEXT_BYTES) {
+            Ok(d) => d,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
+            Err(e) => return Err(e).with_context(|| format!("cannot attach {}", path.display())),
         };
         mc.attach(&mcap::Attachment {
             log_time: last.unwrap_or(0),

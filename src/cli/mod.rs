@@ -95,9 +95,8 @@ pub fn load_rover(arg: &RoverArg) -> Result<(Params, String)> {
 /// Writes `bytes` to `path` through a temporary file and a rename, so a
 /// reader never sees half a file.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
-    let tmp = output::temp_path(path);
-    std::fs::write(&tmp, bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-    std::fs::rename(&tmp, path).with_context(|| format!("cannot write {}", path.display()))
+    qrm_bridge::run_folder::write_atomic(path, bytes)
+        .with_context(|| format!("cannot write {}", path.display()))
 }
 
 fn export(a: &args::ExportArgs) -> Result<()> {
@@ -122,7 +121,7 @@ fn export(a: &args::ExportArgs) -> Result<()> {
         }
         return Ok(());
     }
-    let r = qrm_bridge::export::export_run(&a.dir).context("cannot export")?;
+    let r = qrm_bridge::export::export_run(&a.dir, a.force).context("cannot export")?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&r)?);
         return Ok(());

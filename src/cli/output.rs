@@ -1,15 +1,6 @@
 //! Printing tables and writing files.
 
-use std::path::{Path, PathBuf};
-
 use qrm_plant::RideSummary;
-
-/// `path` with `.tmp-<pid>` appended, in the same folder (so rename is atomic).
-pub fn temp_path(path: &Path) -> PathBuf {
-    let mut name = path.file_name().unwrap_or_default().to_os_string();
-    name.push(format!(".tmp-{}", std::process::id()));
-    path.with_file_name(name)
-}
 
 /// The header row of a percentile table: `first`, then count and p50 to max.
 pub fn percentile_header(first: &str) -> Vec<String> {

@@ -52,6 +52,19 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
     } else {
         qrm_bridge::out!("{}", summary_text(&report));
     }
+    let s = &report.summary;
+    let share = s.pace.overruns as f64 / s.steps.max(1) as f64;
+    if share > qrm_bridge::step_loop::OVERRUN_WARN_SHARE {
+        qrm_bridge::note!(
+            "qrm plant: warning: {} of {} steps ({:.1} %) overran their period and {} ticks were \
+             skipped: this machine did not keep {} Hz (summary.json: pace)",
+            s.pace.overruns,
+            s.steps,
+            100.0 * share,
+            s.pace.skipped_ticks,
+            s.rate_hz
+        );
+    }
     let fault = report.summary.end.is_fault();
     if fault {
         qrm_bridge::note!(

@@ -141,13 +141,26 @@ fn source(s: Source) -> &'static str {
 }
 
 pub fn run(a: &ReportArgs) -> Result<i32> {
-    let r = recorded(&a.run_dir)?;
+    let dir = &a.run_dir;
+    let log = FlightLogReader::open(&dir.join(FILE_NAME))
+        .with_context(|| format!("{} is no run folder", dir.display()))?;
+    let problems = qrm_bridge::replay::folder_problems(dir, &log, !a.ignore_digests)
+        .context("cannot check the run folder")?;
+    if !problems.is_empty() {
+        bail!(
+            "{} is not what the plant wrote (--ignore-digests reports on it anyway):\n  {}",
+            dir.display(),
+            problems.join("\n  ")
+        );
+    }
+    let r = recorded(dir)?;
     let out_dir = a.out.clone().unwrap_or_else(|| r.dir.join("report"));
     qrm_bridge::run_folder::check_output(&out_dir, qrm_bridge::run_folder::OutputKind::Folder)
         .context("--out")?;
-    std::fs::create_dir_all(&out_dir)?;
+    std::fs::create_dir_all(&out_dir)
+        .with_context(|| format!("--out: cannot create {}", out_dir.display()))?;
     let cmd = controller_cmd(a, &r)?;
-    let run_log = FlightLogReader::open(&r.dir.join(FILE_NAME))?;
+    let run_log = log;
     let measure = |log: &FlightLogReader| -> Result<LatencyPoint> {
         Ok(point_from_log(
             &r.params,

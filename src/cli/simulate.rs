@@ -17,8 +17,9 @@ use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
 use serde_json::json;
 
 use super::args::SimulateArgs;
-use super::output::{ride_table, temp_path};
+use super::output::ride_table;
 use super::plot::{self, Series};
+use qrm_bridge::run_folder::temp_path;
 
 /// Exit status 0, or 1 when the run stopped for an e-stop (a fault, as in `qrm plant`).
 pub fn run(a: &SimulateArgs) -> Result<i32> {

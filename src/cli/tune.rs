@@ -19,21 +19,43 @@ fn timeout(s: f64) -> Result<Duration> {
     Ok(Duration::from_secs_f64(s))
 }
 
-/// `NAME=VALUE` as a name and a number.
+/// A parameter name as the plant can be asked for it: not empty, and no
+/// longer than the request's field (a longer one would be cut to another).
+fn check_name<'a>(text: &str, name: &'a str) -> Result<&'a str> {
+    let name = name.trim();
+    if name.is_empty() {
+        bail!("`{text}`: no parameter name (`qrm get` lists them)");
+    }
+    if name.len() > qrm_bridge::params::NAME_BYTES {
+        bail!(
+            "`{name}` is {} bytes: a parameter name has at most {} (`qrm get` lists them)",
+            name.len(),
+            qrm_bridge::params::NAME_BYTES
+        );
+    }
+    Ok(name)
+}
+
+/// `NAME=VALUE` as a name and a number; anything else is refused here,
+/// before the plant is asked.
 fn parse_change(text: &str) -> Result<(&str, f64)> {
     let Some((name, value)) = text.split_once('=') else {
         bail!("`{text}`: a change is NAME=VALUE, e.g. c_s_nm_rad=12000");
     };
+    let name = check_name(text, name)?;
     let v: f64 = value
         .trim()
         .parse()
         .with_context(|| format!("`{text}`: the value `{value}` is not a number"))?;
-    Ok((name.trim(), v))
+    Ok((name, v))
 }
 
 fn show(v: f64) -> String {
     if v.is_nan() {
         "-".into()
+    } else if v == f64::MIN_POSITIVE {
+        // The least of a value that must be above 0.
+        "> 0".into()
     } else if v.is_infinite() {
         "off".into()
     } else {
@@ -112,7 +134,10 @@ pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
     } else {
         a.names
             .iter()
-            .map(|n| tuner.request(ParamRequest::get(n, 0)).map_err(Into::into))
+            .map(|n| {
+                let n = check_name(n, n)?;
+                tuner.request(ParamRequest::get(n, 0)).map_err(Into::into)
+            })
             .collect::<Result<_>>()?
     };
     let mut refused = 0;

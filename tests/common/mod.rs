@@ -504,3 +504,21 @@ pub fn as_realtime_run(run: &std::path::Path, to: &std::path::Path) {
     }
     assert_eq!(out.finish().unwrap(), log.len());
 }
+
+/// The shared-memory files of an iceoryx2 prefix of a test's own
+/// (`/dev/shm/<prefix>*`), removed when the test ends, well or not:
+/// iceoryx2 keeps some (its node management file) after its last process.
+pub struct ShmPrefix(pub String);
+
+impl Drop for ShmPrefix {
+    fn drop(&mut self) {
+        let Ok(entries) = std::fs::read_dir("/dev/shm") else {
+            return;
+        };
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(&self.0) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}

@@ -37,10 +37,11 @@ impl FlightLogReader {
             path: path.to_path_buf(),
             what,
         };
-        let file = std::fs::File::open(path).map_err(|source| FlightLogError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let file =
+            qrm_plant::input_file::open_regular(path).map_err(|source| FlightLogError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         // SAFETY: read-only; a writer still running only appends past the count we read.
         let map = unsafe { Mmap::map(&file) }.map_err(|source| FlightLogError::Io {
             path: path.to_path_buf(),
@@ -88,16 +89,80 @@ impl FlightLogReader {
                 "a change table of {changes} of {changes_capacity} at {changes_offset} does not fit before the records at {data_offset}"
             )));
         }
-        Ok(FlightLogReader {
+        let closed = match u64_at(&map, OFF_CLOSED) {
+            0 => false,
+            1 => true,
+            other => return Err(format(format!("a closed mark of {other} (0 or 1)"))),
+        };
+        // A closed log's records end at its count: the writer trims the
+        // file to them, and a slot it never wrote stays zero. A written slot
+        // past the count means the count was damaged, and reading by it
+        // would drop those steps.
+        if closed && committed < fit {
+            let at = data_offset + committed as usize * RECORD_BYTES;
+            if map[at..at + RECORD_BYTES].iter().any(|&b| b != 0) {
+                return Err(format(format!(
+                    "closed with {committed} records counted, but record {committed} is written                      ({fit} fit in the file): the count is damaged"
+                )));
+            }
+        }
+        let reader = FlightLogReader {
             changes_offset,
             changes,
             path: path.to_path_buf(),
-            closed: u64_at(&map, OFF_CLOSED) == 1,
+            closed,
             map,
             header,
             data_offset,
             records: committed,
-        })
+        };
+        reader.check_changes().map_err(format)?;
+        Ok(reader)
+    }
+
+    /// Every change in the table as the writer makes them: a known
+    /// source, numbered 1, 2, ... in order, at non-decreasing steps, with a
+    /// name and finite values (a NaN acting in a replay would be dropped or
+    /// blow the run up, never reproduce it).
+    fn check_changes(&self) -> Result<(), String> {
+        let mut step = 0;
+        for (i, c) in self.changes().iter().enumerate() {
+            let bad = |what: String| {
+                Err(format!(
+                    "live-tuning change {} of {}: {what}",
+                    i + 1,
+                    self.changes
+                ))
+            };
+            if c.name().is_empty() {
+                return bad("no name (or not UTF-8)".into());
+            }
+            if !c.value.is_finite() || !c.previous.is_finite() {
+                return bad(format!(
+                    "{} = {} (before: {}): not a finite value",
+                    c.name(),
+                    c.value,
+                    c.previous
+                ));
+            }
+            if c.source > 2 {
+                return bad(format!(
+                    "source {} (0 schedule, 1 request, 2 recorded)",
+                    c.source
+                ));
+            }
+            if c.seq as usize != i + 1 {
+                return bad(format!(
+                    "numbered {} (changes are numbered in order)",
+                    c.seq
+                ));
+            }
+            if c.step < step {
+                return bad(format!("at step {} after a change at step {step}", c.step));
+            }
+            step = c.step;
+        }
+        Ok(())
     }
 
     /// The file.

@@ -194,7 +194,7 @@ fn live_tuning_changes_are_kept_beside_the_records_even_when_the_writer_dies() {
                 1e4 + k as f64,
                 1e4,
                 1,
-                1,
+                if k == 20 { 1 } else { 2 },
             ));
         }
         log.push_with(|| record(k));
@@ -238,5 +238,110 @@ fn a_full_change_table_takes_no_more() {
     let r = FlightLogReader::open(&path).unwrap();
     assert_eq!(r.changes().len(), CHANGE_CAPACITY);
     assert_eq!(r.get(0), record(0));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A closed log of `n` records at `path`.
+fn closed_log(path: &std::path::Path, n: u64) {
+    let mut log = FlightLog::create(path, &LogHeader::new(identity(n)), n).unwrap();
+    for k in 0..n {
+        log.push_with(|| record(k));
+    }
+    log.finish().unwrap();
+}
+
+fn poke_u64(path: &std::path::Path, at: usize, v: u64) {
+    let mut b = std::fs::read(path).unwrap();
+    b[at..at + 8].copy_from_slice(&v.to_le_bytes());
+    std::fs::write(path, b).unwrap();
+}
+
+#[test]
+fn a_closed_log_whose_count_contradicts_its_records_is_refused() {
+    let dir = scratch("count");
+    let path = dir.join(FILE_NAME);
+    closed_log(&path, 40);
+    for (count, says) in [
+        (0, "closed with 0 records counted"),
+        (39, "record 39 is written"),
+    ] {
+        poke_u64(&path, OFF_COMMITTED, count);
+        let err = FlightLogReader::open(&path)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(err.contains(says) && err.contains("damaged"), "{err}");
+    }
+    poke_u64(&path, OFF_COMMITTED, 40);
+    poke_u64(&path, OFF_CLOSED, 7);
+    let err = FlightLogReader::open(&path)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains("closed mark of 7"), "{err}");
+    poke_u64(&path, OFF_CLOSED, 1);
+    assert_eq!(FlightLogReader::open(&path).unwrap().len(), 40);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_change_table_the_writer_could_not_have_written_is_refused() {
+    let dir = scratch("bad-changes");
+    let path = dir.join(FILE_NAME);
+    let bad = [
+        (
+            ChangeRecord::new(5, "c_s_nm_rad", f64::NAN, 1e4, 1, 1),
+            "not a finite value",
+        ),
+        (
+            ChangeRecord::new(5, "c_s_nm_rad", 1e4, f64::INFINITY, 1, 1),
+            "not a finite value",
+        ),
+        (ChangeRecord::new(5, "", 1e4, 1e4, 1, 1), "no name"),
+        (
+            ChangeRecord::new(5, "c_s_nm_rad", 1e4, 1e4, 9, 1),
+            "source 9",
+        ),
+        (
+            ChangeRecord::new(5, "c_s_nm_rad", 1e4, 1e4, 1, 4),
+            "numbered 4",
+        ),
+    ];
+    for (c, says) in bad {
+        let mut log = FlightLog::create(&path, &LogHeader::new(identity(10)), 10).unwrap();
+        log.note_change(&c);
+        log.push_with(|| record(0));
+        log.finish().unwrap();
+        let err = FlightLogReader::open(&path)
+            .err()
+            .expect("refused")
+            .to_string();
+        assert!(
+            err.contains("live-tuning change 1 of 1") && err.contains(says),
+            "{err}"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_log_is_never_written_through_a_symbolic_link() {
+    let dir = scratch("symlink");
+    let victim = dir.join("victim");
+    std::fs::write(&victim, b"precious").unwrap();
+    let path = dir.join(FILE_NAME);
+    std::os::unix::fs::symlink(&victim, &path).unwrap();
+    let err = FlightLog::create(&path, &LogHeader::new(identity(10)), 10)
+        .err()
+        .expect("refused")
+        .to_string();
+    assert!(err.contains("is a symbolic link"), "{err}");
+    assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
+    // A dangling link: its target is not created.
+    std::fs::remove_file(&path).unwrap();
+    let target = dir.join("made-by-the-link");
+    std::os::unix::fs::symlink(&target, &path).unwrap();
+    assert!(FlightLog::create(&path, &LogHeader::new(identity(10)), 10).is_err());
+    assert!(!target.exists());
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -156,13 +156,15 @@ impl FlightLog {
             },
             other => other,
         })?;
-        let file = OpenOptions::new()
-            .read(true)
-            .write(true)
-            .create(true)
-            .truncate(true)
-            .open(path)
-            .map_err(io)?;
+        let file = crate::run_folder::open_no_follow(
+            path,
+            OpenOptions::new()
+                .read(true)
+                .write(true)
+                .create(true)
+                .truncate(true),
+        )
+        .map_err(io)?;
         let undo = |e: FlightLogError| {
             let _ = std::fs::remove_file(path);
             e

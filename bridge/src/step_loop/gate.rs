@@ -183,6 +183,15 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             if self.overrun_steps.len() < MAX_OVERRUN_LOG {
                 self.overrun_steps.push(k);
             }
+            let overruns = pacer.counts().overruns;
+            if let Some((over, steps)) = self.overrun_watch.overran(k, overruns, wake.woke_ns) {
+                crate::note!(
+                    "qrm plant: warning: {over} of the last {steps} steps overran their period \
+                     ({:.0} Hz asked): this machine does not keep the rate (step {k}; \
+                     --overrun halt stops such a run)",
+                    1e9 / pacer.config().period_ns as f64
+                );
+            }
         }
         if let Some(consecutive) = halt {
             return Err(EndReason::Halted {

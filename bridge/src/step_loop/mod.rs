@@ -16,6 +16,7 @@
 
 mod end;
 mod gate;
+mod overrun_watch;
 mod owners;
 mod preroll;
 pub mod profile;
@@ -34,6 +35,7 @@ use serde::{Deserialize, Serialize};
 
 pub use end::{EndReason, SourceKind, TripCause};
 pub use gate::Gate;
+pub use overrun_watch::WARN_SHARE as OVERRUN_WARN_SHARE;
 pub use source::{
     Actuator, Applied, Damper, Input, Plate, PublishLog, Route, Script, ScriptRow, StepInputs,
     PUBLISH_RING,
@@ -246,6 +248,7 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     telemetry: Telemetry,
     counts: RunCounts,
     overrun_steps: Vec<u64>,
+    overrun_watch: overrun_watch::OverrunWatch,
     to_publish: Sample,
     /// The sample last published, as sent (lockstep sends it again while
     /// its answer is late).
@@ -336,6 +339,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             telemetry: Telemetry::new(cfg.stats_interval_ns, start_ns),
             counts: RunCounts::default(),
             overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
+            overrun_watch: overrun_watch::OverrunWatch::new(cfg.pacer.period_ns),
             to_publish,
             last_wire: SensorSample::default(),
             road_ready: None,

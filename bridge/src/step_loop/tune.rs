@@ -115,6 +115,9 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             watchdog: self.watchdog,
             road_internal: self.road.route == Route::Scenario,
             damper_internal: self.damper.route == Route::Scenario,
+            // The delays in force, as the samples carry them (a delay
+            // profile's resimulation changes them run by run).
+            damper_delay_steps: sensor_flags::delay_steps(self.delay_flags).1,
         }
     }
 
@@ -252,26 +255,24 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
                 let (next, previous) = settings
                     .with(t, req.value, looser)
                     .map_err(|r| (Some(t), r))?;
-                if matches!(t.knob, crate::tuning::Knob::Rover(_)) {
-                    crate::tuning::check_stability(
-                        &next.params,
-                        self.plant.integrator(),
-                        self.plant.dt_s(),
-                        self.plant.state(),
-                        &self.to_publish.inputs,
+                crate::tuning::check_change(
+                    t,
+                    &next,
+                    self.plant.integrator(),
+                    self.plant.dt_s(),
+                    (self.plant.state(), &self.to_publish.inputs),
+                )
+                .map_err(|detail| {
+                    (
+                        Some(t),
+                        Refusal::Unstable {
+                            name: t.name.to_string(),
+                            value: req.value,
+                            unit: t.unit,
+                            detail,
+                        },
                     )
-                    .map_err(|detail| {
-                        (
-                            Some(t),
-                            Refusal::Unstable {
-                                name: t.name.to_string(),
-                                value: req.value,
-                                unit: t.unit,
-                                detail,
-                            },
-                        )
-                    })?;
-                }
+                })?;
                 if applies_at >= self.steps {
                     return Err((
                         Some(t),
@@ -292,7 +293,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
                 self.tuning.pending = Some(Change {
                     step: applies_at,
                     tunable: t,
-                    value: req.value,
+                    value: crate::tuning::no_negative_zero(req.value),
                     previous,
                     source: ChangeSource::Request,
                 });

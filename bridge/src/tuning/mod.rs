@@ -11,6 +11,8 @@ mod schedule;
 mod settings;
 mod table;
 
-pub use schedule::{check_stability, Change, ChangeSource, Schedule, ScheduleError};
-pub use settings::{with_unit, Refusal, Settings};
+pub use schedule::{
+    check_change, check_closed_loop, check_stability, Change, ChangeSource, Schedule, ScheduleError,
+};
+pub use settings::{no_negative_zero, with_unit, Refusal, Settings};
 pub use table::{lookup, Knob, Tunable, TUNABLES};

@@ -132,6 +132,58 @@ pub fn check_stability(
     }
 }
 
+/// The internal controller's loop at the run's step: the rover linearized
+/// about its static equilibrium, discretized over one step and closed with
+/// the controller's gain through the run's damper delay (docs/model.md
+/// §14), must not grow. A saturated skyhook's torque is bounded whatever
+/// its gain, so only an unsaturated one is checked; an external
+/// controller's loop is not the plant's to judge.
+pub fn check_closed_loop(s: &Settings, dt_s: f64) -> Result<(), String> {
+    let unsaturated = matches!(
+        s.controller,
+        qrm_plant::Controller::Skyhook {
+            max_torque_nm: None,
+            ..
+        }
+    );
+    if !s.damper_internal || !unsaturated {
+        return Ok(());
+    }
+    let lp = qrm_plant::delay_margin::DelayedLoop::new(&s.params, &s.controller, dt_s, None)
+        .map_err(|e| format!("the closed loop cannot be linearized: {e}"))?;
+    let rho = lp.spectral_radius(s.damper_delay_steps);
+    if rho < 1.0 {
+        return Ok(());
+    }
+    Err(format!(
+        "the internal skyhook's closed loop at dt = {dt_s} s, its torque acting {} steps after \
+         its sample, would be unstable: one step amplifies it by {rho:.3e} (the linear loop's \
+         spectral radius, docs/model.md §14); a smaller gain, or a max_torque_nm, bounds it",
+        s.damper_delay_steps
+    ))
+}
+
+/// The stability checks a change of `t` needs: the integrator's about the
+/// rover's rest and the state now, and the internal controller's loop.
+pub fn check_change(
+    t: &Tunable,
+    next: &Settings,
+    integrator: IntegratorKind,
+    dt_s: f64,
+    (x, inputs): (&State, &Inputs),
+) -> Result<(), String> {
+    if matches!(t.knob, Knob::Rover(_)) {
+        check_stability(&next.params, integrator, dt_s, x, inputs)?;
+    }
+    if matches!(
+        t.knob,
+        Knob::Rover(_) | Knob::SkyhookGain | Knob::SkyhookMaxTorque
+    ) {
+        check_closed_loop(next, dt_s)?;
+    }
+    Ok(())
+}
+
 /// Changes in step order, taken as the loop reaches their steps.
 #[derive(Debug, Clone, Default)]
 pub struct Schedule {
@@ -164,21 +216,19 @@ impl Schedule {
             };
             let t = lookup(&e.name).map_err(refused)?;
             let (next, previous) = now.with(t, e.value, e.allow_looser).map_err(refused)?;
-            if matches!(t.knob, Knob::Rover(_)) {
-                check_stability(&next.params, integrator, dt_s, x0, inputs).map_err(|detail| {
-                    refused(Refusal::Unstable {
-                        name: t.name.to_string(),
-                        value: e.value,
-                        unit: t.unit,
-                        detail,
-                    })
-                })?;
-            }
+            check_change(t, &next, integrator, dt_s, (x0, inputs)).map_err(|detail| {
+                refused(Refusal::Unstable {
+                    name: t.name.to_string(),
+                    value: e.value,
+                    unit: t.unit,
+                    detail,
+                })
+            })?;
             now = next;
             changes.push(Change {
                 step: e.at_step,
                 tunable: t,
-                value: e.value,
+                value: super::settings::no_negative_zero(e.value),
                 previous,
                 source: ChangeSource::Schedule,
             });
@@ -282,6 +332,7 @@ mod tests {
             watchdog: Watchdog::default(),
             road_internal: true,
             damper_internal: true,
+            damper_delay_steps: 0,
         }
     }
 
@@ -354,5 +405,73 @@ mod tests {
             .unwrap();
         let e = build("[[tune]]\nat_s = 1.0\nm_c_kg = 100.0\n").unwrap_err();
         assert!(e.to_string().contains("Refusal::NotTunable"), "{e}");
+    }
+
+    fn skyhook(c_sky: f64, max: Option<f64>, delay: u32) -> Settings {
+        Settings {
+            controller: Controller::Skyhook {
+                c_sky_n_s_m: c_sky,
+                max_torque_nm: max,
+            },
+            damper_delay_steps: delay,
+            ..start()
+        }
+    }
+
+    #[test]
+    fn a_gain_that_would_blow_the_closed_loop_up_is_refused() {
+        let t = lookup("controller.c_sky_n_s_m").unwrap();
+        let (x, u) = (State::default(), Inputs::default());
+        let check = |s: &Settings| check_change(t, s, IntegratorKind::Rk4, 1e-3, (&x, &u));
+        // The demo's gain holds, at once and late.
+        assert_eq!(check(&skyhook(2000.0, None, 0)), Ok(()));
+        assert_eq!(check(&skyhook(2000.0, None, 3)), Ok(()));
+        // A gain the range allows but the loop does not.
+        let e = check(&skyhook(1e6, None, 0)).unwrap_err();
+        assert!(
+            e.contains("closed loop") && e.contains("would be unstable"),
+            "{e}"
+        );
+        // Saturated, the torque stays bounded whatever the gain.
+        assert_eq!(check(&skyhook(1e6, Some(400.0), 0)), Ok(()));
+        // A delay makes a gain that holds at once fail, as the delay margin says.
+        let margin = (0..=40u32).find(|&n| check(&skyhook(2e4, None, n)).is_err());
+        assert!(margin.is_some_and(|n| n > 0), "{margin:?}");
+        // An external controller's loop is not the plant's.
+        let external = Settings {
+            damper_internal: false,
+            ..skyhook(1e6, None, 0)
+        };
+        assert_eq!(check(&external), Ok(()));
+    }
+
+    #[test]
+    fn every_controller_gain_has_a_finite_range() {
+        let s = skyhook(2000.0, None, 0);
+        for (name, v) in [
+            ("controller.c_sky_n_s_m", 1e308),
+            ("controller.max_torque_nm", 1e300),
+        ] {
+            let e = s.with(lookup(name).unwrap(), v, false).unwrap_err();
+            assert!(
+                e.to_string().contains("Refusal::OutOfRange") && e.to_string().contains("1000000"),
+                "{name}: {e}"
+            );
+        }
+        let (x, u) = (State::default(), Inputs::default());
+        for tune in [
+            "[[tune]]\nat_s = 1.0\ncontroller.c_sky_n_s_m = 1e308\n",
+            "[[tune]]\nat_s = 1.0\ncontroller.c_sky_n_s_m = 1e6\n",
+        ] {
+            let e =
+                Schedule::from_entries(&entries(tune), &s, (IntegratorKind::Rk4, 1e-3), (&x, &u))
+                    .unwrap_err();
+            let want = if tune.contains("1e308") {
+                "OutOfRange"
+            } else {
+                "Unstable"
+            };
+            assert!(e.to_string().contains(want), "{e}");
+        }
     }
 }

@@ -33,6 +33,8 @@ pub struct Settings {
     pub road_internal: bool,
     /// The torque comes from the internal controller (its gains act).
     pub damper_internal: bool,
+    /// Steps between a sample and the internal controller's torque acting.
+    pub damper_delay_steps: u32,
 }
 
 /// Why a request was refused; nothing changed.
@@ -169,6 +171,11 @@ fn set_limit(l: &mut Option<Limit>, value: f64) {
     });
 }
 
+/// `v` with -0 made 0: a change to -0 is said and recorded as 0.
+pub fn no_negative_zero(v: f64) -> f64 {
+    v + 0.0
+}
+
 /// The road scale's range: off (0) to ten times the scenario's amplitude.
 const ROAD_SCALE: (f64, f64) = (0.0, 10.0);
 
@@ -188,6 +195,7 @@ impl Settings {
             watchdog: cfg.watchdog,
             road_internal: cfg.road == Source::Internal,
             damper_internal: cfg.damper == Source::Internal,
+            damper_delay_steps: cfg.delay.damper,
         }
     }
 
@@ -249,16 +257,21 @@ impl Settings {
         })
     }
 
-    /// The range `[min, max]` the config files allow for `t`.
+    /// The range `[min, max]` the config files allow for `t`; a value that
+    /// must be above 0 has the smallest positive number as its `min`.
     pub fn range(t: &Tunable) -> (f64, f64) {
         match t.knob {
             Knob::Rover(key) => Params::range_of(key).unwrap_or((f64::NAN, f64::NAN)),
-            Knob::SkyhookGain => (0.0, f64::INFINITY),
-            Knob::ConstantTorque => (f64::NEG_INFINITY, f64::INFINITY),
+            Knob::SkyhookGain => (0.0, qrm_plant::control::MAX_C_SKY_N_S_M),
+            Knob::SkyhookMaxTorque => (f64::MIN_POSITIVE, qrm_plant::control::MAX_TORQUE_NM),
+            Knob::ConstantTorque => (
+                -qrm_plant::control::MAX_TORQUE_NM,
+                qrm_plant::control::MAX_TORQUE_NM,
+            ),
             Knob::RoadScale => ROAD_SCALE,
             Knob::RoadTimeout | Knob::DamperTimeout => (0.001, 3.6e6),
             // Positive: above 0 (the refusal says so).
-            _ => (0.0, f64::INFINITY),
+            _ => (f64::MIN_POSITIVE, f64::INFINITY),
         }
     }
 
@@ -327,6 +340,7 @@ impl Settings {
                 value,
             });
         }
+        let value = no_negative_zero(value);
         if t.knob.is_limit() && !allow_looser && value > current {
             return Err(Refusal::LooserLimit {
                 name: t.name.to_string(),
@@ -363,6 +377,7 @@ mod tests {
             watchdog: Watchdog::default(),
             road_internal: true,
             damper_internal: true,
+            damper_delay_steps: 0,
         }
     }
 

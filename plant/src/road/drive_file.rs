@@ -107,10 +107,11 @@ const NAMES: [&str; 3] = ["t_s", "u_m", "u_dot_m_s"];
 impl DriveTrace {
     /// Reads a drive file.
     pub fn load(path: &Path) -> Result<DriveTrace, DriveFileError> {
-        let text = std::fs::read_to_string(path).map_err(|source| DriveFileError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+        let text = crate::input_file::read_text(path, crate::input_file::MAX_DRIVE_FILE_BYTES)
+            .map_err(|source| DriveFileError::Io {
+                path: path.to_path_buf(),
+                source,
+            })?;
         DriveTrace::parse(&text)
     }
 

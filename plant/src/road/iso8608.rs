@@ -192,10 +192,12 @@ pub enum PhasesError {
 
 /// Reads a JSON array of phases \[rad\].
 pub fn load_phases(path: &Path) -> Result<Vec<f64>, PhasesError> {
-    let text = std::fs::read_to_string(path).map_err(|source| PhasesError::Io {
-        path: path.to_path_buf(),
-        source,
-    })?;
+    let text = crate::input_file::read_text(path, crate::input_file::MAX_TEXT_BYTES).map_err(
+        |source| PhasesError::Io {
+            path: path.to_path_buf(),
+            source,
+        },
+    )?;
     let phases: Vec<f64> = serde_json::from_str(&text).map_err(|source| PhasesError::Parse {
         path: path.to_path_buf(),
         source,

@@ -33,6 +33,8 @@
 //! discovery takes milliseconds, during which nothing crosses.
 
 #[cfg(feature = "zenoh")]
+mod endpoint;
+#[cfg(feature = "zenoh")]
 mod pace;
 #[cfg(feature = "zenoh")]
 mod status;
@@ -140,6 +142,10 @@ mod with_zenoh {
             if endpoints.is_empty() {
                 continue;
             }
+            for e in endpoints {
+                super::endpoint::check(e, flag == "--listen")
+                    .map_err(|why| anyhow!("{flag} {e}: {why}"))?;
+            }
             c.insert_json5(key, &serde_json::to_string(endpoints)?)
                 .map_err(|e| {
                     anyhow!(
@@ -217,6 +223,7 @@ mod with_zenoh {
         let names = ServiceNames::new(&a.instance)?;
         let stop = qrm_bridge::signals::install();
         let config = zenoh_config(a.zenoh_config.as_deref(), &a.connect, &a.listen)?;
+        note!("qrm link: {}", super::endpoint::reach(&config));
         let session = zenoh::open(config).wait().map_err(|e| {
             anyhow!(
                 "qrm link: the Zenoh session did not open (an endpoint in use or unreachable?): {}",
