@@ -627,3 +627,28 @@ fn a_broken_iceoryx2_management_file_is_named_not_waited_on_for_ever() {
         text(&out)
     );
 }
+
+#[test]
+fn numbers_in_errors_stay_readable() {
+    let out = qrm(&["equilibrium", "--torque-nm", "1e300"]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(
+        text(&out)
+            .contains("--torque-nm = 1e300 is not allowed: must be finite and in [-1e6, 1e6]"),
+        "{}",
+        text(&out)
+    );
+    // In range, but no rover carries it: the last Newton iterate, short.
+    let out = qrm(&["equilibrium", "--torque-nm", "900000"]);
+    assert!(!out.status.success(), "{}", text(&out));
+    let longest_number = text(&out)
+        .split(|c: char| !c.is_ascii_digit())
+        .map(str::len)
+        .max()
+        .unwrap_or(0);
+    assert!(
+        text(&out).contains("EquilibriumError::NoRoot") && longest_number < 20,
+        "{}",
+        text(&out)
+    );
+}

@@ -53,7 +53,7 @@ pub enum EquilibriumError {
         r0_m: f64,
     },
     /// Newton left |beta| < pi/2 or did not converge: the spring cannot hold the load.
-    #[error("EquilibriumError::NoRoot: no static arm angle in |beta| < pi/2 (last beta {beta_rad} rad); the preload/spring cannot carry the load")]
+    #[error("EquilibriumError::NoRoot: no static arm angle in |beta| < pi/2 (last beta {} rad); the preload/spring cannot carry the load", crate::error::show_number(*.beta_rad))]
     NoRoot {
         /// The last iterate \[rad\].
         beta_rad: f64,

@@ -1,6 +1,7 @@
 //! `qrm equilibrium`: static equilibrium and linear modes.
 
 use anyhow::{Context, Result};
+use qrm_plant::error::show_number;
 use qrm_plant::{equilibrium_with_torque, linearize, Inputs, Model};
 use serde_json::json;
 
@@ -9,8 +10,20 @@ use super::output::table;
 
 pub fn run(a: &EquilibriumArgs) -> Result<()> {
     let (p, source) = super::load_rover(&a.rover)?;
-    for (name, v) in [("--plate-m", a.plate_m), ("--torque-nm", a.torque_nm)] {
-        anyhow::ensure!(v.is_finite(), "{name} = {v} is not allowed: must be finite");
+    // The plate within a metre, the torque within what a controller may
+    // ask for: beyond them no rover stands still.
+    let max_t = qrm_plant::control::MAX_TORQUE_NM;
+    for (name, v, max) in [
+        ("--plate-m", a.plate_m, 1.0),
+        ("--torque-nm", a.torque_nm, max_t),
+    ] {
+        anyhow::ensure!(
+            v.is_finite() && v.abs() <= max,
+            "{name} = {} is not allowed: must be finite and in [{}, {}]",
+            show_number(v),
+            show_number(-max),
+            show_number(max)
+        );
     }
     let eq =
         equilibrium_with_torque(&p, a.plate_m, a.torque_nm).context("no static equilibrium")?;
