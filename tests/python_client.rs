@@ -610,6 +610,9 @@ fn a_waiting_native_client_obeys_ctrl_c() {
     // waits for the next sample in Rust, with the GIL released, asleep on
     // the plant's event, for up to an hour: only the signal ends it.
     let inst = instance("py-sigint");
+    // The plant stays while the test needs it, whatever the machine's
+    // speed: once a plant has ended, the client's event wait was seen to
+    // block past its timeout (in iceoryx2's socket receive), a separate bug.
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
@@ -617,6 +620,10 @@ fn a_waiting_native_client_obeys_ctrl_c() {
         "lockstep",
         "--damper",
         "external",
+        "--lockstep-timeout-ms",
+        "3600000",
+        "--connect-timeout-s",
+        "3600",
     ]);
     let script = "import sys, time, qrm_client as q\n\
                   c = q.PlantClient(sys.argv[1], wait='event')\n\

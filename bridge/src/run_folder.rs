@@ -36,28 +36,11 @@ pub struct OutputPathError {
 /// FIFO, a symbolic link, a socket, or a folder for a file): writing there
 /// would replace it.
 pub fn check_output(path: &Path, kind: OutputKind) -> Result<(), OutputPathError> {
-    use std::os::unix::fs::FileTypeExt;
     let Ok(m) = std::fs::symlink_metadata(path) else {
         return Ok(());
     };
     let t = m.file_type();
-    let found = if t.is_symlink() {
-        "a symbolic link"
-    } else if t.is_dir() {
-        "a folder"
-    } else if t.is_file() {
-        "a regular file"
-    } else if t.is_fifo() {
-        "a FIFO"
-    } else if t.is_char_device() {
-        "a character device"
-    } else if t.is_block_device() {
-        "a block device"
-    } else if t.is_socket() {
-        "a socket"
-    } else {
-        "not a regular file"
-    };
+    let found = qrm_plant::input_file::kind_of(t);
     let ok = match kind {
         OutputKind::File => t.is_file(),
         OutputKind::Folder => t.is_dir(),

@@ -15,11 +15,16 @@ pub const MAX_TEXT_BYTES: u64 = 16 << 20;
 /// full-precision columns, several times over.
 pub const MAX_DRIVE_FILE_BYTES: u64 = 1 << 30;
 
-/// What a file that is not a regular one is, for the refusal.
-fn kind_of(t: std::fs::FileType) -> &'static str {
+/// What a file is, in words, for a refusal (a link as such when its own
+/// type is given, as `symlink_metadata` reads it).
+pub fn kind_of(t: std::fs::FileType) -> &'static str {
     use std::os::unix::fs::FileTypeExt;
-    if t.is_dir() {
+    if t.is_symlink() {
+        "a symbolic link"
+    } else if t.is_dir() {
         "a folder"
+    } else if t.is_file() {
+        "a regular file"
     } else if t.is_fifo() {
         "a FIFO"
     } else if t.is_char_device() {
