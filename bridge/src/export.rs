@@ -273,7 +273,8 @@ pub fn export_run(dir: &Path, force: bool) -> Result<ExportReport, ExportError> 
     if !force {
         for name in ["trajectory.csv", "commands.csv"] {
             let path = dir.join(name);
-            let existing = crate::run_folder::csv_rows(&path);
+            // A CSV not there (or not a file, replaced by the export) has none.
+            let existing = crate::run_folder::csv_rows(&path).unwrap_or(0);
             if existing > log.len() {
                 return Err(ExportError::FewerRows {
                     path,

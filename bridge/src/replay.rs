@@ -228,7 +228,7 @@ fn load_inputs(dir: &Path, log: &FlightLogReader) -> Result<(Scenario, Params), 
 
 /// Data rows of a CSV (lines after the header).
 fn data_rows(path: &Path) -> Result<u64, ReplayError> {
-    Ok(open_lines(path)?.count().saturating_sub(1) as u64)
+    crate::run_folder::csv_rows(path).map_err(io_err(path))
 }
 
 /// What the folder check found.

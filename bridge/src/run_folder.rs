@@ -95,21 +95,25 @@ pub fn check_not_a_run_file(dir: &Path, out: &Path) -> Result<(), RunFileError> 
     Ok(())
 }
 
-/// Rows of a CSV file with a header line (0 if it cannot be read).
-pub fn csv_rows(path: &Path) -> u64 {
+/// Data rows of a CSV file (its lines after the header, a last line
+/// without its newline counted too), read as a regular file only.
+pub fn csv_rows(path: &Path) -> io::Result<u64> {
     use std::io::Read;
-    let Ok(mut f) = std::fs::File::open(path) else {
-        return 0;
-    };
+    let mut f = qrm_plant::input_file::open_regular(path)?;
     let mut buf = vec![0u8; 1 << 16];
-    let mut lines = 0u64;
-    while let Ok(n) = f.read(&mut buf) {
+    let (mut lines, mut last) = (0u64, b'\n');
+    loop {
+        let n = f.read(&mut buf)?;
         if n == 0 {
             break;
         }
         lines += buf[..n].iter().filter(|&&b| b == b'\n').count() as u64;
+        last = buf[n - 1];
     }
-    lines.saturating_sub(1)
+    if last != b'\n' {
+        lines += 1;
+    }
+    Ok(lines.saturating_sub(1))
 }
 
 /// A temporary name beside `path`, unique to this process.

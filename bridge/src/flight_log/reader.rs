@@ -102,7 +102,8 @@ impl FlightLogReader {
             let at = data_offset + committed as usize * RECORD_BYTES;
             if map[at..at + RECORD_BYTES].iter().any(|&b| b != 0) {
                 return Err(format(format!(
-                    "closed with {committed} records counted, but record {committed} is written                      ({fit} fit in the file): the count is damaged"
+                    "closed with {committed} records counted, but record {committed} is written \
+                     ({fit} fit in the file): the count is damaged"
                 )));
             }
         }
