@@ -2,7 +2,7 @@
 //! controller compiled with `cc` drives a lockstep plant to the same bits as
 //! the scenario's internal skyhook.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -21,7 +21,7 @@ fn c_library_dir() -> PathBuf {
     assert!(
         lib.is_file(),
         "{} is missing: the C library is built with the workspace \
-         (`cargo test --release --workspace`, as CI runs it), not by `--test c_client` alone",
+         (`cargo test --release --workspace`, as CI runs it), not by `--test end_to_end` alone",
         lib.display()
     );
     deps

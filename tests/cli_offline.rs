@@ -1,7 +1,7 @@
 //! End-to-end tests of the offline commands: `qrm equilibrium`, `qrm simulate`,
 //! `qrm study`, run as a user runs them.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

@@ -5,7 +5,7 @@
 //! own profile's resimulation, equal to lockstep with `--delay-steps 1` up
 //! to its first command that did not act one step after its sample.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

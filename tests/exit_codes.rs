@@ -3,7 +3,7 @@
 //! user stands never costs a run: a reader that goes away (SIGPIPE), a stray
 //! iceoryx2 config file in the working directory, a bad flag to `qrm demo`.
 
-mod common;
+use crate::common;
 
 use common::{instance, qrm, scratch, Proc, QRM, START_LIMIT};
 use std::process::Command;

@@ -1,7 +1,7 @@
 //! The flight log end to end: a SIGKILLed plant loses no step a subscriber
 //! saw, and a run the disk cannot hold is refused before it starts.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

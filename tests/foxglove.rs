@@ -3,7 +3,7 @@
 //! `qrm monitor --foxglove`, and the PyPI `mcap` reader against
 //! `qrm export --mcap`; values equal to the run's trajectory.csv, bit for bit.
 
-mod common;
+use crate::common;
 
 use std::collections::BTreeMap;
 use std::io::Write;

@@ -3,7 +3,7 @@
 //! read without end. Each case is a finding of a probe; each test failed
 //! before its fix.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;

@@ -8,7 +8,7 @@ use std::process::Command;
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
-mod common;
+use crate::common;
 
 use common::{check, instance, scratch, signal, Proc, QRM, START_LIMIT};
 use qrm_bridge::flight_log::{record_bits, FlightLogReader, LogRecord, NONE_NS};

@@ -9,7 +9,7 @@
 //! under its own iceoryx2 root (`--iox-config`). It needs root and
 //! `setpriv` (the CI has both); elsewhere the test says why it skips.
 
-mod common;
+use crate::common;
 
 use std::io::BufRead;
 use std::path::Path;

@@ -2,7 +2,7 @@
 //! against the modes `qrm equilibrium` prints, and the nonlinear runs after
 //! a bump on either side of the margin.
 
-mod common;
+use crate::common;
 
 use common::{check, qrm, scratch};
 

@@ -3,7 +3,7 @@
 //! client taken over is told; an e-stop request from any publisher, on any
 //! command service, is obeyed and named.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 

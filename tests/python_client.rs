@@ -5,7 +5,7 @@
 //! ctypes twins match the Rust layout, and its skyhook controller drives the
 //! plant in lockstep (bit for bit against the internal skyhook) and in realtime.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,7 +1,7 @@
 //! Rig safety, faults survived and bit-exact replay: end-to-end tests with
 //! real processes over real shared memory, each on its own instance.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

@@ -3,7 +3,7 @@
 //! a hundred changes in a realtime run each act once, where their answer
 //! said.
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

@@ -1076,7 +1076,14 @@ impl ParamPort {
     /// Opens `params` of `instance` under a node named `node_name`.
     pub fn open(instance: &str, node_name: &str) -> Result<ParamPort, ServiceError> {
         let o = Opened::services(instance, node_name)?;
-        let client = params_service(&o.node, &o.names.params, false)?
+        let svc = params_service(&o.node, &o.names.params, false)?;
+        // A request goes to the servers there when it is sent: one sent
+        // between the plant's creating `params` and its server would wait
+        // for an answer that never comes. No server yet is "not yet".
+        if svc.dynamic_config().number_of_servers() == 0 {
+            return Err(ServiceError::NoPlant(instance.to_string()));
+        }
+        let client = svc
             .client_builder()
             .create()
             .map_err(iox("params client"))?;

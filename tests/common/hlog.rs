@@ -18,8 +18,6 @@ pub struct Entry {
     pub lowest: i64,
     pub highest: i64,
     pub total_count: u64,
-    /// (index, count) of the non-zero counters.
-    pub counts: Vec<(usize, u64)>,
 }
 
 fn base64(s: &str) -> Vec<u8> {
@@ -80,8 +78,7 @@ pub fn read(text: &str) -> Vec<Entry> {
         let significant_digits = be32(&plain, 12) as i32;
         let lowest = be64(&plain, 16) as i64;
         let highest = be64(&plain, 24) as i64;
-        let mut counts = Vec::new();
-        let (mut i, mut index, mut total) = (40usize, 0usize, 0u64);
+        let (mut i, mut total) = (40usize, 0u64);
         while i < 40 + payload_len {
             // LEB128 of up to 9 bytes; the ninth carries 8 bits.
             let (mut v, mut shift) = (0u64, 0);
@@ -99,14 +96,9 @@ pub fn read(text: &str) -> Vec<Entry> {
                 shift += 7;
             }
             let n = ((v >> 1) as i64) ^ -((v & 1) as i64);
-            if n < 0 {
-                index += (-n) as usize;
-            } else {
-                if n > 0 {
-                    counts.push((index, n as u64));
-                    total += n as u64;
-                }
-                index += 1;
+            // A negative value is a run of empty counters.
+            if n > 0 {
+                total += n as u64;
             }
         }
         out.push(Entry {
@@ -118,7 +110,6 @@ pub fn read(text: &str) -> Vec<Entry> {
             lowest,
             highest,
             total_count: total,
-            counts,
         });
     }
     out

@@ -1,6 +1,5 @@
 //! Helpers shared by the end-to-end tests: child processes that die with
 //! the test, unique instance names, scratch folders.
-#![allow(dead_code)] // each test binary uses part of it
 
 pub mod hlog;
 

@@ -315,7 +315,11 @@ class Tuner:
                 # Opened with the defaults: the plant created it, its settings stand.
                 svc = (self.node.service_builder(iox2.ServiceName.new(f"qrm/{instance}/params"))
                        .request_response(ParamRequestV2, ParamResponseV2).open())
-                break
+                # A request reaches the servers there when it is sent: before
+                # the plant's server exists it would wait for no answer.
+                if svc.dynamic_config.number_of_servers > 0:
+                    break
+                raise NoPlant("the plant's params server is not up yet")
             except Exception as e:  # the plant may not be up yet
                 if time.monotonic() > deadline:
                     raise NoPlant(f"no plant on instance {instance!r} within {timeout_s} s: {e}")
