@@ -21,7 +21,7 @@ fn c_library_dir() -> PathBuf {
     assert!(
         lib.is_file(),
         "{} is missing: the C library is built with the workspace \
-         (`cargo test --release --workspace`, as CI runs it), not by `--test end_to_end` alone",
+         (`cargo test --profile test-release --workspace`, as CI runs it), not by `--test end_to_end` alone",
         lib.display()
     );
     deps

@@ -8,7 +8,7 @@ use crate::common;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use common::{check, instance, qrm, scratch};
+use common::{check, instance, qrm, scratch, Proc};
 
 /// A plant run with internal sources, in lockstep (so it steps without a
 /// clock), recorded in `dir/name`.
@@ -651,4 +651,112 @@ fn numbers_in_errors_stay_readable() {
         "{}",
         text(&out)
     );
+}
+
+/// Column `name` of a CSV file, as numbers.
+fn csv_column(path: &Path, name: &str) -> Vec<f64> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let at = header.iter().position(|h| *h == name).unwrap();
+    lines
+        .map(|l| l.split(',').nth(at).unwrap().parse().unwrap())
+        .collect()
+}
+
+fn peak(v: &[f64]) -> f64 {
+    v.iter().fold(0.0, |m, x| m.max(x.abs()))
+}
+
+#[test]
+fn internal_sources_pass_the_limits_the_plant_prints() {
+    let dir = scratch("internal-limits");
+    // A 0.45 m bump at 20 m/s drives the plate at ~14 m/s (limit 10 m/s)
+    // and a skyhook at c_sky 20 000 N s/m asks for more than 1 000 N m.
+    let scenario = dir.join("hard.toml");
+    std::fs::write(
+        &scenario,
+        "duration_s = 1.5\ndt_s = 0.001\ninitial = \"equilibrium\"\n\
+         [road]\nkind = \"cosine_bump\"\nspeed_m_s = 20.0\nheight_m = 0.45\nlength_m = 2.0\nstart_m = 5.0\n\
+         [controller]\nkind = \"skyhook\"\nc_sky_n_s_m = 20000.0\nmax_torque_nm = 5000.0\n",
+    )
+    .unwrap();
+    let sc = scenario.to_str().unwrap();
+    let rec = dir.join("run");
+    let out = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            sc,
+            "--instance",
+            &instance("int-limits"),
+            "--mode",
+            "lockstep",
+            "--json",
+            "--no-plots",
+            "--record",
+            rec.to_str().unwrap(),
+        ],
+    )
+    .finish(Duration::from_secs(120));
+    let said = text(&out);
+    // The run may end in the watchdog's e-stop: what counts is that the
+    // limits printed at start are the ones the values met.
+    assert!(
+        said.contains("road: stroke 0.5 m clamp, velocity 10 m/s clamp")
+            && said.contains("damper: torque 1000 N m clamp"),
+        "{said}"
+    );
+    let commands = rec.join("commands.csv");
+    let torque = peak(&csv_column(&commands, "t_a_nm"));
+    let plate_velocity = peak(&csv_column(&commands, "u_dot_m_s"));
+    assert!(
+        torque <= 1000.0,
+        "internal torque {torque} N m past the limit"
+    );
+    assert!(
+        plate_velocity <= 10.0,
+        "internal plate at {plate_velocity} m/s past the limit"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(rec.join("summary.json")).unwrap()).unwrap();
+    let counts = &summary["counts"];
+    assert!(
+        counts["damper"]["amplitude_clamped"].as_u64().unwrap() > 0
+            && counts["road"]["rate_clamped"].as_u64().unwrap() > 0,
+        "{counts}"
+    );
+    // The replay applies them again to the internal road: identical.
+    let replay = check(&qrm(&["replay", rec.to_str().unwrap()]), "replay");
+    assert!(replay.contains("identical"), "{replay}");
+    // Offline, the same limits by default: the lockstep run's rows, bit for bit.
+    let offline = dir.join("offline.csv");
+    let _ = qrm(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--out",
+        offline.to_str().unwrap(),
+    ]);
+    let lockstep = std::fs::read_to_string(rec.join("trajectory.csv")).unwrap();
+    let offline_text = std::fs::read_to_string(&offline).unwrap();
+    let rows = lockstep.lines().count();
+    assert!(rows > 100, "{rows} rows");
+    assert!(
+        offline_text.lines().take(rows).eq(lockstep.lines()),
+        "qrm simulate differs from the lockstep run"
+    );
+    // And without them, the values the limits held back.
+    let free = dir.join("free.csv");
+    let _ = qrm(&[
+        "simulate",
+        "--scenario",
+        sc,
+        "--no-limits",
+        "--out",
+        free.to_str().unwrap(),
+    ]);
+    let free_text = std::fs::read_to_string(&free).unwrap();
+    assert!(free_text.lines().take(rows).ne(lockstep.lines()));
 }

@@ -236,6 +236,31 @@ fn refused_requests_say_why_and_change_nothing() {
 }
 
 #[test]
+fn a_tuner_turned_away_by_held_slots_is_told_who_holds_them() {
+    let dir = scratch("tune-full");
+    let inst = instance("tune-full");
+    let record = dir.join("run");
+    let plant = realtime_plant(&inst, &record, &tuned_scenario(&dir, "long.toml", 60.0, ""));
+    // Every client slot of `params` held, by this process.
+    let held: Vec<Tuner> = (0..qrm_bridge::ports::MAX_PARAM_CLIENTS)
+        .map(|_| Tuner::connect(&inst, START_LIMIT).unwrap())
+        .collect();
+    let out = qrm(&["set", "--instance", &inst, "c_s=12000"]);
+    assert_ne!(out.status.code(), Some(0));
+    let err = String::from_utf8_lossy(&out.stderr);
+    let me = format!("process {}", std::process::id());
+    assert!(
+        err.contains("ServiceError::ParamsFull") && err.contains(&me),
+        "{err}"
+    );
+    // The slots given back: the next tuner gets through.
+    drop(held);
+    let got = check(&qrm(&["get", "--instance", &inst, "c_s"]), "get");
+    assert!(got.contains("10000"), "{got}");
+    let _ = stop_after(plant, &inst, 0, &record);
+}
+
+#[test]
 fn a_hundred_realtime_changes_each_act_once_where_their_answer_said() {
     let dir = scratch("tune-realtime");
     let inst = instance("tune-rt");

@@ -567,6 +567,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         road: cfg.road,
         damper: cfg.damper,
         inputs: inputs_applied(cfg, &scenario).to_string(),
+        limits: cfg.limits,
         ..RunIdentity::offline(
             &scenario,
             steps,

@@ -7,7 +7,8 @@
 //! The commands file holds what was applied at each step, after limits and
 //! fallbacks, so late and missing commands of a realtime run replay as they
 //! happened: an external plate as the first-order hold of `u_m, u_dot_m_s`,
-//! the torque held over the step; an internal road from the scenario itself.
+//! the torque held over the step; an internal road from the scenario itself,
+//! through the run's limits again.
 
 use std::io::{BufRead, BufReader, Lines};
 use std::path::{Path, PathBuf};
@@ -441,7 +442,12 @@ pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
         error: None,
     };
     let road_too = log.header().run.road == Source::External;
-    let cfg = RunConfig::offline(steps, scenario.dt_ns);
+    // An internal road passed the run's limits: it passes them again here
+    // (the torque and an external plate come as applied, from the script).
+    let cfg = RunConfig {
+        limits: log.header().run.limits,
+        ..RunConfig::offline(steps, scenario.dt_ns)
+    };
     // The live-tuning changes act again where the run applied them (the
     // scenario's own `[[tune]]` among them: the log has every one).
     let schedule = crate::tuning::Schedule::from_log(&log)

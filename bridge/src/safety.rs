@@ -188,18 +188,6 @@ impl Limits {
 
     /// One line naming every interlock in force.
     pub fn describe(&self, watchdog: &Watchdog) -> String {
-        fn lim(name: &str, unit: &str, l: &Option<Limit>) -> String {
-            match l {
-                Some(l) => format!("{name} {} {unit} {}", l.limit, policy(l.policy)),
-                None => format!("{name} OFF"),
-            }
-        }
-        fn policy(p: LimitPolicy) -> &'static str {
-            match p {
-                LimitPolicy::Clamp => "clamp",
-                LimitPolicy::Reject => "reject",
-            }
-        }
         fn opt(name: &str, unit: &str, v: Option<f64>) -> String {
             v.map_or(format!("{name} OFF"), |v| format!("{name} {v} {unit}"))
         }
@@ -220,6 +208,35 @@ impl Limits {
             opt("|beta|", "rad", watchdog.max_abs_beta_rad),
             opt("|z|", "m", watchdog.max_abs_z_m),
         )
+    }
+
+    /// The value limits alone (what an offline run's internal sources
+    /// pass: no timeout, no fallback there).
+    pub fn describe_commands(&self) -> String {
+        let (r, d) = (&self.road, &self.damper);
+        format!(
+            "road: {}, {}, {}; damper: {}, {}",
+            lim("stroke", "m", &r.stroke_m),
+            lim("velocity", "m/s", &r.velocity_m_s),
+            lim("acceleration", "m/s2", &r.acceleration_m_s2),
+            lim("torque", "N m", &d.torque_nm),
+            lim("torque rate", "N m/s", &d.torque_rate_nm_s),
+        )
+    }
+}
+
+/// `stroke 0.5 m clamp`, or `stroke OFF`.
+fn lim(name: &str, unit: &str, l: &Option<Limit>) -> String {
+    match l {
+        Some(l) => format!(
+            "{name} {} {unit} {}",
+            l.limit,
+            match l.policy {
+                LimitPolicy::Clamp => "clamp",
+                LimitPolicy::Reject => "reject",
+            }
+        ),
+        None => format!("{name} OFF"),
     }
 }
 

@@ -31,6 +31,7 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::event::EventOpenError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
+use iceoryx2::service::port_factory::client::ClientCreateError;
 
 use crate::params::{ParamRequest, ParamResponse};
 use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
@@ -145,6 +146,17 @@ pub enum ServiceError {
         mode: u32,
         /// This process's effective user.
         my_uid: u32,
+    },
+    /// Every tuning client slot of the plant's `params` is held: a tuner
+    /// cannot connect until one of the holders closes its client.
+    #[error("ServiceError::ParamsFull: all {slots} tuning clients of instance `{instance}` are in use, by {holders}: end one of them to tune (`qrm estop` needs none)")]
+    ParamsFull {
+        /// The instance.
+        instance: String,
+        /// The number of client slots.
+        slots: usize,
+        /// The processes holding them.
+        holders: String,
     },
     /// An iceoryx2 call failed.
     #[error("ServiceError::Iceoryx: {what}: {detail}")]
@@ -1083,15 +1095,55 @@ impl ParamPort {
         if svc.dynamic_config().number_of_servers() == 0 {
             return Err(ServiceError::NoPlant(instance.to_string()));
         }
-        let client = svc
-            .client_builder()
-            .create()
-            .map_err(iox("params client"))?;
+        let client = svc.client_builder().create().map_err(|e| match e {
+            ClientCreateError::ExceedsMaxSupportedClients => ServiceError::ParamsFull {
+                instance: instance.to_string(),
+                slots: MAX_PARAM_CLIENTS,
+                holders: param_clients(&svc),
+            },
+            other => iox("params client")(other),
+        })?;
         Ok(ParamPort {
             client,
             _node: o.node,
         })
     }
+}
+
+/// The processes holding `params` clients, as `process PID NAME` (the
+/// name from /proc), each once, in the order iceoryx2 lists them.
+fn param_clients(
+    svc: &iceoryx2::service::port_factory::request_response::PortFactory<
+        ipc::Service,
+        ParamRequest,
+        (),
+        ParamResponse,
+        (),
+    >,
+) -> String {
+    let mut pids: Vec<u32> = Vec::new();
+    svc.dynamic_config().list_clients(|d| {
+        if let Ok(p) = d.node_id.pid::<ipc::Service>() {
+            let p = p.value() as u32;
+            if !pids.contains(&p) {
+                pids.push(p);
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if pids.is_empty() {
+        return "processes iceoryx2 does not name".into();
+    }
+    let named: Vec<String> = pids
+        .iter()
+        .map(|p| {
+            let name = std::fs::read_to_string(format!("/proc/{p}/comm")).unwrap_or_default();
+            format!("process {p} {}", name.trim())
+                .trim_end()
+                .to_string()
+        })
+        .collect();
+    named.join(", ")
 }
 
 /// A monitor's side of an instance: a subscriber on `stats` only. A

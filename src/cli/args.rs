@@ -696,6 +696,14 @@ pub struct SimulateArgs {
     /// `delay_steps`.
     #[arg(long, value_parser = parse_delay, value_name = "N")]
     pub delay_steps: Option<qrm_plant::DelaySteps>,
+    /// Service settings (TOML) whose `[limits]` the internal road and
+    /// controller pass, as in `qrm plant`; built-in defaults when absent and
+    /// config/plant.toml does not exist.
+    #[arg(long, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// No command limit on the internal sources (as `qrm plant --no-limits`).
+    #[arg(long)]
+    pub no_limits: bool,
     /// Trajectory CSV to write.
     #[arg(long, value_name = "FILE.csv")]
     pub out: PathBuf,

@@ -96,13 +96,19 @@ fn announce_interlocks(c: &PlantConfig, no_limits: bool) {
     }
 }
 
-fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
+/// The service settings of `--config FILE`, else of config/plant.toml
+/// where it exists, else the built-in defaults.
+pub fn base_config(file: Option<&Path>) -> Result<PlantConfig> {
     let default_path = Path::new("config/plant.toml");
-    let mut c = match &a.config {
+    Ok(match file {
         Some(p) => PlantConfig::load(p)?,
         None if default_path.exists() => PlantConfig::load(default_path)?,
         None => PlantConfig::default(),
-    };
+    })
+}
+
+fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
+    let mut c = base_config(a.config.as_deref())?;
     if let Some(v) = &a.instance {
         c.instance = v.clone();
     }

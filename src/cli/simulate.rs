@@ -10,7 +10,8 @@ use qrm_bridge::flight_log::{
 };
 use qrm_bridge::plant_service::{note_tune_beyond_the_end, window_within};
 use qrm_bridge::run_folder::{check_output, OutputKind};
-use qrm_bridge::step_loop::{EndReason, RunConfig, StepLoop};
+use qrm_bridge::safety::{Limits, SourceCounts};
+use qrm_bridge::step_loop::{EndReason, RunConfig, RunCounts, StepLoop};
 use qrm_bridge::tuning::{Schedule, Settings};
 use qrm_plant::road::load_phases;
 use qrm_plant::{RideMetrics, Sample, Scenario, Setup};
@@ -74,8 +75,19 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         }
         temp_path(&a.out.with_extension("qlog"))
     };
-    let identity =
-        RunIdentity::offline(&scenario, steps, &a.scenario.display().to_string(), &rover);
+    // The internal sources pass the limits a `qrm plant` with the same
+    // settings applies (so lockstep equals offline where they bite too).
+    let limits = if a.no_limits {
+        Limits::none()
+    } else {
+        super::plant::base_config(a.config.as_deref())
+            .context("--config")?
+            .limits
+    };
+    let identity = RunIdentity {
+        limits,
+        ..RunIdentity::offline(&scenario, steps, &a.scenario.display().to_string(), &rover)
+    };
     let log = FlightLog::create(&log_path, &LogHeader::new(identity), steps)
         .with_context(|| format!("cannot record the run beside {}", a.out.display()))?;
     let stop = qrm_bridge::signals::install();
@@ -86,6 +98,7 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         .context("--delay-steps")?;
     let cfg = RunConfig {
         delay,
+        limits,
         ..RunConfig::offline(steps, scenario.dt_ns)
     };
     let start = Settings::at_start(&p, &scenario.controller, &cfg);
@@ -167,6 +180,12 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             "inputs": scenario.inputs.name(),
             "delay_steps": delay,
             "tuning_changes_applied": outcome.counts.tuning.applied,
+            "limits": limits,
+            "no_limits": a.no_limits,
+            "limited": {
+                "road": limited(&outcome.counts.road),
+                "damper": limited(&outcome.counts.damper),
+            },
             "trajectory": a.out,
             "metrics": summary,
         });
@@ -186,6 +205,11 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             }
         )?;
         writeln!(report, "trajectory: {}", a.out.display())?;
+        writeln!(
+            report,
+            "{}",
+            limits_line(&limits, a.no_limits, &outcome.counts)
+        )?;
         for e in &scenario.tune {
             writeln!(
                 report,
@@ -199,6 +223,62 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         write!(report, "\nRide metrics\n{}", ride_table(&summary))?;
     }
     Ok(0)
+}
+
+/// Steps a limit changed or held an internal source's value, per limit.
+fn limited(c: &SourceCounts) -> serde_json::Value {
+    json!({
+        "amplitude_clamped": c.amplitude_clamped,
+        "amplitude_rejected": c.amplitude_rejected,
+        "rate_clamped": c.rate_clamped,
+        "rate_rejected": c.rate_rejected,
+        "acceleration_clamped": c.acceleration_clamped,
+        "acceleration_rejected": c.acceleration_rejected,
+    })
+}
+
+/// The limits the internal sources passed, and how often each acted.
+fn limits_line(limits: &Limits, no_limits: bool, counts: &RunCounts) -> String {
+    if no_limits {
+        return "limits: none (--no-limits)".into();
+    }
+    let acted = |name: &str, n: &[(&str, u64)]| {
+        let parts: Vec<String> = n
+            .iter()
+            .filter(|(_, k)| *k > 0)
+            .map(|(what, k)| format!("{what} {k}"))
+            .collect();
+        (!parts.is_empty()).then(|| format!("{name}: {}", parts.join(", ")))
+    };
+    let (r, d) = (&counts.road, &counts.damper);
+    let road = acted(
+        "road",
+        &[
+            ("stroke", r.amplitude_clamped + r.amplitude_rejected),
+            ("velocity", r.rate_clamped + r.rate_rejected),
+            (
+                "acceleration",
+                r.acceleration_clamped + r.acceleration_rejected,
+            ),
+        ],
+    );
+    let damper = acted(
+        "damper",
+        &[
+            ("torque", d.amplitude_clamped + d.amplitude_rejected),
+            ("torque rate", d.rate_clamped + d.rate_rejected),
+        ],
+    );
+    let acted: Vec<String> = road.into_iter().chain(damper).collect();
+    format!(
+        "limits: {}; {}",
+        limits.describe_commands(),
+        if acted.is_empty() {
+            "none acted".into()
+        } else {
+            format!("steps limited: {}", acted.join("; "))
+        }
+    )
 }
 
 /// The flight log, with the progress bar moved along every 65 536 steps.

@@ -41,6 +41,7 @@ pub use reader::FlightLogReader;
 pub use record::{record_bits, LogRecord, COLUMNS, NONE_NS, RECORD_BYTES};
 pub use writer::{FlightLog, StepSink};
 
+use crate::safety::Limits;
 use crate::step_loop::{Mode, Source};
 
 /// The file name of the log in a run folder.
@@ -88,6 +89,11 @@ pub struct RunIdentity {
     pub pid: u32,
     /// Wall clock at the start, Unix time \[ns\].
     pub started_unix_ns: u64,
+    /// The command limits at the start: internal sources pass them too,
+    /// so a replay applies them again to an internal road. A log written
+    /// before they did has none.
+    #[serde(default = "Limits::none")]
+    pub limits: Limits,
 }
 
 impl RunIdentity {
@@ -109,6 +115,7 @@ impl RunIdentity {
             started_unix_ns: std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
                 .map_or(0, |d| d.as_nanos() as u64),
+            limits: Limits::none(),
         }
     }
 }

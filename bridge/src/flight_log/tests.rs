@@ -15,6 +15,7 @@ fn identity(steps: u64) -> RunIdentity {
         rover: "Table 1".into(),
         pid: 1,
         started_unix_ns: 2,
+        limits: crate::safety::Limits::default(),
     }
 }
 

@@ -10,7 +10,8 @@ use crate::flight_log::NONE_NS;
 use crate::intake::{Command, Observed, SourceIntake};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
-    check_abs, check_rate, Checked, DamperLimits, PlateFallback, RoadLimits, SourceCounts,
+    check_abs, check_rate, Checked, DamperLimits, Limit, LimitPolicy, PlateFallback, RoadLimits,
+    SourceCounts,
 };
 use crate::wire::{sensor_flags, DamperCommand, RoadCommand};
 
@@ -129,6 +130,15 @@ pub trait Actuator {
         i: &mut StepInputs<'_>,
         counts: &mut SourceCounts,
     ) -> bool;
+    /// An internal source's value through the same limits (counted and
+    /// flagged as a command's are): a limit protects the rig whoever
+    /// commands it. Within every limit, `v` bit for bit.
+    fn limit(
+        &mut self,
+        v: Self::Value,
+        i: &mut StepInputs<'_>,
+        counts: &mut SourceCounts,
+    ) -> Self::Value;
     /// The source just timed out.
     fn on_timeout(&mut self) {}
     /// The value in fallback.
@@ -226,7 +236,7 @@ impl<A: Actuator> Input<A> {
                 // first one acts, the source's start value holds.
                 let now = A::from_scenario(i);
                 let value = match self.scenario_line.pass(i.k, Some(now)) {
-                    Some(v) => v,
+                    Some(v) => self.actuator.limit(v, i, &mut self.intake.counts),
                     None => self.actuator.idle(i.dt_s),
                 };
                 Taken {
@@ -481,6 +491,65 @@ impl Actuator for Plate {
         true
     }
 
+    fn limit(
+        &mut self,
+        v: [RoadSample; 3],
+        i: &mut StepInputs<'_>,
+        c: &mut SourceCounts,
+    ) -> [RoadSample; 3] {
+        let lim = &self.limits;
+        let over = |x: f64, l: &Option<Limit>| l.is_some_and(|l| x.abs() > l.limit);
+        let stroke = v.iter().any(|r| over(r.u_m, &lim.stroke_m));
+        let velocity = v.iter().any(|r| over(r.u_dot_m_s, &lim.velocity_m_s));
+        let accel = check_rate(
+            v[0].u_dot_m_s,
+            self.last_u_dot_m_s,
+            i.dt_s,
+            &lim.acceleration_m_s2,
+        );
+        if !stroke && !velocity && matches!(accel, Checked::Ok(_)) {
+            return v;
+        }
+        *i.flags |= sensor_flags::LIMIT;
+        // Where a limit bites, the plate over the step is what a road
+        // command at t_k would make of it: each limit on the values at t_k,
+        // then their first-order hold, ending within the stroke. A rejected
+        // value leaves the plate where it is.
+        let rejects = |l: &Option<Limit>| l.is_some_and(|l| l.policy == LimitPolicy::Reject);
+        let stay = hold_stages(self.here_m, 0.0, i.dt_s);
+        if stroke && rejects(&lim.stroke_m) {
+            c.amplitude_rejected += 1;
+            return stay;
+        }
+        if velocity && rejects(&lim.velocity_m_s) {
+            c.rate_rejected += 1;
+            return stay;
+        }
+        c.amplitude_clamped += u64::from(stroke);
+        c.rate_clamped += u64::from(velocity);
+        let clamp = |x: f64, l: &Option<Limit>| match check_abs(x, l) {
+            Checked::Clamped(x) => x,
+            _ => x,
+        };
+        let u = clamp(v[0].u_m, &lim.stroke_m);
+        let mut u_dot = clamp(v[0].u_dot_m_s, &lim.velocity_m_s);
+        match check_rate(u_dot, self.last_u_dot_m_s, i.dt_s, &lim.acceleration_m_s2) {
+            Checked::Ok(_) => {}
+            Checked::Clamped(x) => {
+                c.acceleration_clamped += 1;
+                u_dot = x;
+            }
+            Checked::Rejected => {
+                c.acceleration_rejected += 1;
+                return stay;
+            }
+        }
+        hold_stages(u, u_dot, i.dt_s).map(|r| RoadSample {
+            u_m: clamp(r.u_m, &lim.stroke_m),
+            ..r
+        })
+    }
+
     fn fallback(&self, dt_s: f64) -> Self::Value {
         let here = self.here_m;
         match self.limits.fallback {
@@ -586,6 +655,26 @@ impl Actuator for Damper {
             self.target_nm = Some(t);
         }
         rate_ok
+    }
+
+    fn limit(&mut self, t: f64, i: &mut StepInputs<'_>, c: &mut SourceCounts) -> f64 {
+        let lim = &self.limits;
+        // A rejected value leaves the torque as it was over the last step.
+        let Some(t) = apply_check(
+            check_abs(t, &lim.torque_nm),
+            &mut c.amplitude_clamped,
+            &mut c.amplitude_rejected,
+            i.flags,
+        ) else {
+            return self.last_nm;
+        };
+        apply_check(
+            check_rate(t, self.last_nm, i.dt_s, &lim.torque_rate_nm_s),
+            &mut c.rate_clamped,
+            &mut c.rate_rejected,
+            i.flags,
+        )
+        .unwrap_or(self.last_nm)
     }
 
     fn on_timeout(&mut self) {
