@@ -575,7 +575,7 @@ fn a_rover_the_integrator_cannot_step_is_refused_with_the_numbers() {
 fn a_drive_file_no_rig_could_play_is_refused_before_the_run() {
     // Once this plate leap of 1e150 m ran and tripped the e-stop at step 50
     // (exit 1); a plate beyond any rig is now bad input, named with its line.
-    let dir = scratch("estop");
+    let dir = scratch("offline-estop");
     std::fs::write(
         dir.join("d.csv"),
         "t_s,u_m\n0.0,0.0\n0.05,0.0\n0.06,1e150\n1.0,1e150\n",

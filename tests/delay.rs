@@ -359,7 +359,7 @@ fn realtime_with_skyhook(
 fn a_realtime_run_is_lockstep_delayed_one_step_until_its_first_late_command() {
     let dir = scratch("delay-age1");
     let rate = ["--rate-hz", "1000", "--duration-s", "2"];
-    let (run, v) = realtime_with_skyhook("rt", &dir, &rate);
+    let (run, v) = realtime_with_skyhook("delay-rt", &dir, &rate);
     counts_agree_with_the_log(&run, &v);
     let rt = std::fs::read_to_string(run.join("trajectory.csv")).unwrap();
     // Whatever the machine did to the run, its own profile repeats it.

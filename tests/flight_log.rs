@@ -20,7 +20,7 @@ fn csv_rows(path: &Path) -> Vec<String> {
 
 #[test]
 fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
-    let dir = scratch("killed");
+    let dir = scratch("log-killed");
     let inst = instance("killed");
     let rec = dir.join("run");
     let plant = Proc::spawn(

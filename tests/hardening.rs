@@ -732,13 +732,16 @@ fn internal_sources_pass_the_limits_the_plant_prints() {
     assert!(replay.contains("identical"), "{replay}");
     // Offline, the same limits by default: the lockstep run's rows, bit for bit.
     let offline = dir.join("offline.csv");
-    let _ = qrm(&[
+    check(
+        &qrm(&[
+            "simulate",
+            "--scenario",
+            sc,
+            "--out",
+            offline.to_str().unwrap(),
+        ]),
         "simulate",
-        "--scenario",
-        sc,
-        "--out",
-        offline.to_str().unwrap(),
-    ]);
+    );
     let lockstep = std::fs::read_to_string(rec.join("trajectory.csv")).unwrap();
     let offline_text = std::fs::read_to_string(&offline).unwrap();
     let rows = lockstep.lines().count();
@@ -749,14 +752,17 @@ fn internal_sources_pass_the_limits_the_plant_prints() {
     );
     // And without them, the values the limits held back.
     let free = dir.join("free.csv");
-    let _ = qrm(&[
+    check(
+        &qrm(&[
+            "simulate",
+            "--scenario",
+            sc,
+            "--no-limits",
+            "--out",
+            free.to_str().unwrap(),
+        ]),
         "simulate",
-        "--scenario",
-        sc,
-        "--no-limits",
-        "--out",
-        free.to_str().unwrap(),
-    ]);
+    );
     let free_text = std::fs::read_to_string(&free).unwrap();
     assert!(free_text.lines().take(rows).ne(lockstep.lines()));
 }

@@ -56,9 +56,9 @@ fn have_python(test: &str) -> bool {
     if !there {
         common::skip(
             &format!("python_client::{test}"),
-            "no python with qrm_client: set QRM_PYTHON, or make target/qrm-py-venv as .ci/run does \
+            "no python with qrm_client: set QRM_PYTHON, or make target/qrm-py-venv \
              (python3 -m venv target/qrm-py-venv; pip install iceoryx2==0.10.0 numpy mcap; \
-             pip install ./clients/python)",
+             pip install ./clients/python; .ci/run puts the test build's module there instead)",
         );
     }
     there

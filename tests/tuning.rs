@@ -248,7 +248,7 @@ fn a_tuner_turned_away_by_held_slots_is_told_who_holds_them() {
     let out = qrm(&["set", "--instance", &inst, "c_s=12000"]);
     assert_ne!(out.status.code(), Some(0));
     let err = String::from_utf8_lossy(&out.stderr);
-    let me = format!("process {}", std::process::id());
+    let me = format!("process {} ", std::process::id());
     assert!(
         err.contains("ServiceError::ParamsFull") && err.contains(&me),
         "{err}"

@@ -7,8 +7,10 @@ use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use anyhow::{bail, Context, Result};
+use qrm_bridge::config::PlantConfig;
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
 use qrm_bridge::latency_study::{point_from_log, LatencyPoint, METRICS};
+use qrm_bridge::safety::Limits;
 use qrm_bridge::step_loop::{Mode, Source};
 use qrm_plant::{Controller, Params, Scenario};
 
@@ -26,6 +28,8 @@ pub(super) struct Recorded {
     pub(super) params: Params,
     road: Source,
     damper: Source,
+    /// The run's command limits (its internal sources passed them too).
+    limits: Limits,
     pub(super) steps: u64,
 }
 
@@ -56,6 +60,7 @@ pub(super) fn recorded(dir: &Path) -> Result<Recorded> {
         rover_path,
         road: run.road,
         damper: run.damper,
+        limits: run.limits,
         steps: log.len(),
     })
 }
@@ -102,7 +107,22 @@ pub(super) fn resimulate(
     tag: &str,
 ) -> Result<FlightLogReader> {
     let duration_s = (r.steps as f64 * r.scenario.dt_s()).to_string();
+    // The run's own limits, not the working folder's settings: they act on
+    // an internal source as on the commands.
+    let settings = dir.with_extension("plant.toml");
+    let config = PlantConfig {
+        limits: r.limits,
+        ..PlantConfig::default()
+    };
+    if let Some(parent) = settings.parent() {
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("cannot create {}", parent.display()))?;
+    }
+    write_atomic(&settings, toml::to_string(&config)?.as_bytes())?;
+    let settings_arg = settings.display().to_string();
     let mut args = vec![
+        "--config",
+        &settings_arg,
         "--duration-s",
         &duration_s,
         "--road",

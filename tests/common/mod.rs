@@ -9,7 +9,28 @@ use std::time::{Duration, Instant};
 
 pub const QRM: &str = env!("CARGO_BIN_EXE_qrm");
 
+/// Every end-to-end test runs in this one process: a name that two tests
+/// (two threads) ask for would let one see or remove the other's plant or
+/// folder. The second asker fails, naming the name.
+fn claim(kind: &str, name: &str) {
+    use std::collections::HashMap;
+    use std::sync::Mutex;
+    use std::thread::ThreadId;
+    static CLAIMED: Mutex<Option<HashMap<String, ThreadId>>> = Mutex::new(None);
+    let me = std::thread::current().id();
+    let mut claimed = CLAIMED.lock().unwrap_or_else(|e| e.into_inner());
+    let owner = *claimed
+        .get_or_insert_with(HashMap::new)
+        .entry(format!("{kind} {name}"))
+        .or_insert(me);
+    assert!(
+        owner == me,
+        "{kind} name `{name}` is used by two tests: give one of them another"
+    );
+}
+
 pub fn instance(test: &str) -> String {
+    claim("instance", test);
     format!("t{}-{test}", std::process::id())
 }
 
@@ -39,6 +60,7 @@ impl Drop for Scratch {
 }
 
 pub fn scratch(name: &str) -> Scratch {
+    claim("scratch", name);
     let dir = std::env::temp_dir().join(format!("qrm-hil-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();

@@ -10,8 +10,7 @@ use crate::flight_log::NONE_NS;
 use crate::intake::{Command, Observed, SourceIntake};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
-    check_abs, check_rate, Checked, DamperLimits, Limit, LimitPolicy, PlateFallback, RoadLimits,
-    SourceCounts,
+    check_abs, check_rate, Checked, DamperLimits, Limit, PlateFallback, RoadLimits, SourceCounts,
 };
 use crate::wire::{sensor_flags, DamperCommand, RoadCommand};
 
@@ -497,12 +496,13 @@ impl Actuator for Plate {
         i: &mut StepInputs<'_>,
         c: &mut SourceCounts,
     ) -> [RoadSample; 3] {
-        let lim = &self.limits;
+        let lim = self.limits;
+        let at_t_k = v[0];
         let over = |x: f64, l: &Option<Limit>| l.is_some_and(|l| x.abs() > l.limit);
-        let stroke = v.iter().any(|r| over(r.u_m, &lim.stroke_m));
-        let velocity = v.iter().any(|r| over(r.u_dot_m_s, &lim.velocity_m_s));
+        let stroke = over(at_t_k.u_m, &lim.stroke_m);
+        let velocity = over(at_t_k.u_dot_m_s, &lim.velocity_m_s);
         let accel = check_rate(
-            v[0].u_dot_m_s,
+            at_t_k.u_dot_m_s,
             self.last_u_dot_m_s,
             i.dt_s,
             &lim.acceleration_m_s2,
@@ -510,44 +510,27 @@ impl Actuator for Plate {
         if !stroke && !velocity && matches!(accel, Checked::Ok(_)) {
             return v;
         }
-        *i.flags |= sensor_flags::LIMIT;
         // Where a limit bites, the plate over the step is what a road
-        // command at t_k would make of it: each limit on the values at t_k,
-        // then their first-order hold, ending within the stroke. A rejected
-        // value leaves the plate where it is.
-        let rejects = |l: &Option<Limit>| l.is_some_and(|l| l.policy == LimitPolicy::Reject);
-        let stay = hold_stages(self.here_m, 0.0, i.dt_s);
-        if stroke && rejects(&lim.stroke_m) {
-            c.amplitude_rejected += 1;
-            return stay;
-        }
-        if velocity && rejects(&lim.velocity_m_s) {
-            c.rate_rejected += 1;
-            return stay;
-        }
-        c.amplitude_clamped += u64::from(stroke);
-        c.rate_clamped += u64::from(velocity);
-        let clamp = |x: f64, l: &Option<Limit>| match check_abs(x, l) {
-            Checked::Clamped(x) => x,
-            _ => x,
+        // command carrying the values at t_k would make of them: each limit
+        // on them (counted and flagged as for a command), then their
+        // first-order hold; a rejected value keeps the plate moving as over
+        // the last step, as a rejected command keeps the last one.
+        let road = RoadCommand {
+            u_m: at_t_k.u_m,
+            u_dot_m_s: at_t_k.u_dot_m_s,
+            sim_time_ns: i.t_k_ns,
+            ..RoadCommand::default()
         };
-        let u = clamp(v[0].u_m, &lim.stroke_m);
-        let mut u_dot = clamp(v[0].u_dot_m_s, &lim.velocity_m_s);
-        match check_rate(u_dot, self.last_u_dot_m_s, i.dt_s, &lim.acceleration_m_s2) {
-            Checked::Ok(_) => {}
-            Checked::Clamped(x) => {
-                c.acceleration_clamped += 1;
-                u_dot = x;
-            }
-            Checked::Rejected => {
-                c.acceleration_rejected += 1;
-                return stay;
+        if self.accept(&road, i, c) {
+            if let Some(cmd) = self.cmd {
+                return hold_stages(cmd.u_m, cmd.u_dot_m_s, i.dt_s);
             }
         }
-        hold_stages(u, u_dot, i.dt_s).map(|r| RoadSample {
-            u_m: clamp(r.u_m, &lim.stroke_m),
-            ..r
-        })
+        let mut u = self.here_m;
+        if let Checked::Clamped(x) = check_abs(u, &lim.stroke_m) {
+            u = x;
+        }
+        hold_stages(u, self.last_u_dot_m_s, i.dt_s)
     }
 
     fn fallback(&self, dt_s: f64) -> Self::Value {
