@@ -610,9 +610,7 @@ fn a_waiting_native_client_obeys_ctrl_c() {
     // waits for the next sample in Rust, with the GIL released, asleep on
     // the plant's event, for up to an hour: only the signal ends it.
     let inst = instance("py-sigint");
-    // The plant stays while the test needs it, whatever the machine's
-    // speed: once a plant has ended, the client's event wait was seen to
-    // block past its timeout (in iceoryx2's socket receive), a separate bug.
+    // The plant stays while the test needs it, whatever the machine's speed.
     let plant = common::demo_plant(&[
         "--instance",
         &inst,
@@ -637,6 +635,18 @@ fn a_waiting_native_client_obeys_ctrl_c() {
                   \x20   print(f'interrupted after {time.monotonic() - t0:.3f} s', flush=True)\n";
     let mut cmd = py(Backend::Native);
     cmd.args(["-c", script, &inst]);
+    // Python leaves SIGINT ignored when it starts with it ignored, as
+    // everything started in the background of a non-interactive shell does
+    // (a CI runner, `nohup`, `cmd &`): the client gets the default a
+    // terminal gives it, so the test sees the client, not how it was started.
+    // SAFETY: signal() is async-signal-safe; nothing else runs in the child.
+    unsafe {
+        use std::os::unix::process::CommandExt;
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     let mut client = Proc::start("client", &mut cmd);
     client.wait_stderr("waiting", common::START_LIMIT);
     // Asleep: in the wait, not on its way to it.
