@@ -10,7 +10,7 @@ use qrm_bridge::flight_log::{
 };
 use qrm_bridge::plant_service::{note_tune_beyond_the_end, window_within};
 use qrm_bridge::run_folder::{check_output, OutputKind};
-use qrm_bridge::safety::{Limits, SourceCounts};
+use qrm_bridge::safety::Limits;
 use qrm_bridge::step_loop::{EndReason, RunConfig, RunCounts, StepLoop};
 use qrm_bridge::tuning::{Schedule, Settings};
 use qrm_plant::road::load_phases;
@@ -182,9 +182,10 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
             "tuning_changes_applied": outcome.counts.tuning.applied,
             "limits": limits,
             "no_limits": a.no_limits,
-            "limited": {
-                "road": limited(&outcome.counts.road),
-                "damper": limited(&outcome.counts.damper),
+            // As summary.json's: what the limits did to each source.
+            "counts": {
+                "road": outcome.counts.road,
+                "damper": outcome.counts.damper,
             },
             "trajectory": a.out,
             "metrics": summary,
@@ -223,18 +224,6 @@ pub fn run(a: &SimulateArgs) -> Result<i32> {
         write!(report, "\nRide metrics\n{}", ride_table(&summary))?;
     }
     Ok(0)
-}
-
-/// Steps a limit changed or held an internal source's value, per limit.
-fn limited(c: &SourceCounts) -> serde_json::Value {
-    json!({
-        "amplitude_clamped": c.amplitude_clamped,
-        "amplitude_rejected": c.amplitude_rejected,
-        "rate_clamped": c.rate_clamped,
-        "rate_rejected": c.rate_rejected,
-        "acceleration_clamped": c.acceleration_clamped,
-        "acceleration_rejected": c.acceleration_rejected,
-    })
 }
 
 /// The limits the internal sources passed, and how often each acted.

@@ -10,7 +10,7 @@ use crate::flight_log::NONE_NS;
 use crate::intake::{Command, Observed, SourceIntake};
 use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
-    check_abs, check_rate, Checked, DamperLimits, Limit, PlateFallback, RoadLimits, SourceCounts,
+    check_abs, check_rate, Checked, DamperLimits, PlateFallback, RoadLimits, SourceCounts,
 };
 use crate::wire::{sensor_flags, DamperCommand, RoadCommand};
 
@@ -496,41 +496,25 @@ impl Actuator for Plate {
         i: &mut StepInputs<'_>,
         c: &mut SourceCounts,
     ) -> [RoadSample; 3] {
-        let lim = self.limits;
-        let at_t_k = v[0];
-        let over = |x: f64, l: &Option<Limit>| l.is_some_and(|l| x.abs() > l.limit);
-        let stroke = over(at_t_k.u_m, &lim.stroke_m);
-        let velocity = over(at_t_k.u_dot_m_s, &lim.velocity_m_s);
-        let accel = check_rate(
-            at_t_k.u_dot_m_s,
-            self.last_u_dot_m_s,
-            i.dt_s,
-            &lim.acceleration_m_s2,
-        );
-        if !stroke && !velocity && matches!(accel, Checked::Ok(_)) {
-            return v;
-        }
-        // Where a limit bites, the plate over the step is what a road
-        // command carrying the values at t_k would make of them: each limit
-        // on them (counted and flagged as for a command), then their
-        // first-order hold; a rejected value keeps the plate moving as over
-        // the last step, as a rejected command keeps the last one.
-        let road = RoadCommand {
-            u_m: at_t_k.u_m,
-            u_dot_m_s: at_t_k.u_dot_m_s,
+        // A road command carrying the values at t_k, through the command
+        // path itself: where a limit bites, the plate over the step is that
+        // command's first-order hold; a rejected one keeps the last (as for
+        // any rig). Where none bites, the road's own stages, bit for bit.
+        let at_t_k = RoadCommand {
+            u_m: v[0].u_m,
+            u_dot_m_s: v[0].u_dot_m_s,
             sim_time_ns: i.t_k_ns,
             ..RoadCommand::default()
         };
-        if self.accept(&road, i, c) {
-            if let Some(cmd) = self.cmd {
-                return hold_stages(cmd.u_m, cmd.u_dot_m_s, i.dt_s);
+        let accepted = self.accept(&at_t_k, i, c);
+        match self.cmd {
+            Some(cmd) if accepted && cmd.u_m == at_t_k.u_m && cmd.u_dot_m_s == at_t_k.u_dot_m_s => {
+                v
             }
+            _ => self
+                .held(i.t_k_ns, i.dt_s)
+                .unwrap_or_else(|| self.idle(i.dt_s)),
         }
-        let mut u = self.here_m;
-        if let Checked::Clamped(x) = check_abs(u, &lim.stroke_m) {
-            u = x;
-        }
-        hold_stages(u, self.last_u_dot_m_s, i.dt_s)
     }
 
     fn fallback(&self, dt_s: f64) -> Self::Value {
@@ -641,23 +625,14 @@ impl Actuator for Damper {
     }
 
     fn limit(&mut self, t: f64, i: &mut StepInputs<'_>, c: &mut SourceCounts) -> f64 {
-        let lim = &self.limits;
-        // A rejected value leaves the torque as it was over the last step.
-        let Some(t) = apply_check(
-            check_abs(t, &lim.torque_nm),
-            &mut c.amplitude_clamped,
-            &mut c.amplitude_rejected,
-            i.flags,
-        ) else {
-            return self.last_nm;
+        // A command asking for `t`, through the command path itself: a
+        // rejected one keeps the last; within every limit, `t` bit for bit.
+        let ask = DamperCommand {
+            t_a_nm: t,
+            ..DamperCommand::default()
         };
-        apply_check(
-            check_rate(t, self.last_nm, i.dt_s, &lim.torque_rate_nm_s),
-            &mut c.rate_clamped,
-            &mut c.rate_rejected,
-            i.flags,
-        )
-        .unwrap_or(self.last_nm)
+        self.accept(&ask, i, c);
+        self.held(i.t_k_ns, i.dt_s).unwrap_or(self.last_nm)
     }
 
     fn on_timeout(&mut self) {
