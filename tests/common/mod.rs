@@ -186,6 +186,8 @@ impl Proc {
     }
 
     /// What the child has written to standard error so far.
+    // Only the link's tests (the zenoh feature) read it as it comes.
+    #[cfg_attr(not(feature = "zenoh"), allow(dead_code))]
     pub fn stderr_now(&self) -> String {
         self.2.now()
     }
