@@ -92,7 +92,7 @@ fn bench_run(c: &mut Criterion) {
 }
 
 /// One step's record into a memory-mapped flight log: the copy and the
-/// count, with the pages faulted in beforehand as the loop's slack does.
+/// count, with the pages faulted in beforehand (a log of 2^16 records is its head).
 fn bench_record(c: &mut Criterion) {
     use qrm_bridge::flight_log::{LogRecord, StepSink};
     use qrm_bridge::step_loop::Mode;
@@ -118,9 +118,6 @@ fn bench_record(c: &mut Criterion) {
                     }
                     total += t0.elapsed();
                     done += chunk;
-                    if log.maintenance_due() {
-                        log.maintain();
-                    }
                 }
                 left -= n;
             }

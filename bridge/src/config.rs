@@ -339,8 +339,8 @@ mod tests {
         let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/plant.toml");
         let shipped = PlantConfig::load(&p).unwrap();
         let built_in = PlantConfig::default();
-        assert_eq!(built_in.limits, shipped.limits);
-        assert_eq!(built_in.watchdog, shipped.watchdog);
+        // Whole: `qrm plant` without --config runs on the built-in ones.
+        assert_eq!(built_in, shipped);
         // A file that names none of them keeps them all.
         let partial: PlantConfig = toml::from_str("[limits.damper]\ntimeout_ms = 50.0\n").unwrap();
         assert_eq!(partial.limits.damper.timeout_ms, Some(50.0));

@@ -175,6 +175,8 @@ pub struct RunSummary {
     pub inputs: String,
     /// What the OS granted of the real-time requests.
     pub realtime_setup: Vec<String>,
+    /// How long the plant took to reach its first step.
+    pub startup: Startup,
     /// Records in `steps.qlog` (= steps).
     pub log_records: u64,
     /// The live-tuning changes applied, in order (also `tuning.csv`);
@@ -190,6 +192,16 @@ pub struct RunSummary {
     pub iox_config: IoxConfigUsed,
     /// Length and SHA-256 of the run folder's data files (`qrm replay` checks them).
     pub files: std::collections::BTreeMap<String, crate::run_folder::FileDigest>,
+}
+
+/// The plant's start, as `summary.json` records it.
+#[derive(Debug, Clone, Copy, Default, Serialize)]
+pub struct Startup {
+    /// From the service's start to its first step, less the wait for
+    /// sources: the services, the run folder, the flight log \[s\].
+    pub setup_s: f64,
+    /// Waiting for the external sources to connect \[s\].
+    pub sources_wait_s: f64,
 }
 
 /// One live-tuning change, as `summary.json` lists it.
@@ -536,6 +548,7 @@ pub fn note_tune_beyond_the_end(who: &str, scenario: &Scenario, steps: u64) {
 
 /// Runs the plant service once.
 pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
+    let begun = std::time::Instant::now();
     let cfg = &opts.config;
     cfg.validate()?;
     let (scenario, mut steps) = planned(opts)?;
@@ -578,6 +591,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
     let ports = PlantPorts::create(&cfg.instance)?;
     let (folder, log) = RunFolder::prepare(opts, &scenario, identity)?;
     let clock = MonotonicClock;
+    let waiting = std::time::Instant::now();
     let missing = wait_for_sources(
         &ports,
         &run_cfg,
@@ -585,6 +599,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         (cfg.connect_timeout_s * 1e9) as u64,
         stop,
     );
+    let sources_wait = waiting.elapsed();
     if !missing.is_empty()
         && cfg.mode == Mode::Lockstep
         && !stop.load(std::sync::atomic::Ordering::Relaxed)
@@ -595,15 +610,28 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         return Err(PlantError::SourcesMissing(names.join(" and ")));
     }
     let realtime_setup = if cfg.mode == Mode::Realtime {
-        crate::rt::apply(&crate::rt::RtRequest {
+        let mut granted = crate::rt::apply(&crate::rt::RtRequest {
             priority: cfg.realtime.priority,
             cpus: cfg.realtime.cpus.clone(),
             mlock: cfg.realtime.mlock,
-        })
+        });
+        if cfg.realtime.mlock {
+            if let Err(e) = log.exempt_from_mlock() {
+                granted.push(format!("WARNING: the flight log stays locked ({e}): the resident size grows with the run"));
+            }
+        }
+        if let Err(e) = log.keep_upkeep_off(&cfg.realtime.cpus) {
+            granted.push(format!("WARNING: the flight log's keeper thread could not be kept off the step's CPUs ({e})"));
+        }
+        granted
     } else {
         Vec::new()
     };
     let started = std::time::SystemTime::now();
+    let startup = Startup {
+        setup_s: begun.elapsed().saturating_sub(sources_wait).as_secs_f64(),
+        sources_wait_s: sources_wait.as_secs_f64(),
+    };
     let mut lp = StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log)
         .with_schedule(schedule);
     if let Some(p) = &profile {
@@ -637,6 +665,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
             ride: exported.ride,
             log_records,
             realtime_setup,
+            startup,
         };
         finish_folder(opts, &scenario, &folder.dir, run)
     })();
@@ -657,6 +686,7 @@ struct FinishedRun {
     ride: Option<RideSummary>,
     log_records: u64,
     realtime_setup: Vec<String>,
+    startup: Startup,
 }
 
 /// The `.hgrm`s, and last `summary.json` with every file's length and
@@ -726,6 +756,7 @@ fn summarize(
         integrator: scenario.integrator.name().to_string(),
         inputs: inputs_applied(cfg, scenario).to_string(),
         realtime_setup: run.realtime_setup,
+        startup: run.startup,
         log_records: run.log_records,
         tuning: run.tuning,
         limits: cfg.limits,

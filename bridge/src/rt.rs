@@ -28,9 +28,14 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
     }
     if req.mlock {
         // SAFETY: plain syscall.
-        let rc = unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE) };
+        // On fault: locking every mapping at once would fault in a long
+        // run's whole flight log before the first step.
+        let rc =
+            unsafe { libc::mlockall(libc::MCL_CURRENT | libc::MCL_FUTURE | libc::MCL_ONFAULT) };
         out.push(if rc == 0 {
-            "mlockall: all pages locked".to_string()
+            "mlockall: every page locked once faulted in (the flight log's are faulted in ahead and \
+             released behind by its own thread)"
+                .to_string()
         } else {
             format!("WARNING: mlockall refused by the OS: {} (raise RLIMIT_MEMLOCK or run with CAP_IPC_LOCK)", err())
         });
@@ -58,13 +63,18 @@ pub fn apply(req: &RtRequest) -> Vec<String> {
 /// Makes one system call and allocates nothing, so a child may call it
 /// between fork and exec.
 pub fn set_affinity(cpus: &[usize]) -> std::io::Result<()> {
+    set_thread_affinity(0, cpus)
+}
+
+/// Pins thread `tid` of this process to `cpus`.
+pub fn set_thread_affinity(tid: libc::pid_t, cpus: &[usize]) -> std::io::Result<()> {
     // SAFETY: a zeroed cpu_set_t is valid; CPU_SET stays within it for cpu < CPU_SETSIZE.
     let rc = unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         for &c in cpus.iter().filter(|&&c| c < libc::CPU_SETSIZE as usize) {
             libc::CPU_SET(c, &mut set);
         }
-        libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set)
+        libc::sched_setaffinity(tid, std::mem::size_of::<libc::cpu_set_t>(), &set)
     };
     if rc == 0 {
         Ok(())

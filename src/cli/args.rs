@@ -416,8 +416,8 @@ pub struct PlantArgs {
     /// Scenario file: the internal road and controller, duration and step.
     #[arg(long, value_name = "FILE")]
     pub scenario: PathBuf,
-    /// Service settings (TOML); built-in defaults when absent and
-    /// config/plant.toml does not exist.
+    /// Service settings (TOML); the built-in defaults when absent (those of
+    /// the shipped config/plant.toml, wherever qrm runs from).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     #[command(flatten)]
@@ -463,7 +463,7 @@ pub struct PlantArgs {
     /// Pin the plant to these CPUs (comma separated).
     #[arg(long, value_delimiter = ',')]
     pub cpus: Option<Vec<usize>>,
-    /// Lock all pages in memory (mlockall).
+    /// Lock every page in memory once it is faulted in (mlockall, on fault); the flight log's pages are faulted in ahead and released behind by a thread of its own.
     #[arg(long)]
     pub mlock: bool,
     /// Run with no command limit, no timeout, no fallback and no state watchdog
@@ -697,8 +697,8 @@ pub struct SimulateArgs {
     #[arg(long, value_parser = parse_delay, value_name = "N")]
     pub delay_steps: Option<qrm_plant::DelaySteps>,
     /// Service settings (TOML) whose `[limits]` the internal road and
-    /// controller pass, as in `qrm plant`; built-in defaults when absent and
-    /// config/plant.toml does not exist.
+    /// controller pass, as in `qrm plant`; the built-in defaults when absent
+    /// (those of the shipped config/plant.toml).
     #[arg(long, value_name = "FILE")]
     pub config: Option<PathBuf>,
     /// No command limit on the internal sources (as `qrm plant --no-limits`).

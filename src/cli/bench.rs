@@ -337,10 +337,12 @@ fn full_loop(
     let dir = std::env::temp_dir().join(&instance);
     let dur = a.duration_s.to_string();
     let rate = a.rate_hz.to_string();
+    let scenario = super::demo::BuiltInScenario::write()?;
+    let scenario_path = scenario.path().display().to_string();
     let mut args = vec![
         "plant",
         "--scenario",
-        "config/scenarios/demo.toml",
+        &scenario_path,
         "--instance",
         &instance,
         "--damper",
@@ -852,11 +854,11 @@ fn plant_with_controller<R>(
         monotonic_ns() % 1_000_000
     );
     let dir = std::env::temp_dir().join(&instance);
+    let scenario = super::demo::BuiltInScenario::write()?;
     let plant = Command::new(&exe)
+        .args(["plant", "--scenario"])
+        .arg(scenario.path())
         .args([
-            "plant",
-            "--scenario",
-            "config/scenarios/demo.toml",
             "--instance",
             &instance,
             "--damper",

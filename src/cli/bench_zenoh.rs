@@ -302,10 +302,12 @@ pub fn full_loop(a: &BenchLoopArgs, hosts: Hosts) -> Result<Value> {
     let dur = a.duration_s.to_string();
     let rate = a.rate_hz.to_string();
     let record = dir.join("run");
+    let scenario = super::demo::BuiltInScenario::write()?;
+    let scenario_path = scenario.path().display().to_string();
     let mut args: Vec<String> = [
         "plant",
         "--scenario",
-        "config/scenarios/demo.toml",
+        &scenario_path,
         "--instance",
         &instance,
         "--damper",

@@ -13,11 +13,13 @@ use super::args::DemoArgs;
 pub const DEMO_SCENARIO: &str = include_str!("../../config/scenarios/demo.toml");
 
 /// The built-in scenario as a file the plant and the rig read, in a folder
-/// of this process's own, removed when the demo ends.
-struct BuiltInScenario(PathBuf);
+/// of this process's own, removed when it is dropped (the demo and the
+/// benches run from any folder).
+pub struct BuiltInScenario(PathBuf);
 
 impl BuiltInScenario {
-    fn write() -> Result<BuiltInScenario> {
+    /// Writes the file.
+    pub fn write() -> Result<BuiltInScenario> {
         use std::os::unix::fs::DirBuilderExt;
         let nanos = std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
@@ -35,7 +37,8 @@ impl BuiltInScenario {
         Ok(held)
     }
 
-    fn path(&self) -> PathBuf {
+    /// The file.
+    pub fn path(&self) -> PathBuf {
         self.0.join("demo.toml")
     }
 }

@@ -96,13 +96,12 @@ fn announce_interlocks(c: &PlantConfig, no_limits: bool) {
     }
 }
 
-/// The service settings of `--config FILE`, else of config/plant.toml
-/// where it exists, else the built-in defaults.
+/// The service settings of `--config FILE`, else the built-in defaults
+/// (the shipped config/plant.toml's, checked equal by a test): what a run
+/// does never depends on the folder it was started from.
 pub fn base_config(file: Option<&Path>) -> Result<PlantConfig> {
-    let default_path = Path::new("config/plant.toml");
     Ok(match file {
         Some(p) => PlantConfig::load(p)?,
-        None if default_path.exists() => PlantConfig::load(default_path)?,
         None => PlantConfig::default(),
     })
 }

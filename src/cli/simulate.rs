@@ -295,17 +295,12 @@ impl StepSink for Progress {
     fn commit(&mut self, compute_ns: u64) {
         self.log.commit(compute_ns);
     }
-    fn maintenance_due(&self) -> bool {
-        self.log.maintenance_due()
-    }
-    fn maintain(&mut self) {
-        self.log.maintain();
-    }
-    fn maintain_pages(&mut self, pages: usize) {
-        self.log.maintain_pages(pages);
-    }
     fn change_room(&self) -> bool {
         self.log.change_room()
+    }
+    #[inline]
+    fn upkeep_in_flight(&mut self) {
+        self.log.upkeep_in_flight();
     }
     fn note_change(&mut self, change: &qrm_bridge::flight_log::ChangeRecord) {
         self.log.note_change(change);

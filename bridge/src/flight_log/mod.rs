@@ -1,8 +1,9 @@
 //! The flight log `steps.qlog`: one fixed-size record per step, written by
 //! the step thread into a preallocated, memory-mapped file (copper-rs's
-//! "unified logger" does the same). No thread, no channel, no syscall per
-//! step; pages written before a SIGKILL belong to the kernel and survive
-//! the process. Everything else in a run folder is made from it afterwards
+//! "unified logger" does the same). No channel, no syscall per step: a
+//! thread of the log's own faults its pages in ahead of the writer and
+//! releases them behind it ([`keeper`]); pages written before a SIGKILL
+//! belong to the kernel and survive the process. Everything else in a run folder is made from it afterwards
 //! (`export`).
 //!
 //! File layout (little endian):
@@ -28,6 +29,7 @@
 //! never covers a torn entry.
 
 mod change;
+mod keeper;
 mod reader;
 mod record;
 mod writer;

@@ -52,9 +52,6 @@ fn records_come_back_bit_for_bit_and_the_file_is_trimmed() {
     for k in 0..600 {
         log.begin(&record(k));
         log.commit(k * 7);
-        if log.maintenance_due() {
-            log.maintain();
-        }
     }
     assert_eq!(log.finish().unwrap(), 600);
     let r = FlightLogReader::open(&path).unwrap();
@@ -137,40 +134,68 @@ fn kernel_populates() -> bool {
     (v.next().unwrap_or(0), v.next().unwrap_or(0)) >= (5, 14)
 }
 
+/// Waits (polling, up to a minute) until `ready` holds.
+fn wait_until(what: &str, mut ready: impl FnMut() -> bool) {
+    let give_up = std::time::Instant::now() + std::time::Duration::from_secs(60);
+    while !ready() {
+        assert!(
+            std::time::Instant::now() < give_up,
+            "{what}: not within 60 s"
+        );
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+}
+
 #[test]
-fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
-    // A long run (longer than a log faulted in whole): past the head, the
-    // log is populated ahead in the slack.
-    let head = super::writer::HEAD_BYTES;
-    let steps = 2 * (head / RECORD_BYTES) as u64;
-    let dir = scratch("populate");
+fn the_keeper_faults_the_log_in_ahead_and_releases_it_behind() {
+    use super::keeper::Pace;
+    const AHEAD_BYTES: usize = Pace::THREAD.ahead_bytes;
+    // A head of one page: every record past it lies in pages the keeper
+    // thread keeps, while the writer stores records (and stages one, the
+    // keeper must spare it).
+    let ahead_records = (AHEAD_BYTES / RECORD_BYTES) as u64;
+    let steps = 4 * ahead_records;
+    let dir = scratch("keeper");
     let path = dir.join(FILE_NAME);
-    let mut log = FlightLog::create_with_whole_head_up_to(
-        &path,
-        &LogHeader::new(identity(steps)),
-        steps,
-        head,
-    )
-    .unwrap();
-    for k in 0..steps {
+    let realtime = RunIdentity {
+        mode: Mode::Realtime,
+        ..identity(steps)
+    };
+    let mut log =
+        FlightLog::create_with_head(&path, &LogHeader::new(realtime), steps, PAGE).unwrap();
+    let written = 2 * ahead_records;
+    for k in 0..written {
         log.begin(&record(k));
-        // Housekeeping between a record's start and its commit, now and
-        // then, bounded as the loops run it: it must spare the staged record.
-        if k % 997 == 0 {
-            log.maintain_pages(1 + (k as usize % 16));
-        }
         log.commit(1);
-        if log.maintenance_due() {
-            log.maintain();
-        }
+    }
+    let (map_len, at) = log.extent();
+    // The keeper catches up with the writer: a window ahead faulted in,
+    // everything more than a MiB behind released, up to the last batch.
+    let behind = (at - (1 << 20)) / PAGE * PAGE;
+    wait_until("the keeper's upkeep", || {
+        let kept = log.kept();
+        kept.faulted_to >= (at + AHEAD_BYTES).min(map_len)
+            && kept.released_to + super::keeper::RELEASE_BATCH_BYTES > behind
+    });
+    assert!(
+        log.kept().released_to <= behind,
+        "nothing released near the writer"
+    );
+    assert!(
+        log.kept().faulted_to < map_len,
+        "no more than the window ahead"
+    );
+    for k in written..steps {
+        log.begin(&record(k));
+        log.commit(1);
     }
     if kernel_populates() {
-        // Each populate call ends mid-page: the next one's start, not
-        // page-aligned, made madvise refuse, and every page fault by hand.
+        // The calls start mid-page where the writer is: an unaligned start
+        // made madvise refuse, and every page be faulted in by hand.
         assert_eq!(log.pages_faulted_by_hand(), 0);
     }
     assert_eq!(log.finish().unwrap(), steps);
-    // The pages read ahead and faulted in past the head hold every record.
+    // The pages faulted in by another thread and released behind the writer hold every record.
     let r = FlightLogReader::open(&path).unwrap();
     assert_eq!(r.len(), steps);
     for k in 0..steps {
@@ -178,6 +203,117 @@ fn the_kernel_faults_the_log_in_ahead_not_the_writes() {
         want.compute_ns = 1;
         assert_eq!(r.get(k), want, "record {k}");
     }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_lockstep_log_is_kept_by_the_writer_while_answers_are_in_flight() {
+    use super::keeper::Pace;
+    let steps = 40_000u64; // ~10 MiB, all past a one-page head
+    let dir = scratch("in-flight");
+    let path = dir.join(FILE_NAME);
+    let mut log =
+        FlightLog::create_with_head(&path, &LogHeader::new(identity(steps)), steps, PAGE).unwrap();
+    for k in 0..steps {
+        log.begin(&record(k));
+        // Between a record's start and its commit, as the lockstep loop
+        // calls it: it must spare the staged record.
+        log.upkeep_in_flight();
+        log.commit(1);
+        let (map_len, at) = log.extent();
+        let kept = log.kept();
+        // Never behind the writer by more than what one call does, never
+        // further ahead than its window.
+        assert!(
+            kept.faulted_to + Pace::IN_FLIGHT.chunk_bytes
+                >= (at + Pace::IN_FLIGHT.ahead_bytes / 2).min(map_len),
+            "step {k}: faulted to {} for a writer at {at}",
+            kept.faulted_to
+        );
+        assert!(kept.faulted_to <= (at + Pace::IN_FLIGHT.ahead_bytes + PAGE).min(map_len));
+        assert!(
+            kept.released_to + (3 << 20) >= at,
+            "step {k}: released to {}",
+            kept.released_to
+        );
+    }
+    if kernel_populates() {
+        assert_eq!(log.pages_faulted_by_hand(), 0);
+    }
+    assert_eq!(log.finish().unwrap(), steps);
+    let r = FlightLogReader::open(&path).unwrap();
+    for k in 0..steps {
+        let mut want = record(k);
+        want.compute_ns = 1;
+        assert_eq!(r.get(k), want, "record {k}");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_keepers_upkeep_goes_a_window_ahead_and_releases_in_batches() {
+    use super::keeper::{Kept, Pace, Pages};
+    const AHEAD_BYTES: usize = Pace::THREAD.ahead_bytes;
+    use std::os::fd::AsRawFd;
+    // The keeper's steps by hand, on a map of 64 MiB whose first word is the count.
+    let dir = scratch("kept");
+    let file = std::fs::OpenOptions::new()
+        .read(true)
+        .write(true)
+        .create(true)
+        .truncate(true)
+        .open(dir.join("map"))
+        .unwrap();
+    let len = 64 << 20;
+    file.set_len(len as u64).unwrap();
+    let mut map = unsafe { memmap2::MmapMut::map_mut(&file) }.unwrap();
+    let data = PAGE;
+    // SAFETY: the map of `file`, outliving `pages`.
+    let pages = unsafe { Pages::new(map.as_mut_ptr(), len, file.as_raw_fd(), 0, data) };
+    let set_count = |n: u64| {
+        let c = unsafe { &*(map.as_ptr() as *const std::sync::atomic::AtomicU64) };
+        c.store(n, std::sync::atomic::Ordering::Release);
+    };
+    let mut kept = Kept::new(data);
+    let upkeep = |kept: &mut Kept| {
+        let mut calls = 0;
+        while kept.step(&pages, pages_at(&pages), Pace::THREAD) {
+            calls += 1;
+        }
+        calls
+    };
+    fn pages_at(p: &Pages) -> usize {
+        p.writer_at()
+    }
+    // At the start: the window ahead, a chunk a call, nothing released.
+    let calls = upkeep(&mut kept);
+    assert_eq!(kept.faulted_to, data + AHEAD_BYTES);
+    assert_eq!(calls, AHEAD_BYTES.div_ceil(64 * PAGE));
+    assert_eq!(kept.released_to, data);
+    // 1.5 MiB written: still under a MiB's batch behind the last MiB.
+    let per_mib = (1 << 20) / RECORD_BYTES as u64;
+    set_count(3 * per_mib / 2);
+    upkeep(&mut kept);
+    assert_eq!(kept.released_to, data);
+    assert_eq!(kept.faulted_to, data + (3 << 19) + AHEAD_BYTES);
+    // 3 MiB: released up to a MiB behind, page-aligned.
+    set_count(3 * per_mib);
+    upkeep(&mut kept);
+    assert_eq!(
+        kept.released_to,
+        (data + (3 << 20) - (1 << 20)) / PAGE * PAGE
+    );
+    // The writer ran past the window (a keeper held off the CPU): the
+    // keeper goes on from the writer, up to the map's end and no further.
+    set_count(60 * per_mib);
+    upkeep(&mut kept);
+    assert_eq!(kept.faulted_to, len);
+    assert_eq!(
+        kept.released_to,
+        (data + (60 << 20) - (1 << 20)) / PAGE * PAGE
+    );
+    assert!(!kept.step(&pages, pages_at(&pages), Pace::THREAD));
+    drop(map);
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -7,10 +7,13 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use memmap2::MmapMut;
 
+use crate::step_loop::Mode;
+
+use super::keeper::{Kept, Pace, PageKeeper, Pages};
 use super::{
     file_bytes, header_bytes, records_offset, ChangeRecord, FlightLogError, LogHeader, LogRecord,
     CHANGE_BYTES, CHANGE_CAPACITY, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY, OFF_CHANGES,
-    OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED, OFF_COMMITTED, PAGE, RECORD_BYTES,
+    OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED, OFF_COMMITTED, RECORD_BYTES,
 };
 
 /// Where the step loop puts each step's record.
@@ -28,24 +31,16 @@ pub trait StepSink {
     }
     /// Completes the record stored last with its compute time.
     fn commit(&mut self, compute_ns: u64);
-    /// Housekeeping is waiting for the loop's slack.
-    fn maintenance_due(&self) -> bool {
-        false
-    }
-    /// Housekeeping, run only in the loop's slack.
-    fn maintain(&mut self) {}
     /// Room for another live-tuning change (a sink without a table has).
     fn change_room(&self) -> bool {
         true
     }
     /// Stores a live-tuning change (rare: a step boundary where one acts).
     fn note_change(&mut self, _change: &ChangeRecord) {}
-    /// A bounded piece of the housekeeping, for a loop with little or no
-    /// slack (the flight log's: at most `pages` pages faulted in).
-    fn maintain_pages(&mut self, pages: usize) {
-        let _ = pages;
-        self.maintain();
-    }
+    /// Called while an answer is in flight: a bounded piece of the sink's
+    /// upkeep, if it does its upkeep there (a lockstep flight log).
+    #[inline]
+    fn upkeep_in_flight(&mut self) {}
 }
 
 impl StepSink for Vec<LogRecord> {
@@ -63,41 +58,20 @@ impl StepSink for Vec<LogRecord> {
     }
 }
 
-/// The head of the log faulted in when it is created, before the first
-/// step, when the whole log is larger than [`whole_head_limit`] \[bytes\].
-pub(super) const HEAD_BYTES: usize = 64 * 1024 * 1024;
+/// Faulted in when the log is created, before the first step; past it the
+/// [`PageKeeper`] works ahead of the writer \[bytes\]. Small enough that a
+/// run of any length starts in a few tens of milliseconds.
+pub(super) const HEAD_BYTES: usize = 16 * 1024 * 1024;
 
-/// A log up to this size is faulted in whole when it is created: 1 GiB (4 M
-/// steps: 70 min at 1 kHz), but at most a quarter of the memory available
-/// then, and never less than [`HEAD_BYTES`] \[bytes\].
-///
-/// Creating costs ~1 ms per MB, before the first step, and spares the loop
-/// its housekeeping past the head (~10 us a page on the VM, see
-/// [`FlightLog::read_ahead`]).
-fn whole_head_limit() -> usize {
-    const WHOLE_LOG_MAX: usize = 1 << 30;
-    let available = std::fs::read_to_string("/proc/meminfo")
-        .ok()
-        .and_then(|t| {
-            let line = t.lines().find(|l| l.starts_with("MemAvailable:"))?;
-            let kib: usize = line.split_whitespace().nth(1)?.parse().ok()?;
-            Some(kib * 1024)
-        })
-        .unwrap_or(0);
-    (available / 4).clamp(HEAD_BYTES, WHOLE_LOG_MAX)
+/// Who keeps the log's pages past its head.
+enum Upkeep {
+    /// Nobody: the head is the whole log.
+    None(Kept),
+    /// The keeper thread (realtime and offline runs).
+    Thread(PageKeeper),
+    /// The step thread, while an answer is in flight (lockstep).
+    InFlight(Pages, Kept),
 }
-
-/// Beyond the head, pages faulted in ahead of the writer, in the loop's
-/// slack, so that no step takes a page fault \[bytes\].
-const AHEAD_BYTES: usize = 256 * 1024;
-/// Released at most per bounded housekeeping call \[bytes\].
-const RELEASE_CHUNK_BYTES: usize = 16 * PAGE;
-/// Written pages are unmapped (they stay in the page cache, dirty, and reach
-/// the disk as usual) once this far behind, so the resident size stays flat.
-const BEHIND_BYTES: usize = 1024 * 1024;
-
-/// `madvise` advice: fault the range in, writable (Linux 5.14).
-const MADV_POPULATE_WRITE: libc::c_int = 23;
 
 /// `steps.qlog` open for writing.
 pub struct FlightLog {
@@ -110,10 +84,8 @@ pub struct FlightLog {
     capacity: u64,
     len: u64,
     staged: bool,
-    faulted_to: usize,
-    released_to: usize,
-    /// Pages faulted in one by one, where the kernel refused to populate.
-    faulted_by_hand: usize,
+    /// Who keeps the pages past the head.
+    upkeep: Upkeep,
     closed: bool,
 }
 
@@ -125,16 +97,16 @@ impl FlightLog {
         header: &LogHeader,
         capacity: u64,
     ) -> Result<FlightLog, FlightLogError> {
-        Self::create_with_whole_head_up_to(path, header, capacity, whole_head_limit())
+        Self::create_with_head(path, header, capacity, HEAD_BYTES)
     }
 
-    /// [`Self::create`], faulting the whole log in at creation if it is no
-    /// larger than `whole_limit` bytes, else its first [`HEAD_BYTES`].
-    pub(super) fn create_with_whole_head_up_to(
+    /// [`Self::create`], faulting in the first `head_bytes` of records at
+    /// creation.
+    pub(super) fn create_with_head(
         path: &Path,
         header: &LogHeader,
         capacity: u64,
-        whole_limit: usize,
+        head_bytes: usize,
     ) -> Result<FlightLog, FlightLogError> {
         let io = |source| FlightLogError::Io {
             path: path.to_path_buf(),
@@ -197,7 +169,41 @@ impl FlightLog {
         map[OFF_CHANGES_CAPACITY..OFF_CHANGES_CAPACITY + 4]
             .copy_from_slice(&(CHANGE_CAPACITY as u32).to_le_bytes());
         map[FIXED_HEADER..FIXED_HEADER + json.len()].copy_from_slice(&json);
-        let mut log = FlightLog {
+        // SAFETY: the map of `file` from its first byte, with the count at
+        // OFF_COMMITTED; the log stops its keeper before dropping either.
+        let pages = unsafe {
+            Pages::new(
+                map.as_mut_ptr(),
+                map.len(),
+                file.as_raw_fd(),
+                OFF_COMMITTED,
+                data_offset,
+            )
+        };
+        let mut head = Kept::new(data_offset);
+        let head_end = data_offset.saturating_add(head_bytes).min(map.len());
+        head.populate(&pages, head_end);
+        let upkeep = if head.faulted_to < map.len() {
+            // Past the head a fault must read no more than its page: the
+            // kernel's read-around would allocate (and zero) its whole
+            // window at once, in the writer's way if the upkeep fell behind.
+            // SAFETY: the whole map; advice only.
+            unsafe {
+                libc::madvise(
+                    map.as_mut_ptr() as *mut libc::c_void,
+                    map.len(),
+                    libc::MADV_RANDOM,
+                );
+            }
+            if header.run.mode == Mode::Lockstep {
+                Upkeep::InFlight(pages, head)
+            } else {
+                Upkeep::Thread(PageKeeper::start(pages, head).map_err(|e| undo(io(e)))?)
+            }
+        } else {
+            Upkeep::None(head)
+        };
+        Ok(FlightLog {
             path: path.to_path_buf(),
             file,
             map,
@@ -207,72 +213,54 @@ impl FlightLog {
             capacity,
             len: 0,
             staged: false,
-            faulted_to: data_offset,
-            // The header's page is written every step (the counter): never released.
-            released_to: data_offset.div_ceil(PAGE) * PAGE,
-            faulted_by_hand: 0,
+            upkeep,
             closed: false,
-        };
-        let head = if log.map.len() <= whole_limit {
-            log.map.len()
-        } else {
-            (data_offset + HEAD_BYTES).min(log.map.len())
-        };
-        log.populate(head);
-        if log.faulted_to < log.map.len() {
-            // The rest is read ahead by `read_ahead`, a chunk at a time; the
-            // head's read-ahead left a mark a window on that would read (and
-            // zero) the next 8 MiB at once when the loop reaches it, and the next.
-            // SAFETY: the whole map; advice only.
-            unsafe {
-                libc::madvise(
-                    log.map.as_mut_ptr() as *mut libc::c_void,
-                    log.map.len(),
-                    libc::MADV_RANDOM,
-                );
-            }
-        }
-        log.maintain();
-        Ok(log)
+        })
     }
 
-    /// Faults the map in, writable, up to byte `target`, in one call where
-    /// the kernel can (Linux 5.14+), else page by page.
-    fn populate(&mut self, target: usize) {
-        if target <= self.faulted_to {
-            return;
+    /// Keeps the thread that faults the log in ahead off `cpus` (the step
+    /// thread's, pinned by `--cpus`), where another CPU is allowed.
+    pub fn keep_upkeep_off(&self, cpus: &[usize]) -> std::io::Result<()> {
+        match &self.upkeep {
+            Upkeep::Thread(k) => k.keep_off(cpus),
+            _ => Ok(()),
         }
-        // madvise wants a page-aligned start, and the last call stopped
-        // mid-page (at a record's end): EINVAL otherwise, and every page
-        // would be faulted in one by one below, in the steps' way.
-        let start = self.faulted_to / PAGE * PAGE;
-        // SAFETY: a page-aligned range inside the map (the map is page-aligned).
-        let rc = unsafe {
-            libc::madvise(
-                self.map.as_mut_ptr().add(start) as *mut libc::c_void,
-                target - start,
-                MADV_POPULATE_WRITE,
-            )
-        };
+    }
+
+    /// The map's length and the byte the next record starts at.
+    #[cfg(test)]
+    pub(super) fn extent(&self) -> (usize, usize) {
+        (
+            self.map.len(),
+            self.data_offset + self.len as usize * RECORD_BYTES,
+        )
+    }
+
+    /// Lets the log's pages be released again after `mlockall`: a locked
+    /// page cannot be, and the run's resident size would grow with its
+    /// length. The keeper faults them in ahead of the writer as before.
+    pub fn exempt_from_mlock(&self) -> std::io::Result<()> {
+        // SAFETY: the whole map; unlocking changes no content.
+        let rc = unsafe { libc::munlock(self.map.as_ptr() as *const libc::c_void, self.map.len()) };
         if rc == 0 {
-            self.faulted_to = target;
+            Ok(())
+        } else {
+            Err(std::io::Error::last_os_error())
         }
-        while self.faulted_to < target {
-            self.faulted_by_hand += 1;
-            // A write, so the page is faulted in writable now rather than by a step.
-            // SAFETY: inside the map; a page not yet written by any record.
-            unsafe {
-                let p = self.map.as_mut_ptr().add(self.faulted_to);
-                p.write_volatile(p.read_volatile());
-            }
-            self.faulted_to += PAGE;
+    }
+
+    /// How far the pages are kept so far.
+    pub(super) fn kept(&self) -> Kept {
+        match &self.upkeep {
+            Upkeep::Thread(k) => k.kept(),
+            Upkeep::None(kept) | Upkeep::InFlight(_, kept) => *kept,
         }
     }
 
     /// Pages faulted in one by one so far because the kernel refused
     /// `MADV_POPULATE_WRITE` (before Linux 5.14); 0 where it works.
     pub fn pages_faulted_by_hand(&self) -> usize {
-        self.faulted_by_hand
+        self.kept().faulted_by_hand
     }
 
     /// The file.
@@ -305,6 +293,9 @@ impl FlightLog {
     /// Closes the log after the last step: marks it closed, trims the
     /// unused preallocation and flushes. Returns the records written.
     pub fn finish(mut self) -> Result<u64, FlightLogError> {
+        if let Upkeep::Thread(k) = &mut self.upkeep {
+            k.stop();
+        }
         self.closed = true;
         self.counter(OFF_CLOSED).store(1, Ordering::Release);
         let io = |source| FlightLogError::Io {
@@ -363,6 +354,16 @@ impl StepSink for FlightLog {
         (self.changes as usize) < CHANGE_CAPACITY
     }
 
+    #[inline]
+    fn upkeep_in_flight(&mut self) {
+        if let Upkeep::InFlight(pages, kept) = &mut self.upkeep {
+            let at = self.data_offset + self.len as usize * RECORD_BYTES;
+            if kept.due(pages, at, Pace::IN_FLIGHT) {
+                kept.step(pages, at, Pace::IN_FLIGHT);
+            }
+        }
+    }
+
     fn note_change(&mut self, change: &ChangeRecord) {
         if !self.change_room() {
             return;
@@ -372,74 +373,6 @@ impl StepSink for FlightLog {
         self.changes += 1;
         self.counter(OFF_CHANGES)
             .store(self.changes, Ordering::Release);
-    }
-
-    #[inline]
-    fn maintenance_due(&self) -> bool {
-        let at = self.data_offset + self.len as usize * RECORD_BYTES;
-        (self.faulted_to < self.map.len() && self.faulted_to < at + AHEAD_BYTES / 2)
-            || at > self.released_to + 2 * BEHIND_BYTES
-    }
-
-    fn maintain(&mut self) {
-        self.keep_ahead(usize::MAX, usize::MAX);
-    }
-
-    fn maintain_pages(&mut self, pages: usize) {
-        self.keep_ahead(pages * PAGE, RELEASE_CHUNK_BYTES);
-    }
-}
-
-impl FlightLog {
-    /// Faults in up to `max_populate` bytes ahead of the writer and
-    /// releases up to `max_release` bytes behind it.
-    fn keep_ahead(&mut self, max_populate: usize, max_release: usize) {
-        let at = self.data_offset + self.len as usize * RECORD_BYTES;
-        let ahead = (at + AHEAD_BYTES).min(self.map.len());
-        let page_start = self.faulted_to / PAGE * PAGE;
-        let target = ahead.min(page_start.saturating_add(max_populate));
-        self.read_ahead(page_start, target);
-        self.populate(target);
-        let behind = (at.saturating_sub(BEHIND_BYTES) / PAGE) * PAGE;
-        let release_to = behind.min(self.released_to.saturating_add(max_release));
-        if release_to > self.released_to {
-            // Shared file pages: unmapping keeps their data in the page cache.
-            // SAFETY: a page-aligned range inside the map that no record uses again.
-            unsafe {
-                libc::madvise(
-                    self.map.as_mut_ptr().add(self.released_to) as *mut libc::c_void,
-                    release_to - self.released_to,
-                    libc::MADV_DONTNEED,
-                );
-            }
-            self.released_to = release_to;
-        }
-    }
-
-    /// Reads the pages from byte `from` (page-aligned: the page of the last
-    /// byte faulted in) up to byte `target` into
-    /// the page cache (`POSIX_FADV_WILLNEED`: a page of the preallocated
-    /// file is "read" as zeros) before they are faulted in. A fault on a
-    /// page that is not in the cache makes the kernel read around it,
-    /// allocating and zeroing its whole read-ahead window at once: on the VM
-    /// (`read_ahead_kb` 8192) a 17-18 ms call once every 8 MiB. The map is
-    /// advised `MADV_RANDOM` past the head, so that a fault reads no more
-    /// than its page; this reads exactly the range the call faults in.
-    fn read_ahead(&self, from: usize, target: usize) {
-        let to = (target.div_ceil(PAGE) * PAGE).min(self.map.len());
-        if to > from {
-            // The map starts at the file's first byte. A refusal costs only
-            // the read-around it was to spare: the fault does the rest.
-            // SAFETY: advice on our own descriptor; no memory is touched.
-            unsafe {
-                libc::posix_fadvise(
-                    self.file.as_raw_fd(),
-                    from as libc::off_t,
-                    (to - from) as libc::off_t,
-                    libc::POSIX_FADV_WILLNEED,
-                );
-            }
-        }
     }
 }
 
@@ -464,6 +397,10 @@ const PREFETCH_AHEAD_BYTES: usize = 8 * RECORD_BYTES;
 
 impl Drop for FlightLog {
     fn drop(&mut self) {
+        // Before the map goes: the keeper works on it.
+        if let Upkeep::Thread(k) = &mut self.upkeep {
+            k.stop();
+        }
         if !self.closed {
             let _ = self.map.flush_async();
         }

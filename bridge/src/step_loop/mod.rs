@@ -186,13 +186,18 @@ pub struct RunOutcome {
 
 const MAX_OVERRUN_LOG: usize = 100_000;
 
-/// The flight log's pages a lockstep step faults in at most while its
-/// answers are in flight (the writer fills one every 16 steps). A call has
-/// a fixed cost (~10-20 us on the 2-core VM: the system calls, the file
-/// system's locks) and ~10 us a page (the zeroing of fresh memory): one page
-/// a call took a long lockstep run's compute p99 to 18 us; sixteen, one call
-/// in 256 steps, left it at 2-3 us.
-const IN_FLIGHT_LOG_PAGES: usize = 16;
+/// An empty vector with room for `n`, its pages faulted in now: a step that
+/// pushes onto it never takes a page fault (an overrun every few steps
+/// reached a new page every few seconds in a long run).
+fn faulted_in(n: usize) -> Vec<u64> {
+    let mut v = Vec::with_capacity(n);
+    for slot in v.spare_capacity_mut() {
+        // Volatile: the zeros are never read, and must not be optimized away.
+        // SAFETY: a slot of the vector's own allocation.
+        unsafe { std::ptr::write_volatile(slot.as_mut_ptr(), 0) };
+    }
+    v
+}
 
 /// What a step carries from stage to stage.
 #[derive(Debug, Clone, Copy)]
@@ -338,7 +343,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             publishes: PublishLog::default(),
             telemetry: Telemetry::new(cfg.stats_interval_ns, start_ns),
             counts: RunCounts::default(),
-            overrun_steps: Vec::with_capacity(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
+            overrun_steps: faulted_in(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
             overrun_watch: overrun_watch::OverrunWatch::new(cfg.pacer.period_ns),
             to_publish,
             last_wire: SensorSample::default(),
@@ -417,7 +422,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         self.write_staged();
         self.prepare_scenario_road(k);
         self.drain_internal_sources();
-        self.keep_log_ahead_in_flight();
+        self.sink.upkeep_in_flight();
         self.ports.prepare_next_sample();
         self.await_answers(k, &mut st, stop)?;
         self.note_owners();
@@ -486,16 +491,6 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         // used, without the copy (and its store-forwarding stall).
         if self.road.route == Route::Scenario && !self.gate.is_offline() {
             self.road_ready = Some((k, self.feed.road_stages(k)));
-        }
-    }
-
-    /// Lockstep has no slack (the next step starts as the answers come):
-    /// the log's housekeeping runs a bounded piece at a time while they are
-    /// in flight, instead of as one long stall in the round trip.
-    #[inline]
-    fn keep_log_ahead_in_flight(&mut self) {
-        if matches!(self.gate, Gate::Lockstep { .. }) && self.sink.maintenance_due() {
-            self.sink.maintain_pages(IN_FLIGHT_LOG_PAGES);
         }
     }
 

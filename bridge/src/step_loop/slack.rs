@@ -1,5 +1,5 @@
-//! Work that is not the step's: the `stats` snapshot, the flight log's
-//! housekeeping, the owners' liveness and live-tuning requests, run by the
+//! Work that is not the step's: the `stats` snapshot, the owners'
+//! liveness and live-tuning requests, run by the
 //! step thread in the slack after a step, never in
 //! front of a deadline and never while a controller's answer is in flight
 //! (the plant would see it late and count its own work as round trip).
@@ -11,12 +11,6 @@ use crate::wire::{LatencySnapshot, PROTOCOL_VERSION};
 
 /// Least room before the next deadline that slack work needs \[ns\].
 const MIN_BUDGET_NS: u64 = 20_000;
-
-/// The flight log's pages a realtime slack faults in at most: one, ~20-30 us
-/// on the 2-core VM, which fits a 10 kHz step's slack (sixteen took ~160 us
-/// and made an overrun of most calls); the writer fills a page every 16
-/// steps and a call can come every step.
-const SLACK_LOG_PAGES: usize = 1;
 
 /// When the next `stats` snapshot is due, and what slack work costs.
 pub struct Telemetry {
@@ -58,22 +52,17 @@ impl Telemetry {
 }
 
 impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
-    /// After step k: telemetry and housekeeping, if due and if there is room.
+    /// After step k: telemetry, owners and tuning, if due and if there is room.
     #[inline]
     pub(super) fn slack(&mut self, k: u64, flags: u32, now: u64) {
         self.slack_ns = 0;
         if self.gate.is_offline() {
-            if self.sink.maintenance_due() {
-                self.sink.maintain();
-            }
             return;
         }
         let stats_due = self.telemetry.due(now);
-        // Lockstep keeps the log ahead while the answers are in flight.
-        let sink_due = self.gate.is_realtime() && self.sink.maintenance_due();
         let owners_due = self.owners_check_due(now);
         let params_due = self.params_due() && self.answers_in_for_params(k, now);
-        if !stats_due && !sink_due && !owners_due && !params_due {
+        if !stats_due && !owners_due && !params_due {
             return;
         }
         let now = match self.gate.next_deadline_ns() {
@@ -93,9 +82,6 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             self.publish_stats(k + 1, flags, rate, now);
             self.telemetry.last_ns = now;
             self.telemetry.last_step = k + 1;
-        }
-        if sink_due {
-            self.sink.maintain_pages(SLACK_LOG_PAGES);
         }
         if owners_due {
             self.check_owners_alive(now);
