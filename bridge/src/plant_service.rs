@@ -197,8 +197,9 @@ pub struct RunSummary {
 /// The plant's start, as `summary.json` records it.
 #[derive(Debug, Clone, Copy, Default, Serialize)]
 pub struct Startup {
-    /// From the service's start to its first step, less the wait for
-    /// sources: the services, the run folder, the flight log \[s\].
+    /// From the service's start to the loop's, less the wait for sources:
+    /// the services, the run folder, the flight log, the loop's buffers
+    /// (realtime: the first step follows `start_delay_ms` later) \[s\].
     pub setup_s: f64,
     /// Waiting for the external sources to connect \[s\].
     pub sources_wait_s: f64,
@@ -614,6 +615,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
             priority: cfg.realtime.priority,
             cpus: cfg.realtime.cpus.clone(),
             mlock: cfg.realtime.mlock,
+            keep_unlocked: vec![log.map_range()],
         });
         if cfg.realtime.mlock {
             if let Err(e) = log.exempt_from_mlock() {
@@ -628,15 +630,15 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         Vec::new()
     };
     let started = std::time::SystemTime::now();
-    let startup = Startup {
-        setup_s: begun.elapsed().saturating_sub(sources_wait).as_secs_f64(),
-        sources_wait_s: sources_wait.as_secs_f64(),
-    };
     let mut lp = StepLoop::new(setup.plant, setup.inputs, &run_cfg, &ports, &clock, log)
         .with_schedule(schedule);
     if let Some(p) = &profile {
         lp = lp.with_delay_profile(p);
     }
+    let startup = Startup {
+        setup_s: begun.elapsed().saturating_sub(sources_wait).as_secs_f64(),
+        sources_wait_s: sources_wait.as_secs_f64(),
+    };
     let (outcome, log) = lp.run(stop);
     // The loop is over: from here on nothing is in front of a deadline.
     let log_records = log.finish()?;

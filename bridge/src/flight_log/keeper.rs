@@ -1,9 +1,11 @@
-//! The log's resident pages, kept by a thread of its own: faulted in ahead
-//! of the writer and released behind it, so that the step thread never
-//! takes a page fault nor makes a system call for the log, and the resident
-//! size stays flat however long the run.
+//! The log's resident pages: faulted in ahead of the writer and released
+//! behind it, so that the step thread takes no page fault for the log (as
+//! long as the upkeep keeps ahead of it) and the resident size stays flat
+//! however long the run. A thread of the log's own does it ([`PageKeeper`]),
+//! or in lockstep the step thread, a bounded piece while an answer is in
+//! flight ([`Pace::IN_FLIGHT`]).
 //!
-//! The step thread only stores records and their count (in the map, with
+//! The step thread stores records and their count (in the map, with
 //! release ordering); the keeper reads that count and works around it.
 
 use std::os::fd::RawFd;
@@ -14,37 +16,61 @@ use std::time::Duration;
 
 use super::{PAGE, RECORD_BYTES};
 
-/// How far ahead the pages are kept, and how much one call faults in.
+/// How far ahead the pages are kept, and how much one call does.
 #[derive(Debug, Clone, Copy)]
 pub(super) struct Pace {
     /// Faulted in ahead of the writer \[bytes\].
     pub ahead_bytes: usize,
     /// Faulted in per call at most \[bytes\].
     pub chunk_bytes: usize,
+    /// Released per call, once this much lies far enough behind \[bytes\]:
+    /// each release interrupts every CPU that runs the process (a TLB
+    /// flush), so they come in batches.
+    pub release_bytes: usize,
     /// Pages released are sent to the disk and dropped from the page cache
     /// (system calls that may wait on the disk's queue).
     pub write_back: bool,
 }
 
+/// The keeper thread's window ahead, in time: a page faulted in is dirty
+/// (zeros), and one the kernel writes back before the writer reaches it
+/// (`dirty_expire_centisecs`, 30 s by default) is write-protected again,
+/// to be faulted by the step \[s\].
+const THREAD_AHEAD_S: f64 = 2.0;
+
 impl Pace {
-    /// The keeper thread's: 8 MiB ahead (32 768 records, 3.3 s at 10 kHz),
-    /// 64 pages a call, so that a stop request is seen between calls.
-    pub(super) const THREAD: Pace = Pace {
-        ahead_bytes: 8 * 1024 * 1024,
-        chunk_bytes: 64 * PAGE,
-        write_back: true,
-    };
+    /// The keeper thread's, for a run of steps `dt_ns` apart (0: as fast
+    /// as it goes, offline): [`THREAD_AHEAD_S`] of records ahead, between
+    /// 1 MiB and 8 MiB (3.3 s at 10 kHz), 64 pages a call, so that a stop
+    /// request is seen between calls.
+    pub(super) fn thread(dt_ns: u64) -> Pace {
+        const MIB: usize = 1024 * 1024;
+        let ahead = if dt_ns == 0 {
+            8 * MIB
+        } else {
+            let records = THREAD_AHEAD_S * 1e9 / dt_ns as f64;
+            ((records * RECORD_BYTES as f64) as usize).clamp(MIB, 8 * MIB)
+        };
+        Pace {
+            ahead_bytes: ahead,
+            chunk_bytes: 64 * PAGE,
+            release_bytes: MIB,
+            write_back: true,
+        }
+    }
+
     /// The step thread's own, in lockstep while an answer is in flight: a
     /// lockstep run keeps both CPUs of a small machine busy, and a thread
     /// of its own would have to take one of them from the plant or the
     /// controller, stopping the round trip for as long as it runs (half
     /// the rate on a 2-core VM). A call has a fixed cost (the system calls)
-    /// besides its pages: sixteen a call, one call in 256 steps. The pages
-    /// released stay in the page cache and reach the disk as usual: no
-    /// call here waits on the disk.
+    /// besides its pages: sixteen a call, faulted in or released, one call
+    /// in 256 steps. The pages released stay in the page cache and reach
+    /// the disk as usual.
     pub(super) const IN_FLIGHT: Pace = Pace {
         ahead_bytes: 256 * 1024,
         chunk_bytes: 16 * PAGE,
+        release_bytes: 16 * PAGE,
         write_back: false,
     };
 }
@@ -52,12 +78,9 @@ impl Pace {
 /// Written pages are unmapped once this far behind the writer \[bytes\].
 /// They stay in the page cache, dirty, and reach the disk as usual.
 const BEHIND_BYTES: usize = 1024 * 1024;
-/// Released together: each release interrupts every CPU that runs the
-/// process (a TLB flush), so they come in batches \[bytes\].
-pub(super) const RELEASE_BATCH_BYTES: usize = 1024 * 1024;
 /// The keeper looks again after this long with nothing to do: the writer
 /// moves at most a few MB in it (an offline run at full speed), far less
-/// than [`Pace::THREAD`]'s window.
+/// than the keeper's window.
 const IDLE: Duration = Duration::from_millis(5);
 
 /// `madvise` advice: fault the range in, writable (Linux 5.14).
@@ -76,8 +99,10 @@ pub(super) struct Pages {
     data_offset: usize,
 }
 
-// SAFETY: the keeper touches the map only through madvise and the atomic
-// counter; the writer that owns it stops the keeper before unmapping it.
+// SAFETY: the keeper touches the map through madvise, the atomic counter
+// and (before Linux 5.14) an atomic add of zero to the first word of a page
+// ahead of the writer; the writer that owns it stops the keeper before
+// unmapping it.
 unsafe impl Send for Pages {}
 
 impl Pages {
@@ -178,7 +203,7 @@ impl Kept {
     #[inline]
     pub(super) fn due(&self, pages: &Pages, at: usize, pace: Pace) -> bool {
         self.faulted_to < (at + pace.ahead_bytes / 2).min(pages.len)
-            || at.saturating_sub(BEHIND_BYTES) >= self.released_to + RELEASE_BATCH_BYTES
+            || at.saturating_sub(BEHIND_BYTES) >= self.released_to + pace.release_bytes
     }
 
     /// One piece of the upkeep around the writer at byte `at`: a chunk
@@ -189,7 +214,8 @@ impl Kept {
         // at full speed) would otherwise keep it faulting in forever and
         // the resident size would grow with the run.
         let behind = at.saturating_sub(BEHIND_BYTES) / PAGE * PAGE;
-        if behind >= self.released_to + RELEASE_BATCH_BYTES {
+        if behind >= self.released_to + pace.release_bytes {
+            let behind = behind.min(self.released_to + pace.release_bytes);
             // Shared file pages: unmapping keeps their data in the page cache.
             // SAFETY: a page-aligned range inside the map that no record uses again.
             unsafe {
@@ -287,8 +313,8 @@ pub(super) struct PageKeeper {
 }
 
 impl PageKeeper {
-    /// Starts keeping `pages` from `kept` on.
-    pub(super) fn start(pages: Pages, mut kept: Kept) -> std::io::Result<PageKeeper> {
+    /// Starts keeping `pages` from `kept` on, at `pace`.
+    pub(super) fn start(pages: Pages, mut kept: Kept, pace: Pace) -> std::io::Result<PageKeeper> {
         let shared = Arc::new(Shared::default());
         let publish = |s: &Shared, k: &Kept| {
             s.faulted_to.store(k.faulted_to, Ordering::Relaxed);
@@ -306,7 +332,7 @@ impl PageKeeper {
                     .store(unsafe { libc::gettid() } as u64, Ordering::Release);
                 let pages = pages;
                 while !s.stop.load(Ordering::Acquire) {
-                    if kept.step(&pages, pages.writer_at(), Pace::THREAD) {
+                    if kept.step(&pages, pages.writer_at(), pace) {
                         publish(&s, &kept);
                     } else {
                         std::thread::park_timeout(IDLE);
@@ -339,20 +365,26 @@ impl PageKeeper {
         if cpus.is_empty() {
             return Ok(());
         }
-        let others: Vec<usize> = crate::rt::allowed_cpus()
+        let tid = self.tid();
+        // The keeper's own set: the caller's may be pinned already.
+        let others: Vec<usize> = crate::rt::thread_cpus(tid)
             .into_iter()
             .filter(|c| !cpus.contains(c))
             .collect();
         if others.is_empty() {
             return Ok(());
         }
-        let tid = loop {
+        crate::rt::set_thread_affinity(tid, &others)
+    }
+
+    /// The keeper's thread id (waiting for the thread to have started).
+    pub(super) fn tid(&self) -> libc::pid_t {
+        loop {
             match self.shared.tid.load(Ordering::Acquire) {
                 0 => std::thread::yield_now(),
-                t => break t,
+                t => return t as libc::pid_t,
             }
-        };
-        crate::rt::set_thread_affinity(tid as libc::pid_t, &others)
+        }
     }
 
     /// Stops the thread and waits for it: after this nothing touches the map.

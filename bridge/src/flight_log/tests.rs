@@ -149,11 +149,13 @@ fn wait_until(what: &str, mut ready: impl FnMut() -> bool) {
 #[test]
 fn the_keeper_faults_the_log_in_ahead_and_releases_it_behind() {
     use super::keeper::Pace;
-    const AHEAD_BYTES: usize = Pace::THREAD.ahead_bytes;
+    // identity()'s steps are 1 ms apart: the smallest window, 1 MiB.
+    let pace = Pace::thread(1_000_000);
+    let ahead_bytes = pace.ahead_bytes;
     // A head of one page: every record past it lies in pages the keeper
     // thread keeps, while the writer stores records (and stages one, the
     // keeper must spare it).
-    let ahead_records = (AHEAD_BYTES / RECORD_BYTES) as u64;
+    let ahead_records = (ahead_bytes / RECORD_BYTES) as u64;
     let steps = 4 * ahead_records;
     let dir = scratch("keeper");
     let path = dir.join(FILE_NAME);
@@ -174,8 +176,8 @@ fn the_keeper_faults_the_log_in_ahead_and_releases_it_behind() {
     let behind = (at - (1 << 20)) / PAGE * PAGE;
     wait_until("the keeper's upkeep", || {
         let kept = log.kept();
-        kept.faulted_to >= (at + AHEAD_BYTES).min(map_len)
-            && kept.released_to + super::keeper::RELEASE_BATCH_BYTES > behind
+        kept.faulted_to >= (at + ahead_bytes).min(map_len)
+            && kept.released_to + pace.release_bytes > behind
     });
     assert!(
         log.kept().released_to <= behind,
@@ -251,9 +253,57 @@ fn a_lockstep_log_is_kept_by_the_writer_while_answers_are_in_flight() {
 }
 
 #[test]
+fn the_keepers_window_is_two_seconds_of_records_within_bounds() {
+    use super::keeper::Pace;
+    const MIB: usize = 1 << 20;
+    // 1 kHz: 512 KB of records in 2 s, raised to 1 MiB; 10 kHz: 5.1 MB;
+    // 100 kHz and offline: 8 MiB.
+    assert_eq!(Pace::thread(1_000_000).ahead_bytes, MIB);
+    assert_eq!(Pace::thread(100_000).ahead_bytes, 20_000 * RECORD_BYTES);
+    assert_eq!(Pace::thread(10_000).ahead_bytes, 8 * MIB);
+    assert_eq!(Pace::thread(0).ahead_bytes, 8 * MIB);
+}
+
+#[test]
+fn the_keeper_is_kept_off_the_step_threads_cpus() {
+    let cpus = crate::rt::allowed_cpus();
+    if cpus.len() < 2 {
+        eprintln!("SKIPPED: one CPU allowed, the keeper has nowhere else to go");
+        return;
+    }
+    let dir = scratch("keep-off");
+    let realtime = RunIdentity {
+        mode: Mode::Realtime,
+        ..identity(100_000)
+    };
+    let log = FlightLog::create_with_head(
+        &dir.join(FILE_NAME),
+        &LogHeader::new(realtime),
+        100_000,
+        PAGE,
+    )
+    .unwrap();
+    let step_cpu = cpus[0];
+    // As the plant does it: the step thread pinned first, then the keeper kept off.
+    let log = std::thread::spawn(move || {
+        crate::rt::set_affinity(&[step_cpu]).unwrap();
+        log.keep_upkeep_off(&[step_cpu]).unwrap();
+        log
+    })
+    .join()
+    .unwrap();
+    let keeper = log.keeper_cpus().expect("a log past its head has a keeper");
+    assert!(!keeper.is_empty());
+    assert!(!keeper.contains(&step_cpu), "keeper on {keeper:?}");
+    drop(log);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn the_keepers_upkeep_goes_a_window_ahead_and_releases_in_batches() {
     use super::keeper::{Kept, Pace, Pages};
-    const AHEAD_BYTES: usize = Pace::THREAD.ahead_bytes;
+    let pace = Pace::thread(0);
+    let ahead_bytes = pace.ahead_bytes;
     use std::os::fd::AsRawFd;
     // The keeper's steps by hand, on a map of 64 MiB whose first word is the count.
     let dir = scratch("kept");
@@ -277,7 +327,7 @@ fn the_keepers_upkeep_goes_a_window_ahead_and_releases_in_batches() {
     let mut kept = Kept::new(data);
     let upkeep = |kept: &mut Kept| {
         let mut calls = 0;
-        while kept.step(&pages, pages_at(&pages), Pace::THREAD) {
+        while kept.step(&pages, pages_at(&pages), pace) {
             calls += 1;
         }
         calls
@@ -287,15 +337,15 @@ fn the_keepers_upkeep_goes_a_window_ahead_and_releases_in_batches() {
     }
     // At the start: the window ahead, a chunk a call, nothing released.
     let calls = upkeep(&mut kept);
-    assert_eq!(kept.faulted_to, data + AHEAD_BYTES);
-    assert_eq!(calls, AHEAD_BYTES.div_ceil(64 * PAGE));
+    assert_eq!(kept.faulted_to, data + ahead_bytes);
+    assert_eq!(calls, ahead_bytes.div_ceil(64 * PAGE));
     assert_eq!(kept.released_to, data);
     // 1.5 MiB written: still under a MiB's batch behind the last MiB.
     let per_mib = (1 << 20) / RECORD_BYTES as u64;
     set_count(3 * per_mib / 2);
     upkeep(&mut kept);
     assert_eq!(kept.released_to, data);
-    assert_eq!(kept.faulted_to, data + (3 << 19) + AHEAD_BYTES);
+    assert_eq!(kept.faulted_to, data + (3 << 19) + ahead_bytes);
     // 3 MiB: released up to a MiB behind, page-aligned.
     set_count(3 * per_mib);
     upkeep(&mut kept);
@@ -312,7 +362,7 @@ fn the_keepers_upkeep_goes_a_window_ahead_and_releases_in_batches() {
         kept.released_to,
         (data + (60 << 20) - (1 << 20)) / PAGE * PAGE
     );
-    assert!(!kept.step(&pages, pages_at(&pages), Pace::THREAD));
+    assert!(!kept.step(&pages, pages_at(&pages), pace));
     drop(map);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -198,7 +198,13 @@ impl FlightLog {
             if header.run.mode == Mode::Lockstep {
                 Upkeep::InFlight(pages, head)
             } else {
-                Upkeep::Thread(PageKeeper::start(pages, head).map_err(|e| undo(io(e)))?)
+                let dt_ns = if header.run.mode == Mode::Offline {
+                    0
+                } else {
+                    header.run.dt_ns
+                };
+                let keeper = PageKeeper::start(pages, head, Pace::thread(dt_ns));
+                Upkeep::Thread(keeper.map_err(|e| undo(io(e)))?)
             }
         } else {
             Upkeep::None(head)
@@ -247,6 +253,21 @@ impl FlightLog {
         } else {
             Err(std::io::Error::last_os_error())
         }
+    }
+
+    /// The CPUs the keeper thread may run on (`None`: no keeper).
+    #[cfg(test)]
+    pub(super) fn keeper_cpus(&self) -> Option<Vec<usize>> {
+        match &self.upkeep {
+            Upkeep::Thread(k) => Some(crate::rt::thread_cpus(k.tid())),
+            _ => None,
+        }
+    }
+
+    /// The bytes of the map, for `mlock` to leave them out.
+    pub fn map_range(&self) -> std::ops::Range<usize> {
+        let start = self.map.as_ptr() as usize;
+        start..start + self.map.len()
     }
 
     /// How far the pages are kept so far.

@@ -9,10 +9,11 @@
 //! `take_inputs`, `integrate`,
 //! `record` (the compute time; the record is staged),
 //! `check_watchdog`, and in the slack before the
-//! next deadline, `slack`: telemetry and the log's
-//! housekeeping. Every buffer is allocated in [`StepLoop::new`]; a step
-//! neither allocates nor makes a system call beyond the transport's (and
-//! the waits'); the log's `madvise` housekeeping runs only in the slack.
+//! next deadline, `slack`: telemetry, owners, tuning. Every buffer is
+//! allocated in [`StepLoop::new`]; a step neither allocates nor makes a
+//! system call beyond the transport's (and the waits'), except that in
+//! lockstep the flight log's page upkeep runs in small pieces while an
+//! answer is in flight (elsewhere a thread of the log's own does it).
 
 mod end;
 mod gate;
