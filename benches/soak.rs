@@ -9,6 +9,7 @@
 //! sample). Samples recorded must equal steps. Not a CI test.
 //!
 //! `cargo build --release && QRM_SOAK_SECONDS=600 QRM_SOAK_RATE_HZ=10000 cargo bench --bench soak`
+//! (`QRM_SOAK_QRM=PATH`: run that qrm binary instead of target/release/qrm)
 
 #[path = "common.rs"]
 mod common;
@@ -57,7 +58,12 @@ fn main() {
         .ok()
         .and_then(|v| v.parse().ok())
         .unwrap_or(1000.0);
-    let exe = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/qrm");
+    // QRM_SOAK_QRM: another qrm binary (an older build, to compare).
+    let exe = std::env::var_os("QRM_SOAK_QRM")
+        .map(std::path::PathBuf::from)
+        .unwrap_or_else(|| {
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("target/release/qrm")
+        });
     assert!(exe.exists(), "build first: cargo build --release");
     let instance = format!("soak-{}", std::process::id());
     let dir = std::env::temp_dir().join(&instance);

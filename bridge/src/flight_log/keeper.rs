@@ -83,6 +83,11 @@ const BEHIND_BYTES: usize = 1024 * 1024;
 /// than the keeper's window.
 const IDLE: Duration = Duration::from_millis(5);
 
+/// Made writable again each time the keeper looks, just ahead of the
+/// writer: 100 ms of records at 10 kHz, the keeper looking every 5 ms
+/// \[bytes\].
+const REDIRTY_BYTES: usize = 64 * PAGE;
+
 /// `madvise` advice: fault the range in, writable (Linux 5.14).
 const MADV_POPULATE_WRITE: libc::c_int = 23;
 
@@ -197,6 +202,30 @@ impl Kept {
         self.faulted_to = self.faulted_to.min(pages.len);
     }
 
+    /// Makes the pages the writer reaches next, and the header's first
+    /// (the count), writable again where the kernel wrote them back: when
+    /// the log's file is due for write-back (its oldest dirty page older
+    /// than `dirty_expire_centisecs`), the kernel writes every dirty page
+    /// of it, the window ahead included, and write-protects them; the
+    /// writer would take a fault on each. Present and writable pages cost
+    /// only the walk over their entries.
+    pub(super) fn redirty(&self, pages: &Pages, at: usize) {
+        let start = at / PAGE * PAGE;
+        let end = (start + REDIRTY_BYTES).min(self.faulted_to);
+        for (from, to) in [(0, PAGE), (start, end)] {
+            if to > from {
+                // SAFETY: a page-aligned range inside the map, faulted in already.
+                unsafe {
+                    libc::madvise(
+                        pages.base.add(from) as *mut libc::c_void,
+                        to - from,
+                        MADV_POPULATE_WRITE,
+                    );
+                }
+            }
+        }
+    }
+
     /// There is upkeep to do around the writer at byte `at`: less than
     /// half of `pace`'s window ahead is faulted in, or a batch behind
     /// waits to be released.
@@ -252,7 +281,7 @@ impl Kept {
 /// costs several times more to fault in; and a long run does not fill the
 /// page cache with its log.
 fn write_back_and_drop(pages: &Pages, dropped: usize, from: usize, to: usize) {
-    // SAFETY: advice and write-back requests on the log's own descriptor.
+    // SAFETY: a write-back request on the log's own descriptor.
     unsafe {
         libc::sync_file_range(
             pages.fd,
@@ -260,14 +289,23 @@ fn write_back_and_drop(pages: &Pages, dropped: usize, from: usize, to: usize) {
             (to - from) as libc::off64_t,
             libc::SYNC_FILE_RANGE_WRITE,
         );
-        if from > dropped {
-            libc::posix_fadvise(
-                pages.fd,
-                dropped as libc::off_t,
-                (from - dropped) as libc::off_t,
-                libc::POSIX_FADV_DONTNEED,
-            );
-        }
+    }
+    if from > dropped {
+        advise(pages, dropped, from, libc::POSIX_FADV_DONTNEED);
+    }
+}
+
+/// `posix_fadvise` over the file's bytes `from..to`. A refusal costs only
+/// what the advice was to spare.
+fn advise(pages: &Pages, from: usize, to: usize, advice: libc::c_int) {
+    // SAFETY: advice on the log's own descriptor; no memory is touched.
+    unsafe {
+        libc::posix_fadvise(
+            pages.fd,
+            from as libc::off_t,
+            (to - from) as libc::off_t,
+            advice,
+        );
     }
 }
 
@@ -281,17 +319,8 @@ fn write_back_and_drop(pages: &Pages, dropped: usize, from: usize, to: usize) {
 fn read_ahead(pages: &Pages, from: usize, target: usize) {
     let to = (target.div_ceil(PAGE) * PAGE).min(pages.len);
     if to > from {
-        // The map starts at the file's first byte. A refusal costs only the
-        // read-around it was to spare: the fault does the rest.
-        // SAFETY: advice on the log's own descriptor; no memory is touched.
-        unsafe {
-            libc::posix_fadvise(
-                pages.fd,
-                from as libc::off_t,
-                (to - from) as libc::off_t,
-                libc::POSIX_FADV_WILLNEED,
-            );
-        }
+        // The map starts at the file's first byte.
+        advise(pages, from, to, libc::POSIX_FADV_WILLNEED);
     }
 }
 
@@ -335,6 +364,7 @@ impl PageKeeper {
                     if kept.step(&pages, pages.writer_at(), pace) {
                         publish(&s, &kept);
                     } else {
+                        kept.redirty(&pages, pages.writer_at());
                         std::thread::park_timeout(IDLE);
                     }
                 }

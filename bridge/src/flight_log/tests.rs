@@ -198,14 +198,20 @@ fn the_keeper_faults_the_log_in_ahead_and_releases_it_behind() {
     }
     assert_eq!(log.finish().unwrap(), steps);
     // The pages faulted in by another thread and released behind the writer hold every record.
-    let r = FlightLogReader::open(&path).unwrap();
+    assert_every_record(&path, steps);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The log at `path` holds `record(k)` for every k < `steps`, each
+/// committed with a compute time of 1 ns.
+fn assert_every_record(path: &std::path::Path, steps: u64) {
+    let r = FlightLogReader::open(path).unwrap();
     assert_eq!(r.len(), steps);
     for k in 0..steps {
         let mut want = record(k);
         want.compute_ns = 1;
         assert_eq!(r.get(k), want, "record {k}");
     }
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -243,12 +249,7 @@ fn a_lockstep_log_is_kept_by_the_writer_while_answers_are_in_flight() {
         assert_eq!(log.pages_faulted_by_hand(), 0);
     }
     assert_eq!(log.finish().unwrap(), steps);
-    let r = FlightLogReader::open(&path).unwrap();
-    for k in 0..steps {
-        let mut want = record(k);
-        want.compute_ns = 1;
-        assert_eq!(r.get(k), want, "record {k}");
-    }
+    assert_every_record(&path, steps);
     let _ = std::fs::remove_dir_all(&dir);
 }
 
