@@ -2,7 +2,7 @@
 //! the step thread into a preallocated, memory-mapped file (copper-rs's
 //! "unified logger" does the same). No channel, no syscall per step: a
 //! thread of the log's own faults its pages in ahead of the writer and
-//! releases them behind it ([`keeper`]; in lockstep the step thread does,
+//! releases them behind it (`keeper.rs`; in lockstep the step thread does,
 //! a bounded piece while an answer is in flight); pages written before a
 //! SIGKILL belong to the kernel and survive the process. Everything else in a run folder is made from it afterwards
 //! (`export`).
