@@ -547,6 +547,30 @@ pub fn note_tune_beyond_the_end(who: &str, scenario: &Scenario, steps: u64) {
     }
 }
 
+/// The OS's real-time set-up on request, with the flight log's map kept
+/// out of `mlock` and its keeper off the step's CPUs. One line per request.
+fn realtime_setup(cfg: &PlantConfig, log: &FlightLog) -> Vec<String> {
+    let mut granted = crate::rt::apply(&crate::rt::RtRequest {
+        priority: cfg.realtime.priority,
+        cpus: cfg.realtime.cpus.clone(),
+        mlock: cfg.realtime.mlock,
+        keep_unlocked: vec![log.map_range()],
+    });
+    if cfg.realtime.mlock {
+        if let Err(e) = log.exempt_from_mlock() {
+            granted.push(format!(
+                "WARNING: the flight log stays locked ({e}): the resident size grows with the run"
+            ));
+        }
+    }
+    if let Err(e) = log.keep_upkeep_off(&cfg.realtime.cpus) {
+        granted.push(format!(
+            "WARNING: the flight log's keeper thread could not be kept off the step's CPUs ({e})"
+        ));
+    }
+    granted
+}
+
 /// Runs the plant service once.
 pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let begun = std::time::Instant::now();
@@ -611,21 +635,7 @@ pub fn run_plant(opts: &PlantOptions, stop: &AtomicBool) -> Result<RunReport, Pl
         return Err(PlantError::SourcesMissing(names.join(" and ")));
     }
     let realtime_setup = if cfg.mode == Mode::Realtime {
-        let mut granted = crate::rt::apply(&crate::rt::RtRequest {
-            priority: cfg.realtime.priority,
-            cpus: cfg.realtime.cpus.clone(),
-            mlock: cfg.realtime.mlock,
-            keep_unlocked: vec![log.map_range()],
-        });
-        if cfg.realtime.mlock {
-            if let Err(e) = log.exempt_from_mlock() {
-                granted.push(format!("WARNING: the flight log stays locked ({e}): the resident size grows with the run"));
-            }
-        }
-        if let Err(e) = log.keep_upkeep_off(&cfg.realtime.cpus) {
-            granted.push(format!("WARNING: the flight log's keeper thread could not be kept off the step's CPUs ({e})"));
-        }
-        granted
+        realtime_setup(cfg, &log)
     } else {
         Vec::new()
     };
