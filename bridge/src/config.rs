@@ -8,15 +8,15 @@ use serde::{Deserialize, Serialize};
 
 use crate::pacing::{OverrunPolicy, WaitStrategy};
 use crate::safety::{Limits, Watchdog};
-use crate::step_loop::{Mode, Source};
+use crate::words::{Mode, Source};
 
 /// The `[realtime]` table.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct RealtimeConfig {
     /// `sleep`, `spin` or `hybrid`.
-    #[serde(default = "default_wait")]
-    pub wait: String,
+    #[serde(default)]
+    pub wait: WaitKind,
     /// Hybrid: spin this long before each deadline \[us\].
     #[serde(default = "default_margin")]
     pub hybrid_margin_us: f64,
@@ -40,9 +40,6 @@ pub struct RealtimeConfig {
     pub mlock: bool,
 }
 
-fn default_wait() -> String {
-    "hybrid".into()
-}
 fn default_margin() -> f64 {
     100.0
 }
@@ -68,7 +65,7 @@ fn default_stats_interval() -> f64 {
 impl Default for RealtimeConfig {
     fn default() -> Self {
         RealtimeConfig {
-            wait: default_wait(),
+            wait: WaitKind::default(),
             hybrid_margin_us: default_margin(),
             overrun: OverrunPolicy::default(),
             grace_steps: default_grace(),
@@ -211,7 +208,7 @@ impl PlantConfig {
             return Err(FieldError::text(
                 "delay_steps",
                 wanted.to_string(),
-                "0 in realtime (its delay is the real one); injected delays need --mode lockstep",
+                "0 in realtime (its delay is the real one); injected delays need lockstep mode",
             ));
         }
         wanted.resolve(self.road == Source::Internal)
@@ -226,7 +223,7 @@ impl PlantConfig {
                 "realtime or lockstep (offline runs are `qrm simulate`)",
             ));
         }
-        crate::ports::ServiceNames::new(&self.instance).map_err(|_| {
+        qrm_protocol::ports::ServiceNames::new(&self.instance).map_err(|_| {
             FieldError::text("instance", &self.instance, "1 to 64 of A-Z a-z 0-9 _ -")
         })?;
         if let Some(r) = self.rate_hz {
@@ -252,7 +249,6 @@ impl PlantConfig {
         ms("connect_timeout_s", self.connect_timeout_s, 0.0, 3600.0)?;
         ms("stats_interval_ms", self.stats_interval_ms, 1.0, 60_000.0)?;
         let rt = &self.realtime;
-        self.wait_strategy()?;
         ms("realtime.hybrid_margin_us", rt.hybrid_margin_us, 0.0, 1e6)?;
         ms("realtime.start_delay_ms", rt.start_delay_ms, 0.0, 60_000.0)?;
         if rt.priority > 99 {
@@ -291,18 +287,44 @@ impl PlantConfig {
     }
 
     /// The wait strategy with its margin.
-    pub fn wait_strategy(&self) -> Result<WaitStrategy, FieldError> {
-        match self.realtime.wait.as_str() {
-            "sleep" => Ok(WaitStrategy::Sleep),
-            "spin" => Ok(WaitStrategy::Spin),
-            "hybrid" => Ok(WaitStrategy::Hybrid {
+    pub fn wait_strategy(&self) -> WaitStrategy {
+        match self.realtime.wait {
+            WaitKind::Sleep => WaitStrategy::Sleep,
+            WaitKind::Spin => WaitStrategy::Spin,
+            WaitKind::Hybrid => WaitStrategy::Hybrid {
                 margin_ns: (self.realtime.hybrid_margin_us * 1000.0).round() as u64,
-            }),
-            other => Err(FieldError::text(
+            },
+        }
+    }
+}
+
+/// How the realtime loop waits, as `realtime.wait` names it (the hybrid
+/// margin is a key of its own).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WaitKind {
+    /// Sleep to the deadline.
+    Sleep,
+    /// Spin to the deadline.
+    Spin,
+    /// Sleep, then spin the margin.
+    #[default]
+    Hybrid,
+}
+
+/// By hand, so that a wrong name is refused with the key it is under.
+impl<'de> Deserialize<'de> for WaitKind {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<WaitKind, D::Error> {
+        let name = String::deserialize(d)?;
+        match name.as_str() {
+            "sleep" => Ok(WaitKind::Sleep),
+            "spin" => Ok(WaitKind::Spin),
+            "hybrid" => Ok(WaitKind::Hybrid),
+            other => Err(serde::de::Error::custom(FieldError::text(
                 "realtime.wait",
                 other,
                 "one of sleep, spin, hybrid",
-            )),
+            ))),
         }
     }
 }

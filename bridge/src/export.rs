@@ -9,8 +9,9 @@ use std::path::{Path, PathBuf};
 use qrm_plant::trajectory::{format_f64, TrajectoryWriter};
 use qrm_plant::{RideMetrics, RideSummary, Sample};
 
-use crate::flight_log::{record_bits, FlightLogError, FlightLogReader, LogRecord, NONE_NS};
-use crate::records::{Hist, LatencyRecords};
+use crate::flight_log::{FlightLogError, FlightLogReader, LogRecord};
+pub use crate::records::record_step;
+use crate::records::LatencyRecords;
 
 /// Columns of `commands.csv`.
 pub const COMMAND_COLUMNS: &str =
@@ -173,31 +174,6 @@ pub fn rebuild_histograms(log: &FlightLogReader) -> LatencyRecords {
     h
 }
 
-/// Adds one step's timing to the histograms, as the step loop recorded it.
-pub fn record_step(h: &mut LatencyRecords, r: &LogRecord, dt_ns: u64) {
-    if r.wakeup_latency_ns != NONE_NS {
-        h.record_wakeup(r.wakeup_latency_ns, dt_ns);
-    }
-    if r.compute_ns != NONE_NS {
-        h.record(Hist::Compute, r.compute_ns);
-    }
-    if r.bits & record_bits::ROAD_FRESH != 0 {
-        h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
-    }
-    if r.bits & record_bits::DAMPER_FRESH != 0 {
-        h.record(
-            Hist::AgeDamper,
-            r.step.saturating_sub(r.damper_answers_step),
-        );
-    }
-    if r.road_round_trip_ns != NONE_NS {
-        h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
-    }
-    if r.damper_round_trip_ns != NONE_NS {
-        h.record(Hist::RoundTripDamper, r.damper_round_trip_ns);
-    }
-}
-
 /// Writes both CSVs of `dir` from its log, with the ride metrics if given.
 pub fn export_csvs(
     log: &FlightLogReader,
@@ -255,7 +231,7 @@ fn folder_metrics(dir: &Path, dt_ns: u64) -> Option<RideMetrics> {
 /// Removes the lock file a killed plant left, if nobody holds it.
 fn clear_stale_lock(dir: &Path) {
     use std::os::fd::AsRawFd;
-    let path = dir.join(crate::plant_service::LOCK_FILE);
+    let path = dir.join(crate::run_folder::LOCK_FILE);
     if let Ok(f) = std::fs::File::open(&path) {
         // SAFETY: an open descriptor.
         if unsafe { libc::flock(f.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0 {
@@ -295,7 +271,7 @@ pub fn export_run(dir: &Path, force: bool) -> Result<ExportReport, ExportError> 
         )
         .map_err(|source| ExportError::Io { path, source })?;
     }
-    if log.header().run.mode != crate::step_loop::Mode::Offline {
+    if log.header().run.mode != crate::words::Mode::Offline {
         let started = std::time::UNIX_EPOCH
             + std::time::Duration::from_nanos(log.header().run.started_unix_ns);
         crate::run_folder::write_interval_log(

@@ -11,10 +11,10 @@
 //! owner or not, and on the service of an internal source too. A second
 //! publisher becomes the owner only with `TAKE_OVER`.
 
-use crate::ports::publisher_pid;
 use crate::safety::SourceCounts;
-use crate::step_loop::SourceKind;
-use crate::wire::{command_flags, DamperCommand, RoadCommand, PROTOCOL_VERSION};
+use crate::words::SourceKind;
+use qrm_protocol::ports::publisher_pid;
+use qrm_protocol::wire::{command_flags, DamperCommand, RoadCommand, PROTOCOL_VERSION};
 
 /// The fields every command payload shares.
 pub trait Command: Copy {
@@ -198,7 +198,7 @@ impl<T: Command> SourceIntake<T> {
         self.counts.to_internal_source += 1;
         if !self.warned_internal {
             self.warned_internal = true;
-            qrm_protocol::note!(
+            crate::note!(
                 "qrm plant: commands arrive on cmd/{} but this run's {} source is internal: they are \
                  ignored (counts.{}.to_internal_source); an e-stop request among them is obeyed",
                 self.kind, self.kind, self.kind
@@ -215,7 +215,7 @@ impl<T: Command> SourceIntake<T> {
             self.counts.wrong_version += 1;
             if !self.warned_version {
                 self.warned_version = true;
-                qrm_protocol::note!(
+                crate::note!(
                     "qrm plant: dropping {} commands of protocol version {} (this plant speaks {PROTOCOL_VERSION}); \
                      all of them are counted in summary.json counts.{}.wrong_version",
                     self.kind,
@@ -247,7 +247,7 @@ impl<T: Command> SourceIntake<T> {
             self.counts.reopened_publisher += 1;
             if !self.warned_reopened {
                 self.warned_reopened = true;
-                qrm_protocol::note!(
+                crate::note!(
                     "qrm plant: process {pid}, the {} source's owner, sends from a new publisher \
                      (a `qrm link` reopening its bridge?); taken once the old one is gone \
                      (counts.{}.reopened_publisher)",
@@ -260,7 +260,7 @@ impl<T: Command> SourceIntake<T> {
         self.counts.foreign_publisher += 1;
         if !self.warned_foreign {
             self.warned_foreign = true;
-            qrm_protocol::note!(
+            crate::note!(
                 "qrm plant: a second {} publisher (process {}) is sending while the owner (process {}) is \
                  alive; its commands are dropped (counts.{}.foreign_publisher) and the samples name the \
                  owner, so its client stops; `--take-over` takes a source over",
@@ -275,7 +275,7 @@ impl<T: Command> SourceIntake<T> {
     #[cold]
     fn take_over(&mut self, origin: u128, owner: u128) {
         self.counts.taken_over += 1;
-        qrm_protocol::note!(
+        crate::note!(
             "qrm plant: process {} takes the {} source over from process {} (counts.{}.taken_over)",
             publisher_pid(origin),
             self.kind,

@@ -4,8 +4,8 @@
 
 use hdrhistogram::Histogram;
 
-use crate::clock::{monotonic_ns, Clock, MonotonicClock};
 use crate::pacing::{OverrunPolicy, Pace, Pacer, PacerConfig, WaitStrategy};
+use qrm_protocol::clock::{monotonic_ns, Clock, MonotonicClock};
 
 /// An empty histogram, 1 ns to 1 h, 3 significant figures.
 pub fn histogram() -> Histogram<u64> {

@@ -6,7 +6,7 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
-use crate::clock::Clock;
+use qrm_protocol::clock::Clock;
 
 /// How the loop waits for its next deadline.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
@@ -323,7 +323,7 @@ pub fn wait_until<C: Clock>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::clock::FakeClock;
+    use qrm_protocol::clock::FakeClock;
 
     const P: u64 = 1_000_000;
 

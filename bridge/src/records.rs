@@ -7,7 +7,8 @@ use hdrhistogram::Histogram;
 
 pub use qrm_protocol::histogram::{summarize, SummaryJson, HIGHEST_NS};
 
-use crate::wire::{HistogramSummary, HISTOGRAMS, HISTOGRAM_NAMES};
+use crate::flight_log::{record_bits, LogRecord, NONE_NS};
+use qrm_protocol::wire::{HistogramSummary, HISTOGRAMS, HISTOGRAM_NAMES};
 
 /// Index of each histogram in [`LatencyRecords`] (and on the wire).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -155,6 +156,31 @@ pub fn percentile_distribution(h: &Histogram<u64>, unit_scale: f64) -> String {
         h.distinct_values()
     );
     out
+}
+
+/// Adds one step's timing to the histograms, as the step loop recorded it.
+pub fn record_step(h: &mut LatencyRecords, r: &LogRecord, dt_ns: u64) {
+    if r.wakeup_latency_ns != NONE_NS {
+        h.record_wakeup(r.wakeup_latency_ns, dt_ns);
+    }
+    if r.compute_ns != NONE_NS {
+        h.record(Hist::Compute, r.compute_ns);
+    }
+    if r.bits & record_bits::ROAD_FRESH != 0 {
+        h.record(Hist::AgeRoad, r.step.saturating_sub(r.road_answers_step));
+    }
+    if r.bits & record_bits::DAMPER_FRESH != 0 {
+        h.record(
+            Hist::AgeDamper,
+            r.step.saturating_sub(r.damper_answers_step),
+        );
+    }
+    if r.road_round_trip_ns != NONE_NS {
+        h.record(Hist::RoundTripRoad, r.road_round_trip_ns);
+    }
+    if r.damper_round_trip_ns != NONE_NS {
+        h.record(Hist::RoundTripDamper, r.damper_round_trip_ns);
+    }
 }
 
 #[cfg(test)]

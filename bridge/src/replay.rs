@@ -18,10 +18,10 @@ use qrm_plant::trajectory::format_row;
 use qrm_plant::{Params, Scenario, Setup};
 use serde::Serialize;
 
-use crate::clock::MonotonicClock;
 use crate::export::COMMAND_COLUMNS;
 use crate::flight_log::{self, FlightLogReader, LogRecord, StepSink};
 use crate::step_loop::{EndReason, Offline, RunConfig, Script, ScriptRow, Source, StepLoop};
+use qrm_protocol::clock::MonotonicClock;
 
 /// Why a replay could not be made.
 #[derive(Debug, thiserror::Error)]
@@ -390,6 +390,44 @@ pub fn folder_problems(
     check_folder(dir, log, digests).map(|c| c.problems)
 }
 
+/// The recorded commands as a script, and the recorded trajectory to
+/// compare with, both past their headers.
+fn open_script_and_comparer(dir: &Path) -> Result<(CommandsScript, Comparer), ReplayError> {
+    let cmd_path = dir.join("commands.csv");
+    let traj_path = dir.join("trajectory.csv");
+    let mut cmd_lines = open_lines(&cmd_path)?;
+    match cmd_lines.next() {
+        Some(Ok(h)) if h == COMMAND_COLUMNS => {}
+        _ => {
+            return Err(format_err(
+                &cmd_path,
+                1,
+                format!("expected the header `{COMMAND_COLUMNS}`"),
+            ))
+        }
+    }
+    let mut traj_lines = open_lines(&traj_path)?;
+    let header = match traj_lines.next() {
+        Some(Ok(h)) => h,
+        _ => return Err(format_err(&traj_path, 1, "no header")),
+    };
+    let script = CommandsScript {
+        path: cmd_path,
+        lines: cmd_lines,
+        error: None,
+    };
+    let comparer = Comparer {
+        path: traj_path,
+        names: header.split(',').map(String::from).collect(),
+        lines: traj_lines,
+        line: String::with_capacity(400),
+        rows: 0,
+        first_difference: None,
+        error: None,
+    };
+    Ok((script, comparer))
+}
+
 /// Replays `dir` and compares, after checking the folder (`digests`: the
 /// files' SHA-256 too; without, a changed file is replayed to find where).
 pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
@@ -407,40 +445,9 @@ pub fn replay(dir: &Path, digests: bool) -> Result<ReplayReport, ReplayError> {
     let (scenario, params) = load_inputs(dir, &log)?;
     let setup = Setup::new(params, &scenario)
         .map_err(|e| format_err(&dir.join("rover.toml"), 1, e.to_string()))?;
-    let cmd_path = dir.join("commands.csv");
-    let traj_path = dir.join("trajectory.csv");
     // The check found commands.csv holding exactly the run's steps.
     let steps = check.steps;
-    let mut cmd_lines = open_lines(&cmd_path)?;
-    match cmd_lines.next() {
-        Some(Ok(h)) if h == COMMAND_COLUMNS => {}
-        _ => {
-            return Err(format_err(
-                &cmd_path,
-                1,
-                format!("expected the header `{COMMAND_COLUMNS}`"),
-            ))
-        }
-    }
-    let mut traj_lines = open_lines(&traj_path)?;
-    let header = match traj_lines.next() {
-        Some(Ok(h)) => h,
-        _ => return Err(format_err(&traj_path, 1, "no header")),
-    };
-    let mut script = CommandsScript {
-        path: cmd_path,
-        lines: cmd_lines,
-        error: None,
-    };
-    let comparer = Comparer {
-        path: traj_path,
-        names: header.split(',').map(String::from).collect(),
-        lines: traj_lines,
-        line: String::with_capacity(400),
-        rows: 0,
-        first_difference: None,
-        error: None,
-    };
+    let (mut script, comparer) = open_script_and_comparer(dir)?;
     let road_too = log.header().run.road == Source::External;
     // An internal road passed the run's limits: it passes them again here
     // (the torque and an external plate come as applied, from the script).

@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 
 use qrm_plant::FieldError;
 
-use crate::step_loop::TripCause;
+use crate::words::TripCause;
 
 /// What a limit does to a command beyond it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

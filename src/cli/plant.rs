@@ -4,8 +4,12 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use qrm_bridge::config::PlantConfig;
+use qrm_bridge::config::WaitKind;
 use qrm_bridge::pacing::OverrunPolicy;
-use qrm_bridge::plant_service::{default_record_dir, run_plant, PlantOptions, RunReport};
+use qrm_bridge::plant_service::{
+    default_record_dir, run_plant, FolderError, PlanError, PlantError, PlantOptions, RunPlan,
+    RunReport,
+};
 use qrm_bridge::safety::{Limits, Watchdog};
 use qrm_bridge::step_loop::{Mode, Source};
 use qrm_bridge::wire::HISTOGRAM_NAMES;
@@ -41,7 +45,18 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         record_dir,
         delay_profile: a.delay_profile.clone(),
     };
-    let report = run_plant(&opts, stop).context("the plant could not run")?;
+    let plan = RunPlan::resolve(opts)
+        .map_err(|e| {
+            let hint = plan_hint(&e);
+            with_flag_hint(anyhow::Error::new(e), hint)
+        })
+        .context("the plant could not run")?;
+    let report = run_plant(plan, stop)
+        .map_err(|e| {
+            let hint = run_hint(&e);
+            with_flag_hint(anyhow::Error::new(e), hint)
+        })
+        .context("the plant could not run")?;
     if !a.no_plots {
         if let Err(e) = plots(&report) {
             qrm_bridge::note!("qrm plant: warning: plots not drawn: {e:#}");
@@ -74,6 +89,41 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         );
     }
     Ok(if fault { 1 } else { 0 })
+}
+
+/// The flag to change for an error of the library, which names what is
+/// wrong but not the command line.
+fn run_hint(e: &PlantError) -> Option<&'static str> {
+    match e {
+        PlantError::Folder(FolderError::RunExists { .. }) => {
+            Some("choose another --record folder, or pass --overwrite to replace it")
+        }
+        PlantError::Folder(FolderError::InUse { .. }) => Some("choose another --record folder"),
+        PlantError::Folder(FolderError::Log(qrm_bridge::flight_log::FlightLogError::NoSpace {
+            ..
+        })) => Some("shorten the run (--duration-s) or record elsewhere (--record DIR)"),
+        _ => None,
+    }
+}
+
+fn plan_hint(e: &PlanError) -> Option<&'static str> {
+    match e {
+        PlanError::Invalid(f) if f.field == "delay_profile" => Some(
+            "--delay-profile replays a realtime run folder with --mode lockstep, an external \
+             --road or --damper, and no --delay-steps",
+        ),
+        PlanError::Invalid(f) if f.field == "delay_steps" => {
+            Some("--delay-steps needs --mode lockstep")
+        }
+        _ => None,
+    }
+}
+
+fn with_flag_hint(e: anyhow::Error, hint: Option<&str>) -> anyhow::Error {
+    match hint {
+        Some(h) => anyhow::anyhow!("{e}; {h}"),
+        None => e,
+    }
 }
 
 /// One line with the interlocks in force; `--no-limits` in red on a terminal.
@@ -125,11 +175,10 @@ fn merged_config(a: &PlantArgs) -> Result<PlantConfig> {
     }
     if let Some(v) = a.wait {
         c.realtime.wait = match v {
-            WaitArg::Sleep => "sleep",
-            WaitArg::Spin => "spin",
-            WaitArg::Hybrid => "hybrid",
-        }
-        .into();
+            WaitArg::Sleep => WaitKind::Sleep,
+            WaitArg::Spin => WaitKind::Spin,
+            WaitArg::Hybrid => WaitKind::Hybrid,
+        };
     }
     if let Some(v) = a.margin_us {
         c.realtime.hybrid_margin_us = v;

@@ -14,7 +14,8 @@ use std::sync::Arc;
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use super::{PAGE, RECORD_BYTES};
+use super::format::PAGE;
+use super::record::RECORD_BYTES;
 
 /// How far ahead the pages are kept, and how much one call does.
 #[derive(Debug, Clone, Copy)]
@@ -62,8 +63,8 @@ impl Pace {
     /// The step thread's own, in lockstep while an answer is in flight: a
     /// lockstep run keeps both CPUs of a small machine busy, and a thread
     /// of its own would have to take one of them from the plant or the
-    /// controller, stopping the round trip for as long as it runs (half
-    /// the rate on a 2-core VM). A call has a fixed cost (the system calls)
+    /// controller, stopping the round trip for as long as it runs (what it
+    /// cost the rate: docs/benchmarks.md). A call has a fixed cost (the system calls)
     /// besides its pages: sixteen a call, faulted in or released, one call
     /// in 256 steps. The pages released stay in the page cache and reach
     /// the disk as usual.

@@ -4,11 +4,12 @@ use std::path::{Path, PathBuf};
 
 use memmap2::Mmap;
 
-use super::{
-    ChangeRecord, FlightLogError, LogHeader, LogRecord, CHANGE_BYTES, FIXED_HEADER, FORMAT_VERSION,
-    MAGIC, OFF_CAPACITY, OFF_CHANGES, OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED,
-    OFF_COMMITTED, RECORD_BYTES,
+use super::change::{ChangeRecord, CHANGE_BYTES};
+use super::format::{
+    FlightLogError, LogHeader, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY, OFF_CHANGES,
+    OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED, OFF_COMMITTED,
 };
+use super::record::{LogRecord, RECORD_BYTES};
 
 /// `steps.qlog` open for reading.
 pub struct FlightLogReader {
@@ -47,66 +48,15 @@ impl FlightLogReader {
             path: path.to_path_buf(),
             source,
         })?;
-        if map.len() < FIXED_HEADER || map[0..8] != MAGIC {
-            return Err(format("not a qrm steps log (no QRMQLOG magic)".into()));
-        }
-        let version = u32_at(&map, 8);
-        if version != FORMAT_VERSION {
-            return Err(format(format!(
-                "format version {version}; this qrm reads version {FORMAT_VERSION}"
-            )));
-        }
-        let record = u32_at(&map, 12) as usize;
-        if record != RECORD_BYTES {
-            return Err(format(format!(
-                "records of {record} bytes, expected {RECORD_BYTES}"
-            )));
-        }
-        let data_offset = u32_at(&map, 16) as usize;
-        let json_len = u32_at(&map, 20) as usize;
-        if FIXED_HEADER + json_len > data_offset || data_offset > map.len() {
-            return Err(format("header lengths do not fit the file".into()));
-        }
+        let (data_offset, json_len) = check_fixed(&map).map_err(format)?;
         let header: LogHeader = serde_json::from_slice(&map[FIXED_HEADER..FIXED_HEADER + json_len])
             .map_err(|e| format(format!("JSON header: {e}")))?;
-        let capacity = u64_at(&map, OFF_CAPACITY);
-        let committed = u64_at(&map, OFF_COMMITTED);
-        let fit = ((map.len() - data_offset) / RECORD_BYTES) as u64;
-        if committed > capacity || committed > fit {
-            return Err(format(format!(
-                "{committed} records counted, but room for {} only",
-                capacity.min(fit)
-            )));
-        }
-        let changes_offset = u32_at(&map, OFF_CHANGES_AT) as usize;
-        let changes_capacity = u32_at(&map, OFF_CHANGES_CAPACITY) as u64;
-        let changes = u64_at(&map, OFF_CHANGES);
-        if changes > changes_capacity
-            || changes_offset < FIXED_HEADER + json_len
-            || changes_offset + changes_capacity as usize * CHANGE_BYTES > data_offset
-        {
-            return Err(format(format!(
-                "a change table of {changes} of {changes_capacity} at {changes_offset} does not fit before the records at {data_offset}"
-            )));
-        }
-        let closed = match u64_at(&map, OFF_CLOSED) {
-            0 => false,
-            1 => true,
-            other => return Err(format(format!("a closed mark of {other} (0 or 1)"))),
-        };
-        // A closed log's records end at its count: the writer trims the
-        // file to them, and a slot it never wrote stays zero. A written slot
-        // past the count means the count was damaged, and reading by it
-        // would drop those steps.
-        if closed && committed < fit {
-            let at = data_offset + committed as usize * RECORD_BYTES;
-            if map[at..at + RECORD_BYTES].iter().any(|&b| b != 0) {
-                return Err(format(format!(
-                    "closed with {committed} records counted, but record {committed} is written \
-                     ({fit} fit in the file): the count is damaged"
-                )));
-            }
-        }
+        let Tables {
+            committed,
+            changes_offset,
+            changes,
+            closed,
+        } = check_tables(&map, data_offset, json_len).map_err(format)?;
         let reader = FlightLogReader {
             changes_offset,
             changes,
@@ -211,4 +161,85 @@ impl FlightLogReader {
     pub fn records(&self) -> impl Iterator<Item = LogRecord> + '_ {
         (0..self.records).map(|i| self.get(i))
     }
+}
+
+/// The fixed header's checks: magic, version, record size, lengths.
+/// Returns the records' offset and the JSON header's length.
+fn check_fixed(map: &[u8]) -> Result<(usize, usize), String> {
+    if map.len() < FIXED_HEADER || map[0..8] != MAGIC {
+        return Err("not a qrm steps log (no QRMQLOG magic)".into());
+    }
+    let version = u32_at(map, 8);
+    if version != FORMAT_VERSION {
+        return Err(format!(
+            "format version {version}; this qrm reads version {FORMAT_VERSION}"
+        ));
+    }
+    let record = u32_at(map, 12) as usize;
+    if record != RECORD_BYTES {
+        return Err(format!(
+            "records of {record} bytes, expected {RECORD_BYTES}"
+        ));
+    }
+    let data_offset = u32_at(map, 16) as usize;
+    let json_len = u32_at(map, 20) as usize;
+    if FIXED_HEADER + json_len > data_offset || data_offset > map.len() {
+        return Err("header lengths do not fit the file".into());
+    }
+    Ok((data_offset, json_len))
+}
+
+/// What the counts and the change table say, checked against the file.
+struct Tables {
+    committed: u64,
+    changes_offset: usize,
+    changes: u64,
+    closed: bool,
+}
+
+fn check_tables(map: &[u8], data_offset: usize, json_len: usize) -> Result<Tables, String> {
+    let capacity = u64_at(map, OFF_CAPACITY);
+    let committed = u64_at(map, OFF_COMMITTED);
+    let fit = ((map.len() - data_offset) / RECORD_BYTES) as u64;
+    if committed > capacity || committed > fit {
+        return Err(format!(
+            "{committed} records counted, but room for {} only",
+            capacity.min(fit)
+        ));
+    }
+    let changes_offset = u32_at(map, OFF_CHANGES_AT) as usize;
+    let changes_capacity = u32_at(map, OFF_CHANGES_CAPACITY) as u64;
+    let changes = u64_at(map, OFF_CHANGES);
+    if changes > changes_capacity
+        || changes_offset < FIXED_HEADER + json_len
+        || changes_offset + changes_capacity as usize * CHANGE_BYTES > data_offset
+    {
+        return Err(format!(
+            "a change table of {changes} of {changes_capacity} at {changes_offset} does not fit before the records at {data_offset}"
+        ));
+    }
+    let closed = match u64_at(map, OFF_CLOSED) {
+        0 => false,
+        1 => true,
+        other => return Err(format!("a closed mark of {other} (0 or 1)")),
+    };
+    // A closed log's records end at its count: the writer trims the
+    // file to them, and a slot it never wrote stays zero. A written slot
+    // past the count means the count was damaged, and reading by it
+    // would drop those steps.
+    if closed && committed < fit {
+        let at = data_offset + committed as usize * RECORD_BYTES;
+        if map[at..at + RECORD_BYTES].iter().any(|&b| b != 0) {
+            return Err(format!(
+                "closed with {committed} records counted, but record {committed} is written \
+                 ({fit} fit in the file): the count is damaged"
+            ));
+        }
+    }
+    Ok(Tables {
+        committed,
+        changes_offset,
+        changes,
+        closed,
+    })
 }

@@ -1,3 +1,4 @@
+use super::format::*;
 use super::*;
 use crate::step_loop::{Mode, Source};
 

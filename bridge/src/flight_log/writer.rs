@@ -7,14 +7,16 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use memmap2::MmapMut;
 
-use crate::step_loop::Mode;
+use crate::words::Mode;
 
-use super::keeper::{Kept, Pace, PageKeeper, Pages};
-use super::{
-    file_bytes, header_bytes, records_offset, ChangeRecord, FlightLogError, LogHeader, LogRecord,
-    CHANGE_BYTES, CHANGE_CAPACITY, FIXED_HEADER, FORMAT_VERSION, MAGIC, OFF_CAPACITY, OFF_CHANGES,
-    OFF_CHANGES_AT, OFF_CHANGES_CAPACITY, OFF_CLOSED, OFF_COMMITTED, RECORD_BYTES,
+use super::change::{ChangeRecord, CHANGE_BYTES, CHANGE_CAPACITY};
+use super::format::{
+    file_bytes, header_bytes, records_offset, FlightLogError, LogHeader, FIXED_HEADER,
+    FORMAT_VERSION, MAGIC, OFF_CAPACITY, OFF_CHANGES, OFF_CHANGES_AT, OFF_CHANGES_CAPACITY,
+    OFF_CLOSED, OFF_COMMITTED,
 };
+use super::keeper::{Kept, Pace, PageKeeper, Pages};
+use super::record::{LogRecord, RECORD_BYTES};
 
 /// Where the step loop puts each step's record.
 pub trait StepSink {
@@ -114,61 +116,16 @@ impl FlightLog {
         };
         let json = serde_json::to_vec(header).map_err(|e| io(std::io::Error::other(e)))?;
         let size = file_bytes(json.len(), capacity);
-        let dir = path
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."));
-        super::check_space(dir, size).map_err(|e| match e {
-            FlightLogError::NoSpace {
-                needed, available, ..
-            } => FlightLogError::NoSpace {
-                path: path.to_path_buf(),
-                needed,
-                available,
-            },
-            other => other,
-        })?;
-        let file = crate::run_folder::open_no_follow(
-            path,
-            OpenOptions::new()
-                .read(true)
-                .write(true)
-                .create(true)
-                .truncate(true),
-        )
-        .map_err(io)?;
+        let file = allocate(path, size)?;
         let undo = |e: FlightLogError| {
             let _ = std::fs::remove_file(path);
             e
         };
-        // SAFETY: an open descriptor; the length fits the file system's off_t.
-        let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, size as libc::off_t) };
-        if rc == libc::ENOSPC {
-            let available = super::available_bytes(dir).unwrap_or(0);
-            return Err(undo(FlightLogError::NoSpace {
-                path: path.to_path_buf(),
-                needed: size,
-                available,
-            }));
-        }
-        if rc != 0 {
-            return Err(undo(io(std::io::Error::from_raw_os_error(rc))));
-        }
         // SAFETY: the file is ours for the run; nobody truncates it under the map.
         let mut map = unsafe { MmapMut::map_mut(&file) }.map_err(|e| undo(io(e)))?;
         let changes_offset = header_bytes(json.len());
         let data_offset = records_offset(json.len());
-        map[0..8].copy_from_slice(&MAGIC);
-        map[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
-        map[12..16].copy_from_slice(&(RECORD_BYTES as u32).to_le_bytes());
-        map[16..20].copy_from_slice(&(data_offset as u32).to_le_bytes());
-        map[20..24].copy_from_slice(&(json.len() as u32).to_le_bytes());
-        map[OFF_CAPACITY..OFF_CAPACITY + 8].copy_from_slice(&capacity.to_le_bytes());
-        map[OFF_CHANGES_AT..OFF_CHANGES_AT + 4]
-            .copy_from_slice(&(changes_offset as u32).to_le_bytes());
-        map[OFF_CHANGES_CAPACITY..OFF_CHANGES_CAPACITY + 4]
-            .copy_from_slice(&(CHANGE_CAPACITY as u32).to_le_bytes());
-        map[FIXED_HEADER..FIXED_HEADER + json.len()].copy_from_slice(&json);
+        write_fixed_header(&mut map, &json, capacity, (changes_offset, data_offset));
         // SAFETY: the map of `file` from its first byte, with the count at
         // OFF_COMMITTED; the log stops its keeper before dropping either.
         let pages = unsafe {
@@ -195,17 +152,7 @@ impl FlightLog {
                     libc::MADV_RANDOM,
                 );
             }
-            if header.run.mode == Mode::Lockstep {
-                Upkeep::InFlight(pages, head)
-            } else {
-                let dt_ns = if header.run.mode == Mode::Offline {
-                    0
-                } else {
-                    header.run.dt_ns
-                };
-                let keeper = PageKeeper::start(pages, head, Pace::thread(dt_ns));
-                Upkeep::Thread(keeper.map_err(|e| undo(io(e)))?)
-            }
+            upkeep_past_head(header, pages, head).map_err(|e| undo(io(e)))?
         } else {
             Upkeep::None(head)
         };
@@ -426,4 +373,81 @@ impl Drop for FlightLog {
             let _ = self.map.flush_async();
         }
     }
+}
+
+/// Creates `path` (never through a link) with `size` bytes allocated on the
+/// disk, or says there is no room; nothing is left behind on failure.
+fn allocate(path: &Path, size: u64) -> Result<File, FlightLogError> {
+    let io = |source| FlightLogError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    super::format::check_space(dir, size).map_err(|e| match e {
+        FlightLogError::NoSpace {
+            needed, available, ..
+        } => FlightLogError::NoSpace {
+            path: path.to_path_buf(),
+            needed,
+            available,
+        },
+        other => other,
+    })?;
+    let file = crate::files::open_no_follow(
+        path,
+        OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(true),
+    )
+    .map_err(io)?;
+    // SAFETY: an open descriptor; the length fits the file system's off_t.
+    let rc = unsafe { libc::posix_fallocate(file.as_raw_fd(), 0, size as libc::off_t) };
+    if rc == 0 {
+        return Ok(file);
+    }
+    let _ = std::fs::remove_file(path);
+    if rc == libc::ENOSPC {
+        let available = super::format::available_bytes(dir).unwrap_or(0);
+        return Err(FlightLogError::NoSpace {
+            path: path.to_path_buf(),
+            needed: size,
+            available,
+        });
+    }
+    Err(io(std::io::Error::from_raw_os_error(rc)))
+}
+
+/// The fixed header (see the module's table) and the JSON header after it.
+fn write_fixed_header(map: &mut [u8], json: &[u8], capacity: u64, (changes, data): (usize, usize)) {
+    map[0..8].copy_from_slice(&MAGIC);
+    map[8..12].copy_from_slice(&FORMAT_VERSION.to_le_bytes());
+    map[12..16].copy_from_slice(&(RECORD_BYTES as u32).to_le_bytes());
+    map[16..20].copy_from_slice(&(data as u32).to_le_bytes());
+    map[20..24].copy_from_slice(&(json.len() as u32).to_le_bytes());
+    map[OFF_CAPACITY..OFF_CAPACITY + 8].copy_from_slice(&capacity.to_le_bytes());
+    map[OFF_CHANGES_AT..OFF_CHANGES_AT + 4].copy_from_slice(&(changes as u32).to_le_bytes());
+    map[OFF_CHANGES_CAPACITY..OFF_CHANGES_CAPACITY + 4]
+        .copy_from_slice(&(CHANGE_CAPACITY as u32).to_le_bytes());
+    map[FIXED_HEADER..FIXED_HEADER + json.len()].copy_from_slice(json);
+}
+
+/// Who keeps the pages past the head: the step thread while an answer is
+/// in flight (lockstep, where a third thread would take a CPU from the
+/// round trip), a thread of the log's own otherwise.
+fn upkeep_past_head(header: &LogHeader, pages: Pages, head: Kept) -> std::io::Result<Upkeep> {
+    let dt_ns = match header.run.mode {
+        Mode::Lockstep => return Ok(Upkeep::InFlight(pages, head)),
+        Mode::Offline => 0,
+        Mode::Realtime => header.run.dt_ns,
+    };
+    Ok(Upkeep::Thread(PageKeeper::start(
+        pages,
+        head,
+        Pace::thread(dt_ns),
+    )?))
 }

@@ -1,4 +1,6 @@
-//! The one place the modes differ: what a step waits for before it runs.
+//! The one place the modes differ: what a step waits for before it runs,
+//! and what the loop does that only some modes need. The loop asks the
+//! gate (`publishes`, `times`, `stages_road`, ...), never the mode.
 //!
 //! Realtime waits for the deadline of step k (polling the command services
 //! while it spins); lockstep waits, after publishing sample k, for every
@@ -6,12 +8,16 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::source::{Damper, Input, Plate};
-use super::{EndReason, SourceKind, StepLoop, StepState, Transport, MAX_OVERRUN_LOG};
-use crate::clock::{spin_after_wait_ns, Clock};
-use crate::flight_log::StepSink;
-use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
-use crate::wire::sensor_flags;
+use qrm_protocol::clock::{spin_after_wait_ns, Clock, SPIN_BEFORE_YIELD_NS};
+use qrm_protocol::wire::sensor_flags;
+
+use super::overrun_watch::OverrunWatch;
+use super::sources::Sources;
+use super::transport::Transport;
+use crate::pacing::{wait_until, Pace, PaceCounts, Pacer, PacerConfig};
+use crate::records::LatencyRecords;
+use crate::run_config::RunConfig;
+use crate::words::{EndReason, Mode};
 
 /// Lockstep: while the answer to sample k is late, sample k goes out again
 /// this often \[ns\]: a client that subscribed after it was published (one
@@ -20,10 +26,13 @@ use crate::wire::sensor_flags;
 /// (same step).
 pub const LOCKSTEP_REPUBLISH_NS: u64 = 20_000_000;
 
+/// Step indices of overruns kept for `summary.json`, at most.
+const MAX_OVERRUN_LOG: usize = 100_000;
+
 /// What a step waits for.
 pub enum Gate {
     /// The deadline `t0 + k dt` of an absolute-deadline pacer.
-    Realtime(Pacer),
+    Realtime(Deadlines),
     /// Every external source's answer to the sample just published.
     Lockstep {
         /// Longest wait for one answer \[ns\].
@@ -35,17 +44,86 @@ pub enum Gate {
     Offline,
 }
 
+/// Realtime's pacer and what it keeps of the overruns.
+pub struct Deadlines {
+    pacer: Pacer,
+    overrun_steps: Vec<u64>,
+    watch: OverrunWatch,
+}
+
+/// How a wait for the answers to a sample ended, short of a fault.
+pub enum Awaited {
+    /// Every external source answered, the last at this time \[ns\] (in
+    /// lockstep; otherwise the step's start): the plant's compute starts.
+    Answered(u64),
+    /// Still waiting, and the sample is due to go out again (`now` \[ns\]).
+    Late(u64),
+}
+
+/// The realtime deadline a step woke at.
+#[derive(Debug, Clone, Copy)]
+pub struct Woke {
+    /// When the wait ended \[ns\].
+    pub woke_ns: u64,
+    /// `woke - deadline` \[ns\].
+    pub latency_ns: u64,
+}
+
 impl Gate {
-    /// Realtime.
+    /// The gate of `cfg`'s mode and the run's start on `clock` (0 offline,
+    /// where no clock is read); realtime's first deadline `start_delay_ns`
+    /// after it.
+    pub fn new<C: Clock>(cfg: &RunConfig, clock: &C) -> (Gate, u64) {
+        let start_ns = match cfg.mode {
+            Mode::Offline => 0,
+            _ => clock.now_ns(),
+        };
+        let gate = match cfg.mode {
+            Mode::Realtime => Gate::Realtime(Deadlines {
+                pacer: Pacer::new(cfg.pacer, start_ns + cfg.start_delay_ns),
+                overrun_steps: faulted_in(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
+                watch: OverrunWatch::new(cfg.pacer.period_ns),
+            }),
+            Mode::Lockstep => Gate::Lockstep {
+                timeout_ns: cfg.lockstep_timeout_ns,
+                spin_ns: SPIN_BEFORE_YIELD_NS,
+            },
+            Mode::Offline => Gate::Offline,
+        };
+        (gate, start_ns)
+    }
+
+    /// Samples go out (nobody listens offline).
     #[inline]
-    pub fn is_realtime(&self) -> bool {
+    pub fn publishes(&self) -> bool {
+        !matches!(self, Gate::Offline)
+    }
+
+    /// The clock is read: timestamps, compute times, telemetry (offline
+    /// reads none at all).
+    #[inline]
+    pub fn times(&self) -> bool {
+        !matches!(self, Gate::Offline)
+    }
+
+    /// The scenario's road of a step is evaluated while the answers are in
+    /// flight, and a step's record is staged to be written then; offline
+    /// nothing is in flight, and both happen where they are used.
+    #[inline]
+    pub fn overlaps(&self) -> bool {
+        !matches!(self, Gate::Offline)
+    }
+
+    /// Commands have deadlines to watch (timeouts, the wall clock).
+    #[inline]
+    pub fn has_deadlines(&self) -> bool {
         matches!(self, Gate::Realtime(_))
     }
 
-    /// Offline: no clock is read at all.
+    /// A step's time starts when its sample goes out (not at a deadline).
     #[inline]
-    pub fn is_offline(&self) -> bool {
-        matches!(self, Gate::Offline)
+    pub fn starts_at_publish(&self) -> bool {
+        !matches!(self, Gate::Realtime(_))
     }
 
     /// The mode's bits of every sample's flags.
@@ -61,7 +139,7 @@ impl Gate {
     #[inline]
     pub fn pace_counts(&self) -> PaceCounts {
         match self {
-            Gate::Realtime(p) => p.counts(),
+            Gate::Realtime(d) => d.pacer.counts(),
             _ => PaceCounts::default(),
         }
     }
@@ -69,7 +147,7 @@ impl Gate {
     /// The realtime period \[ns\] (0 otherwise).
     pub fn period_ns(&self) -> u64 {
         match self {
-            Gate::Realtime(p) => p.config().period_ns,
+            Gate::Realtime(d) => d.pacer.config().period_ns,
             _ => 0,
         }
     }
@@ -77,121 +155,82 @@ impl Gate {
     /// The deadline of the next step (realtime).
     pub fn next_deadline_ns(&self) -> Option<u64> {
         match self {
-            Gate::Realtime(p) => Some(p.next_deadline_ns()),
+            Gate::Realtime(d) => Some(d.pacer.next_deadline_ns()),
             _ => None,
         }
     }
-}
 
-/// Drains the external sources' command queues.
-#[inline]
-fn poll<T: Transport>(
-    ports: &T,
-    road: &mut Input<Plate>,
-    damper: &mut Input<Damper>,
-    now: u64,
-    busy: bool,
-    published_up_to: u64,
-    until_answered: bool,
-) {
-    // Lockstep stops reading a source once it answered the newest sample:
-    // the receive that would only say "nothing more" is on the round trip,
-    // and whatever else is queued is read in the next step.
-    let done = |answered: bool| until_answered && answered;
-    if road.external() {
-        while let Some((c, origin)) = ports.take_road() {
-            road.intake.offer(c, origin, now, busy, published_up_to);
-            if done(road.intake.has_answered(published_up_to)) {
-                break;
-            }
+    /// Realtime: the pacer's configuration (for the relayed sources'
+    /// pre-roll, the one wait before step 0).
+    pub fn realtime_pacing(&self) -> Option<PacerConfig> {
+        match self {
+            Gate::Realtime(d) => Some(*d.pacer.config()),
+            _ => None,
         }
     }
-    if damper.external() {
-        while let Some((c, origin)) = ports.take_damper() {
-            damper.intake.offer(c, origin, now, busy, published_up_to);
-            if done(damper.intake.has_answered(published_up_to)) {
-                break;
-            }
-        }
-    }
-}
 
-/// Drains the services of the sources the plant runs itself, once a step
-/// (not in the polling loops, where it would slow the sight of an answer):
-/// an e-stop request there is obeyed like any other.
-#[inline]
-fn drain_internal<T: Transport>(ports: &T, road: &mut Input<Plate>, damper: &mut Input<Damper>) {
-    if !road.external() {
-        while let Some((c, origin)) = ports.take_road() {
-            road.intake.offer_to_internal(c, origin);
+    /// Realtime: the run's clock starts again at `now_ns` (after the
+    /// pre-roll): the first deadline one period later.
+    pub fn restart(&mut self, now_ns: u64) {
+        if let Gate::Realtime(d) = self {
+            let config = *d.pacer.config();
+            d.pacer = Pacer::new(config, now_ns + config.period_ns);
         }
     }
-    if !damper.external() {
-        while let Some((c, origin)) = ports.take_damper() {
-            damper.intake.offer_to_internal(c, origin);
-        }
-    }
-}
 
-impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
-    /// Drains the services of internal sources (for e-stop requests).
+    /// The step indices of the overruns (the first 100 000).
+    pub fn take_overrun_steps(&mut self) -> Vec<u64> {
+        match self {
+            Gate::Realtime(d) => std::mem::take(&mut d.overrun_steps),
+            _ => Vec::new(),
+        }
+    }
+
+    /// Drains the external sources (lockstep reads each only until it
+    /// answered `published_up_to`).
     #[inline]
-    pub(super) fn drain_internal_sources(&mut self) {
-        drain_internal(self.ports, &mut self.road, &mut self.damper);
-    }
-
-    /// Drains the external sources' command services.
-    #[inline]
-    pub(super) fn poll_sources(&mut self, now: u64, busy: bool, published_up_to: u64) {
-        let until_answered = matches!(self.gate, Gate::Lockstep { .. });
-        poll(
-            self.ports,
-            &mut self.road,
-            &mut self.damper,
-            now,
-            busy,
-            published_up_to,
-            until_answered,
-        );
+    pub fn poll<T: Transport>(
+        &self,
+        ports: &T,
+        sources: &mut Sources,
+        now: u64,
+        busy: bool,
+        published_up_to: u64,
+    ) {
+        let until_answered = matches!(self, Gate::Lockstep { .. });
+        sources.poll(ports, now, busy, published_up_to, until_answered);
     }
 
     /// Realtime: waits for the deadline of step k, then takes what arrived
     /// up to it (answers to sample k - 1 at the latest, so every command
-    /// acts one step after its sample, however fast the controller).
+    /// acts one step after its sample, however fast the controller). The
+    /// wake-up goes into `records`; `None` outside realtime.
     #[inline]
-    pub(super) fn wait_for_deadline(
+    #[allow(clippy::too_many_arguments)]
+    pub fn wait_for_deadline<T: Transport, C: Clock>(
         &mut self,
         k: u64,
-        st: &mut StepState,
-    ) -> Result<(), EndReason> {
-        let Gate::Realtime(pacer) = &mut self.gate else {
-            return Ok(());
+        clock: &C,
+        ports: &T,
+        sources: &mut Sources,
+        records: &mut LatencyRecords,
+        pending_flags: &mut u32,
+    ) -> Result<Option<Woke>, EndReason> {
+        let Gate::Realtime(d) = self else {
+            return Ok(None);
         };
         let before = k.saturating_sub(1);
-        let (ports, road, damper) = (self.ports, &mut self.road, &mut self.damper);
-        let pace = pacer.wait(self.clock, &mut |now, busy| {
-            poll(ports, road, damper, now, busy, before, false)
+        let pace = d.pacer.wait(clock, &mut |now, busy| {
+            sources.poll(ports, now, busy, before, false)
         });
         let (wake, halt) = match pace {
             Pace::Run(w) => (w, None),
             Pace::Halt { wake, consecutive } => (wake, Some(consecutive)),
         };
-        self.records
-            .record_wakeup(wake.latency_ns, pacer.config().period_ns);
+        records.record_wakeup(wake.latency_ns, d.pacer.config().period_ns);
         if wake.overrun {
-            self.pending_flags |= sensor_flags::OVERRUN;
-            if self.overrun_steps.len() < MAX_OVERRUN_LOG {
-                self.overrun_steps.push(k);
-            }
-            let overruns = pacer.counts().overruns;
-            if let Some((over, steps)) = self.overrun_watch.overran(k, overruns, wake.woke_ns) {
-                crate::note!(
-                    "qrm plant: warning: {over} of the last {steps} steps overran their period \
-                     ({:.0} Hz asked): this machine does not keep the rate (step {k}; \
-                     --overrun halt stops such a run)",
-                    1e9 / pacer.config().period_ns as f64
-                );
-            }
+            *pending_flags |= sensor_flags::OVERRUN;
+            d.overran(k, wake.woke_ns);
         }
         if let Some(consecutive) = halt {
             return Err(EndReason::Halted {
@@ -199,89 +238,102 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
                 consecutive,
             });
         }
-        st.woke_ns = wake.woke_ns;
-        st.wakeup_latency_ns = wake.latency_ns;
-        let now = self.clock.now_ns();
-        self.poll_sources(now, true, before);
-        Ok(())
+        let now = clock.now_ns();
+        sources.poll(ports, now, true, before, false);
+        Ok(Some(Woke {
+            woke_ns: wake.woke_ns,
+            latency_ns: wake.latency_ns,
+        }))
     }
 
-    /// The first external source that has not answered sample `k`.
+    /// Lockstep: waits for every external source's answer to sample k
+    /// (published at `woke_ns`), until every one is in, the sample is due to
+    /// go out again (`republish_at`, moved on), or a fault: a source silent
+    /// for the timeout, a stop. `Answered(woke_ns)` at once in the other modes.
     #[inline]
-    pub(super) fn missing_answer(&self, k: u64) -> Option<SourceKind> {
-        if self.road.external() && !self.road.intake.has_answered(k) {
-            return Some(SourceKind::Road);
-        }
-        if self.damper.external() && !self.damper.intake.has_answered(k) {
-            return Some(SourceKind::Damper);
-        }
-        None
-    }
-
-    /// Lockstep: waits for every external source's answer to sample k; a
-    /// source silent for the timeout ends the run.
-    #[inline]
-    pub(super) fn await_answers(
+    #[allow(clippy::too_many_arguments)]
+    pub fn await_answers<T: Transport, C: Clock>(
         &mut self,
         k: u64,
-        st: &mut StepState,
+        woke_ns: u64,
+        republish_at: &mut u64,
+        clock: &C,
+        ports: &T,
+        sources: &mut Sources,
         stop: &AtomicBool,
-    ) -> Result<(), EndReason> {
+    ) -> Result<Awaited, EndReason> {
         let Gate::Lockstep {
             timeout_ns,
             spin_ns,
-        } = self.gate
+        } = self
         else {
-            return Ok(());
+            return Ok(Awaited::Answered(woke_ns));
         };
-        let mut republish_at = st.woke_ns + LOCKSTEP_REPUBLISH_NS;
         loop {
-            let now = self.clock.now_ns();
-            self.poll_sources(now, true, k);
-            let Some(source) = self.missing_answer(k) else {
-                if let Gate::Lockstep { spin_ns, .. } = &mut self.gate {
-                    *spin_ns = spin_after_wait_ns(now - st.woke_ns);
-                }
-                return Ok(());
+            let now = clock.now_ns();
+            sources.poll(ports, now, true, k, true);
+            let Some(source) = sources.missing_answer(k) else {
+                *spin_ns = spin_after_wait_ns(now - woke_ns);
+                return Ok(Awaited::Answered(now));
             };
-            if now >= republish_at {
-                republish_at = now + LOCKSTEP_REPUBLISH_NS;
-                // A relay that remade its publisher (a `qrm link` reopening
-                // a bridge) sends the answer from a new one, refused while
-                // the old one is the owner: released here, not after the step.
-                if self.owners_check_due(now) {
-                    self.check_owners_alive(now);
-                }
-                self.republish();
+            if now >= *republish_at {
+                *republish_at = now + LOCKSTEP_REPUBLISH_NS;
+                return Ok(Awaited::Late(now));
             }
             if stop.load(Ordering::Relaxed) {
                 return Err(EndReason::Stopped);
             }
-            if now - st.woke_ns > timeout_ns {
+            if now - woke_ns > *timeout_ns {
                 return Err(EndReason::LockstepTimeout { source, step: k });
             }
             // A round trip is a few µs: spin; waiting longer than that means
             // the answerer shares our core (three processes on two cores), so yield.
-            if now - st.woke_ns >= spin_ns {
-                self.clock.yield_now();
+            if now - woke_ns >= *spin_ns {
+                clock.yield_now();
             } else {
-                self.clock.spin_once();
+                clock.spin_once();
             }
         }
     }
 
-    #[cold]
-    fn republish(&mut self) {
-        if self.ports.publish_sample(&self.last_wire) {
-            self.counts.samples_republished += 1;
-        }
-    }
-
     /// Realtime: the last state goes out at its own deadline.
-    pub(super) fn wait_for_final_deadline(&mut self) {
-        if let Gate::Realtime(pacer) = &self.gate {
-            let deadline = pacer.next_deadline_ns();
-            let _ = wait_until(self.clock, deadline, pacer.config().wait, &mut |_, _| {});
+    pub fn wait_for_final_deadline<C: Clock>(&self, clock: &C) {
+        if let Gate::Realtime(d) = self {
+            let deadline = d.pacer.next_deadline_ns();
+            let _ = wait_until(clock, deadline, d.pacer.config().wait, &mut |_, _| {});
         }
     }
+}
+
+impl Deadlines {
+    /// Step k overran its period (the cold path): kept, and said when the
+    /// machine does not keep the rate.
+    #[cold]
+    fn overran(&mut self, k: u64, woke_ns: u64) {
+        if self.overrun_steps.len() < MAX_OVERRUN_LOG {
+            self.overrun_steps.push(k);
+        }
+        let overruns = self.pacer.counts().overruns;
+        if let Some((over, steps)) = self.watch.overran(k, overruns, woke_ns) {
+            crate::note!(
+                "qrm plant: warning: {over} of the last {steps} steps overran their period \
+                 ({:.0} Hz asked): this machine does not keep the rate (step {k}; \
+                 --overrun halt stops such a run)",
+                1e9 / self.pacer.config().period_ns as f64
+            );
+        }
+    }
+}
+
+/// An empty vector with room for `n`, its pages faulted in now: a step that
+/// pushes onto it never takes a page fault (an overrun every few steps
+/// reached a new page every few seconds in a long run).
+fn faulted_in(n: usize) -> Vec<u64> {
+    let mut v = Vec::with_capacity(n);
+    for slot in v.spare_capacity_mut() {
+        // Volatile: the zeros are never read, and must not be optimized away.
+        // SAFETY: a slot of the vector's own allocation.
+        unsafe { std::ptr::write_volatile(slot.as_mut_ptr(), 0) };
+    }
+    v
 }

@@ -1,250 +1,80 @@
 //! The step loop (docs/design.md): one pipeline of named stages for
-//! realtime, lockstep, offline and replay runs.
+//! realtime, lockstep, offline and replay runs, over components that own
+//! their state (rapier's pipeline over the buffers it owns):
 //!
-//! Step k: `wait_for_deadline` (realtime),
-//! `publish_sample` k (then the staged record of step k - 1 is written and
-//! the scenario's road of step k evaluated, while the answers are in flight),
-//! `await_answers` (lockstep),
-//! `obey_estop_requests`,
-//! `take_inputs`, `integrate`,
-//! `record` (the compute time; the record is staged),
-//! `check_watchdog`, and in the slack before the
-//! next deadline, `slack`: telemetry, owners, tuning. Every buffer is
+//! - [`Gate`] (`gate.rs`): what a step waits for, and every question whose
+//!   answer depends on the mode: the one place the modes differ;
+//! - `Sources` (`sources.rs`): the road and damper inputs with their intake;
+//! - `Owners` (`owners.rs`): who owns each external source;
+//! - `Telemetry` (`telemetry.rs`): the `stats` snapshot and the slack's budget;
+//! - `Tuning` (`tune.rs`): live-tuning requests and scheduled changes;
+//! - the flight log, through its [`StepSink`].
+//!
+//! Step k: `wait_for_deadline` (realtime), `publish_sample` k (then the
+//! staged record of step k - 1 is written and the scenario's road of step k
+//! evaluated, while the answers are in flight), `await_answers` (lockstep),
+//! `obey_estop_requests`, `take_inputs`, `integrate`, `record` (the compute
+//! time; the record is staged), `check_watchdog`, and in the slack before
+//! the next deadline, `slack`: telemetry, owners, tuning. Every buffer is
 //! allocated in [`StepLoop::new`]; a step neither allocates nor makes a
 //! system call beyond the transport's (and the waits'), except that in
 //! lockstep the flight log's page upkeep runs in small pieces while an
 //! answer is in flight (elsewhere a thread of the log's own does it).
+//!
+//! This file is the only `impl StepLoop`: the components take narrow
+//! arguments and never reach back into the loop.
 
-mod end;
 mod gate;
+mod outcome;
 mod overrun_watch;
 mod owners;
-mod preroll;
 pub mod profile;
-mod slack;
+mod row;
 mod source;
+mod sources;
+mod telemetry;
 mod transport;
 mod tune;
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use qrm_plant::{
-    DelaySteps, Inputs, InternalInputs, Model, Outputs, Plant, RoadSample, Sample, StageInputs,
-    State,
-};
-use serde::{Deserialize, Serialize};
+use qrm_plant::{InternalInputs, Outputs, Plant, RoadSample, Sample, StageInputs};
+use qrm_protocol::clock::Clock;
+use qrm_protocol::wire::{sensor_flags, SensorSample};
 
-pub use end::{EndReason, SourceKind, TripCause};
+pub use crate::run_config::RunConfig;
+pub use crate::words::{EndReason, Mode, Source, SourceKind, TripCause};
 pub use gate::Gate;
+pub use outcome::{RunCounts, RunOutcome};
 pub use overrun_watch::WARN_SHARE as OVERRUN_WARN_SHARE;
 pub use source::{
     Actuator, Applied, Damper, Input, Plate, PublishLog, Route, Script, ScriptRow, StepInputs,
     PUBLISH_RING,
 };
+pub use sources::wait_for_sources;
 pub use transport::{Offline, Transport};
 pub use tune::TuneCounts;
 
-use crate::clock::Clock;
-use crate::flight_log::{record_bits, LogRecord, StepSink, NONE_NS};
-use crate::pacing::{PaceCounts, Pacer, PacerConfig, WaitStrategy};
+use crate::flight_log::{StepSink, NONE_NS};
 use crate::records::{Hist, LatencyRecords};
-use crate::safety::{Limits, SourceCounts, Watchdog};
-use crate::wire::{sensor_flags, SensorSample, PROTOCOL_VERSION};
+use crate::safety::Watchdog;
+use crate::tuning::Settings;
+use gate::Awaited;
 use owners::Owners;
-use slack::Telemetry;
+use row::{contact_flags, to_wire, write_record, RowRef, Staged, StepState};
+use sources::Sources;
+use telemetry::{SnapshotAt, Telemetry};
+use tune::{ChangeContext, Tuning};
 
-/// How the plant is paced.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Mode {
-    /// Paced by the wall clock; a command answering sample k acts over step k + 1.
-    Realtime,
-    /// No wall clock: each step waits for every external source's answer to
-    /// sample k, which then acts over step k.
-    Lockstep,
-    /// No wall clock and no IPC (`qrm simulate`, `qrm replay`): as fast as
-    /// possible, no timing recorded; the same loop as lockstep.
-    Offline,
-}
-
-/// Where an input comes from, as configured.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Source {
-    /// The scenario's road or controller, inside the plant.
-    Internal,
-    /// Commands on `cmd/road` or `cmd/damper`.
-    External,
-}
-
-impl Source {
-    fn route(self) -> Route {
-        match self {
-            Source::Internal => Route::Scenario,
-            Source::External => Route::Commands,
-        }
-    }
-}
-
-/// What the loop needs to know.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RunConfig {
-    /// Pacing mode.
-    pub mode: Mode,
-    /// Steps to run.
-    pub steps: u64,
-    /// Road source.
-    pub road: Source,
-    /// Damper source.
-    pub damper: Source,
-    /// Realtime pacing (period = the plant's dt).
-    pub pacer: PacerConfig,
-    /// Lockstep: longest wait for a source's answer \[ns\].
-    pub lockstep_timeout_ns: u64,
-    /// Interval of `stats` snapshots \[ns of wall time\].
-    pub stats_interval_ns: u64,
-    /// Realtime: the first deadline is this far after the start \[ns\].
-    pub start_delay_ns: u64,
-    /// Command limits and timeouts per source.
-    pub limits: Limits,
-    /// State limits that trip the e-stop.
-    pub watchdog: Watchdog,
-    /// Injected command delays \[steps\] (lockstep and offline only; the
-    /// scenario's own road is never delayed).
-    pub delay: DelaySteps,
-}
-
-impl RunConfig {
-    /// An offline run of `steps` steps of `dt_ns`: no IPC, no limits, no timing.
-    pub fn offline(steps: u64, dt_ns: u64) -> RunConfig {
-        RunConfig {
-            mode: Mode::Offline,
-            steps,
-            road: Source::Internal,
-            damper: Source::Internal,
-            pacer: PacerConfig {
-                period_ns: dt_ns,
-                wait: WaitStrategy::Spin,
-                policy: Default::default(),
-                grace_steps: 0,
-            },
-            lockstep_timeout_ns: u64::MAX,
-            stats_interval_ns: u64::MAX,
-            start_delay_ns: 0,
-            limits: Limits::none(),
-            watchdog: Watchdog::none(),
-            delay: DelaySteps::NONE,
-        }
-    }
-}
-
-/// Counters of one run.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
-pub struct RunCounts {
-    /// Steps integrated.
-    pub steps: u64,
-    /// Samples published.
-    pub samples_published: u64,
-    /// Samples the transport refused (counted, never retried).
-    pub publish_errors: u64,
-    /// Samples published again: in lockstep while their answer was late
-    /// (every 20 ms), for a client that joined after the sample went out,
-    /// e.g. across a link (`qrm link`); in realtime, sample 0 before the run
-    /// while a relayed source had not answered it (the pre-roll).
-    pub samples_republished: u64,
-    /// Road commands taken (fresh ones).
-    pub road_commands: u64,
-    /// Damper commands taken (fresh ones).
-    pub damper_commands: u64,
-    /// Steps without any command yet from an external source.
-    pub steps_without_command: u64,
-    /// Round trips not recorded because the sample answered was too old.
-    pub round_trips_unmatched: u64,
-    /// The road source's intake, limit and fallback counters.
-    pub road: SourceCounts,
-    /// The damper source's.
-    pub damper: SourceCounts,
-    /// Live tuning.
-    pub tuning: TuneCounts,
-}
-
-/// The result of a run.
-#[derive(Debug, Clone)]
-pub struct RunOutcome {
-    /// Why it ended.
-    pub end: EndReason,
-    /// Counters.
-    pub counts: RunCounts,
-    /// Pacing counters (realtime).
-    pub pace: PaceCounts,
-    /// Step indices of overruns (the first 100 000).
-    pub overrun_steps: Vec<u64>,
-    /// Every histogram.
-    pub records: LatencyRecords,
-    /// Wall time of the loop \[ns\].
-    pub wall_ns: u64,
-}
-
-const MAX_OVERRUN_LOG: usize = 100_000;
-
-/// An empty vector with room for `n`, its pages faulted in now: a step that
-/// pushes onto it never takes a page fault (an overrun every few steps
-/// reached a new page every few seconds in a long run).
-fn faulted_in(n: usize) -> Vec<u64> {
-    let mut v = Vec::with_capacity(n);
-    for slot in v.spare_capacity_mut() {
-        // Volatile: the zeros are never read, and must not be optimized away.
-        // SAFETY: a slot of the vector's own allocation.
-        unsafe { std::ptr::write_volatile(slot.as_mut_ptr(), 0) };
-    }
-    v
-}
-
-/// What a step carries from stage to stage.
-#[derive(Debug, Clone, Copy)]
-struct StepState {
-    woke_ns: u64,
-    wakeup_latency_ns: u64,
-    flags: u32,
-    road: Applied,
-    damper: Applied,
-    /// \[ns\], [`NONE_NS`]: no fresh command with a known publish time.
-    road_round_trip_ns: u64,
-    damper_round_trip_ns: u64,
-    /// A live-tuning change acts from this step.
-    tuned: bool,
-}
-
-impl StepState {
-    /// Before the wait of a step.
-    const START: StepState = StepState {
-        woke_ns: 0,
-        wakeup_latency_ns: NONE_NS,
-        flags: 0,
-        road: Applied::NONE,
-        damper: Applied::NONE,
-        road_round_trip_ns: NONE_NS,
-        damper_round_trip_ns: NONE_NS,
-        tuned: false,
-    };
-}
-
-/// A step done but not yet in the log.
-#[derive(Debug, Clone, Copy)]
-struct Staged {
-    row: Sample,
-    st: StepState,
-    compute_ns: u64,
-    overruns: u64,
-}
+/// Realtime: the longest pre-roll for relayed sources \[ns\].
+const MAX_PREROLL_NS: u64 = 10_000_000_000;
 
 /// The step loop with every buffer it uses.
 pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     plant: Plant,
     feed: InternalInputs,
     script: Option<&'a mut dyn Script>,
-    road: Input<Plate>,
-    damper: Input<Damper>,
+    sources: Sources,
     gate: Gate,
     ports: &'a T,
     clock: &'a C,
@@ -253,8 +83,6 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     publishes: PublishLog,
     telemetry: Telemetry,
     counts: RunCounts,
-    overrun_steps: Vec<u64>,
-    overrun_watch: overrun_watch::OverrunWatch,
     to_publish: Sample,
     /// The sample last published, as sent (lockstep sends it again while
     /// its answer is late).
@@ -268,15 +96,15 @@ pub struct StepLoop<'a, T: Transport, C: Clock, S: StepSink> {
     watchdog: Watchdog,
     start_ns: u64,
     /// Realtime: longest pre-roll for relayed sources \[ns\] (the lockstep
-    /// timeout, at most 10 s).
+    /// timeout, at most [`MAX_PREROLL_NS`]).
     preroll_ns: u64,
     owners: Owners,
     /// The slack work after the last step \[ns\] (0: none).
     slack_ns: u64,
-    tuning: tune::Tuning,
+    tuning: Tuning,
 }
 
-impl<S: StepSink> StepLoop<'static, Offline, crate::clock::MonotonicClock, S> {
+impl<S: StepSink> StepLoop<'static, Offline, qrm_protocol::clock::MonotonicClock, S> {
     /// An offline loop (`qrm simulate`, the studies, the benches): the
     /// scenario's `setup` stepped as `cfg` says ([`RunConfig::offline`],
     /// perhaps with delays or a watchdog), no IPC, no clock read.
@@ -286,7 +114,7 @@ impl<S: StepSink> StepLoop<'static, Offline, crate::clock::MonotonicClock, S> {
             setup.inputs,
             cfg,
             &Offline,
-            &crate::clock::MonotonicClock,
+            &qrm_protocol::clock::MonotonicClock,
             sink,
         )
     }
@@ -306,32 +134,22 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         // The plate before any road command: the scenario's road at t = 0.
         let start = feed.road_stages(0);
         let to_publish = plant.sample(&StageInputs::from_road(start, 0.0).start);
-        let start_ns = if cfg.mode == Mode::Offline {
-            0
-        } else {
-            clock.now_ns()
-        };
-        let gate = match cfg.mode {
-            Mode::Realtime => Gate::Realtime(Pacer::new(cfg.pacer, start_ns + cfg.start_delay_ns)),
-            Mode::Lockstep => Gate::Lockstep {
-                timeout_ns: cfg.lockstep_timeout_ns,
-                spin_ns: crate::clock::SPIN_BEFORE_YIELD_NS,
-            },
-            Mode::Offline => Gate::Offline,
-        };
+        let (gate, start_ns) = Gate::new(cfg, clock);
         StepLoop {
-            road: Input::new(
-                cfg.road.route(),
-                Plate::new(cfg.limits.road, &start),
-                cfg.limits.road.timeout_ms,
-                cfg.delay.road,
-            ),
-            damper: Input::new(
-                cfg.damper.route(),
-                Damper::new(cfg.limits.damper),
-                cfg.limits.damper.timeout_ms,
-                cfg.delay.damper,
-            ),
+            sources: Sources {
+                road: Input::new(
+                    Route::of(cfg.road),
+                    Plate::new(cfg.limits.road, &start),
+                    cfg.limits.road.timeout_ms,
+                    cfg.delay.road,
+                ),
+                damper: Input::new(
+                    Route::of(cfg.damper),
+                    Damper::new(cfg.limits.damper),
+                    cfg.limits.damper.timeout_ms,
+                    cfg.delay.damper,
+                ),
+            },
             delay_flags: sensor_flags::delay_bits(cfg.delay.road, cfg.delay.damper),
             plant,
             feed,
@@ -344,8 +162,6 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             publishes: PublishLog::default(),
             telemetry: Telemetry::new(cfg.stats_interval_ns, start_ns),
             counts: RunCounts::default(),
-            overrun_steps: faulted_in(MAX_OVERRUN_LOG.min(cfg.steps as usize + 1)),
-            overrun_watch: overrun_watch::OverrunWatch::new(cfg.pacer.period_ns),
             to_publish,
             last_wire: SensorSample::default(),
             road_ready: None,
@@ -354,26 +170,26 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             steps: cfg.steps,
             watchdog: cfg.watchdog,
             start_ns,
-            preroll_ns: cfg.lockstep_timeout_ns.min(10_000_000_000),
+            preroll_ns: cfg.lockstep_timeout_ns.min(MAX_PREROLL_NS),
             owners: Owners::default(),
             slack_ns: 0,
-            tuning: Default::default(),
+            tuning: Tuning::default(),
         }
     }
 
     /// Applies `schedule`'s changes at their steps (a scenario's `[[tune]]`,
     /// or the changes of a recorded run).
     pub fn with_schedule(mut self, schedule: crate::tuning::Schedule) -> Self {
-        self.tuning.schedule = schedule;
+        self.tuning = Tuning::with_schedule(schedule);
         self
     }
 
     /// Takes the damper (and, with `road_too`, the road) from recorded rows.
     pub fn replaying(mut self, script: &'a mut dyn Script, road_too: bool) -> Self {
         self.script = Some(script);
-        self.damper.route = Route::Script;
+        self.sources.damper.route = Route::Script;
         if road_too {
-            self.road.route = Route::Script;
+            self.sources.road.route = Route::Script;
         }
         self
     }
@@ -383,16 +199,15 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// controllers' answers; the samples say "one step late", as realtime's
     /// commands nominally are, so a rig aims its plate where it did then.
     pub fn with_delay_profile(mut self, profile: &profile::DelayProfile) -> Self {
-        if self.road.external() {
-            self.road.replay_profile(&profile.road);
+        let (road, damper) = (&mut self.sources.road, &mut self.sources.damper);
+        if road.external() {
+            road.replay_profile(&profile.road);
         }
-        if self.damper.external() {
-            self.damper.replay_profile(&profile.damper);
+        if damper.external() {
+            damper.replay_profile(&profile.damper);
         }
-        self.delay_flags = sensor_flags::delay_bits(
-            u32::from(self.road.external()),
-            u32::from(self.damper.external()),
-        );
+        self.delay_flags =
+            sensor_flags::delay_bits(u32::from(road.external()), u32::from(damper.external()));
         self
     }
 
@@ -422,11 +237,11 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         // Off the round trip: work that needs no answer, while it is in flight.
         self.write_staged();
         self.prepare_scenario_road(k);
-        self.drain_internal_sources();
+        self.sources.drain_internal(self.ports);
         self.sink.upkeep_in_flight();
         self.ports.prepare_next_sample();
         self.await_answers(k, &mut st, stop)?;
-        self.note_owners();
+        self.owners.note_changes(self.ports, &mut self.sources);
         self.obey_estop_requests(k)?;
         let stage = self.take_inputs(k, &mut st)?;
         let row = self.integrate(&stage, &st);
@@ -436,10 +251,29 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         Ok(())
     }
 
+    /// Realtime: waits for the deadline of step k (the gate polls the
+    /// sources meanwhile).
+    #[inline]
+    fn wait_for_deadline(&mut self, k: u64, st: &mut StepState) -> Result<(), EndReason> {
+        let woke = self.gate.wait_for_deadline(
+            k,
+            self.clock,
+            self.ports,
+            &mut self.sources,
+            &mut self.records,
+            &mut self.pending_flags,
+        )?;
+        if let Some(w) = woke {
+            st.woke_ns = w.woke_ns;
+            st.wakeup_latency_ns = w.latency_ns;
+        }
+        Ok(())
+    }
+
     /// Publishes sample k (the state x_k) and rings `tick`.
     #[inline]
     fn publish_sample(&mut self, k: u64, st: &mut StepState) {
-        let fallback = if self.road.in_fallback || self.damper.in_fallback {
+        let fallback = if self.sources.in_fallback() {
             sensor_flags::FALLBACK
         } else {
             0
@@ -451,26 +285,25 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             | self.delay_flags;
         self.pending_flags = 0;
         let now = self.publish(st.flags);
-        if !self.gate.is_realtime() {
+        if self.gate.starts_at_publish() {
             st.woke_ns = now;
         }
         self.publishes.published(k, now);
     }
 
     fn publish(&mut self, flags: u32) -> u64 {
-        if self.gate.is_offline() {
-            // Nobody listens offline: count the sample, build nothing.
+        if !self.gate.publishes() {
+            // Nobody listens: count the sample, build nothing.
             self.counts.samples_published += 1;
             return 0;
         }
         let now = self.clock.now_ns();
-        let s = &self.to_publish;
         let overruns = self.gate.pace_counts().overruns;
         let mut wire = to_wire(
-            s,
+            &self.to_publish,
             self.plant.dt_ns(),
             flags,
-            (self.road.applied.seq, self.damper.applied.seq),
+            self.sources.applied_seqs(),
             overruns,
             now,
         );
@@ -488,10 +321,55 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// the answers to sample k are in flight (lockstep), off the round trip.
     #[inline]
     fn prepare_scenario_road(&mut self, k: u64) {
-        // Offline nothing is in flight: the road is evaluated where it is
-        // used, without the copy (and its store-forwarding stall).
-        if self.road.route == Route::Scenario && !self.gate.is_offline() {
+        // Without an overlap the road is evaluated where it is used,
+        // without the copy (and its store-forwarding stall).
+        if self.sources.road.route == Route::Scenario && self.gate.overlaps() {
             self.road_ready = Some((k, self.feed.road_stages(k)));
+        }
+    }
+
+    /// Lockstep: waits for every external source's answer to sample k; a
+    /// source silent for the timeout ends the run. While an answer is late
+    /// the sample goes out again.
+    #[inline]
+    fn await_answers(
+        &mut self,
+        k: u64,
+        st: &mut StepState,
+        stop: &AtomicBool,
+    ) -> Result<(), EndReason> {
+        let mut republish_at = st.woke_ns + gate::LOCKSTEP_REPUBLISH_NS;
+        loop {
+            let awaited = self.gate.await_answers(
+                k,
+                st.woke_ns,
+                &mut republish_at,
+                self.clock,
+                self.ports,
+                &mut self.sources,
+                stop,
+            )?;
+            match awaited {
+                Awaited::Answered(at) => {
+                    st.computing_from_ns = at;
+                    return Ok(());
+                }
+                Awaited::Late(now) => self.answer_late(now),
+            }
+        }
+    }
+
+    /// A lockstep answer is late: sample k goes out again. A relay that
+    /// remade its publisher (a `qrm link` reopening a bridge) sends the
+    /// answer from a new one, refused while the old one is the owner:
+    /// released here, not after the step.
+    #[cold]
+    fn answer_late(&mut self, now: u64) {
+        if self.owners.check_due(now) {
+            self.owners.check_alive(now, self.ports, &mut self.sources);
+        }
+        if self.ports.publish_sample(&self.last_wire) {
+            self.counts.samples_republished += 1;
         }
     }
 
@@ -499,12 +377,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// the run before the step.
     #[inline]
     fn obey_estop_requests(&self, k: u64) -> Result<(), EndReason> {
-        // Two plain tests: the common case (no request) reads two bytes.
-        let (source, r, external) = if let Some(r) = self.road.intake.estop_request {
-            (SourceKind::Road, r, self.road.external())
-        } else if let Some(r) = self.damper.intake.estop_request {
-            (SourceKind::Damper, r, self.damper.external())
-        } else {
+        let Some((source, r, external)) = self.sources.estop_request() else {
             return Ok(());
         };
         Err(EndReason::EStop {
@@ -525,19 +398,16 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             Some(s) => s.row(k).ok_or(EndReason::ScriptEnded { step: k })?,
             None => ScriptRow::default(),
         };
-        // Only realtime has timeouts to watch.
-        let now_ns = if self.gate.is_realtime() {
-            self.clock.now_ns()
-        } else {
-            0
-        };
+        let realtime = self.gate.has_deadlines();
+        // Only a gate with deadlines has timeouts to watch.
+        let now_ns = if realtime { self.clock.now_ns() } else { 0 };
         let params = self.plant.model().params();
         let mut i = StepInputs {
             k,
             t_k_ns: k * self.plant.dt_ns(),
             dt_s: self.plant.dt_s(),
             now_ns,
-            realtime: self.gate.is_realtime(),
+            realtime,
             start_ns: self.start_ns,
             feed: &mut self.feed,
             params,
@@ -551,69 +421,66 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             publishes: &self.publishes,
             unmatched: &mut self.counts.round_trips_unmatched,
         };
-        let plate = self.road.take(&mut i);
-        let torque = self.damper.take(&mut i);
+        let plate = self.sources.road.take(&mut i);
+        let torque = self.sources.damper.take(&mut i);
         if plate.no_command || torque.no_command {
             self.counts.steps_without_command += 1;
         }
-        st.road = self.road.applied;
-        st.damper = self.damper.applied;
+        st.road = self.sources.road.applied;
+        st.damper = self.sources.damper.applied;
         st.road_round_trip_ns = plate.round_trip_ns;
         st.damper_round_trip_ns = torque.round_trip_ns;
         Ok(StageInputs::from_road(plate.value, torque.value))
     }
 
-    /// Integrates step k. Offline its record is written at once, straight
-    /// from x_k (no row is kept); otherwise the row (x_k and the inputs at
-    /// t_k) is returned, its outputs left for [`Self::write_staged`] to
-    /// compute after the next sample is out: a model evaluation off the
-    /// round trip.
+    /// Integrates step k. Without an overlap its record is written at once,
+    /// straight from x_k (no row is kept); otherwise the row (x_k and the
+    /// inputs at t_k) is returned, its outputs left for
+    /// [`Self::write_staged`] to compute after the next sample is out: a
+    /// model evaluation off the round trip.
     #[inline]
     fn integrate(&mut self, stage: &StageInputs, st: &StepState) -> Option<Sample> {
-        let row = if self.gate.is_offline() {
-            let (step, dt_ns) = (self.plant.step_index(), self.plant.dt_ns());
-            write_record(
-                &mut self.sink,
-                self.plant.model(),
-                RowRef {
-                    step,
-                    t_ns: step * dt_ns,
-                    state: self.plant.state(),
-                    inputs: &stage.start,
-                },
-                st,
-                (NONE_NS, 0, self.slack_ns),
-            );
-            None
-        } else {
+        let (step, dt_ns) = (self.plant.step_index(), self.plant.dt_ns());
+        let row = if self.gate.overlaps() {
             Some(Sample {
-                step: self.plant.step_index(),
-                t_ns: self.plant.step_index() * self.plant.dt_ns(),
+                step,
+                t_ns: step * dt_ns,
                 state: *self.plant.state(),
                 inputs: stage.start,
                 outputs: Outputs::default(),
             })
+        } else {
+            let row = RowRef {
+                step,
+                t_ns: step * dt_ns,
+                state: self.plant.state(),
+                inputs: &stage.start,
+            };
+            let timing = (NONE_NS, 0, self.slack_ns);
+            write_record(&mut self.sink, self.plant.model(), row, st, timing);
+            None
         };
         self.plant.advance(stage);
         self.counts.steps += 1;
-        // Offline nobody reads the sample published next: skip its outputs.
-        if !self.gate.is_offline() {
+        // Nobody reads the next sample where none is published: no outputs.
+        if self.gate.publishes() {
             self.to_publish = self.plant.sample(&stage.end);
         }
         row
     }
 
     /// Ends step k's timing: its compute time spans wake-up (realtime) or
-    /// the sample's publication (lockstep) to here. The record itself is
+    /// the last answer's arrival (lockstep: the round trip before it is the
+    /// controllers', in the round-trip histograms) to here. The record itself is
     /// written by [`Self::write_staged`] once the next sample is out, off the
-    /// path to it. Returns the time (0 offline, where the record is written).
+    /// path to it. Returns the time (0 where the record is written at once).
     #[inline]
     fn record(&mut self, row: Option<Sample>, st: &StepState) -> u64 {
         let Some(row) = row else {
             return 0;
         };
         let done = self.clock.now_ns();
-        let compute = done.saturating_sub(st.woke_ns);
+        let compute = done.saturating_sub(st.computing_from_ns);
         self.records.record(Hist::Compute, compute);
         self.staged = Some(Staged {
             row,
@@ -629,8 +496,8 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// model between steps must come after this).
     #[inline(always)]
     fn write_staged(&mut self) {
-        // Offline nothing is ever staged: the test stays in the step, the
-        // write (a model evaluation and the record) out of it.
+        // Without an overlap nothing is ever staged: the test stays in the
+        // step, the write (a model evaluation and the record) out of it.
         if self.staged.is_some() {
             self.write_staged_now();
         }
@@ -651,13 +518,8 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
                 state: &row.state,
                 inputs: &row.inputs,
             };
-            write_record(
-                &mut self.sink,
-                self.plant.model(),
-                r,
-                &st,
-                (compute_ns, overruns, self.slack_ns),
-            );
+            let timing = (compute_ns, overruns, self.slack_ns);
+            write_record(&mut self.sink, self.plant.model(), r, &st, timing);
         }
     }
 
@@ -674,13 +536,235 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         }
     }
 
+    /// After step k: telemetry, owners and tuning, if due and if there is room.
+    #[inline]
+    fn slack(&mut self, k: u64, flags: u32, now: u64) {
+        self.slack_ns = 0;
+        if !self.gate.times() {
+            return;
+        }
+        let stats_due = self.telemetry.due(now);
+        let owners_due = self.owners.check_due(now);
+        let params_due = self.params_due() && self.answers_in_for_params(k, now);
+        if !stats_due && !owners_due && !params_due {
+            return;
+        }
+        self.slack_work(k, flags, now, (stats_due, owners_due, params_due));
+    }
+
+    #[inline(never)]
+    fn slack_work(&mut self, k: u64, flags: u32, now: u64, due: (bool, bool, bool)) {
+        let (stats_due, owners_due, params_due) = due;
+        let now = match self.gate.next_deadline_ns() {
+            Some(deadline) => match self.room_before(k, now, deadline) {
+                Some(now) => now,
+                None => {
+                    self.telemetry.postponed();
+                    return;
+                }
+            },
+            None => now,
+        };
+        if stats_due {
+            let rate = self.telemetry.next_interval(k + 1, now);
+            self.publish_stats(k + 1, flags, rate, now);
+        }
+        if owners_due {
+            self.owners.check_alive(now, self.ports, &mut self.sources);
+        }
+        if params_due {
+            // Checked after step k: a change acts from step k + 1.
+            self.serve_params(k + 1);
+        }
+        let cost = self.clock.now_ns().saturating_sub(now);
+        self.slack_ns = cost.max(1);
+        self.telemetry.worked(cost);
+    }
+
+    /// Realtime: waits (polling) until every external source answered
+    /// sample k or a quarter period went by, then says whether the work
+    /// fits before `deadline`. `None`: postpone it to a later step.
+    fn room_before(&mut self, k: u64, mut now: u64, deadline: u64) -> Option<u64> {
+        let give_up = now + self.gate.period_ns() / 4;
+        while self.sources.missing_answer(k).is_some() && now < give_up {
+            self.clock.spin_once();
+            now = self.clock.now_ns();
+            self.gate.poll(self.ports, &mut self.sources, now, true, k);
+        }
+        let budget = self.telemetry.budget_ns(self.gate.period_ns());
+        (deadline.saturating_sub(now) > budget).then_some(now)
+    }
+
+    /// Publishes a `stats` snapshot.
+    fn publish_stats(&mut self, step: u64, flags: u32, rate_hz: f64, now_ns: u64) {
+        let counts = self.run_counts();
+        let at = SnapshotAt {
+            step,
+            flags,
+            rate_hz,
+            now_ns,
+            dt_ns: self.plant.dt_ns(),
+        };
+        let faults = counts.road.faults() + counts.damper.faults();
+        let snap = telemetry::snapshot(&at, self.gate.pace_counts(), faults, &self.records);
+        self.ports.publish_stats(&snap);
+    }
+
+    /// Applies the changes acting from step k, before sample k goes out.
+    #[inline]
+    fn apply_changes(&mut self, k: u64, st: &mut StepState) {
+        if self.tuning.due(k) {
+            self.apply_due(k, st);
+        }
+    }
+
+    #[cold]
+    fn apply_due(&mut self, k: u64, st: &mut StepState) {
+        // The row of step k - 1 is made with the model it ran with.
+        self.write_staged();
+        let mut s = self.settings();
+        self.tuning.apply_due(k, &mut s, &mut self.sink);
+        self.put_settings(&s);
+        st.tuned = true;
+        self.pending_flags |= sensor_flags::TUNED;
+        if self.gate.publishes() {
+            // Sample k is x_k with the outputs of the model it now runs.
+            self.to_publish = self.plant.sample(&self.to_publish.inputs);
+        }
+    }
+
+    /// Everything tunable, as it is now.
+    fn settings(&self) -> Settings {
+        let (road, damper) = (&self.sources.road, &self.sources.damper);
+        Settings {
+            params: *self.plant.model().params(),
+            controller: *self.feed.controller(),
+            road_scale: self.feed.road_scale(),
+            limits: crate::safety::Limits {
+                road: road.actuator.limits,
+                damper: damper.actuator.limits,
+            },
+            watchdog: self.watchdog,
+            road_internal: road.route == Route::Scenario,
+            damper_internal: damper.route == Route::Scenario,
+            // The delays in force, as the samples carry them (a delay
+            // profile's resimulation changes them run by run).
+            damper_delay_steps: sensor_flags::delay_steps(self.delay_flags).1,
+        }
+    }
+
+    fn put_settings(&mut self, s: &Settings) {
+        if s.params != *self.plant.model().params() {
+            // Checked when accepted: set_params cannot refuse them.
+            let _ = self.plant.set_params(s.params);
+        }
+        self.feed.set_controller(s.controller);
+        self.feed.set_road_scale(s.road_scale);
+        let (road, damper) = (&mut self.sources.road, &mut self.sources.damper);
+        road.actuator.limits = s.limits.road;
+        road.set_timeout_ms(s.limits.road.timeout_ms);
+        damper.actuator.limits = s.limits.damper;
+        damper.set_timeout_ms(s.limits.damper.timeout_ms);
+        self.watchdog = s.watchdog;
+    }
+
+    /// After step k (realtime: in the slack; lockstep: at once, every
+    /// answer to sample k being in): a request is waiting, none pending.
+    #[inline]
+    fn params_due(&self) -> bool {
+        self.tuning.pending_is_free() && self.ports.param_request_waiting()
+    }
+
+    /// Realtime: whether a waiting request may be served in this slack
+    /// (a step whose answers are all in, looked at once, now).
+    fn answers_in_for_params(&mut self, k: u64, now: u64) -> bool {
+        if !self.gate.has_deadlines() {
+            return true;
+        }
+        if self.sources.missing_answer(k).is_some() {
+            // Not busy: the plant was not polling while the answer came, so
+            // its round trip is taken from its send time, not from now.
+            self.gate.poll(self.ports, &mut self.sources, now, false, k);
+        }
+        let answers_in = self.sources.missing_answer(k).is_none();
+        self.tuning.may_serve(answers_in)
+    }
+
+    /// Answers one request; a change it makes acts from `applies_at`.
+    #[cold]
+    fn serve_params(&mut self, applies_at: u64) {
+        let settings = self.settings();
+        let ctx = ChangeContext {
+            integrator: self.plant.integrator(),
+            dt_s: self.plant.dt_s(),
+            state: self.plant.state(),
+            inputs: &self.to_publish.inputs,
+            steps: self.steps,
+            change_room: self.sink.change_room(),
+        };
+        let tuning = &mut self.tuning;
+        self.ports
+            .serve_param_request(&mut |req| tuning.answer(req, &settings, applies_at, &ctx));
+    }
+
+    /// Realtime across hosts: before step 0, sample 0 goes out every
+    /// [`LOCKSTEP_REPUBLISH_NS`](gate::LOCKSTEP_REPUBLISH_NS) until every
+    /// external source whose only publishers are relays (`qrm link`) has
+    /// answered it, for at most the lockstep timeout (10 s at most). A
+    /// relay publishes from the moment its link runs, before its remote
+    /// client can see a sample (the link still discovering the plant's
+    /// services), so without this a remote controller meets a plant already
+    /// in fallback. The clock of the run (its deadlines, its timeouts)
+    /// starts after it; the answers to the pre-roll sample are not applied
+    /// (the clients answer sample 1 next, the copy of sample 0 at the start
+    /// being one they have).
+    fn relay_preroll(&mut self, stop: &AtomicBool) -> Result<(), EndReason> {
+        if self.gate.realtime_pacing().is_none() {
+            return Ok(());
+        }
+        let (road, damper) = (&self.sources.road, &self.sources.damper);
+        let road = road.external() && self.ports.relays_only(SourceKind::Road);
+        let damper = damper.external() && self.ports.relays_only(SourceKind::Damper);
+        if !road && !damper {
+            return Ok(());
+        }
+        let t0 = self.clock.now_ns();
+        let mut next = t0;
+        loop {
+            let now = self.clock.now_ns();
+            if stop.load(Ordering::Relaxed) {
+                return Err(EndReason::Stopped);
+            }
+            if now >= next {
+                let mut st = StepState::START;
+                self.publish_sample(0, &mut st);
+                self.counts.samples_republished += 1;
+                next = now + gate::LOCKSTEP_REPUBLISH_NS;
+            }
+            self.gate.poll(self.ports, &mut self.sources, now, true, 0);
+            let answered = (!road || self.sources.road.intake.has_answered(0))
+                && (!damper || self.sources.damper.intake.has_answered(0));
+            if answered || now - t0 > self.preroll_ns {
+                break;
+            }
+            self.clock.sleep_until_ns((now + 200_000).min(next));
+        }
+        // The run starts now: its deadlines, its timeouts, its sample 0.
+        let now = self.clock.now_ns();
+        self.gate.restart(now);
+        self.start_ns = now;
+        self.sources.forget_pending();
+        Ok(())
+    }
+
     fn run_counts(&self) -> RunCounts {
+        let (road, damper) = (&self.sources.road, &self.sources.damper);
         RunCounts {
-            road_commands: self.road.commands,
-            damper_commands: self.damper.commands,
-            road: self.road.intake.counts,
-            damper: self.damper.intake.counts,
-            tuning: self.tuning.counts,
+            road_commands: road.commands,
+            damper_commands: damper.commands,
+            road: road.intake.counts,
+            damper: damper.intake.counts,
+            tuning: self.tuning.counts(),
             ..self.counts
         }
     }
@@ -690,7 +774,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     fn finish(mut self, end: EndReason) -> (RunOutcome, S) {
         self.write_staged();
         if end == EndReason::Completed {
-            self.wait_for_final_deadline();
+            self.gate.wait_for_final_deadline(self.clock);
         }
         let estop = if matches!(end, EndReason::EStop { .. }) {
             sensor_flags::ESTOP
@@ -716,7 +800,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
             end,
             counts: self.run_counts(),
             pace: self.gate.pace_counts(),
-            overrun_steps: std::mem::take(&mut self.overrun_steps),
+            overrun_steps: self.gate.take_overrun_steps(),
             records: self.records,
             wall_ns,
         };
@@ -724,133 +808,11 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     }
 
     fn now_ns(&self) -> u64 {
-        if self.gate.is_offline() {
-            0
-        } else {
+        if self.gate.times() {
             self.clock.now_ns()
+        } else {
+            0
         }
-    }
-}
-
-/// The trajectory part of one step's record, by reference.
-struct RowRef<'r> {
-    step: u64,
-    t_ns: u64,
-    state: &'r State,
-    inputs: &'r Inputs,
-}
-
-/// Writes one step's record with its outputs evaluated now, built in place
-/// in the sink. `timing`: compute time \[ns\], overruns so far, and the
-/// slack work after the previous step \[ns\].
-#[inline]
-fn write_record<S: StepSink>(
-    sink: &mut S,
-    model: &Model,
-    row: RowRef<'_>,
-    st: &StepState,
-    (compute_ns, overruns, slack_ns): (u64, u64, u64),
-) {
-    let outputs = model.outputs(row.state, row.inputs);
-    sink.push_with(|| {
-        let mut rec = LogRecord::from_parts(row.step, row.t_ns, row.state, row.inputs, &outputs);
-        rec.road_seq = st.road.seq;
-        rec.road_answers_step = st.road.answers_step;
-        rec.damper_seq = st.damper.seq;
-        rec.damper_answers_step = st.damper.answers_step;
-        rec.flags = st.flags;
-        rec.slack_ns = slack_ns;
-        rec.bits |= (st.road.fresh as u32 * record_bits::ROAD_FRESH)
-            | (st.damper.fresh as u32 * record_bits::DAMPER_FRESH)
-            | (st.road.fallback as u32 * record_bits::ROAD_FALLBACK)
-            | (st.damper.fallback as u32 * record_bits::DAMPER_FALLBACK)
-            | (st.tuned as u32 * record_bits::TUNED);
-        rec.woke_ns = st.woke_ns;
-        rec.wakeup_latency_ns = st.wakeup_latency_ns;
-        rec.road_round_trip_ns = st.road_round_trip_ns;
-        rec.damper_round_trip_ns = st.damper_round_trip_ns;
-        rec.overruns = overruns;
-        rec.compute_ns = compute_ns;
-        rec
-    });
-}
-
-/// Fills a wire sample from the plant's sample.
-#[inline]
-fn to_wire(
-    s: &Sample,
-    dt_ns: u64,
-    flags: u32,
-    (road_seq, damper_seq): (u64, u64),
-    overruns: u64,
-    now: u64,
-) -> SensorSample {
-    let x = &s.state;
-    SensorSample {
-        version: PROTOCOL_VERSION,
-        flags,
-        step: s.step,
-        sim_time_ns: s.t_ns,
-        publish_time_ns: now,
-        dt_ns,
-        z_m: x.z_m,
-        beta_rad: x.beta_rad,
-        phi_rad: x.phi_rad,
-        z_dot_m_s: x.z_dot_m_s,
-        beta_dot_rad_s: x.beta_dot_rad_s,
-        phi_dot_rad_s: x.phi_dot_rad_s,
-        delta_m: x.delta_m,
-        z_ddot_m_s2: s.outputs.z_ddot_m_s2,
-        fz_n: s.outputs.fz_n,
-        fx_n: s.outputs.fx_n,
-        u_m: s.inputs.u_m,
-        u_dot_m_s: s.inputs.u_dot_m_s,
-        t_a_nm: s.inputs.t_a_nm,
-        road_seq,
-        damper_seq,
-        overruns,
-        ..Default::default()
-    }
-}
-
-fn contact_flags(s: &Sample) -> u32 {
-    let mut f = 0;
-    if s.outputs.contact {
-        f |= sensor_flags::CONTACT;
-    }
-    if s.outputs.slip {
-        f |= sensor_flags::SLIP;
-    }
-    f
-}
-
-/// Waits until every external source has a publisher, or `timeout_ns`.
-/// Returns the sources still missing.
-pub fn wait_for_sources<C: Clock>(
-    ports: &impl Transport,
-    cfg: &RunConfig,
-    clock: &C,
-    timeout_ns: u64,
-    stop: &AtomicBool,
-) -> Vec<SourceKind> {
-    let t0 = clock.now_ns();
-    loop {
-        let mut missing = Vec::new();
-        if cfg.road == Source::External && ports.road_publishers() == 0 {
-            missing.push(SourceKind::Road);
-        }
-        if cfg.damper == Source::External && ports.damper_publishers() == 0 {
-            missing.push(SourceKind::Damper);
-        }
-        if missing.is_empty() || clock.now_ns() - t0 > timeout_ns || stop.load(Ordering::Relaxed) {
-            return missing;
-        }
-        crate::pacing::wait_until(
-            clock,
-            clock.now_ns() + 1_000_000,
-            WaitStrategy::Sleep,
-            &mut |_, _| {},
-        );
     }
 }
 

@@ -1,12 +1,12 @@
 //! Who owns each external source, as every sample says: the publisher whose
 //! commands the plant applies, and its process. Resolved only when the owner
-//! changes; an owner whose process died is released in the slack, so a restarted client is
-//! taken at once rather than after the source's timeout.
+//! changes; an owner whose process died is released in the slack, so a
+//! restarted client is taken at once rather than after the source's timeout.
 
-use super::{StepLoop, Transport};
-use crate::clock::Clock;
-use crate::flight_log::StepSink;
-use crate::wire::{sensor_flags, split_id, SensorSample};
+use qrm_protocol::wire::{sensor_flags, split_id, SensorSample};
+
+use super::sources::Sources;
+use super::transport::Transport;
 
 /// How often the slack checks that each owner is still alive \[ns\].
 const LIVENESS_INTERVAL_NS: u64 = 10_000_000;
@@ -47,53 +47,51 @@ impl Owners {
             s.flags |= sensor_flags::DAMPER_OWNER_RELAYED;
         }
     }
-}
 
-impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
     /// After the answers are in: a changed owner is looked up (rare: a
     /// client starts, takes over or goes).
     #[inline]
-    pub(super) fn note_owners(&mut self) {
-        if self.road.intake.take_owner_change() {
-            self.owners.road = self.resolve(self.road.intake.owner());
+    pub fn note_changes<T: Transport>(&mut self, ports: &T, sources: &mut Sources) {
+        if sources.road.intake.take_owner_change() {
+            self.road = resolve(ports, sources.road.intake.owner());
         }
-        if self.damper.intake.take_owner_change() {
-            self.owners.damper = self.resolve(self.damper.intake.owner());
-        }
-    }
-
-    #[cold]
-    fn resolve(&self, id: Option<u128>) -> Owner {
-        match id {
-            Some(id) => Owner {
-                id,
-                pid: self.ports.publisher_pid(id).unwrap_or(0),
-                relayed: self.ports.publisher_relayed(id),
-            },
-            None => Owner::default(),
+        if sources.damper.intake.take_owner_change() {
+            self.damper = resolve(ports, sources.damper.intake.owner());
         }
     }
 
-    /// Slack: an owner whose process is gone is released.
-    pub(super) fn owners_check_due(&self, now_ns: u64) -> bool {
-        now_ns >= self.owners.next_check_ns
-            && (self.owners.road.id != 0 || self.owners.damper.id != 0)
+    /// An owner is due for its liveness check.
+    #[inline]
+    pub fn check_due(&self, now_ns: u64) -> bool {
+        now_ns >= self.next_check_ns && (self.road.id != 0 || self.damper.id != 0)
     }
 
-    /// Releases owners that are gone.
-    pub(super) fn check_owners_alive(&mut self, now_ns: u64) {
-        self.owners.next_check_ns = now_ns + LIVENESS_INTERVAL_NS;
+    /// Releases the owners that are gone.
+    pub fn check_alive<T: Transport>(&mut self, now_ns: u64, ports: &T, sources: &mut Sources) {
+        self.next_check_ns = now_ns + LIVENESS_INTERVAL_NS;
         let gone = |o: &Owner| {
             o.id != 0
-                && (self.ports.publisher_pid(o.id).is_none()
-                    || (o.relayed && !self.ports.publisher_connected(o.id)))
+                && (ports.publisher_pid(o.id).is_none()
+                    || (o.relayed && !ports.publisher_connected(o.id)))
         };
-        if gone(&self.owners.road) {
-            self.road.intake.release();
+        if gone(&self.road) {
+            sources.road.intake.release();
         }
-        if gone(&self.owners.damper) {
-            self.damper.intake.release();
+        if gone(&self.damper) {
+            sources.damper.intake.release();
         }
-        self.note_owners();
+        self.note_changes(ports, sources);
+    }
+}
+
+#[cold]
+fn resolve<T: Transport>(ports: &T, id: Option<u128>) -> Owner {
+    match id {
+        Some(id) => Owner {
+            id,
+            pid: ports.publisher_pid(id).unwrap_or(0),
+            relayed: ports.publisher_relayed(id),
+        },
+        None => Owner::default(),
     }
 }

@@ -87,7 +87,7 @@ impl DelayProfile {
         let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
         let run = dir.display().to_string();
         let mode = log.header().run.mode;
-        if mode != super::Mode::Realtime {
+        if mode != crate::words::Mode::Realtime {
             return Err(DelayProfileError::NotRealtime {
                 run,
                 mode: format!("{mode:?}").to_lowercase(),

@@ -4,7 +4,6 @@
 
 use qrm_plant::{hold_stages, DelayLine, InternalInputs, Params, RoadSample, State};
 
-use super::end::SourceKind;
 use super::profile::{ProfileReplay, ProfileStep, SourceProfile};
 use crate::flight_log::NONE_NS;
 use crate::intake::{Command, Observed, SourceIntake};
@@ -12,7 +11,8 @@ use crate::records::{Hist, LatencyRecords};
 use crate::safety::{
     check_abs, check_rate, Checked, DamperLimits, PlateFallback, RoadLimits, SourceCounts,
 };
-use crate::wire::{sensor_flags, DamperCommand, RoadCommand};
+use crate::words::{Source, SourceKind};
+use qrm_protocol::wire::{sensor_flags, DamperCommand, RoadCommand};
 
 /// Where an input comes from in this run.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +23,16 @@ pub enum Route {
     Commands,
     /// The values a recorded run applied (replay).
     Script,
+}
+
+impl Route {
+    /// The route of a configured source (a replay re-routes it to `Script`).
+    pub fn of(source: Source) -> Route {
+        match source {
+            Source::Internal => Route::Scenario,
+            Source::External => Route::Commands,
+        }
+    }
 }
 
 /// What a recorded run applied at one step (a row of `commands.csv`).

@@ -1,14 +1,14 @@
 use std::sync::atomic::AtomicBool;
 
 use super::*;
-use crate::clock::FakeClock;
-use crate::flight_log::LogRecord;
+use crate::flight_log::{record_bits, LogRecord};
 use crate::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
 use crate::safety::{Limits, Watchdog};
-use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand};
 use qrm_plant::{
-    equilibrium, Controller, InputSampling, IntegratorKind, Model, Params, RoadProfile,
+    equilibrium, Controller, DelaySteps, InputSampling, IntegratorKind, Model, Params, RoadProfile,
 };
+use qrm_protocol::clock::FakeClock;
+use qrm_protocol::wire::{DamperCommand, LatencySnapshot, RoadCommand, PROTOCOL_VERSION};
 
 const DT: u64 = 1_000_000;
 
@@ -559,7 +559,7 @@ fn a_command_can_request_the_e_stop() {
         |s| {
             let mut c = torque(s, s.step + 1, 0.0);
             if s.step == 5 {
-                c.flags = crate::wire::command_flags::ESTOP_REQUEST;
+                c.flags = qrm_protocol::wire::command_flags::ESTOP_REQUEST;
             }
             (vec![], vec![c])
         },
@@ -640,14 +640,19 @@ fn one_slow_stats_send_does_not_stop_the_stats() {
 /// sample is published, and keeps every answer.
 #[derive(Default)]
 struct TuneClient {
-    at: std::cell::RefCell<std::collections::VecDeque<(u64, crate::params::ParamRequest)>>,
-    waiting: std::cell::RefCell<std::collections::VecDeque<crate::params::ParamRequest>>,
-    answers: std::cell::RefCell<Vec<(crate::params::ParamRequest, crate::params::ParamResponse)>>,
+    at: std::cell::RefCell<std::collections::VecDeque<(u64, qrm_protocol::params::ParamRequest)>>,
+    waiting: std::cell::RefCell<std::collections::VecDeque<qrm_protocol::params::ParamRequest>>,
+    answers: std::cell::RefCell<
+        Vec<(
+            qrm_protocol::params::ParamRequest,
+            qrm_protocol::params::ParamResponse,
+        )>,
+    >,
     samples: std::cell::RefCell<Vec<SensorSample>>,
 }
 
 impl TuneClient {
-    fn new(requests: Vec<(u64, crate::params::ParamRequest)>) -> Self {
+    fn new(requests: Vec<(u64, qrm_protocol::params::ParamRequest)>) -> Self {
         TuneClient {
             at: std::cell::RefCell::new(requests.into()),
             ..Default::default()
@@ -686,7 +691,9 @@ impl Transport for TuneClient {
     }
     fn serve_param_request(
         &self,
-        answer: &mut dyn FnMut(&crate::params::ParamRequest) -> crate::params::ParamResponse,
+        answer: &mut dyn FnMut(
+            &qrm_protocol::params::ParamRequest,
+        ) -> qrm_protocol::params::ParamResponse,
     ) -> bool {
         let Some(req) = self.waiting.borrow_mut().pop_front() else {
             return false;
@@ -716,7 +723,7 @@ fn offline_with(schedule: crate::tuning::Schedule, steps: u64) -> Vec<LogRecord>
         internal,
         &cfg,
         &Offline,
-        &crate::clock::MonotonicClock,
+        &qrm_protocol::clock::MonotonicClock,
         Vec::new(),
     )
     .with_schedule(schedule)
@@ -726,12 +733,15 @@ fn offline_with(schedule: crate::tuning::Schedule, steps: u64) -> Vec<LogRecord>
 
 /// The schedule the answers of accepted SETs describe.
 fn schedule_of(
-    answers: &[(crate::params::ParamRequest, crate::params::ParamResponse)],
+    answers: &[(
+        qrm_protocol::params::ParamRequest,
+        qrm_protocol::params::ParamResponse,
+    )],
 ) -> crate::tuning::Schedule {
     crate::tuning::Schedule::recorded(
         answers
             .iter()
-            .filter(|(q, r)| q.op == crate::params::param_op::SET && r.ok())
+            .filter(|(q, r)| q.op == qrm_protocol::params::param_op::SET && r.ok())
             .map(|(_, r)| (r.step, r.name(), r.value, r.previous)),
     )
     .unwrap()
@@ -743,7 +753,7 @@ fn states(r: &[LogRecord]) -> Vec<[f64; 7]> {
 
 #[test]
 fn a_lockstep_change_acts_from_the_step_after_its_request_as_scheduled_offline() {
-    use crate::params::ParamRequest;
+    use qrm_protocol::params::ParamRequest;
     let (plant, internal) = bumpy_plant();
     let cfg = config(
         Mode::Lockstep,
@@ -792,7 +802,7 @@ fn a_lockstep_change_acts_from_the_step_after_its_request_as_scheduled_offline()
 
 #[test]
 fn realtime_changes_each_act_once_at_the_step_their_answer_says() {
-    use crate::params::ParamRequest;
+    use qrm_protocol::params::ParamRequest;
     let (plant, internal) = bumpy_plant();
     let cfg = config(
         Mode::Realtime,
@@ -847,7 +857,7 @@ fn realtime_changes_each_act_once_at_the_step_their_answer_says() {
 
 #[test]
 fn refused_requests_change_nothing_and_say_why() {
-    use crate::params::{param_op, param_status as st, ParamRequest};
+    use qrm_protocol::params::{param_op, param_status as st, ParamRequest};
     let (plant, internal) = bumpy_plant();
     let mut cfg = config(
         Mode::Lockstep,
@@ -1109,7 +1119,7 @@ fn lockstep_yields_at_once_for_an_answer_from_far_away() {
     let (spins, yields) = run(100_000);
     // Only the first wait spins its 5 us; every later one yields from the start.
     assert!(
-        spins <= crate::clock::SPIN_BEFORE_YIELD_NS / 50 + 1,
+        spins <= qrm_protocol::clock::SPIN_BEFORE_YIELD_NS / 50 + 1,
         "{spins} spins for answers 100 us away"
     );
     assert!(yields >= 49 * (100_000 / 50) - 50, "{yields} yields");
@@ -1322,7 +1332,7 @@ fn realtime_answers_at_age_one_are_lockstep_delayed_one_step_bit_for_bit() {
         internal,
         &offline,
         &Offline,
-        &crate::clock::MonotonicClock,
+        &qrm_protocol::clock::MonotonicClock,
         Vec::new(),
     )
     .run(&AtomicBool::new(false));

@@ -1,8 +1,8 @@
 //! The IPC side of the loop: the plant's iceoryx2 ports, or nothing offline.
 
-use crate::params::{ParamRequest, ParamResponse};
-use crate::ports::PlantPorts;
-use crate::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
+use qrm_protocol::params::{ParamRequest, ParamResponse};
+use qrm_protocol::ports::PlantPorts;
+use qrm_protocol::wire::{DamperCommand, LatencySnapshot, RoadCommand, SensorSample};
 
 /// What the loop publishes and takes.
 pub trait Transport {
@@ -31,7 +31,7 @@ pub trait Transport {
     }
     /// Every publisher on the command service of `source` is a relay
     /// (`qrm link`): cold, asked once before the run.
-    fn relays_only(&self, _source: super::SourceKind) -> bool {
+    fn relays_only(&self, _source: crate::words::SourceKind) -> bool {
         false
     }
     /// Command publisher `origin` is a relay (`qrm link`) for a client on
@@ -88,7 +88,7 @@ impl Transport for PlantPorts {
         PlantPorts::damper_publishers(self)
     }
     fn publisher_pid(&self, origin: u128) -> Option<u32> {
-        crate::ports::live_publisher_pid(origin)
+        qrm_protocol::ports::live_publisher_pid(origin)
     }
     fn publisher_connected(&self, origin: u128) -> bool {
         self.command_publisher_connected(origin)
@@ -96,8 +96,8 @@ impl Transport for PlantPorts {
     fn publisher_relayed(&self, origin: u128) -> bool {
         PlantPorts::publisher_relayed(self, origin)
     }
-    fn relays_only(&self, source: super::SourceKind) -> bool {
-        PlantPorts::relays_only(self, source == super::SourceKind::Road)
+    fn relays_only(&self, source: crate::words::SourceKind) -> bool {
+        PlantPorts::relays_only(self, source == crate::words::SourceKind::Road)
     }
     #[inline]
     fn param_request_waiting(&self) -> bool {

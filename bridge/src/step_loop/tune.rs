@@ -9,15 +9,13 @@
 //! step's record, and flagged `TUNED` in the sample, so that a replay (or a
 //! resimulation) applies it again at the same step: bit for bit.
 
+use qrm_plant::{Inputs, IntegratorKind, State};
+use qrm_protocol::params::{encode, param_flags, param_op, ParamRequest, ParamResponse};
+use qrm_protocol::wire::PROTOCOL_VERSION;
 use serde::Serialize;
 
-use super::{Route, StepLoop, StepState, Transport};
-use crate::clock::Clock;
 use crate::flight_log::{ChangeRecord, StepSink};
-use crate::params::{encode, param_flags, param_op, ParamRequest, ParamResponse};
-use crate::safety::Limits;
 use crate::tuning::{lookup, Change, ChangeSource, Refusal, Schedule, Settings, Tunable, TUNABLES};
-use crate::wire::{sensor_flags, PROTOCOL_VERSION};
 
 /// Requests and changes of one run (`summary.json` `counts.tuning`).
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
@@ -34,13 +32,13 @@ pub struct TuneCounts {
 
 /// The loop's tuning state.
 #[derive(Debug, Default)]
-pub(super) struct Tuning {
+pub struct Tuning {
     /// Changes at known steps (scenario, recorded run).
-    pub(super) schedule: Schedule,
+    schedule: Schedule,
     /// An accepted request, acting from its step.
     pending: Option<Change>,
     /// Counters.
-    pub(super) counts: TuneCounts,
+    counts: TuneCounts,
     /// Slacks a waiting request was put off for a late answer.
     put_off: u32,
 }
@@ -49,9 +47,39 @@ pub(super) struct Tuning {
 /// them it is served like the other slack work (which waits for the answer).
 const PUT_OFF_STEPS: u32 = 8;
 
+/// What a change is checked against besides the settings: the plant now.
+pub struct ChangeContext<'c> {
+    /// The run's integrator.
+    pub integrator: IntegratorKind,
+    /// Its step \[s\].
+    pub dt_s: f64,
+    /// The state now.
+    pub state: &'c State,
+    /// The inputs now.
+    pub inputs: &'c Inputs,
+    /// Steps of the run.
+    pub steps: u64,
+    /// The log's change table has room.
+    pub change_room: bool,
+}
+
 impl Tuning {
+    /// Tuning that also applies `schedule`'s changes at their steps.
+    pub fn with_schedule(schedule: Schedule) -> Tuning {
+        Tuning {
+            schedule,
+            ..Default::default()
+        }
+    }
+
+    /// The counters.
+    pub fn counts(&self) -> TuneCounts {
+        self.counts
+    }
+
+    /// A change acts from step k.
     #[inline]
-    fn due(&self, k: u64) -> bool {
+    pub fn due(&self, k: u64) -> bool {
         self.schedule.due(k) || self.pending.is_some_and(|c| c.step <= k)
     }
 
@@ -62,132 +90,73 @@ impl Tuning {
     }
 }
 
-impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
-    /// Applies the changes acting from step k, before sample k goes out.
-    #[inline]
-    pub(super) fn apply_changes(&mut self, k: u64, st: &mut StepState) {
-        if self.tuning.due(k) {
-            self.apply_due(k, st);
-        }
-    }
-
+impl Tuning {
+    /// Applies every change acting from step k to `s`, each noted in the
+    /// log's change table; returns how many.
     #[cold]
-    fn apply_due(&mut self, k: u64, st: &mut StepState) {
-        // The row of step k - 1 is made with the model it ran with.
-        self.write_staged();
-        let mut s = self.settings();
-        while let Some(c) = self.tuning.take_due(k) {
+    pub fn apply_due<S: StepSink>(&mut self, k: u64, s: &mut Settings, sink: &mut S) -> u64 {
+        let mut applied = 0;
+        while let Some(c) = self.take_due(k) {
             let previous = s.value(c.tunable).unwrap_or(c.previous);
             if s.apply(c.tunable, c.value).is_err() {
                 // A recorded change this run's rules refuse cannot have
                 // been applied by the run that recorded it.
                 continue;
             }
-            self.tuning.counts.applied += 1;
-            self.sink.note_change(&ChangeRecord::new(
+            self.counts.applied += 1;
+            applied += 1;
+            sink.note_change(&ChangeRecord::new(
                 k,
                 c.tunable.name,
                 c.value,
                 previous,
                 c.source.code(),
-                self.tuning.counts.applied as u32,
+                self.counts.applied as u32,
             ));
         }
-        self.put_settings(&s);
-        st.tuned = true;
-        self.pending_flags |= sensor_flags::TUNED;
-        if !self.gate.is_offline() {
-            // Sample k is x_k with the outputs of the model it now runs.
-            self.to_publish = self.plant.sample(&self.to_publish.inputs);
-        }
+        applied
     }
 
-    /// Everything tunable, as it is now.
-    pub(super) fn settings(&self) -> Settings {
-        Settings {
-            params: *self.plant.model().params(),
-            controller: *self.feed.controller(),
-            road_scale: self.feed.road_scale(),
-            limits: Limits {
-                road: self.road.actuator.limits,
-                damper: self.damper.actuator.limits,
-            },
-            watchdog: self.watchdog,
-            road_internal: self.road.route == Route::Scenario,
-            damper_internal: self.damper.route == Route::Scenario,
-            // The delays in force, as the samples carry them (a delay
-            // profile's resimulation changes them run by run).
-            damper_delay_steps: sensor_flags::delay_steps(self.delay_flags).1,
-        }
-    }
-
-    fn put_settings(&mut self, s: &Settings) {
-        if s.params != *self.plant.model().params() {
-            // Checked when accepted: set_params cannot refuse them.
-            let _ = self.plant.set_params(s.params);
-        }
-        self.feed.set_controller(s.controller);
-        self.feed.set_road_scale(s.road_scale);
-        self.road.actuator.limits = s.limits.road;
-        self.road.set_timeout_ms(s.limits.road.timeout_ms);
-        self.damper.actuator.limits = s.limits.damper;
-        self.damper.set_timeout_ms(s.limits.damper.timeout_ms);
-        self.watchdog = s.watchdog;
-    }
-
-    /// After step k (realtime: in the slack; lockstep: at once, every
-    /// answer to sample k being in): a request is waiting, none pending.
+    /// No accepted request waits for its step.
     #[inline]
-    pub(super) fn params_due(&self) -> bool {
-        !self.gate.is_offline() && self.pending_is_free() && self.ports.param_request_waiting()
+    pub fn pending_is_free(&self) -> bool {
+        self.pending.is_none()
     }
 
-    /// Realtime: whether a waiting request may be served in this slack.
-    /// It waits for a step whose answers are all in (looked at once, now),
-    /// for a few steps at most: spinning for a late answer, as the other
-    /// slack work does, would hold a core the controller may need, at every
-    /// step of a flood of requests.
-    pub(super) fn answers_in_for_params(&mut self, k: u64, now: u64) -> bool {
-        if !self.gate.is_realtime() {
+    /// Realtime: whether a waiting request may be served in this slack,
+    /// `answers_in` saying whether every answer to the step's sample is in.
+    /// It waits for such a step for a few steps at most: spinning for a
+    /// late answer, as the other slack work does, would hold a core the
+    /// controller may need, at every step of a flood of requests.
+    pub fn may_serve(&mut self, answers_in: bool) -> bool {
+        if answers_in || self.put_off >= PUT_OFF_STEPS {
+            self.put_off = 0;
             return true;
         }
-        if self.missing_answer(k).is_some() {
-            // Not busy: the plant was not polling while the answer came, so
-            // its round trip is taken from its send time, not from now.
-            self.poll_sources(now, false, k);
-        }
-        if self.missing_answer(k).is_none() || self.tuning.put_off >= PUT_OFF_STEPS {
-            self.tuning.put_off = 0;
-            return true;
-        }
-        self.tuning.put_off += 1;
+        self.put_off += 1;
         false
     }
 
-    fn pending_is_free(&self) -> bool {
-        self.tuning.pending.is_none()
-    }
-
-    /// Answers one request; a change it makes acts from `applies_at`.
-    #[cold]
-    pub(super) fn serve_params(&mut self, applies_at: u64) {
-        let ports = self.ports;
-        ports.serve_param_request(&mut |req| self.answer(req, applies_at));
-    }
-
-    fn answer(&mut self, req: &ParamRequest, applies_at: u64) -> ParamResponse {
-        let settings = self.settings();
+    /// Answers one request against `settings`; a change it makes acts from
+    /// `applies_at`.
+    pub fn answer(
+        &mut self,
+        req: &ParamRequest,
+        settings: &Settings,
+        applies_at: u64,
+        ctx: &ChangeContext<'_>,
+    ) -> ParamResponse {
         let mut resp = ParamResponse {
             request_id: req.request_id,
             step: applies_at,
             count: TUNABLES.len() as u32,
             ..Default::default()
         };
-        self.tuning.counts.requests += 1;
-        let named = match self.decide(req, &settings, applies_at) {
+        self.counts.requests += 1;
+        let named = match self.decide(req, settings, applies_at, ctx) {
             Ok(t) => Some(t),
             Err((t, refusal)) => {
-                self.tuning.counts.refused += 1;
+                self.counts.refused += 1;
                 resp.status = refusal.status();
                 resp.reason = encode(&refusal.to_string());
                 t
@@ -197,19 +166,18 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             describe(
                 &mut resp,
                 t,
-                &settings,
+                settings,
                 req.flags & param_flags::ALLOW_LOOSER != 0,
             );
         }
         if let Some(c) = self
-            .tuning
             .pending
             .filter(|_| resp.ok() && req.op == param_op::SET)
         {
             resp.value = c.value;
             resp.previous = c.previous;
         }
-        resp.changes = self.tuning.counts.applied as u32;
+        resp.changes = self.counts.applied as u32;
         resp
     }
 
@@ -221,6 +189,7 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
         req: &ParamRequest,
         settings: &Settings,
         applies_at: u64,
+        ctx: &ChangeContext<'_>,
     ) -> Result<&'static Tunable, (Option<&'static Tunable>, Refusal)> {
         if req.version != PROTOCOL_VERSION {
             return Err((None, Refusal::WrongVersion { got: req.version }));
@@ -251,54 +220,9 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
             }
             param_op::SET => {
                 let t = named()?;
-                let looser = req.flags & param_flags::ALLOW_LOOSER != 0;
-                let (next, previous) = settings
-                    .with(t, req.value, looser)
-                    .map_err(|r| (Some(t), r))?;
-                crate::tuning::check_change(
-                    t,
-                    &next,
-                    self.plant.integrator(),
-                    self.plant.dt_s(),
-                    (self.plant.state(), &self.to_publish.inputs),
-                )
-                .map_err(|detail| {
-                    (
-                        Some(t),
-                        Refusal::Unstable {
-                            name: t.name.to_string(),
-                            value: req.value,
-                            unit: t.unit,
-                            detail,
-                        },
-                    )
-                })?;
-                if applies_at >= self.steps {
-                    return Err((
-                        Some(t),
-                        Refusal::RunEnding {
-                            step: applies_at,
-                            steps: self.steps,
-                        },
-                    ));
-                }
-                if !self.sink.change_room() {
-                    return Err((
-                        Some(t),
-                        Refusal::LogFull {
-                            capacity: crate::flight_log::CHANGE_CAPACITY as u64,
-                        },
-                    ));
-                }
-                self.tuning.pending = Some(Change {
-                    step: applies_at,
-                    tunable: t,
-                    value: crate::tuning::no_negative_zero(req.value),
-                    previous,
-                    source: ChangeSource::Request,
-                });
-                self.tuning.counts.accepted += 1;
-                Ok(t)
+                self.accept(t, req, settings, applies_at, ctx)
+                    .map(|()| t)
+                    .map_err(|r| (Some(t), r))
             }
             op => Err((
                 None,
@@ -307,6 +231,49 @@ impl<T: Transport, C: Clock, S: StepSink> StepLoop<'_, T, C, S> {
                 },
             )),
         }
+    }
+
+    /// A SET of `t`: checked (range, stability, the run's end, the log's
+    /// room) and, if it passes, pending from `applies_at`.
+    fn accept(
+        &mut self,
+        t: &'static Tunable,
+        req: &ParamRequest,
+        settings: &Settings,
+        applies_at: u64,
+        ctx: &ChangeContext<'_>,
+    ) -> Result<(), Refusal> {
+        let looser = req.flags & param_flags::ALLOW_LOOSER != 0;
+        let (next, previous) = settings.with(t, req.value, looser)?;
+        let x = (ctx.state, ctx.inputs);
+        crate::tuning::check_change(t, &next, ctx.integrator, ctx.dt_s, x).map_err(|detail| {
+            Refusal::Unstable {
+                name: t.name.to_string(),
+                value: req.value,
+                unit: t.unit,
+                detail,
+            }
+        })?;
+        if applies_at >= ctx.steps {
+            return Err(Refusal::RunEnding {
+                step: applies_at,
+                steps: ctx.steps,
+            });
+        }
+        if !ctx.change_room {
+            return Err(Refusal::LogFull {
+                capacity: crate::flight_log::CHANGE_CAPACITY as u64,
+            });
+        }
+        self.pending = Some(Change {
+            step: applies_at,
+            tunable: t,
+            value: crate::tuning::no_negative_zero(req.value),
+            previous,
+            source: ChangeSource::Request,
+        });
+        self.counts.accepted += 1;
+        Ok(())
     }
 }
 

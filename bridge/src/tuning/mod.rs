@@ -7,12 +7,14 @@
 //! the step loop applies an accepted one at a step boundary by writing the
 //! changed copy back, so that there is one mapping from a name to a field.
 
+mod refusal;
 mod schedule;
 mod settings;
 mod table;
 
+pub use refusal::{with_unit, Refusal};
 pub use schedule::{
     check_change, check_closed_loop, check_stability, Change, ChangeSource, Schedule, ScheduleError,
 };
-pub use settings::{no_negative_zero, with_unit, Refusal, Settings};
+pub use settings::{no_negative_zero, Settings};
 pub use table::{lookup, Knob, Tunable, TUNABLES};

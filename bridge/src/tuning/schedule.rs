@@ -4,7 +4,8 @@
 use qrm_plant::{Inputs, IntegratorKind, Model, Params, State, TuneEntry};
 use serde::Serialize;
 
-use super::settings::{Refusal, Settings};
+use super::refusal::Refusal;
+use super::settings::Settings;
 use super::table::{lookup, Knob, Tunable, TUNABLES};
 
 /// Where a change came from.

@@ -169,7 +169,7 @@ const FIXED: [(&[&str], &str); 4] = [
 ];
 
 /// The tunable behind `name` (canonical or alias); otherwise why not.
-pub fn lookup(name: &str) -> Result<&'static Tunable, super::Refusal> {
+pub fn lookup(name: &str) -> Result<&'static Tunable, super::refusal::Refusal> {
     if let Some(t) = TUNABLES
         .iter()
         .find(|t| t.name == name || (!t.alias.is_empty() && t.alias == name))
@@ -177,12 +177,12 @@ pub fn lookup(name: &str) -> Result<&'static Tunable, super::Refusal> {
         return Ok(t);
     }
     if let Some((_, why)) = FIXED.iter().find(|(names, _)| names.contains(&name)) {
-        return Err(super::Refusal::NotTunable {
+        return Err(super::refusal::Refusal::NotTunable {
             name: name.to_string(),
             why: (*why).to_string(),
         });
     }
-    Err(super::Refusal::UnknownName {
+    Err(super::refusal::Refusal::UnknownName {
         name: name.to_string(),
     })
 }

@@ -1,8 +1,36 @@
-//! Why a run ended, with typed sources and trip causes.
+//! The words every part of the plant shares: how a run is paced (`Mode`),
+//! where an input comes from (`Source`, `SourceKind`), why a run ended
+//! (`EndReason`, `TripCause`). A leaf: it imports nothing of the crate, so
+//! the safety checks, the intake, the flight log and the step loop all
+//! speak of the same things without reaching into each other.
 
 use std::fmt;
 
 use serde::{Deserialize, Serialize, Serializer};
+
+/// How the plant is paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Mode {
+    /// Paced by the wall clock; a command answering sample k acts over step k + 1.
+    Realtime,
+    /// No wall clock: each step waits for every external source's answer to
+    /// sample k, which then acts over step k.
+    Lockstep,
+    /// No wall clock and no IPC (`qrm simulate`, `qrm replay`): as fast as
+    /// possible, no timing recorded; the same loop as lockstep.
+    Offline,
+}
+
+/// Where an input comes from, as configured.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Source {
+    /// The scenario's road or controller, inside the plant.
+    Internal,
+    /// Commands on `cmd/road` or `cmd/damper`.
+    External,
+}
 
 /// One of the plant's two command sources.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
