@@ -2,11 +2,12 @@
 //! [`StageInputs`] and advances, without failing or allocating. Where the
 //! inputs come from is the caller's business.
 
+use crate::error::FieldError;
 use crate::integrator::{Integrator, IntegratorKind};
 use crate::model::Model;
 use crate::model::Outputs;
+use crate::params::Params;
 use crate::state::{Inputs, StageInputs, State};
-use crate::{FieldError, Params};
 
 /// One row of a trajectory: the state at the start of step k, the inputs
 /// applied from there, and the outputs at that instant.

@@ -343,71 +343,8 @@ impl Scenario {
             .map_err(|e| e.within("controller"))?;
         let road = build_road(&mut file.road, base_dir, file.duration_s)?;
         below_nyquist(&file.road, dt_ns)?;
-        let initial_state = match (file.initial, file.initial_state) {
-            (InitialKind::State, Some(s)) => {
-                // Bounds of a rover that is still a rover: the arm within
-                // a quarter turn, metres and tens of m/s at most.
-                const BOUNDS: [(f64, &str); 7] = [
-                    (1.0, "in [-1, 1] m"),
-                    (std::f64::consts::FRAC_PI_2, "in [-pi/2, pi/2] rad"),
-                    (1e6, "in [-1e6, 1e6] rad"),
-                    (100.0, "in [-100, 100] m/s"),
-                    (1000.0, "in [-1000, 1000] rad/s"),
-                    (10_000.0, "in [-10000, 10000] rad/s"),
-                    (1.0, "in [-1, 1] m"),
-                ];
-                for ((name, v), (bound, range)) in crate::state::STATE_COLUMNS
-                    .iter()
-                    .zip(s.to_array())
-                    .zip(BOUNDS)
-                {
-                    if !(v.is_finite() && v.abs() <= bound) {
-                        return Err(
-                            FieldError::new(format!("initial_state.{name}"), v, range).into()
-                        );
-                    }
-                }
-                s
-            }
-            (InitialKind::State, None) => {
-                return Err(FieldError::text(
-                    "initial_state",
-                    "(missing)",
-                    "a table [initial_state] when initial = \"state\"",
-                )
-                .into())
-            }
-            (InitialKind::Equilibrium, Some(_)) => {
-                return Err(FieldError::text(
-                    "initial_state",
-                    "(given)",
-                    "absent unless initial = \"state\"",
-                )
-                .into())
-            }
-            (InitialKind::Equilibrium, None) => State::default(),
-        };
-        let start = file.metrics.window_start_s.unwrap_or(0.0);
-        let end = file.metrics.window_end_s.unwrap_or(file.duration_s);
-        if !(start.is_finite() && start >= 0.0 && start < file.duration_s) {
-            return Err(FieldError::new(
-                "metrics.window_start_s",
-                start,
-                format!("in [0, duration_s = {})", file.duration_s),
-            )
-            .into());
-        }
-        if !(end.is_finite() && end > start && end <= file.duration_s) {
-            return Err(FieldError::new(
-                "metrics.window_end_s",
-                end,
-                format!(
-                    "in (window_start_s = {start}, duration_s = {}]",
-                    file.duration_s
-                ),
-            )
-            .into());
-        }
+        let initial_state = initial_state(file.initial, file.initial_state)?;
+        let (start, end) = metrics_window(&file.metrics, file.duration_s)?;
         Ok(Scenario {
             duration_s: file.duration_s,
             dt_ns,
@@ -462,6 +399,72 @@ impl Scenario {
             )),
         }
     }
+}
+
+/// The initial state a scenario asks for: the table `[initial_state]` when
+/// `initial = "state"` (each component within a rover's bounds), none else.
+fn initial_state(initial: InitialKind, given: Option<State>) -> Result<State, ScenarioError> {
+    match (initial, given) {
+        (InitialKind::State, Some(s)) => {
+            // Bounds of a rover that is still a rover: the arm within
+            // a quarter turn, metres and tens of m/s at most.
+            const BOUNDS: [(f64, &str); 7] = [
+                (1.0, "in [-1, 1] m"),
+                (std::f64::consts::FRAC_PI_2, "in [-pi/2, pi/2] rad"),
+                (1e6, "in [-1e6, 1e6] rad"),
+                (100.0, "in [-100, 100] m/s"),
+                (1000.0, "in [-1000, 1000] rad/s"),
+                (10_000.0, "in [-10000, 10000] rad/s"),
+                (1.0, "in [-1, 1] m"),
+            ];
+            for ((name, v), (bound, range)) in crate::state::STATE_COLUMNS
+                .iter()
+                .zip(s.to_array())
+                .zip(BOUNDS)
+            {
+                if !(v.is_finite() && v.abs() <= bound) {
+                    return Err(FieldError::new(format!("initial_state.{name}"), v, range).into());
+                }
+            }
+            Ok(s)
+        }
+        (InitialKind::State, None) => Err(FieldError::text(
+            "initial_state",
+            "(missing)",
+            "a table [initial_state] when initial = \"state\"",
+        )
+        .into()),
+        (InitialKind::Equilibrium, Some(_)) => Err(FieldError::text(
+            "initial_state",
+            "(given)",
+            "absent unless initial = \"state\"",
+        )
+        .into()),
+        (InitialKind::Equilibrium, None) => Ok(State::default()),
+    }
+}
+
+/// The metrics window `(start, end)` \[s\], the whole run by default.
+fn metrics_window(metrics: &MetricsSpec, duration_s: f64) -> Result<(f64, f64), ScenarioError> {
+    let start = metrics.window_start_s.unwrap_or(0.0);
+    let end = metrics.window_end_s.unwrap_or(duration_s);
+    if !(start.is_finite() && start >= 0.0 && start < duration_s) {
+        return Err(FieldError::new(
+            "metrics.window_start_s",
+            start,
+            format!("in [0, duration_s = {duration_s})"),
+        )
+        .into());
+    }
+    if !(end.is_finite() && end > start && end <= duration_s) {
+        return Err(FieldError::new(
+            "metrics.window_end_s",
+            end,
+            format!("in (window_start_s = {start}, duration_s = {duration_s}]"),
+        )
+        .into());
+    }
+    Ok((start, end))
 }
 
 /// A sine sweep is sampled once a step: a frequency at or above half the
@@ -531,42 +534,15 @@ fn build_road(
             seed,
             phases_file,
         } => {
-            let phi0 = match (class.as_deref(), *phi0) {
-                (Some(c), None) => RoadClass::from_str(c).map_err(road)?.phi0(),
-                (None, Some(p)) => positive("phi0", p).map_err(road)?,
-                (Some(_), Some(p)) => {
-                    return Err(road(FieldError::new(
-                        "phi0",
-                        p,
-                        "absent when `class` is given (give one of them)",
-                    )))
-                }
-                (None, None) => {
-                    return Err(road(FieldError::text(
-                        "class",
-                        "(missing)",
-                        "a class A..H, or give phi0",
-                    )))
-                }
-            };
             let spec = Iso8608Spec {
                 speed_m_s: *speed_m_s,
-                phi0,
+                phi0: iso8608_phi0(class.as_deref(), *phi0).map_err(road)?,
                 waviness: *waviness,
                 n: *n,
                 omega_min_rad_m: *omega_min_rad_m,
                 omega_max_rad_m: *omega_max_rad_m,
             };
-            let r = match phases_file {
-                Some(p) => {
-                    let full = base_dir.join(&*p);
-                    let phases = load_phases(&full).map_err(ScenarioError::Phases)?;
-                    *p = full;
-                    Iso8608Road::with_phases(spec, phases)
-                }
-                None => Iso8608Road::seeded(spec, *seed),
-            };
-            RoadProfile::Iso8608(r.map_err(road)?)
+            RoadProfile::Iso8608(iso8608_road(spec, *seed, phases_file, base_dir)?)
         }
         RoadSpec::DriveFile { path } => {
             let full = base_dir.join(&*path);
@@ -600,6 +576,45 @@ fn build_road(
             )
         }
     })
+}
+
+/// The PSD level phi0 of an ISO 8608 road, from its class or given
+/// directly (one of them).
+fn iso8608_phi0(class: Option<&str>, phi0: Option<f64>) -> Result<f64, FieldError> {
+    match (class, phi0) {
+        (Some(c), None) => Ok(RoadClass::from_str(c)?.phi0()),
+        (None, Some(p)) => positive("phi0", p),
+        (Some(_), Some(p)) => Err(FieldError::new(
+            "phi0",
+            p,
+            "absent when `class` is given (give one of them)",
+        )),
+        (None, None) => Err(FieldError::text(
+            "class",
+            "(missing)",
+            "a class A..H, or give phi0",
+        )),
+    }
+}
+
+/// An ISO 8608 road with the phases of `phases_file` (resolved from
+/// `base_dir` and kept so, as the drive file's path), or seeded ones.
+fn iso8608_road(
+    spec: Iso8608Spec,
+    seed: u64,
+    phases_file: &mut Option<PathBuf>,
+    base_dir: &Path,
+) -> Result<Iso8608Road, ScenarioError> {
+    let r = match phases_file {
+        Some(p) => {
+            let full = base_dir.join(&*p);
+            let phases = load_phases(&full).map_err(ScenarioError::Phases)?;
+            *p = full;
+            Iso8608Road::with_phases(spec, phases)
+        }
+        None => Iso8608Road::seeded(spec, seed),
+    };
+    r.map_err(|e| ScenarioError::Invalid(e.within("road")))
 }
 
 #[cfg(test)]

@@ -9,7 +9,7 @@ use std::str::FromStr;
 use serde::Serialize;
 
 use crate::control::Controller;
-use crate::equilibrium::{equilibrium, EquilibriumError};
+use crate::equilibrium::{equilibrium, Equilibrium, EquilibriumError};
 use crate::error::FieldError;
 use crate::integrator::IntegratorKind;
 use crate::linearize::{linear_rms_z_ddot, linearize};
@@ -19,7 +19,7 @@ use crate::params::Params;
 use crate::road::{CosineBump, Iso8608Road, Iso8608Spec, RoadClass, RoadProfile};
 use crate::sampling::InputSampling;
 use crate::scenario::{InitialKind, MetricsSpec, RoadSpec, Scenario, ScenarioFile};
-use crate::sim::Simulation;
+use crate::sim::{Simulation, SimulationError};
 use crate::state::{Inputs, State};
 
 /// Which parameter a study sweeps.
@@ -543,50 +543,13 @@ fn road_study(
         let mut acc = [0.0; 10];
         for seed in 1..=opts.seeds {
             let road = Iso8608Road::seeded(spec, seed).map_err(|e| e.within("road"))?;
-            let linear = linear_rms_z_ddot(&model, &eq.state(), &road);
-            let window = (2.0, opts.road_duration_s);
-            let scenario = study_scenario(
-                RoadProfile::Iso8608(road),
-                dt_ns,
-                opts.road_duration_s,
-                window,
-            );
-            let mut sim = Simulation::new(*p, &scenario).map_err(|_| StudyError::Equilibrium {
-                parameter: kind.parameter(),
-                value: v,
-                source: EquilibriumError::NoRoot { beta_rad: f64::NAN },
-            })?;
-            let mut m = RideMetrics::new(window, opts.dt_s, p.a, sim.equilibrium());
-            let (mut n, mut s_db2, mut s_dz2, mut s_beta, mut peak_dz) =
-                (0u64, 0.0, 0.0, 0.0, 0.0f64);
-            let window_start_ns = (window.0 * 1e9) as u64;
-            while let Some(s) = sim.step() {
-                m.push(&s);
-                if s.t_ns >= window_start_ns {
-                    // z relative to the quasi-static position on the road.
-                    let db = s.state.beta_rad - eq.beta_st_rad;
-                    let dz = s.state.z_m - eq.z_st_m;
-                    n += 1;
-                    s_db2 += db * db;
-                    s_dz2 += dz * dz;
-                    s_beta += s.state.beta_rad;
-                    peak_dz = peak_dz.max(dz.abs());
+            let this = road_realisation(p, &model, &eq, opts, dt_ns, road).map_err(|_| {
+                StudyError::Equilibrium {
+                    parameter: kind.parameter(),
+                    value: v,
+                    source: EquilibriumError::NoRoot { beta_rad: f64::NAN },
                 }
-            }
-            let r = m.summary();
-            let nf = n.max(1) as f64;
-            let this = [
-                (s_db2 / nf).sqrt(),
-                r.peak_abs_dbeta_rad,
-                (s_dz2 / nf).sqrt(),
-                peak_dz,
-                r.rms_z_ddot_m_s2,
-                linear,
-                r.wk_rms_m_s2,
-                (s_beta / nf).to_degrees(),
-                r.dynamic_tire_load,
-                r.airborne_s / (window.1 - window.0),
-            ];
+            })?;
             for (a, t) in acc.iter_mut().zip(this) {
                 *a += t / opts.seeds as f64;
             }
@@ -595,7 +558,65 @@ fn road_study(
         }
         rows.push(std::iter::once(v).chain(acc).collect());
     }
-    let mut table = StudyTable {
+    let mut table = road_table(kind, rows);
+    table.findings = road_findings(&table, opts, eq.beta_st_rad);
+    Ok(table)
+}
+
+/// One road realisation's row of [`ROAD_COLUMNS`]: its RMS and peaks over
+/// the window from 2 s, beside the linear theory's RMS z_ddot.
+fn road_realisation(
+    p: &Params,
+    model: &Model,
+    eq: &Equilibrium,
+    opts: &StudyOptions,
+    dt_ns: u64,
+    road: Iso8608Road,
+) -> Result<[f64; 10], SimulationError> {
+    let linear = linear_rms_z_ddot(model, &eq.state(), &road);
+    let window = (2.0, opts.road_duration_s);
+    let scenario = study_scenario(
+        RoadProfile::Iso8608(road),
+        dt_ns,
+        opts.road_duration_s,
+        window,
+    );
+    let mut sim = Simulation::new(*p, &scenario)?;
+    let mut m = RideMetrics::new(window, opts.dt_s, p.a, sim.equilibrium());
+    let (mut n, mut s_db2, mut s_dz2, mut s_beta, mut peak_dz) = (0u64, 0.0, 0.0, 0.0, 0.0f64);
+    let window_start_ns = (window.0 * 1e9) as u64;
+    while let Some(s) = sim.step() {
+        m.push(&s);
+        if s.t_ns >= window_start_ns {
+            // z relative to the quasi-static position on the road.
+            let db = s.state.beta_rad - eq.beta_st_rad;
+            let dz = s.state.z_m - eq.z_st_m;
+            n += 1;
+            s_db2 += db * db;
+            s_dz2 += dz * dz;
+            s_beta += s.state.beta_rad;
+            peak_dz = peak_dz.max(dz.abs());
+        }
+    }
+    let r = m.summary();
+    let nf = n.max(1) as f64;
+    Ok([
+        (s_db2 / nf).sqrt(),
+        r.peak_abs_dbeta_rad,
+        (s_dz2 / nf).sqrt(),
+        peak_dz,
+        r.rms_z_ddot_m_s2,
+        linear,
+        r.wk_rms_m_s2,
+        (s_beta / nf).to_degrees(),
+        r.dynamic_tire_load,
+        r.airborne_s / (window.1 - window.0),
+    ])
+}
+
+/// The road study's table of `rows`, its findings still to write.
+fn road_table(kind: StudyKind, rows: Vec<Vec<f64>>) -> StudyTable {
+    StudyTable {
         kind,
         columns: std::iter::once(kind.parameter())
             .chain(ROAD_COLUMNS)
@@ -614,9 +635,7 @@ fn road_study(
             vec!["airborne_fraction".into()],
         ],
         log_x: kind == StudyKind::Phi0,
-    };
-    table.findings = road_findings(&table, opts, eq.beta_st_rad);
-    Ok(table)
+    }
 }
 
 fn road_findings(t: &StudyTable, opts: &StudyOptions, beta_st: f64) -> Vec<String> {

@@ -2,7 +2,7 @@
 
 use std::f64::consts::TAU;
 
-use super::RoadSample;
+use super::sample::RoadSample;
 use crate::error::{finite, non_negative, positive, FieldError};
 
 /// The geometry shared by both bumps.

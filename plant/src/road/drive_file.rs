@@ -8,7 +8,7 @@
 
 use std::path::{Path, PathBuf};
 
-use super::RoadSample;
+use super::sample::RoadSample;
 use crate::error::show_number as show;
 
 /// Largest |u_m| a drive file may hold \[m\].
@@ -126,13 +126,7 @@ impl DriveTrace {
                 continue;
             }
             let fields: Vec<&str> = trimmed.split(',').map(str::trim).collect();
-            let is_header = rows.is_empty()
-                && width.is_none()
-                && fields[0].parse::<f64>().is_err()
-                && fields[0].chars().any(|c| c.is_ascii_alphabetic())
-                && !fields[0].eq_ignore_ascii_case("nan")
-                && !fields[0].to_ascii_lowercase().contains("inf");
-            if is_header {
+            if rows.is_empty() && width.is_none() && is_header(fields[0]) {
                 width = Some(fields.len());
                 if !(2..=3).contains(&fields.len()) {
                     return Err(DriveFileError::Columns {
@@ -156,36 +150,7 @@ impl DriveTrace {
                 });
             }
             width = Some(expected);
-            let mut row = [0.0; 3];
-            for (c, f) in fields.iter().enumerate() {
-                let v: f64 = f.parse().map_err(|_| DriveFileError::NotANumber {
-                    line,
-                    column: c + 1,
-                    name: NAMES[c],
-                    text: f.to_string(),
-                })?;
-                if !v.is_finite() {
-                    return Err(DriveFileError::NonFinite {
-                        line,
-                        column: c + 1,
-                        name: NAMES[c],
-                        value: v,
-                    });
-                }
-                // Time is bounded by the run; a plate by physics: metres of
-                // stroke and 100 m/s are far beyond any hydro-pulse rig.
-                let limit = [f64::MAX, MAX_ABS_U_M, MAX_ABS_U_DOT_M_S][c];
-                if v.abs() > limit {
-                    return Err(DriveFileError::OutOfRange {
-                        line,
-                        column: c + 1,
-                        name: NAMES[c],
-                        value: v,
-                        limit,
-                    });
-                }
-                row[c] = v;
-            }
+            let row = parse_row(line, &fields)?;
             if let Some(prev) = rows.last() {
                 if row[0] <= prev[0] {
                     return Err(DriveFileError::NonMonotonicTime {
@@ -253,6 +218,50 @@ impl DriveTrace {
             u_dot_m_s: u_dot,
         }
     }
+}
+
+/// A first field that is a name, not a number: the header line's.
+fn is_header(first: &str) -> bool {
+    first.parse::<f64>().is_err()
+        && first.chars().any(|c| c.is_ascii_alphabetic())
+        && !first.eq_ignore_ascii_case("nan")
+        && !first.to_ascii_lowercase().contains("inf")
+}
+
+/// One data row's 2 or 3 fields as numbers, each finite and in range
+/// (a missing `u_dot` is 0).
+fn parse_row(line: usize, fields: &[&str]) -> Result<[f64; 3], DriveFileError> {
+    let mut row = [0.0; 3];
+    for (c, f) in fields.iter().enumerate() {
+        let v: f64 = f.parse().map_err(|_| DriveFileError::NotANumber {
+            line,
+            column: c + 1,
+            name: NAMES[c],
+            text: f.to_string(),
+        })?;
+        if !v.is_finite() {
+            return Err(DriveFileError::NonFinite {
+                line,
+                column: c + 1,
+                name: NAMES[c],
+                value: v,
+            });
+        }
+        // Time is bounded by the run; a plate by physics: metres of
+        // stroke and 100 m/s are far beyond any hydro-pulse rig.
+        let limit = [f64::MAX, MAX_ABS_U_M, MAX_ABS_U_DOT_M_S][c];
+        if v.abs() > limit {
+            return Err(DriveFileError::OutOfRange {
+                line,
+                column: c + 1,
+                name: NAMES[c],
+                value: v,
+                limit,
+            });
+        }
+        row[c] = v;
+    }
+    Ok(row)
 }
 
 #[cfg(test)]

@@ -14,7 +14,7 @@ use rand_chacha::ChaCha20Rng;
 use rand_core::{RngCore, SeedableRng};
 
 use super::rotate::{Harmonics, Kernel, LaneArray, LANES};
-use super::RoadSample;
+use super::sample::RoadSample;
 use crate::error::{in_range, positive, FieldError};
 
 /// ISO 8608 road classes for waviness w = 2: Phi0 = 4^k 1e-6 m²/(rad/m).

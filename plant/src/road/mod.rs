@@ -11,21 +11,14 @@ mod bump;
 mod drive_file;
 pub(crate) mod iso8608;
 mod rotate;
+mod sample;
 mod sweep;
 
 pub use bump::{CosineBump, RectBump};
 pub use drive_file::{DriveFileError, DriveTrace};
 pub use iso8608::{load_phases, seeded_phases, Iso8608Road, Iso8608Spec, PhasesError, RoadClass};
+pub use sample::RoadSample;
 pub use sweep::{SineSweep, SweepLaw};
-
-/// Plate displacement and velocity at one time.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct RoadSample {
-    /// Plate displacement u \[m\].
-    pub u_m: f64,
-    /// Plate velocity u_dot \[m/s\].
-    pub u_dot_m_s: f64,
-}
 
 /// A road input for the rig plate.
 #[derive(Debug, Clone, PartialEq)]

@@ -4,7 +4,7 @@ use std::f64::consts::{PI, TAU};
 
 use serde::{Deserialize, Serialize};
 
-use super::RoadSample;
+use super::sample::RoadSample;
 use crate::error::{non_negative, positive, FieldError};
 
 /// How the frequency moves from `f_start_hz` to `f_end_hz`.
