@@ -199,3 +199,20 @@ fn a_run_the_disk_cannot_hold_is_refused_before_it_starts() {
     let left: Vec<_> = std::fs::read_dir(&mnt).unwrap().collect();
     assert!(left.is_empty(), "nothing left behind: {left:?}");
 }
+
+/// The log's header names the plant's quantities as the table of columns
+/// does, with its units, where the record holds them (state, inputs,
+/// outputs after `step` and `t_ns`).
+#[test]
+fn the_logs_columns_are_the_tables() {
+    use qrm_bridge::flight_log::COLUMNS;
+    use qrm_plant::columns::{INPUTS, OUTPUTS, STATE};
+    let table: Vec<(&str, &str, &str)> = STATE
+        .iter()
+        .chain(&INPUTS)
+        .chain(&OUTPUTS)
+        .map(|c| (c.name, "f64", c.unit))
+        .collect();
+    assert_eq!(COLUMNS[..2], [("step", "u64", "1"), ("t_ns", "u64", "ns")]);
+    assert_eq!(COLUMNS[2..2 + table.len()], table[..]);
+}

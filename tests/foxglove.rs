@@ -81,9 +81,7 @@ fn trajectory(path: &Path) -> Vec<BTreeMap<String, String>> {
 
 /// The state's columns (as trajectory.csv names them) and the chassis acceleration.
 fn state_fields() -> Vec<&'static str> {
-    let mut f = qrm_plant::state::STATE_COLUMNS.to_vec();
-    f.push("z_ddot_m_s2");
-    f
+    mcap_field_names()["/qrm/state"].clone()
 }
 
 /// A hang guard: the monitor waits this long for the plant, and the run
@@ -348,6 +346,27 @@ fn python_with_mcap() -> Result<PathBuf, &'static str> {
     Ok(py)
 }
 
+/// The per-step topics of the MCAP export and the table's columns each carries.
+fn mcap_columns() -> BTreeMap<&'static str, Vec<qrm_plant::columns::Column>> {
+    use qrm_plant::columns::{INPUTS, OUTPUTS, STATE};
+    let mut state = STATE.to_vec();
+    state.push(OUTPUTS[2]);
+    [
+        ("/qrm/state", state),
+        ("/qrm/inputs", INPUTS.to_vec()),
+        ("/qrm/tire", OUTPUTS[..2].to_vec()),
+    ]
+    .into()
+}
+
+/// [`mcap_columns`]' names, for the reader.
+fn mcap_field_names() -> BTreeMap<&'static str, Vec<&'static str>> {
+    mcap_columns()
+        .into_iter()
+        .map(|(topic, columns)| (topic, columns.iter().map(|c| c.name).collect()))
+        .collect()
+}
+
 const READ_MCAP: &str = r#"
 import csv, json, random, sys
 from mcap.reader import make_reader
@@ -362,8 +381,12 @@ with open(path, "rb") as f:
     print("encodings", json.dumps(schemas, sort_keys=True))
     pick = set(random.Random(7).sample(range(len(rows)), 100))
     checked = 0
-    fields = {"/qrm/state": ["z_m", "beta_rad", "phi_rad", "z_dot_m_s", "beta_dot_rad_s", "phi_dot_rad_s", "delta_m", "z_ddot_m_s2"],
-              "/qrm/inputs": ["u_m", "u_dot_m_s", "t_a_nm"], "/qrm/tire": ["fz_n", "fx_n"]}
+    fields = json.loads(sys.argv[3])
+    for c in s.channels.values():
+        if c.topic in fields:
+            props = json.loads(s.schemas[c.schema_id].data)["properties"]
+            about = {k: props[k]["description"] for k in fields[c.topic]}
+            print("schema", c.topic, json.dumps(about, sort_keys=True, separators=(",", ":")))
     for schema, channel, message in r.iter_messages(topics=list(fields)):
         m = json.loads(message.data)
         if m["step"] not in pick:
@@ -408,9 +431,22 @@ fn the_mcap_export_reads_back_with_the_trajectory_bits() {
         .args(["-c", READ_MCAP])
         .arg(&file)
         .arg(run.join("trajectory.csv"))
+        .arg(serde_json::to_string(&mcap_field_names()).unwrap())
         .output()
         .unwrap();
     let text = check(&read, "python mcap reader");
+    for (topic, columns) in mcap_columns() {
+        // The channels describe each field as the table does, the unit in brackets.
+        let described: serde_json::Map<String, serde_json::Value> = columns
+            .iter()
+            .map(|c| {
+                let about = format!("{} [{}]", c.doc, c.unit.replace('^', ""));
+                (c.name.to_string(), about.into())
+            })
+            .collect();
+        let line = format!("schema {topic} {}", serde_json::Value::Object(described));
+        assert!(text.lines().any(|l| l == line), "{line}\n{text}");
+    }
     assert!(
         text.contains(r#"counts {"/qrm/flags": 5000, "/qrm/inputs": 5000, "/qrm/latency": 50, "/qrm/state": 5000, "/qrm/tire": 5000}"#),
         "{text}"

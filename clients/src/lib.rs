@@ -6,6 +6,8 @@
 pub mod client;
 pub mod loops;
 pub mod tuner;
+#[cfg(test)]
+mod twins;
 
 pub use client::{is_final, is_lockstep, state_of, ClientError, PlantClient, SampleWait};
 pub use tuner::{TuneError, Tuner};

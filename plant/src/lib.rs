@@ -10,6 +10,7 @@
 //! - [`metrics`]: ride metrics including ISO 2631-1 W_k;
 //! - [`study`]: the paper's parametric studies.
 
+pub mod columns;
 pub mod control;
 pub mod delay;
 pub mod delay_margin;

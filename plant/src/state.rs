@@ -29,16 +29,9 @@ pub struct State {
     pub delta_m: f64,
 }
 
-/// Names of the state components in order, with units, as the CSV columns use them.
-pub const STATE_COLUMNS: [&str; 7] = [
-    "z_m",
-    "beta_rad",
-    "phi_rad",
-    "z_dot_m_s",
-    "beta_dot_rad_s",
-    "phi_dot_rad_s",
-    "delta_m",
-];
+/// Names of the state components in order, with units, as the CSV columns use them
+/// (from [`columns::STATE`](crate::columns::STATE)).
+pub const STATE_COLUMNS: [&str; 7] = crate::columns::names(&crate::columns::STATE);
 
 impl State {
     /// The components in the normative order.

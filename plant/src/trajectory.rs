@@ -3,25 +3,20 @@
 
 use std::io::{self, Write};
 
+use crate::columns;
 use crate::plant::Sample;
 
-/// The columns, in order.
-pub const COLUMNS: [&str; 14] = [
-    "t_s",
-    "z_m",
-    "beta_rad",
-    "phi_rad",
-    "z_dot_m_s",
-    "beta_dot_rad_s",
-    "phi_dot_rad_s",
-    "delta_m",
-    "z_ddot_m_s2",
-    "fz_n",
-    "fx_n",
-    "u_m",
-    "u_dot_m_s",
-    "t_a_nm",
-];
+/// The columns, in order: [`columns::TIME`] and [`columns::SAMPLE`]'s
+/// (the header adds `step,contact,slip`).
+pub const COLUMNS: [&str; 14] = {
+    let mut out = [columns::TIME.name; 14];
+    let mut i = 0;
+    while i < columns::SAMPLE.len() {
+        out[i + 1] = columns::SAMPLE[i].name;
+        i += 1;
+    }
+    out
+};
 
 /// Writes trajectory rows to any sink (buffer it: rows are small).
 #[derive(Debug)]
@@ -107,6 +102,44 @@ mod tests {
     use super::*;
     use crate::model::Outputs;
     use crate::state::{Inputs, State};
+
+    #[test]
+    fn the_header_is_the_tables_names_and_has_not_moved() {
+        let w = TrajectoryWriter::new(Vec::new()).unwrap();
+        let header = String::from_utf8(w.finish().unwrap()).unwrap();
+        assert_eq!(
+            header,
+            "t_s,z_m,beta_rad,phi_rad,z_dot_m_s,beta_dot_rad_s,phi_dot_rad_s,delta_m,\
+             z_ddot_m_s2,fz_n,fx_n,u_m,u_dot_m_s,t_a_nm,step,contact,slip\n"
+        );
+    }
+
+    #[test]
+    fn each_value_is_under_its_columns_name() {
+        let s = Sample {
+            step: 3,
+            t_ns: 0,
+            state: State::from_array([1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0]),
+            outputs: Outputs {
+                z_ddot_m_s2: 8.0,
+                fz_n: 9.0,
+                fx_n: 10.0,
+                ..Outputs::default()
+            },
+            inputs: Inputs {
+                u_m: 11.0,
+                u_dot_m_s: 12.0,
+                t_a_nm: 13.0,
+            },
+        };
+        let mut line = String::new();
+        format_row(&s, &mut line);
+        let row: Vec<&str> = line.trim_end().split(',').collect();
+        assert_eq!(row[0], "0.0");
+        for (i, c) in columns::SAMPLE.iter().enumerate() {
+            assert_eq!(row[i + 1], format!("{}.0", i + 1), "{}", c.name);
+        }
+    }
 
     #[test]
     fn rows_round_trip_bit_for_bit() {

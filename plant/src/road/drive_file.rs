@@ -9,6 +9,7 @@
 use std::path::{Path, PathBuf};
 
 use super::sample::RoadSample;
+use crate::columns::{INPUTS, TIME};
 use crate::error::show_number as show;
 
 /// Largest |u_m| a drive file may hold \[m\].
@@ -102,7 +103,8 @@ pub enum DriveFileError {
     },
 }
 
-const NAMES: [&str; 3] = ["t_s", "u_m", "u_dot_m_s"];
+/// The columns' names: the time and the plate's, as the trajectory names them.
+const NAMES: [&str; 3] = [TIME.name, INPUTS[0].name, INPUTS[1].name];
 
 impl DriveTrace {
     /// Reads a drive file.
