@@ -1,4 +1,4 @@
-//! The sensor sample as its twins write it out, checked against the Rust
+//! The wire's payloads as their twins write them out, checked against the Rust
 //! `#[repr(C)]` layout and against the plant's table of columns
 //! (`qrm_plant::columns`): the contract (`docs/protocol.md`), the Python
 //! ctypes twin (whose NumPy dtype is made from it), the Python native
@@ -7,8 +7,8 @@
 
 use std::mem::{offset_of, size_of};
 
-use qrm_plant::columns::{Column, SAMPLE};
-use qrm_protocol::wire::SensorSample;
+use qrm_plant::columns::{Column, INPUTS, SAMPLE};
+use qrm_protocol::wire::{DamperCommand, RoadCommand, SensorSample};
 
 /// One field of the wire's sample: name, offset \[bytes\], type.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -19,11 +19,11 @@ struct Field {
 }
 
 macro_rules! layout {
-    ($($field:ident: $ty:ident),* $(,)?) => {{
-        let s = SensorSample::default();
+    ($payload:ident; $($field:ident: $ty:ident),* $(,)?) => {{
+        let s = $payload::default();
         vec![$(Field {
             name: stringify!($field),
-            offset: offset_of!(SensorSample, $field),
+            offset: offset_of!($payload, $field),
             // The type named is the field's, or this does not compile.
             ty: { let _: $ty = s.$field; stringify!($ty) },
         }),*]
@@ -34,6 +34,7 @@ macro_rules! layout {
 /// the list whole (no gap, no field left out).
 fn sensor_sample() -> Vec<Field> {
     layout!(
+        SensorSample;
         version: u32,
         flags: u32,
         step: u64,
@@ -65,6 +66,43 @@ fn sensor_sample() -> Vec<Field> {
     )
 }
 
+/// The commands' fields in memory order, with their payload's size and its
+/// heading in docs/protocol.md and class in the Python twin.
+fn commands() -> [(Vec<Field>, usize, &'static str, &'static str); 2] {
+    [
+        (
+            layout!(
+                RoadCommand;
+                version: u32,
+                flags: u32,
+                seq: u64,
+                answers_step: u64,
+                sim_time_ns: u64,
+                sent_time_ns: u64,
+                u_m: f64,
+                u_dot_m_s: f64,
+            ),
+            size_of::<RoadCommand>(),
+            "### `qrm::RoadCommandV2`",
+            "class RoadCommandV2(",
+        ),
+        (
+            layout!(
+                DamperCommand;
+                version: u32,
+                flags: u32,
+                seq: u64,
+                answers_step: u64,
+                sent_time_ns: u64,
+                t_a_nm: f64,
+            ),
+            size_of::<DamperCommand>(),
+            "### `qrm::DamperCommandV2`",
+            "class DamperCommandV2(",
+        ),
+    ]
+}
+
 fn bytes(ty: &str) -> usize {
     if ty == "u32" {
         4
@@ -83,7 +121,7 @@ fn names_and_types(fields: &[Field]) -> Vec<(String, String)> {
 
 /// The table's column for a field of the sample, if it is one.
 fn column(name: &str) -> Option<&'static Column> {
-    SAMPLE.iter().find(|c| c.name == name)
+    SAMPLE.iter().chain(&INPUTS).find(|c| c.name == name)
 }
 
 /// The text between the first `open` after `start` and the next `close`.
@@ -93,15 +131,39 @@ fn block<'a>(text: &'a str, start: &str, open: &str, close: &str) -> &'a str {
     &text[from..from + text[from..].find(close).unwrap()]
 }
 
-#[test]
-fn the_layout_list_is_the_whole_sample() {
-    let fields = sensor_sample();
+/// No gap, no overlap, nothing left out.
+fn assert_whole(fields: &[Field], size: usize) {
     let mut next = 0;
-    for f in &fields {
+    for f in fields {
         assert_eq!(f.offset, next, "{} leaves a gap or overlaps", f.name);
         next += bytes(f.ty);
     }
-    assert_eq!(next, size_of::<SensorSample>());
+    assert_eq!(next, size);
+}
+
+#[test]
+fn the_layout_lists_are_the_whole_payloads() {
+    assert_whole(&sensor_sample(), size_of::<SensorSample>());
+    for (fields, size, ..) in commands() {
+        assert_whole(&fields, size);
+    }
+}
+
+#[test]
+fn the_commands_carry_the_tables_inputs_as_f64() {
+    let [road, damper] = commands();
+    let f64s = |fields: &[Field]| -> Vec<(&str, &str)> {
+        fields
+            .iter()
+            .filter(|f| f.ty == "f64")
+            .map(|f| (f.name, f.ty))
+            .collect()
+    };
+    assert_eq!(
+        f64s(&road.0),
+        [(INPUTS[0].name, "f64"), (INPUTS[1].name, "f64")]
+    );
+    assert_eq!(f64s(&damper.0), [(INPUTS[2].name, "f64")]);
 }
 
 #[test]
@@ -117,18 +179,17 @@ fn the_sample_carries_the_tables_columns_in_order_as_f64() {
     }
 }
 
-#[test]
-fn the_protocol_doc_tables_the_sample_as_it_is() {
+/// The payload's table under `heading` in docs/protocol.md, checked against `fields`.
+fn assert_doc_table(heading: &str, fields: &[Field]) {
     let doc = include_str!("../../docs/protocol.md");
-    let table = block(doc, "### `qrm::SensorSampleV2`", "|---|", "\n\n");
+    let table = block(doc, heading, "|---|", "\n\n");
     let rows: Vec<Vec<&str>> = table
         .lines()
         .filter(|l| l.starts_with('|'))
         .map(|l| l.trim_matches('|').split('|').map(str::trim).collect())
         .collect();
-    let fields = sensor_sample();
     assert_eq!(rows.len(), fields.len(), "{table}");
-    for (row, f) in rows.iter().zip(&fields) {
+    for (row, f) in rows.iter().zip(fields) {
         let offset: usize = row[0].parse().unwrap();
         assert_eq!(
             (offset, row[1], row[2]),
@@ -143,25 +204,42 @@ fn the_protocol_doc_tables_the_sample_as_it_is() {
 }
 
 #[test]
-fn the_python_ctypes_twin_has_the_samples_fields() {
+fn the_protocol_doc_tables_the_payloads_as_they_are() {
+    assert_doc_table("### `qrm::SensorSampleV2`", &sensor_sample());
+    for (fields, _, heading, _) in commands() {
+        assert_doc_table(heading, &fields);
+    }
+}
+
+/// `(name, type)` of the `_fields_` of the Python twin's `class`.
+fn python_twin(class: &str) -> Vec<(String, String)> {
     let wire = include_str!("../python/python/qrm_client/_wire.py");
-    let list = block(wire, "class SensorSampleV2(", "_fields_ = [", "\n    ]");
+    let list = block(wire, class, "_fields_ = [", "\n    ]");
     let ctype = |t: &str| match t {
         "c_uint32" => "u32",
         "c_uint64" => "u64",
         "c_double" => "f64",
         other => panic!("ctypes.{other} is no wire type"),
     };
-    let twin: Vec<(String, String)> = list
-        .split("(\"")
+    list.split("(\"")
         .skip(1)
         .map(|item| {
             let (name, rest) = item.split_once("\", ctypes.").unwrap();
             let ty = rest.split(')').next().unwrap();
             (name.to_string(), ctype(ty).to_string())
         })
-        .collect();
-    assert_eq!(twin, names_and_types(&sensor_sample()));
+        .collect()
+}
+
+#[test]
+fn the_python_ctypes_twins_have_the_payloads_fields() {
+    assert_eq!(
+        python_twin("class SensorSampleV2("),
+        names_and_types(&sensor_sample())
+    );
+    for (fields, _, _, class) in commands() {
+        assert_eq!(python_twin(class), names_and_types(&fields), "{class}");
+    }
 }
 
 #[test]
