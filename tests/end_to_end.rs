@@ -7,6 +7,7 @@
 mod common;
 
 mod c_client;
+mod cli_doc;
 mod cli_offline;
 mod delay;
 mod exit_codes;

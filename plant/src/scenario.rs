@@ -1,7 +1,7 @@
 //! Scenario files: what to drive, for how long, with which controller.
 //!
-//! The format is documented in the README ("Scenario files"). Unknown keys
-//! are errors; every value is range-checked with the field named.
+//! The format is documented in docs/files.md ("Scenario files"). Unknown
+//! keys are errors; every value is range-checked with the field named.
 
 use std::path::{Path, PathBuf};
 use std::str::FromStr;

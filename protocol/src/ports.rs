@@ -1148,8 +1148,8 @@ fn param_clients(
 
 /// A monitor's side of an instance: a subscriber on `stats` only. A
 /// subscriber on `sensors` would cost the plant, in its step, the setting up
-/// of one more connection (a fraction of a millisecond, measured up to
-/// several on a loaded VM); `stats` is published in the plant's slack.
+/// of one more connection (longer the more loaded the machine:
+/// docs/benchmarks.md); `stats` is published in the plant's slack.
 pub struct StatsPort {
     /// The newest snapshot (buffer 1).
     pub stats: Sub<LatencySnapshot>,
