@@ -5,6 +5,7 @@
 //! the sample's flags, and the step's timing, so `qrm export` rebuilds the
 //! CSVs and every histogram of a run that was killed.
 
+use qrm_plant::columns::{self, Column};
 use qrm_plant::{Inputs, Outputs, Sample, State};
 
 /// A timing field that was not measured (offline, or no fresh command).
@@ -76,42 +77,50 @@ pub struct LogRecord {
 /// Size of one record on disk.
 pub const RECORD_BYTES: usize = std::mem::size_of::<LogRecord>();
 
-/// Name, type and unit of every column, in record order, for the header.
-pub const COLUMNS: [(&str, &str, &str); 33] = [
-    ("step", "u64", "1"),
-    ("t_ns", "u64", "ns"),
-    ("z_m", "f64", "m"),
-    ("beta_rad", "f64", "rad"),
-    ("phi_rad", "f64", "rad"),
-    ("z_dot_m_s", "f64", "m/s"),
-    ("beta_dot_rad_s", "f64", "rad/s"),
-    ("phi_dot_rad_s", "f64", "rad/s"),
-    ("delta_m", "f64", "m"),
-    ("u_m", "f64", "m"),
-    ("u_dot_m_s", "f64", "m/s"),
-    ("t_a_nm", "f64", "N m"),
-    ("fz_n", "f64", "N"),
-    ("fx_n", "f64", "N"),
-    ("z_ddot_m_s2", "f64", "m/s^2"),
-    ("beta_ddot_rad_s2", "f64", "rad/s^2"),
-    ("r_s_m", "f64", "m"),
-    ("v_p_m_s", "f64", "m/s"),
-    ("t_s_nm", "f64", "N m"),
-    ("road_seq", "u64", "1"),
-    ("road_answers_step", "u64", "1"),
-    ("damper_seq", "u64", "1"),
-    ("damper_answers_step", "u64", "1"),
-    ("flags", "u32", "bits"),
-    ("bits", "u32", "bits"),
-    ("woke_ns", "u64", "ns"),
-    ("wakeup_latency_ns", "u64", "ns"),
-    ("compute_ns", "u64", "ns"),
-    ("road_round_trip_ns", "u64", "ns"),
-    ("damper_round_trip_ns", "u64", "ns"),
-    ("overruns", "u64", "1"),
-    ("slack_ns", "u64", "ns"),
-    ("reserved", "u64", "1"),
-];
+/// Name, type and unit of every column, in record order, for the header:
+/// `step`, `t_ns`, the plant's quantities from its table (`qrm_plant::columns`:
+/// state, inputs, outputs, as the record holds them), then the log's own.
+pub const COLUMNS: [(&str, &str, &str); 33] = {
+    let quantities: [&[Column]; 3] = [&columns::STATE, &columns::INPUTS, &columns::OUTPUTS];
+    let own = [
+        ("road_seq", "u64", "1"),
+        ("road_answers_step", "u64", "1"),
+        ("damper_seq", "u64", "1"),
+        ("damper_answers_step", "u64", "1"),
+        ("flags", "u32", "bits"),
+        ("bits", "u32", "bits"),
+        ("woke_ns", "u64", "ns"),
+        ("wakeup_latency_ns", "u64", "ns"),
+        ("compute_ns", "u64", "ns"),
+        ("road_round_trip_ns", "u64", "ns"),
+        ("damper_round_trip_ns", "u64", "ns"),
+        ("overruns", "u64", "1"),
+        ("slack_ns", "u64", "ns"),
+        ("reserved", "u64", "1"),
+    ];
+    let mut out = [("", "", ""); 33];
+    out[0] = ("step", "u64", "1");
+    out[1] = ("t_ns", "u64", "ns");
+    let mut n = 2;
+    let mut g = 0;
+    while g < quantities.len() {
+        let mut i = 0;
+        while i < quantities[g].len() {
+            let c = quantities[g][i];
+            out[n] = (c.name, "f64", c.unit);
+            n += 1;
+            i += 1;
+        }
+        g += 1;
+    }
+    let mut i = 0;
+    while i < own.len() {
+        out[n] = own[i];
+        n += 1;
+        i += 1;
+    }
+    out
+};
 
 impl LogRecord {
     /// The trajectory part of a record from the plant's sample.
