@@ -5,49 +5,9 @@ use std::path::PathBuf;
 use std::process::{Command, Stdio};
 
 use anyhow::{bail, Context, Result};
+use qrm_probe::scenario::BuiltInScenario;
 
 use super::args::DemoArgs;
-
-/// The demo's scenario, built in: `qrm demo` runs from any folder, and an
-/// installed `qrm` has it too.
-pub const DEMO_SCENARIO: &str = include_str!("../../config/scenarios/demo.toml");
-
-/// The built-in scenario as a file the plant and the rig read, in a folder
-/// of this process's own, removed when it is dropped (the demo and the
-/// benches run from any folder).
-pub struct BuiltInScenario(PathBuf);
-
-impl BuiltInScenario {
-    /// Writes the file.
-    pub fn write() -> Result<BuiltInScenario> {
-        use std::os::unix::fs::DirBuilderExt;
-        let nanos = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .map_or(0, |d| d.subsec_nanos());
-        let dir = std::env::temp_dir().join(format!("qrm-demo-{}-{nanos}", std::process::id()));
-        // A new folder only this user may enter: nothing planted there is read.
-        std::fs::DirBuilder::new()
-            .mode(0o700)
-            .create(&dir)
-            .with_context(|| format!("cannot create {}", dir.display()))?;
-        let held = BuiltInScenario(dir);
-        let file = held.path();
-        std::fs::write(&file, DEMO_SCENARIO)
-            .with_context(|| format!("cannot write {}", file.display()))?;
-        Ok(held)
-    }
-
-    /// The file.
-    pub fn path(&self) -> PathBuf {
-        self.0.join("demo.toml")
-    }
-}
-
-impl Drop for BuiltInScenario {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 pub fn run(a: &DemoArgs) -> Result<()> {
     let exe = std::env::current_exe().context("cannot find the qrm binary")?;
