@@ -2,6 +2,7 @@
 //! starts one: the built-in demo scenario, an external damper, its summary
 //! as JSON on its standard output, a run folder of its own, no plots.
 
+use std::ffi::OsString;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output, Stdio};
 
@@ -54,8 +55,8 @@ pub enum ChildPlantError {
 #[derive(Debug)]
 pub struct ChildPlant {
     command: Command,
-    instance: String,
-    record: PathBuf,
+    instance: Option<String>,
+    record: Option<PathBuf>,
     duration_s: Option<f64>,
     mode: Mode,
     rate_hz: Option<f64>,
@@ -64,8 +65,8 @@ pub struct ChildPlant {
 }
 
 impl ChildPlant {
-    /// A realtime plant of `qrm_exe` at its default rate, on instance
-    /// `plant`, recording into the temporary folder's `plant`.
+    /// A plant of `qrm_exe`: realtime, and everything not set the plant's
+    /// own default (its instance, rate, wait, run folder, duration).
     pub fn new(qrm_exe: &Path) -> ChildPlant {
         ChildPlant::with_command(Command::new(qrm_exe))
     }
@@ -75,8 +76,8 @@ impl ChildPlant {
     pub fn with_command(command: Command) -> ChildPlant {
         ChildPlant {
             command,
-            instance: "plant".into(),
-            record: std::env::temp_dir().join("plant"),
+            instance: None,
+            record: None,
             duration_s: None,
             mode: Mode::Realtime,
             rate_hz: None,
@@ -87,13 +88,13 @@ impl ChildPlant {
 
     /// The instance its services are named by.
     pub fn instance(mut self, instance: &str) -> ChildPlant {
-        self.instance = instance.to_string();
+        self.instance = Some(instance.to_string());
         self
     }
 
     /// The run folder it records into.
     pub fn record(mut self, dir: &Path) -> ChildPlant {
-        self.record = dir.to_path_buf();
+        self.record = Some(dir.to_path_buf());
         self
     }
 
@@ -131,38 +132,45 @@ impl ChildPlant {
     /// output piped.
     pub fn spawn(mut self) -> Result<RunningPlant, ChildPlantError> {
         let scenario = BuiltInScenario::write()?;
-        let c = &mut self.command;
-        c.args(["plant", "--scenario"]).arg(scenario.path());
-        c.args(["--instance", &self.instance, "--damper", "external"]);
-        if let Some(d) = self.duration_s {
-            c.args(["--duration-s", &d.to_string()]);
-        }
-        c.args(["--json", "--no-plots", "--record"])
-            .arg(&self.record);
-        match self.mode {
-            Mode::Lockstep => {
-                c.args(["--mode", "lockstep"]);
-            }
-            Mode::Realtime => {
-                if let Some(r) = self.rate_hz {
-                    c.args(["--rate-hz", &r.to_string()]);
-                }
-                if let Some(w) = self.wait {
-                    c.args(["--wait", w.flag()]);
-                }
-            }
-        }
+        let args = self.args(&scenario.path());
+        let c = self.command.args(args).stdout(Stdio::piped());
         if self.stderr_piped {
             c.stderr(Stdio::piped());
         }
-        let child = c
-            .stdout(Stdio::piped())
-            .spawn()
-            .map_err(ChildPlantError::Spawn)?;
+        let child = c.spawn().map_err(ChildPlantError::Spawn)?;
         Ok(RunningPlant {
             child,
             _scenario: scenario,
         })
+    }
+
+    /// `plant` and its flags, on the scenario file `scenario`.
+    fn args(&self, scenario: &Path) -> Vec<OsString> {
+        let mut args: Vec<OsString> = vec!["plant".into(), "--scenario".into(), scenario.into()];
+        let mut flag = |name: &str, value: OsString| args.extend([name.into(), value]);
+        if let Some(i) = &self.instance {
+            flag("--instance", i.into());
+        }
+        flag("--damper", "external".into());
+        if let Some(d) = self.duration_s {
+            flag("--duration-s", d.to_string().into());
+        }
+        if let Some(dir) = &self.record {
+            flag("--record", dir.into());
+        }
+        match self.mode {
+            Mode::Lockstep => flag("--mode", "lockstep".into()),
+            Mode::Realtime => {
+                if let Some(r) = self.rate_hz {
+                    flag("--rate-hz", r.to_string().into());
+                }
+                if let Some(w) = self.wait {
+                    flag("--wait", w.flag().into());
+                }
+            }
+        }
+        args.extend(["--json".into(), "--no-plots".into()]);
+        args
     }
 }
 
@@ -177,5 +185,47 @@ impl RunningPlant {
     /// Waits for the plant to end: its status and what it printed.
     pub fn finish(self) -> std::io::Result<Output> {
         self.child.wait_with_output()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn args(p: ChildPlant) -> Vec<String> {
+        let args = p.args(Path::new("/s.toml"));
+        args.iter()
+            .map(|a| a.to_string_lossy().into_owned())
+            .collect()
+    }
+
+    #[test]
+    fn a_realtime_plant_gets_its_rate_and_wait_and_a_lockstep_one_neither() {
+        let p = || {
+            ChildPlant::new(Path::new("qrm"))
+                .instance("i")
+                .duration_s(0.5)
+                .record(Path::new("/r"))
+                .rate_hz(500.0)
+                .wait(PlantWait::Spin)
+        };
+        let common =
+            "plant --scenario /s.toml --instance i --damper external --duration-s 0.5 --record /r";
+        assert_eq!(
+            args(p()).join(" "),
+            format!("{common} --rate-hz 500 --wait spin --json --no-plots")
+        );
+        assert_eq!(
+            args(p().mode(Mode::Lockstep)).join(" "),
+            format!("{common} --mode lockstep --json --no-plots")
+        );
+    }
+
+    #[test]
+    fn what_is_not_set_is_left_to_the_plant() {
+        assert_eq!(
+            args(ChildPlant::new(Path::new("qrm"))).join(" "),
+            "plant --scenario /s.toml --damper external --json --no-plots"
+        );
     }
 }

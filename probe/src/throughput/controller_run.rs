@@ -179,3 +179,15 @@ fn step_cost(out: &str) -> Option<(u64, u64)> {
         .filter_map(|w| w.parse::<u64>().ok());
     Some((nums.next()?, nums.next()?))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::step_cost;
+
+    #[test]
+    fn the_controllers_step_cost_is_read_from_its_line() {
+        let out = "connected\nstep cost p50 1200 ns p99 4800 ns over 999 steps\n";
+        assert_eq!(step_cost(out), Some((1200, 4800)));
+        assert_eq!(step_cost("connected\n"), None);
+    }
+}

@@ -191,3 +191,29 @@ fn share_at_most(file: &Path, limit: f64) -> Value {
     }
     share.map_or(Value::Null, |p| json!(p))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::share_at_most;
+
+    #[test]
+    fn the_share_at_most_a_limit_is_the_last_percentile_within_it() {
+        let dir = std::env::temp_dir().join(format!("qrm-probe-hgrm-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let file = dir.join("age.hgrm");
+        std::fs::write(
+            &file,
+            "       Value     Percentile TotalCount 1/(1-Percentile)\n\n\
+                    1.000 0.500000000000 50 2.00\n\
+                    2.000 0.990000000000 99 100.00\n\
+                    3.000 1.000000000000 100\n",
+        )
+        .unwrap();
+        assert_eq!(share_at_most(&file, 2.0), serde_json::json!(0.99));
+        assert_eq!(
+            share_at_most(&dir.join("none.hgrm"), 2.0),
+            serde_json::Value::Null
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+}
