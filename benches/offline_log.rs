@@ -83,8 +83,8 @@ fn main() {
         for _ in 0..rounds {
             // Bare runs between the others: each other run is divided by the
             // mean of the two bare runs around it, so a change of the
-            // machine's speed between rounds (on a VM: up to 2x, for
-            // seconds) cancels out of its ratio.
+            // machine's speed between rounds (a VM's drifts for seconds at
+            // a time) cancels out of its ratio.
             let mut b = vec![time_bare(&sc)];
             let t0 = Instant::now();
             let log = common::flight_log("offline", Mode::Offline, sc.dt_ns, sc.steps);

@@ -59,7 +59,7 @@ impl ViaZenoh {
         let name = format!("z{}i", std::process::id());
         let n = steps.clamp(1000, 100_000);
         let iox = percentiles(&iox::ping(&run.qrm_exe, &name, n, poll, period_ns)?);
-        // A machine's figures can move by 2x from one second to the next:
+        // A machine's figures drift from one second to the next:
         // the loop and its baseline alternate, and the round of the median
         // ratio is the one shown.
         let rounds = (0..self.rounds)
