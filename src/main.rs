@@ -30,7 +30,7 @@ fn main() {
         );
     }
     // Before any thread: Zenoh reads it when its first runtime starts.
-    cli::link::lean_zenoh_runtime();
+    qrm_link::lean_zenoh_runtime();
     match cli::run(args) {
         Ok(code) => std::process::exit(code),
         Err(e) => {

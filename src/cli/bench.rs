@@ -476,7 +476,7 @@ fn machine() -> (usize, String) {
 
 /// One row per named result: count, then p50 to max in µs.
 fn round_trip_table(named: &[(&str, &Value)]) -> String {
-    let mut rows = vec![super::output::percentile_header("round trip [us]")];
+    let mut rows = vec![qrm_view::table::percentile_header("round trip [us]")];
     for (name, v) in named {
         let us = |k: &str| format!("{:.2}", v[k].as_f64().unwrap_or(f64::NAN) / 1e3);
         rows.push(vec![
@@ -490,7 +490,7 @@ fn round_trip_table(named: &[(&str, &Value)]) -> String {
             us("max_ns"),
         ]);
     }
-    super::output::table(&rows)
+    qrm_view::table::table(&rows)
 }
 
 /// `qrm bench loop`.
@@ -813,7 +813,7 @@ pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
                 "wake-up latency at {rate} Hz, {} interleaved rounds of 1 s per strategy",
                 a.rounds
             );
-            let mut rows = vec![super::output::percentile_header("[us]")];
+            let mut rows = vec![qrm_view::table::percentile_header("[us]")];
             for (name, h) in &results {
                 let us = |q: f64| format!("{:.3}", h.value_at_quantile(q) as f64 / 1e3);
                 rows.push(vec![
@@ -827,7 +827,7 @@ pub fn jitter(a: &BenchJitterArgs) -> Result<()> {
                     format!("{:.3}", h.max() as f64 / 1e3),
                 ]);
             }
-            print!("{}", super::output::table(&rows));
+            print!("{}", qrm_view::table::table(&rows));
             println!("hybrid p99 / clock_nanosleep p99 = {ratio:.3} (goal <= 0.5)\n");
         }
         all.insert(format!("{rate}_hz"), Value::Object(obj));

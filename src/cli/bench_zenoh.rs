@@ -58,10 +58,10 @@ pub fn two_domains(dir: &Path) -> Result<(PathBuf, PathBuf)> {
 fn session(connect: Option<&str>, listen: Option<&str>) -> Result<zenoh::Session> {
     let connect: Vec<String> = connect.map(String::from).into_iter().collect();
     let listen: Vec<String> = listen.map(String::from).into_iter().collect();
-    let config = super::link::zenoh_config(None, &connect, &listen)?;
+    let config = qrm_link::zenoh_config(None, &connect, &listen)?;
     zenoh::open(config)
         .wait()
-        .map_err(|e| anyhow!("zenoh session: {}", super::link::zenoh_reason(&e)))
+        .map_err(|e| anyhow!("zenoh session: {}", qrm_link::zenoh_reason(&e)))
 }
 
 /// `qrm bench serve zenoh`: the echo side, connecting to `endpoint`.

@@ -9,12 +9,13 @@ use qrm_plant::road::DriveTrace;
 use qrm_plant::{Controller, RoadProfile, Scenario};
 
 use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs};
+use super::shared::{check_wait_s, load_rover};
 
 fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
     let wait: SampleWait = c.wait.parse().map_err(anyhow::Error::msg)?;
-    super::check_wait_s("--connect-timeout-s", c.connect_timeout_s, true)?;
-    super::check_wait_s("--resume-s", c.resume_s, true)?;
-    super::check_wait_s("--timeout-s", c.timeout_s, false)?;
+    check_wait_s("--connect-timeout-s", c.connect_timeout_s, true)?;
+    check_wait_s("--resume-s", c.resume_s, true)?;
+    check_wait_s("--timeout-s", c.timeout_s, false)?;
     let node = format!("qrm-{role}-{}", std::process::id());
     let mut client = PlantClient::connect(
         &c.instance,
@@ -59,7 +60,7 @@ fn print_report(role: &str, c: &ClientArgs, r: &LoopReport) -> Result<()> {
 }
 
 pub fn control(a: &ControlArgs) -> Result<i32> {
-    let (params, _) = super::load_rover(&a.rover)?;
+    let (params, _) = load_rover(&a.rover)?;
     let law = match a.law {
         Law::Passive => Controller::Passive {},
         Law::Skyhook => Controller::Skyhook {
@@ -107,7 +108,7 @@ pub fn rig(a: &RigArgs) -> Result<i32> {
 /// Sends one e-stop request and waits for the plant's sample that says it
 /// tripped: exit 0 when it did, 1 when the plant ended otherwise or went silent.
 pub fn estop(a: &EstopArgs) -> Result<i32> {
-    super::check_wait_s("--timeout-s", a.timeout_s, false)?;
+    check_wait_s("--timeout-s", a.timeout_s, false)?;
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-estop-{}", std::process::id());
     let mut client = PlantClient::connect(&a.instance, &node, SampleWait::Poll, timeout)?;
@@ -156,7 +157,7 @@ pub fn estop(a: &EstopArgs) -> Result<i32> {
     );
     loop {
         match client.next_sample(timeout) {
-            Ok(s) if s.flags & qrm_bridge::wire::sensor_flags::ESTOP != 0 => {
+            Ok(s) if s.flags & qrm_protocol::wire::sensor_flags::ESTOP != 0 => {
                 println!(
                     "qrm estop: the plant tripped its e-stop; its last sample is step {}",
                     s.step

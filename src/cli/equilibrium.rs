@@ -6,10 +6,10 @@ use qrm_plant::{equilibrium_with_torque, linearize, Inputs, Model};
 use serde_json::json;
 
 use super::args::EquilibriumArgs;
-use super::output::table;
+use super::shared::load_rover;
 
 pub fn run(a: &EquilibriumArgs) -> Result<()> {
-    let (p, source) = super::load_rover(&a.rover)?;
+    let (p, source) = load_rover(&a.rover)?;
     // The plate within a metre, the torque within what a controller may
     // ask for: beyond them no rover stands still.
     let max_t = qrm_plant::control::MAX_TORQUE_NM;
@@ -52,74 +52,9 @@ pub fn run(a: &EquilibriumArgs) -> Result<()> {
             "eigenvalues": lin.eigenvalues,
         });
         println!("{}", serde_json::to_string_pretty(&out)?);
-        return Ok(());
+    } else {
+        print!("{}", qrm_view::equilibrium::equilibrium_table(&source, &eq));
+        print!("{}", qrm_view::equilibrium::modes_table(&lin));
     }
-    println!(
-        "Static equilibrium: rover {source}, plate at {} m, T_a = {} N m",
-        eq.u_m, eq.t_a_nm
-    );
-    let r = |n: &str, v: String, u: &str| vec![format!("  {n}"), v, u.to_string()];
-    print!(
-        "{}",
-        table(&[
-            r(
-                "beta_st",
-                format!(
-                    "{} ({:.7} deg)",
-                    eq.beta_st_rad,
-                    eq.beta_st_rad.to_degrees()
-                ),
-                "rad"
-            ),
-            r("z_st", eq.z_st_m.to_string(), "m"),
-            r("F_z,st", eq.fz_st_n.to_string(), "N"),
-            r(
-                "tire deflection r0 - r_s,st",
-                eq.tire_deflection_m.to_string(),
-                "m"
-            ),
-            r("r_s,st", eq.rs_st_m.to_string(), "m"),
-            r("T_s,st", eq.ts_st_nm.to_string(), "N m"),
-            r(
-                "wheel centre behind B",
-                eq.wheel_centre_behind_b_m.to_string(),
-                "m"
-            ),
-            r("Newton iterations", eq.iterations.to_string(), ""),
-        ])
-    );
-    println!("\nLinear modes (contact, stick; phi is cyclic, its lambda = 0 left out)");
-    let mut rows = vec![vec![
-        "  mode".to_string(),
-        "f_n [Hz]".into(),
-        "f_damped [Hz]".into(),
-        "zeta".into(),
-        "eigenvalues [1/s]".into(),
-    ]];
-    for m in &lin.modes {
-        let eig: Vec<String> = m
-            .eigenvalues
-            .iter()
-            .map(|e| {
-                if e[1] == 0.0 {
-                    format!("{:.4}", e[0])
-                } else {
-                    format!("{:.4}{:+.4}i", e[0], e[1])
-                }
-            })
-            .collect();
-        rows.push(vec![
-            format!("  {}", m.label),
-            format!("{:.4}", m.f_n_hz),
-            format!("{:.4}", m.f_damped_hz),
-            if m.unstable {
-                "unstable".into()
-            } else {
-                format!("{:.4}", m.zeta)
-            },
-            eig.join(", "),
-        ]);
-    }
-    print!("{}", table(&rows));
     Ok(())
 }

@@ -1,6 +1,5 @@
 //! `qrm study latency`: what each step of delay costs the rig.
 
-use std::fmt::Write as _;
 use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -10,15 +9,16 @@ use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
 use qrm_bridge::latency_study::{
     finish, linear_margin, point_from_log, run_latency_study, LatencyPoint, LatencyStudy,
-    LatencyStudyOptions, METRICS,
+    LatencyStudyOptions,
 };
-use qrm_plant::trajectory::{format_f64, FloatBuffer};
+use qrm_bridge::run_folder::{check_output, write_atomic, OutputKind};
 use qrm_plant::{Params, Scenario, MAX_DELAY_STEPS};
+use qrm_view::studies::{latency_csv, latency_text};
+use serde_json::Value;
 
 use super::args::LatencyStudyArgs;
-use super::lockstep_run::{lockstep_run, Answerers};
-use super::plot::{self, Series};
-use super::write_atomic;
+use super::lockstep_run::{law_cmd, lockstep_run, recorded, resimulate, Answerers};
+use super::shared::load_rover;
 
 /// `A..B` (every `step`, both ends) or `a,b,c`.
 fn parse_delays(text: &str, step: u32) -> Result<Vec<u32>> {
@@ -63,9 +63,8 @@ fn bar(total: u64) -> ProgressBar {
 }
 
 pub fn run(a: &LatencyStudyArgs) -> Result<()> {
-    qrm_bridge::run_folder::check_output(&a.out, qrm_bridge::run_folder::OutputKind::Folder)
-        .context("--out")?;
-    let (p, rover) = super::load_rover(&a.rover)?;
+    check_output(&a.out, OutputKind::Folder).context("--out")?;
+    let (p, rover) = load_rover(&a.rover)?;
     let scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
     let opts = LatencyStudyOptions {
         delays: parse_delays(&a.delays, a.step)?,
@@ -82,38 +81,13 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
     let delays = opts.checked_delays().context("--delays")?;
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let stop = qrm_bridge::signals::install();
     let t0 = Instant::now();
-    let progress = bar(delays.len() as u64);
-    let study = match &a.controller_cmd {
-        None => run_latency_study(&p, &scenario, &opts, stop, &|done, _| {
-            progress.set_position(done as u64)
-        })
-        .context("the latency study failed")?,
-        Some(cmd) => {
-            let linear = linear_margin(&p, &scenario, &delays, a.gain_n_s)?;
-            let mut points = Vec::new();
-            for (i, &n) in delays.iter().enumerate() {
-                if stop.load(std::sync::atomic::Ordering::Relaxed) {
-                    bail!("stopped after {i} of {} delays", delays.len());
-                }
-                let radius = linear.radii[i].spectral_radius;
-                points.push(external_point(a, &p, &scenario, cmd, n, radius)?);
-                progress.set_position(i as u64 + 1);
-            }
-            finish(&scenario, points, linear, a.tolerance_pct)
-        }
-    };
-    progress.finish_and_clear();
+    let study = sweep(a, &p, &scenario, &opts, &delays)?;
     let profile = match &a.profile {
         Some(dir) => Some(profile_point(a, dir, &study)?),
         None => None,
     };
     let wall_s = t0.elapsed().as_secs_f64();
-    let csv_path = a.out.join("latency.csv");
-    let json_path = a.out.join("latency.json");
-    let png_path = a.out.join("latency.png");
-    write_atomic(&csv_path, csv(&study).as_bytes())?;
     let json = serde_json::json!({
         "scenario": a.scenario,
         "rover": rover,
@@ -125,45 +99,98 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
         "study": study,
         "profile": profile,
     });
-    write_atomic(&json_path, serde_json::to_string_pretty(&json)?.as_bytes())?;
-    plot_study(&png_path, &study, &a.scenario, &rover)?;
+    let files = write_files(a, &study, &json, &rover)?;
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
-        print!("{}", report(&study, wall_s));
+        print!("{}", latency_text(&study, wall_s));
         if let Some(p) = &profile {
-            println!(
-                "\nThe delay profile of {}: W_k RMS {:.5} m/s^2 (the run itself: {:.5}); {}",
-                p["run"].as_str().unwrap_or("?"),
-                p["point"]["wk_rms_m_s2"].as_f64().unwrap_or(f64::NAN),
-                p["realtime_run"]["wk_rms_m_s2"]
-                    .as_f64()
-                    .unwrap_or(f64::NAN),
-                match p["equivalent_delay_steps"].as_u64() {
-                    Some(n) => format!("as a fixed delay, about {n} steps"),
-                    None => "the run is not as long as the study's runs: no fixed delay to compare"
-                        .into(),
-                }
-            );
+            print_profile(p);
         }
-        println!(
-            "\nwrote {}, {}, {}",
-            csv_path.display(),
-            json_path.display(),
-            png_path.display()
-        );
+        println!("\nwrote {files}");
     }
     Ok(())
 }
 
+/// One run per delay: the internal controller's in threads, or an external
+/// controller's one after the other; with a progress bar.
+fn sweep(
+    a: &LatencyStudyArgs,
+    p: &Params,
+    scenario: &Scenario,
+    opts: &LatencyStudyOptions,
+    delays: &[u32],
+) -> Result<LatencyStudy> {
+    let stop = qrm_bridge::signals::install();
+    let progress = bar(delays.len() as u64);
+    let study = match &a.controller_cmd {
+        None => run_latency_study(p, scenario, opts, stop, &|done, _| {
+            progress.set_position(done as u64)
+        })
+        .context("the latency study failed")?,
+        Some(cmd) => {
+            let linear = linear_margin(p, scenario, delays, a.gain_n_s)?;
+            let mut points = Vec::new();
+            for (i, &n) in delays.iter().enumerate() {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    bail!("stopped after {i} of {} delays", delays.len());
+                }
+                let radius = linear.radii[i].spectral_radius;
+                points.push(external_point(a, p, scenario, cmd, n, radius)?);
+                progress.set_position(i as u64 + 1);
+            }
+            finish(scenario, points, linear, a.tolerance_pct)
+        }
+    };
+    progress.finish_and_clear();
+    Ok(study)
+}
+
+/// latency.csv, latency.json and latency.png into the `--out` folder;
+/// their names.
+fn write_files(
+    a: &LatencyStudyArgs,
+    study: &LatencyStudy,
+    json: &Value,
+    rover: &str,
+) -> Result<String> {
+    let csv_path = a.out.join("latency.csv");
+    let json_path = a.out.join("latency.json");
+    let png_path = a.out.join("latency.png");
+    for (path, bytes) in [
+        (&csv_path, latency_csv(study).into_bytes()),
+        (&json_path, serde_json::to_string_pretty(json)?.into_bytes()),
+    ] {
+        write_atomic(path, &bytes).with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    qrm_view::figures::latency_study(&png_path, study, &a.scenario, rover)?;
+    Ok(format!(
+        "{}, {}, {}",
+        csv_path.display(),
+        json_path.display(),
+        png_path.display()
+    ))
+}
+
+fn print_profile(p: &Value) {
+    println!(
+        "\nThe delay profile of {}: W_k RMS {:.5} m/s^2 (the run itself: {:.5}); {}",
+        p["run"].as_str().unwrap_or("?"),
+        p["point"]["wk_rms_m_s2"].as_f64().unwrap_or(f64::NAN),
+        p["realtime_run"]["wk_rms_m_s2"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        match p["equivalent_delay_steps"].as_u64() {
+            Some(n) => format!("as a fixed delay, about {n} steps"),
+            None => "the run is not as long as the study's runs: no fixed delay to compare".into(),
+        }
+    );
+}
+
 /// A recorded realtime run's delay profile replayed in lockstep, measured,
 /// and the fixed delay of the sweep whose W_k RMS is nearest it.
-fn profile_point(
-    a: &LatencyStudyArgs,
-    dir: &Path,
-    study: &LatencyStudy,
-) -> Result<serde_json::Value> {
-    let r = super::report::recorded(dir)?;
+fn profile_point(a: &LatencyStudyArgs, dir: &Path, study: &LatencyStudy) -> Result<Value> {
+    let r = recorded(dir)?;
     if (r.scenario.dt_s() - study.dt_s).abs() > 1e-15 {
         bail!(
             "--profile {}: its step is {} s, the study's {} s",
@@ -174,10 +201,10 @@ fn profile_point(
     }
     let cmd = match &a.controller_cmd {
         Some(c) => c.clone(),
-        None => super::report::law_cmd(&r)?,
+        None => law_cmd(&r)?,
     };
     let d = dir.display().to_string();
-    let log = super::report::resimulate(
+    let log = resimulate(
         &r,
         &cmd,
         &["--delay-profile", &d],
@@ -252,151 +279,6 @@ fn external_point(
     }
     let log = FlightLogReader::open(&dir.join(FILE_NAME))?;
     Ok(point_from_log(p, scenario, n, radius, &log, stopped_by)?)
-}
-
-fn cell(buf: &mut FloatBuffer, v: f64) -> String {
-    format_f64(buf, v).to_string()
-}
-
-fn csv(s: &LatencyStudy) -> String {
-    let mut out = String::from("delay_steps,delay_s");
-    for m in METRICS {
-        out.push(',');
-        out.push_str(m);
-    }
-    out.push_str(",decay_ratio,spectral_radius,completed,end_s\n");
-    let mut buf = FloatBuffer::new();
-    for p in &s.points {
-        let _ = write!(out, "{},{}", p.delay_steps, cell(&mut buf, p.delay_s));
-        for m in METRICS {
-            let _ = write!(out, ",{}", cell(&mut buf, p.metric(m).unwrap_or(f64::NAN)));
-        }
-        let _ = writeln!(
-            out,
-            ",{},{},{},{}",
-            cell(&mut buf, p.decay_ratio.unwrap_or(f64::NAN)),
-            cell(&mut buf, p.spectral_radius),
-            u8::from(p.completed),
-            cell(&mut buf, p.end_s)
-        );
-    }
-    out
-}
-
-fn report(s: &LatencyStudy, wall_s: f64) -> String {
-    let mut rows = vec![vec![
-        "delay".to_string(),
-        "W_k RMS".into(),
-        "RMS z_ddot".into(),
-        "dyn. tire load".into(),
-        "susp. travel [m]".into(),
-        "peak |beta|".into(),
-        "decay ratio".into(),
-        "radius".into(),
-        "end".into(),
-    ]];
-    for p in &s.points {
-        rows.push(vec![
-            format!("{} ({:.3} ms)", p.delay_steps, p.delay_s * 1e3),
-            format!("{:.4}", p.wk_rms_m_s2),
-            format!("{:.4}", p.rms_z_ddot_m_s2),
-            format!("{:.4}", p.dynamic_tire_load),
-            format!("{:.5}", p.suspension_travel_m),
-            format!("{:.4}", p.peak_abs_beta_rad),
-            p.decay_ratio.map_or("-".into(), |r| format!("{r:.3}")),
-            format!("{:.6}", p.spectral_radius),
-            if p.completed {
-                "completed".into()
-            } else {
-                format!("stopped at {:.3} s", p.end_s)
-            },
-        ]);
-    }
-    let mut out = super::output::table(&rows);
-    let _ = writeln!(
-        out,
-        "\n{} runs of {} steps in {wall_s:.3} s",
-        s.points.len(),
-        s.steps_per_run
-    );
-    let _ = writeln!(
-        out,
-        "\nLatency budget (largest delay within tolerance of zero delay):"
-    );
-    for b in &s.budget {
-        let _ = writeln!(
-            out,
-            "  {:<22} {:>6}  (zero delay {:.5}, within {} %)",
-            b.metric,
-            match b.largest_delay_steps {
-                Some(n) => format!(
-                    "{n} steps ({:.3} ms)",
-                    b.largest_delay_s.unwrap_or(0.0) * 1e3
-                ),
-                None => "none".to_string(),
-            },
-            b.zero_delay,
-            b.tolerance_pct
-        );
-    }
-    let _ = writeln!(
-        out,
-        "\nLinear delay margin (gain {:.1} N s on z_dot): {}",
-        s.linear.gain_z_dot_n_s,
-        match s.linear.first_unstable_delay_steps {
-            Some(n) => format!(
-                "the loop goes unstable at {n} steps ({:.3} ms)",
-                n as f64 * s.dt_s * 1e3
-            ),
-            None => "stable at every delay of the sweep".to_string(),
-        }
-    );
-    out
-}
-
-fn plot_study(path: &Path, s: &LatencyStudy, scenario: &Path, rover: &str) -> Result<()> {
-    let x: Vec<f64> = s.points.iter().map(|p| p.delay_steps as f64).collect();
-    let mut series = Vec::new();
-    for m in METRICS {
-        series.push(Series {
-            panel: m.to_string(),
-            name: m.to_string(),
-            x: x.clone(),
-            y: s.points
-                .iter()
-                .map(|p| p.metric(m).unwrap_or(f64::NAN))
-                .collect(),
-        });
-    }
-    series.push(Series {
-        panel: "linear spectral radius (1: margin)".into(),
-        name: "spectral radius".into(),
-        x: x.clone(),
-        y: s.points.iter().map(|p| p.spectral_radius).collect(),
-    });
-    series.push(Series {
-        panel: "linear spectral radius (1: margin)".into(),
-        name: "1".into(),
-        x: x.clone(),
-        y: vec![1.0; x.len()],
-    });
-    if s.points.iter().any(|p| p.decay_ratio.is_some()) {
-        series.push(Series {
-            panel: "decay ratio after the bump (<1 decays)".into(),
-            name: "decay ratio".into(),
-            x: x.clone(),
-            y: s.points
-                .iter()
-                .map(|p| p.decay_ratio.unwrap_or(f64::NAN))
-                .collect(),
-        });
-    }
-    let title = format!(
-        "qrm study latency: {}, rover {rover}, {} delays",
-        scenario.display(),
-        s.points.len()
-    );
-    plot::panels(path, &title, "delay [steps]", &series, false)
 }
 
 #[cfg(test)]

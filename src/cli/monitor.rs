@@ -5,105 +5,24 @@ use std::io::IsTerminal;
 use std::time::{Duration, Instant};
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::ports::{ServiceError, StatsPort};
-use qrm_bridge::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
-use serde_json::json;
+use qrm_plant::error::show_number;
+use qrm_protocol::ports::{ServiceError, StatsPort};
+use qrm_protocol::wire::sensor_flags;
+use qrm_view::foxglove::{LiveView, ServeError};
+use qrm_view::snapshot::{as_json, as_table};
 
-use super::args::MonitorArgs;
-use super::output::table;
-
-fn flags(f: u32) -> String {
-    let names = [
-        (sensor_flags::CONTACT, "contact"),
-        (sensor_flags::SLIP, "slip"),
-        (sensor_flags::OVERRUN, "overrun"),
-        (sensor_flags::FALLBACK, "fallback"),
-        (sensor_flags::LIMIT, "limit"),
-        (sensor_flags::ESTOP, "ESTOP"),
-        (sensor_flags::LOCKSTEP, "lockstep"),
-        (sensor_flags::FINAL, "final"),
-    ];
-    let v: Vec<&str> = names
-        .iter()
-        .filter(|(b, _)| f & b != 0)
-        .map(|(_, n)| *n)
-        .collect();
-    if v.is_empty() {
-        "-".into()
-    } else {
-        v.join(" ")
-    }
-}
-
-fn as_json(s: &LatencySnapshot) -> serde_json::Value {
-    let hist: serde_json::Map<String, serde_json::Value> = HISTOGRAM_NAMES
-        .iter()
-        .zip(&s.histograms)
-        .map(|(n, h)| {
-            (
-                n.to_string(),
-                json!({"count": h.count, "p50": h.p50, "p90": h.p90, "p99": h.p99, "p999": h.p999,
-                       "p9999": h.p9999, "max": h.max, "mean": h.mean}),
-            )
-        })
-        .collect();
-    json!({
-        "step": s.step, "sim_time_s": s.sim_time_ns as f64 / 1e9, "publish_time_ns": s.publish_time_ns,
-        "rate_hz": s.rate_hz, "overruns": s.overruns, "skipped": s.skipped, "faults": s.faults,
-        "flags": flags(s.flags), "histograms": hist,
-    })
-}
-
-fn as_table(instance: &str, s: &LatencySnapshot) -> String {
-    let mut out = format!(
-        "qrm monitor: instance {instance}  step {}  sim {:.3} s  rate {:.1} Hz  overruns {}  skipped {}  faults {}  flags {}\n\n",
-        s.step,
-        s.sim_time_ns as f64 / 1e9,
-        s.rate_hz,
-        s.overruns,
-        s.skipped,
-        s.faults,
-        flags(s.flags)
-    );
-    let mut rows = vec![super::output::percentile_header("histogram")];
-    for (n, h) in HISTOGRAM_NAMES.iter().zip(&s.histograms) {
-        let steps = n.ends_with("_steps");
-        let f = |v: u64| {
-            if steps {
-                v.to_string()
-            } else {
-                format!("{:.2}", v as f64 / 1e3)
-            }
-        };
-        let name = if steps {
-            n.to_string()
-        } else {
-            format!("{} [us]", n.trim_end_matches("_ns"))
-        };
-        rows.push(vec![
-            name,
-            h.count.to_string(),
-            f(h.p50),
-            f(h.p90),
-            f(h.p99),
-            f(h.p999),
-            f(h.p9999),
-            f(h.max),
-        ]);
-    }
-    out.push_str(&table(&rows));
-    out
-}
+use super::args::{BenchViewerArgs, MonitorArgs};
+use super::shared::check_wait_s;
 
 pub fn run(a: &MonitorArgs) -> Result<()> {
-    super::check_wait_s("--timeout-s", a.timeout_s, false)?;
+    check_wait_s("--timeout-s", a.timeout_s, false)?;
     anyhow::ensure!(
         (1..=60_000).contains(&a.interval_ms),
         "--interval-ms = {} is not allowed: must be in 1..=60000",
         a.interval_ms
     );
     if let Some(addr) = &a.foxglove {
-        return super::foxglove::serve(a, addr);
+        return foxglove(a, addr);
     }
     let timeout = Duration::from_secs_f64(a.timeout_s);
     let node = format!("qrm-monitor-{}", std::process::id());
@@ -150,5 +69,38 @@ pub fn run(a: &MonitorArgs) -> Result<()> {
         }
         std::thread::sleep(Duration::from_millis(a.interval_ms));
     }
+    Ok(())
+}
+
+/// `qrm monitor --foxglove ADDR`: the live view of crate qrm-view.
+fn foxglove(a: &MonitorArgs, addr: &str) -> Result<()> {
+    let addr = addr.parse().with_context(|| {
+        format!("--foxglove `{addr}`: an address HOST:PORT, e.g. 127.0.0.1:8765")
+    })?;
+    let view = LiveView {
+        instance: &a.instance,
+        addr,
+        state_hz: a.state_hz,
+        timeout: Duration::from_secs_f64(a.timeout_s),
+    };
+    let stop = qrm_bridge::signals::install();
+    qrm_view::foxglove::serve(&view, stop).map_err(|e| match e {
+        ServeError::StateRate(v) => anyhow::anyhow!(
+            "--state-hz = {} is not allowed: must be in [0.01, 10000] Hz",
+            show_number(v)
+        ),
+        ServeError::Bind { addr, reason } => anyhow::anyhow!(
+            "cannot serve on {addr}: {reason} (is another monitor or program using it? pick \
+             another with --foxglove HOST:PORT)"
+        ),
+        e => e.into(),
+    })
+}
+
+/// `qrm bench viewer`: prints the messages per topic the viewer received,
+/// as JSON.
+pub fn viewer(a: &BenchViewerArgs) -> Result<()> {
+    let counts = qrm_view::viewer::watch(&a.url)?;
+    println!("{}", serde_json::to_string(&counts)?);
     Ok(())
 }

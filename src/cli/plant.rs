@@ -8,16 +8,17 @@ use qrm_bridge::pacing::OverrunPolicy;
 use qrm_bridge::plant_service::{default_record_dir, run_plant, PlantOptions, RunReport};
 use qrm_bridge::safety::{Limits, Watchdog};
 use qrm_bridge::step_loop::{Mode, Source};
-use qrm_bridge::wire::HISTOGRAM_NAMES;
 use qrm_plant::Scenario;
+use qrm_protocol::wire::HISTOGRAM_NAMES;
+use qrm_view::plot::{self, Series};
+use qrm_view::table::{percentile_header, ride_table, table};
 
 use super::args::{ModeArg, OverrunArg, PlantArgs, SourceArg, WaitArg};
-use super::output::{ride_table, table};
-use super::plot::{self, Series};
+use super::shared::load_rover;
 
 /// The plant's exit status for a finished run: 0 unless it stopped for a fault.
 pub fn run(a: &PlantArgs) -> Result<i32> {
-    let (params, rover) = super::load_rover(&a.rover)?;
+    let (params, rover) = load_rover(&a.rover)?;
     let scenario = Scenario::load(&a.scenario).context("cannot use the scenario")?;
     let config = merged_config(a)?;
     let record_dir = a
@@ -226,7 +227,7 @@ pub fn summary_text(r: &RunReport) -> String {
     for line in &s.realtime_setup {
         out.push_str(&format!("{line}\n"));
     }
-    let mut rows = vec![super::output::percentile_header("histogram")];
+    let mut rows = vec![percentile_header("histogram")];
     for name in HISTOGRAM_NAMES {
         let Some(h) = s.histograms.get(name) else {
             continue;

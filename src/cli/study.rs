@@ -5,17 +5,67 @@ use std::io::IsTerminal;
 
 use anyhow::{Context, Result};
 use indicatif::{ProgressBar, ProgressStyle};
-use qrm_plant::study::{run_study, StudyOptions, StudyTable};
-use qrm_plant::trajectory::format_f64;
+use qrm_bridge::run_folder::{check_output, write_atomic, OutputKind};
+use qrm_plant::study::{run_study, StudyKind, StudyOptions};
+use qrm_view::studies::{study_csv, study_text};
 
 use super::args::StudyArgs;
-use super::plot::{self, Series};
-use super::write_atomic;
+use super::shared::load_rover;
 
-pub fn run(kind: qrm_plant::study::StudyKind, a: &StudyArgs) -> Result<()> {
-    qrm_bridge::run_folder::check_output(&a.out, qrm_bridge::run_folder::OutputKind::Folder)
-        .context("--out")?;
-    let (p, rover) = super::load_rover(&a.rover)?;
+pub fn run(kind: StudyKind, a: &StudyArgs) -> Result<()> {
+    check_output(&a.out, OutputKind::Folder).context("--out")?;
+    let (p, rover) = load_rover(&a.rover)?;
+    let opts = options(kind, a);
+    std::fs::create_dir_all(&a.out)
+        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    let bar = bar(kind);
+    let table = run_study(kind, &opts, &p, &mut |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })
+    .with_context(|| format!("study {} failed", kind))?;
+    bar.finish_and_clear();
+
+    let stem = a.out.join(kind.name());
+    let csv_path = stem.with_extension("csv");
+    let png_path = stem.with_extension("png");
+    let findings_path = a.out.join(format!("{}_findings.txt", kind.name()));
+    let mut findings = format!("qrm study {} (rover {rover})\n", kind);
+    for f in &table.findings {
+        let _ = writeln!(findings, "- {f}");
+    }
+    for (path, text) in [
+        (&csv_path, study_csv(&table)),
+        (&findings_path, findings.clone()),
+    ] {
+        write_atomic(path, text.as_bytes())
+            .with_context(|| format!("cannot write {}", path.display()))?;
+    }
+    let title = format!(
+        "qrm study {}: {} points, rover {rover}",
+        kind,
+        table.rows.len()
+    );
+    qrm_view::figures::study(&png_path, &title, &table)?;
+
+    if a.json {
+        println!("{}", serde_json::to_string_pretty(&table)?);
+    } else {
+        print!("{}", study_text(&table));
+        println!();
+        print!("{findings}");
+        println!(
+            "\nwrote {}, {}, {}",
+            csv_path.display(),
+            png_path.display(),
+            findings_path.display()
+        );
+    }
+    Ok(())
+}
+
+/// The study's defaults with the flags' changes.
+fn options(kind: StudyKind, a: &StudyArgs) -> StudyOptions {
     let mut opts = StudyOptions::defaults(kind);
     if let Some(v) = a.from {
         opts.from = v;
@@ -36,108 +86,18 @@ pub fn run(kind: qrm_plant::study::StudyKind, a: &StudyArgs) -> Result<()> {
     opts.seeds = a.seeds;
     opts.phi0 = a.phi0;
     opts.waviness = a.waviness;
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("cannot create {}", a.out.display()))?;
+    opts
+}
 
-    let bar = if std::io::stderr().is_terminal() {
-        let b = ProgressBar::new(0);
-        b.set_style(
-            ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} runs, {eta} left")
-                .unwrap_or_else(|_| ProgressStyle::default_bar()),
-        );
-        b.set_message(format!("study {}", kind));
-        b
-    } else {
-        ProgressBar::hidden()
-    };
-    let table = run_study(kind, &opts, &p, &mut |done, total| {
-        bar.set_length(total as u64);
-        bar.set_position(done as u64);
-    })
-    .with_context(|| format!("study {} failed", kind))?;
-    bar.finish_and_clear();
-
-    let stem = a.out.join(kind.name());
-    let csv_path = stem.with_extension("csv");
-    let png_path = stem.with_extension("png");
-    let findings_path = a.out.join(format!("{}_findings.txt", kind.name()));
-    write_atomic(&csv_path, csv(&table).as_bytes())?;
-    let mut findings = format!("qrm study {} (rover {rover})\n", kind);
-    for f in &table.findings {
-        let _ = writeln!(findings, "- {f}");
+fn bar(kind: StudyKind) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
     }
-    write_atomic(&findings_path, findings.as_bytes())?;
-    let title = format!(
-        "qrm study {}: {} points, rover {rover}",
-        kind,
-        table.rows.len()
+    let b = ProgressBar::new(0);
+    b.set_style(
+        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} runs, {eta} left")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
-    plot::panels(
-        &png_path,
-        &title,
-        table.kind.parameter(),
-        &series(&table),
-        table.log_x,
-    )?;
-
-    if a.json {
-        println!("{}", serde_json::to_string_pretty(&table)?);
-    } else {
-        print!("{}", pretty(&table));
-        println!();
-        print!("{findings}");
-        println!(
-            "\nwrote {}, {}, {}",
-            csv_path.display(),
-            png_path.display(),
-            findings_path.display()
-        );
-    }
-    Ok(())
-}
-
-fn csv(t: &StudyTable) -> String {
-    let mut out = t.columns.join(",");
-    out.push('\n');
-    let mut buf = ryu_buffer();
-    for r in &t.rows {
-        let cells: Vec<String> = r
-            .iter()
-            .map(|v| format_f64(&mut buf, *v).to_string())
-            .collect();
-        out.push_str(&cells.join(","));
-        out.push('\n');
-    }
-    out
-}
-
-fn ryu_buffer() -> qrm_plant::trajectory::FloatBuffer {
-    qrm_plant::trajectory::FloatBuffer::new()
-}
-
-fn pretty(t: &StudyTable) -> String {
-    let mut rows = vec![t.columns.clone()];
-    for r in &t.rows {
-        rows.push(r.iter().map(|v| format!("{v:.6e}")).collect());
-    }
-    super::output::table(&rows)
-}
-
-fn series(t: &StudyTable) -> Vec<Series> {
-    let x = t.column(t.kind.parameter()).unwrap_or_default();
-    let mut out = Vec::new();
-    for panel in &t.panels {
-        let title = panel.join(", ");
-        for name in panel {
-            if let Some(y) = t.column(name) {
-                out.push(Series {
-                    panel: title.clone(),
-                    name: name.clone(),
-                    x: x.clone(),
-                    y,
-                });
-            }
-        }
-    }
-    out
+    b.set_message(format!("study {}", kind));
+    b
 }

@@ -3,11 +3,13 @@
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::params::{param_flags, param_status, ParamRequest, ParamResponse};
 use qrm_bridge::tuning::with_unit;
 use qrm_clients::Tuner;
 use qrm_plant::error::show_number;
+use qrm_protocol::params::{param_flags, param_status, ParamRequest, ParamResponse};
 use serde_json::json;
+
+use super::args::{GetArgs, SetArgs};
 
 fn timeout(s: f64) -> Result<Duration> {
     if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
@@ -26,11 +28,11 @@ fn check_name<'a>(text: &str, name: &'a str) -> Result<&'a str> {
     if name.is_empty() {
         bail!("`{text}`: no parameter name (`qrm get` lists them)");
     }
-    if name.len() > qrm_bridge::params::NAME_BYTES {
+    if name.len() > qrm_protocol::params::NAME_BYTES {
         bail!(
             "`{name}` is {} bytes: a parameter name has at most {} (`qrm get` lists them)",
             name.len(),
-            qrm_bridge::params::NAME_BYTES
+            qrm_protocol::params::NAME_BYTES
         );
     }
     Ok(name)
@@ -81,7 +83,7 @@ fn as_json(r: &ParamResponse) -> serde_json::Value {
 }
 
 /// `qrm set`: exit 0 when every change was accepted, 1 when one was refused.
-pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
+pub fn set(a: &SetArgs) -> Result<i32> {
     let changes: Vec<(&str, f64)> = a
         .changes
         .iter()
@@ -121,7 +123,7 @@ pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
 }
 
 /// `qrm get`.
-pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
+pub fn get(a: &GetArgs) -> Result<i32> {
     let mut tuner = Tuner::connect(&a.instance, timeout(a.timeout_s)?)
         .with_context(|| format!("cannot reach instance `{}`", a.instance))?;
     let answers: Vec<ParamResponse> = if a.names.is_empty() {

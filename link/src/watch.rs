@@ -9,8 +9,8 @@ use std::time::{Duration, Instant};
 
 use iceoryx2::identifiers::UniqueNodeId;
 use iceoryx2::prelude::*;
-use qrm_bridge::ports::{ServiceNames, Sub, MAX_BUFFER};
-use qrm_bridge::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample};
+use qrm_protocol::ports::{ServiceNames, Sub, MAX_BUFFER};
+use qrm_protocol::wire::{sensor_flags, DamperCommand, RoadCommand, SensorSample};
 
 /// A publisher here that has not sent for this long is not waited for; a
 /// lockstep sample brought in is looked after for as long.
@@ -104,7 +104,7 @@ enum Expect {
 }
 
 /// The watch over the instance's services on this host.
-pub(super) struct Watch {
+pub(crate) struct Watch {
     sensors: Probe<SensorSample>,
     road: Probe<RoadCommand>,
     damper: Probe<DamperCommand>,
@@ -125,7 +125,7 @@ pub(super) struct Watch {
 
 /// The outcome of one look.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(super) enum Look {
+pub(crate) enum Look {
     /// Nothing awaited: the link may sleep.
     Idle,
     /// Still waiting, since this long.
@@ -137,7 +137,7 @@ pub(super) enum Look {
 }
 
 impl Watch {
-    pub(super) fn new(names: &ServiceNames) -> Self {
+    pub(crate) fn new(names: &ServiceNames) -> Self {
         let now = Instant::now();
         Watch {
             sensors: Probe::new(&names.sensors),
@@ -152,7 +152,7 @@ impl Watch {
         }
     }
 
-    pub(super) fn open_missing(&mut self, node: &Node<ipc::Service>) {
+    pub(crate) fn open_missing(&mut self, node: &Node<ipc::Service>) {
         self.sensors.open_missing(node);
         self.road.open_missing(node);
         self.damper.open_missing(node);
@@ -160,7 +160,7 @@ impl Watch {
 
     /// Looks at every service, after the link has propagated: what it brought
     /// in may start a wait of `window`.
-    pub(super) fn look(&mut self, link: &UniqueNodeId, window: Duration) -> Look {
+    pub(crate) fn look(&mut self, link: &UniqueNodeId, window: Duration) -> Look {
         let now = Instant::now();
         let sensors = self.sensors.take(link, now);
         let road = self.road.take(link, now);
@@ -222,23 +222,23 @@ impl Watch {
 
     /// The last look found a sample brought in from the plant's host (now
     /// readable here: time to ring `tick`).
-    pub(super) fn sample_came_in(&self) -> bool {
+    pub(crate) fn sample_came_in(&self) -> bool {
         self.sample_came_in
     }
 
     /// Lockstep: a sample brought in lately may still be waiting for its
     /// answers here (look every millisecond).
-    pub(super) fn late_answer_due(&mut self) -> bool {
+    pub(crate) fn late_answer_due(&mut self) -> bool {
         still_due(&mut self.late_answer_until)
     }
 
     /// Lockstep: an answer from the other host is due (poll for it).
-    pub(super) fn arrival_due(&mut self) -> bool {
+    pub(crate) fn arrival_due(&mut self) -> bool {
         still_due(&mut self.arrival_until)
     }
 
     /// What was due from the other host came.
-    pub(super) fn arrived(&mut self) {
+    pub(crate) fn arrived(&mut self) {
         self.arrival_until = None;
     }
 

@@ -5,7 +5,7 @@
 //! plant's bits.
 
 use qrm_bridge::flight_log::{record_bits, LogRecord};
-use qrm_bridge::wire::{sensor_flags, HistogramSummary, SensorSample, HISTOGRAM_NAMES};
+use qrm_protocol::wire::{sensor_flags, HistogramSummary, SensorSample, HISTOGRAM_NAMES};
 use serde_json::{json, Map, Value};
 
 /// One step's values, from a live sample or a recorded one.

@@ -5,25 +5,66 @@
 
 use std::collections::BTreeMap;
 use std::io::BufWriter;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
-use anyhow::{Context, Result};
 use qrm_bridge::export::record_step;
-use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
+use qrm_bridge::flight_log::{FlightLogError, FlightLogReader, FILE_NAME};
 use qrm_bridge::records::LatencyRecords;
-use qrm_bridge::run_folder::{check_not_a_run_file, check_output, create_temp, OutputKind};
+use qrm_bridge::run_folder::{
+    check_not_a_run_file, check_output, create_temp, OutputKind, OutputPathError, RunFileError,
+};
 use qrm_plant::input_file::{read_bytes, MAX_TEXT_BYTES};
 use serde::Serialize;
 
-use super::channels::{
+use crate::channels::{
     latency_message, latency_schema, messages, schema, Row, LATENCY_TOPIC, STEP_TOPICS,
 };
+
+/// Why a run was not exported as MCAP.
+#[derive(Debug, thiserror::Error)]
+pub enum McapExportError {
+    /// The run's flight log could not be read.
+    #[error("cannot read the run's log: {0}")]
+    Log(#[source] FlightLogError),
+    /// The output path names something that is not a regular file.
+    #[error("{0}")]
+    NotAFile(#[source] OutputPathError),
+    /// The output path is one of the run's own files.
+    #[error("{0}")]
+    RunFile(#[source] RunFileError),
+    /// The file could not be created or put in place.
+    #[error("cannot write {}: {source}", path.display())]
+    Write {
+        /// The MCAP file.
+        path: PathBuf,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// A file of the run folder could not be read to attach.
+    #[error("cannot attach {}: {source}", path.display())]
+    Attach {
+        /// The run's file.
+        path: PathBuf,
+        /// What the system said.
+        source: std::io::Error,
+    },
+    /// The MCAP writer failed.
+    #[error("{0}")]
+    Mcap(#[from] mcap::McapError),
+}
+
+impl McapExportError {
+    /// The error is about the output path (not the run, nor the writing).
+    pub fn is_output_path(&self) -> bool {
+        matches!(self, Self::NotAFile(_) | Self::RunFile(_))
+    }
+}
 
 /// What the export wrote.
 #[derive(Debug, Clone, Serialize)]
 pub struct McapReport {
     /// The file.
-    pub file: std::path::PathBuf,
+    pub file: PathBuf,
     /// Messages per topic.
     pub messages: BTreeMap<String, u64>,
     /// Steps in the log.
@@ -35,17 +76,20 @@ pub struct McapReport {
 /// Latency snapshots every this much sim time \[ns\], as the plant's `stats`.
 const LATENCY_EVERY_NS: u64 = 100_000_000;
 
-pub fn export_mcap(dir: &Path, out: &Path) -> Result<McapReport> {
-    let log = FlightLogReader::open(&dir.join(FILE_NAME)).context("cannot read the run's log")?;
-    check_output(out, OutputKind::File).context("--mcap")?;
-    check_not_a_run_file(dir, out).context("--mcap")?;
-    let (tmp, file) =
-        create_temp(out).with_context(|| format!("cannot write {}", out.display()))?;
-    let written = write(&log, dir, BufWriter::new(file));
-    match written {
+/// Writes the run in folder `dir` as the MCAP file `out`, through a
+/// temporary file (a reader never sees half a file).
+pub fn export_mcap(dir: &Path, out: &Path) -> Result<McapReport, McapExportError> {
+    let log = FlightLogReader::open(&dir.join(FILE_NAME)).map_err(McapExportError::Log)?;
+    check_output(out, OutputKind::File).map_err(McapExportError::NotAFile)?;
+    check_not_a_run_file(dir, out).map_err(McapExportError::RunFile)?;
+    let cannot_write = |source| McapExportError::Write {
+        path: out.to_path_buf(),
+        source,
+    };
+    let (tmp, file) = create_temp(out).map_err(cannot_write)?;
+    match write(&log, dir, BufWriter::new(file)) {
         Ok(mut r) => {
-            std::fs::rename(&tmp, out)
-                .with_context(|| format!("cannot write {}", out.display()))?;
+            std::fs::rename(&tmp, out).map_err(cannot_write)?;
             r.file = out.to_path_buf();
             Ok(r)
         }
@@ -60,12 +104,37 @@ fn write<W: std::io::Write + std::io::Seek>(
     log: &FlightLogReader,
     dir: &Path,
     w: W,
-) -> Result<McapReport> {
+) -> Result<McapReport, McapExportError> {
     let opts = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .profile("")
         .library(format!("qrm-hil {}", env!("CARGO_PKG_VERSION")));
     let mut mc = opts.create(w)?;
+    let (counts, lat_count, last) = write_steps(&mut mc, log)?;
+    write_metadata(&mut mc, log)?;
+    let attachments = attach(&mut mc, dir, last.unwrap_or(0))?;
+    mc.finish()?;
+    let mut messages: BTreeMap<String, u64> = STEP_TOPICS
+        .iter()
+        .zip(&counts)
+        .map(|(t, c)| (t.topic.to_string(), *c))
+        .collect();
+    messages.insert(LATENCY_TOPIC.into(), lat_count);
+    Ok(McapReport {
+        file: Default::default(),
+        messages,
+        steps: log.len(),
+        attachments,
+    })
+}
+
+/// The channels' messages of every step, and the latency percentiles every
+/// [`LATENCY_EVERY_NS`]: the messages per step topic, the latency messages,
+/// the last step's time.
+fn write_steps<W: std::io::Write + std::io::Seek>(
+    mc: &mut mcap::Writer<W>,
+    log: &FlightLogReader,
+) -> Result<(Vec<u64>, u64, Option<u64>), McapExportError> {
     let none = BTreeMap::new();
     let mut ids = Vec::new();
     for t in &STEP_TOPICS {
@@ -80,16 +149,16 @@ fn write<W: std::io::Write + std::io::Seek>(
     let mut counts = vec![0u64; STEP_TOPICS.len()];
     let mut lat_count = 0u64;
     let mut last = None;
+    let header = |channel_id, sequence: u64, t_ns| mcap::records::MessageHeader {
+        channel_id,
+        sequence: sequence as u32,
+        log_time: t_ns,
+        publish_time: t_ns,
+    };
     for r in log.records() {
         let row = Row::of_record(&r);
         for (i, data) in messages(&row).iter().enumerate() {
-            let header = mcap::records::MessageHeader {
-                channel_id: ids[i],
-                sequence: counts[i] as u32,
-                log_time: row.t_ns,
-                publish_time: row.t_ns,
-            };
-            mc.write_to_known_channel(&header, data)?;
+            mc.write_to_known_channel(&header(ids[i], counts[i], row.t_ns), data)?;
             counts[i] += 1;
         }
         record_step(&mut hist, &r, dt);
@@ -101,17 +170,19 @@ fn write<W: std::io::Write + std::io::Seek>(
                 &[("overruns", r.overruns as f64)],
                 &hist.summaries(),
             );
-            let header = mcap::records::MessageHeader {
-                channel_id: lat,
-                sequence: lat_count as u32,
-                log_time: row.t_ns,
-                publish_time: row.t_ns,
-            };
-            mc.write_to_known_channel(&header, &data)?;
+            mc.write_to_known_channel(&header(lat, lat_count, row.t_ns), &data)?;
             lat_count += 1;
         }
         last = Some(row.t_ns);
     }
+    Ok((counts, lat_count, last))
+}
+
+/// The run's identity as the metadata `qrm.run`.
+fn write_metadata<W: std::io::Write + std::io::Seek>(
+    mc: &mut mcap::Writer<W>,
+    log: &FlightLogReader,
+) -> Result<(), McapExportError> {
     let run = &log.header().run;
     let mut meta = BTreeMap::new();
     for (k, v) in [
@@ -134,6 +205,16 @@ fn write<W: std::io::Write + std::io::Seek>(
         name: "qrm.run".into(),
         metadata: meta,
     })?;
+    Ok(())
+}
+
+/// The run folder's summary, scenario, rover and tuning, those it has,
+/// attached at time `t_ns`; their names.
+fn attach<W: std::io::Write + std::io::Seek>(
+    mc: &mut mcap::Writer<W>,
+    dir: &Path,
+    t_ns: u64,
+) -> Result<Vec<String>, McapExportError> {
     let mut attachments = Vec::new();
     for (name, media) in [
         ("summary.json", "application/json"),
@@ -145,28 +226,16 @@ fn write<W: std::io::Write + std::io::Seek>(
         let data = match read_bytes(&path, MAX_TEXT_BYTES) {
             Ok(d) => d,
             Err(e) if e.kind() == std::io::ErrorKind::NotFound => continue,
-            Err(e) => return Err(e).with_context(|| format!("cannot attach {}", path.display())),
+            Err(source) => return Err(McapExportError::Attach { path, source }),
         };
         mc.attach(&mcap::Attachment {
-            log_time: last.unwrap_or(0),
-            create_time: last.unwrap_or(0),
+            log_time: t_ns,
+            create_time: t_ns,
             name: name.into(),
             media_type: media.into(),
             data: std::borrow::Cow::Owned(data),
         })?;
         attachments.push(name.to_string());
     }
-    mc.finish()?;
-    let mut messages: BTreeMap<String, u64> = STEP_TOPICS
-        .iter()
-        .zip(&counts)
-        .map(|(t, c)| (t.topic.to_string(), *c))
-        .collect();
-    messages.insert(LATENCY_TOPIC.into(), lat_count);
-    Ok(McapReport {
-        file: Default::default(),
-        messages,
-        steps: log.len(),
-        attachments,
-    })
+    Ok(attachments)
 }

@@ -1,22 +1,48 @@
 //! PNG plots with plotters and an embedded font (no system libraries).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Once;
 
-use anyhow::{anyhow, Result};
 use plotters::coord::Shift;
 use plotters::prelude::*;
+
+/// Why a plot was not drawn.
+#[derive(Debug, thiserror::Error)]
+pub enum PlotError {
+    /// The image could not be drawn or written to `path`.
+    #[error("plot {}: {reason}", path.display())]
+    Draw {
+        /// The PNG file.
+        path: PathBuf,
+        /// What the drawing library said.
+        reason: String,
+    },
+}
+
+impl PlotError {
+    fn draw(path: &Path, e: impl std::fmt::Display) -> PlotError {
+        PlotError::Draw {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        }
+    }
+}
 
 /// One line: `y(x)`, drawn in the panel named `panel`.
 #[derive(Debug, Clone)]
 pub struct Series {
+    /// The panel's title (series with the same one share it).
     pub panel: String,
+    /// The line's name in the legend.
     pub name: String,
+    /// The abscissae.
     pub x: Vec<f64>,
+    /// The ordinates, one per abscissa.
     pub y: Vec<f64>,
 }
 
 impl Series {
+    /// An empty series.
     pub fn new(panel: &str, name: &str) -> Series {
         Series {
             panel: panel.to_string(),
@@ -79,7 +105,7 @@ pub fn panels(
     x_label: &str,
     series: &[Series],
     log_x: bool,
-) -> Result<()> {
+) -> Result<(), PlotError> {
     panels_scaled(path, title, x_label, series, log_x, false)
 }
 
@@ -91,7 +117,7 @@ pub fn panels_scaled(
     series: &[Series],
     log_x: bool,
     log_y: bool,
-) -> Result<()> {
+) -> Result<(), PlotError> {
     register_font();
     let mut names: Vec<&str> = Vec::new();
     for s in series {
@@ -103,19 +129,17 @@ pub fn panels_scaled(
     let rows = names.len().div_ceil(cols).max(1);
     let root =
         BitMapBackend::new(path, (700 * cols as u32, 60 + 360 * rows as u32)).into_drawing_area();
-    root.fill(&WHITE)
-        .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+    root.fill(&WHITE).map_err(|e| PlotError::draw(path, e))?;
     let root = root
         .titled(title, ("sans-serif", 22))
-        .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+        .map_err(|e| PlotError::draw(path, e))?;
     let areas = root.split_evenly((rows, cols));
     for (area, name) in areas.iter().zip(&names) {
         let mine: Vec<&Series> = series.iter().filter(|s| s.panel == *name).collect();
         draw_panel(area, name, x_label, &mine, log_x, log_y)
-            .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+            .map_err(|e| PlotError::draw(path, e))?;
     }
-    root.present()
-        .map_err(|e| anyhow!("plot {}: {e}", path.display()))?;
+    root.present().map_err(|e| PlotError::draw(path, e))?;
     Ok(())
 }
 

@@ -1,4 +1,4 @@
-//! Printing tables and writing files.
+//! Plain text tables with aligned columns, and the ride metrics as one.
 
 use qrm_plant::RideSummary;
 

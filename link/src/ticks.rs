@@ -11,40 +11,41 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use anyhow::{anyhow, Result};
 use iceoryx2::prelude::*;
 use iceoryx2::service::local_threadsafe;
-use qrm_bridge::note;
-use qrm_bridge::ports::{self, LINK_NODE_PREFIX, LINK_TICK_EVENT};
+use qrm_protocol::note;
+use qrm_protocol::ports::{self, LINK_NODE_PREFIX, LINK_TICK_EVENT};
 
 /// Relays the ticks of `tick` not rung by a link to the wake event
 /// `wake_service`, until `stop`.
-pub(super) fn relay(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) {
+pub(crate) fn relay(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) {
     if let Err(e) = run(instance, tick, wake_service, stop) {
         note!(
             "qrm link: the tick relay stopped ({e}); samples then cross on the next Zenoh \
              arrival or within {:?}",
-            super::pace::SETTLING_INTERVAL
+            crate::pace::SETTLING_INTERVAL
         );
     }
 }
 
-fn run(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) -> Result<()> {
+/// The relay; its error is said, as text, by [`relay`].
+fn run(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) -> Result<(), String> {
     let wake_node = NodeBuilder::new()
         .config(ports::iox_config())
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<local_threadsafe::Service>()
-        .map_err(|e| anyhow!("{e:?}"))?;
+        .map_err(|e| format!("{e:?}"))?;
     let wake = wake_node
-        .service_builder(&ServiceName::new(wake_service).map_err(|e| anyhow!("{e:?}"))?)
+        .service_builder(&ServiceName::new(wake_service).map_err(|e| format!("{e:?}"))?)
         .event()
         .open()
-        .map_err(|e| anyhow!("open {wake_service}: {e:?}"))?
+        .map_err(|e| format!("open {wake_service}: {e:?}"))?
         .notifier_builder()
         .create()
-        .map_err(|e| anyhow!("{e:?}"))?;
-    let node = ports::node(&format!("{LINK_NODE_PREFIX}tick-{instance}"))?;
-    let tick_name = ServiceName::new(tick).map_err(|e| anyhow!("{e:?}"))?;
+        .map_err(|e| format!("{e:?}"))?;
+    let node =
+        ports::node(&format!("{LINK_NODE_PREFIX}tick-{instance}")).map_err(|e| e.to_string())?;
+    let tick_name = ServiceName::new(tick).map_err(|e| format!("{e:?}"))?;
     let idle = Duration::from_millis(20);
     while !stop.load(Ordering::Relaxed) {
         let Ok(svc) = node.service_builder(&tick_name).event().open() else {
@@ -63,7 +64,7 @@ fn run(instance: &str, tick: &str, wake_service: &str, stop: &AtomicBool) -> Res
         let listener = svc
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("tick listener: {e:?}"))?;
+            .map_err(|e| format!("tick listener: {e:?}"))?;
         while !stop.load(Ordering::Relaxed) && plant_here() {
             let mut plant_ticked = false;
             let woke = listener.timed_wait(

@@ -7,29 +7,29 @@ use std::time::{Duration, Instant};
 use iceoryx2::prelude::*;
 use iceoryx2::service::messaging_pattern::MessagingPattern;
 use iceoryx2_link::Link;
-use qrm_bridge::note;
+use qrm_protocol::note;
 
-use super::pace::SETTLING_INTERVAL;
+use crate::pace::SETTLING_INTERVAL;
 
 /// What the loop did.
 #[derive(Default, Debug, Clone, Copy)]
-pub(super) struct LoopCounts {
+pub(crate) struct LoopCounts {
     /// Wake-ups (a Zenoh arrival or a `tick`).
-    pub(super) wakes: u64,
+    pub(crate) wakes: u64,
     /// Awaited answers (or local publications) that came and went out at once.
-    pub(super) came: u64,
+    pub(crate) came: u64,
     /// Waits that ran out (`--answer-window-us`).
-    pub(super) expired: u64,
+    pub(crate) expired: u64,
 }
 
 /// What the link says about itself.
 #[derive(Default)]
-pub(super) struct Status {
-    pub(super) counts: LoopCounts,
+pub(crate) struct Status {
+    pub(crate) counts: LoopCounts,
     last_counts: Option<(Instant, LoopCounts)>,
     shown: Option<Vec<bool>>,
-    pub(super) discovery_failures: u64,
-    pub(super) propagation_failures: u64,
+    pub(crate) discovery_failures: u64,
+    pub(crate) propagation_failures: u64,
     last_propagation_note: Option<Instant>,
     peers: Peers,
 }
@@ -47,14 +47,14 @@ struct Peers {
 }
 
 impl Status {
-    pub(super) fn discovery_failed(&mut self, e: iceoryx2_link::DiscoveryError) {
+    pub(crate) fn discovery_failed(&mut self, e: iceoryx2_link::DiscoveryError) {
         self.discovery_failures += 1;
         if self.discovery_failures == 1 {
             note!("qrm link: a discovery cycle failed ({e}); it is tried again within {SETTLING_INTERVAL:?}");
         }
     }
 
-    pub(super) fn propagation_failed(&mut self, e: iceoryx2_link::PropagateError) {
+    pub(crate) fn propagation_failed(&mut self, e: iceoryx2_link::PropagateError) {
         self.propagation_failures += 1;
         if self
             .last_propagation_note
@@ -71,7 +71,7 @@ impl Status {
     /// Says when a Zenoh peer comes or goes, and once when none came for
     /// [`NO_PEER_NOTE_AFTER`]: the other host's link is what every sample
     /// and command here crosses through.
-    pub(super) fn show_peers(&mut self, now_peers: Vec<String>, endpoints: &str) {
+    pub(crate) fn show_peers(&mut self, now_peers: Vec<String>, endpoints: &str) {
         let p = &mut self.peers;
         let now = Instant::now();
         for zid in now_peers.iter().filter(|z| !p.known.contains(z)) {
@@ -96,7 +96,7 @@ impl Status {
         p.known = now_peers;
     }
 
-    pub(super) fn every_second(&mut self) {
+    pub(crate) fn every_second(&mut self) {
         let now = Instant::now();
         match self.last_counts {
             Some((t, _)) if now - t < Duration::from_secs(1) => {}
@@ -109,7 +109,7 @@ impl Status {
 
     /// Prints which of the instance's services are bridged, when it changes.
     /// Returns whether all of them are.
-    pub(super) fn show<B: iceoryx2_link_backend::Backend<ipc::Service>>(
+    pub(crate) fn show<B: iceoryx2_link_backend::Backend<ipc::Service>>(
         &mut self,
         link: &Link<ipc::Service, B>,
         names: &[ServiceName],

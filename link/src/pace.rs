@@ -2,8 +2,8 @@
 //!
 //! A discovery lists every service of the domain, reading each one's files
 //! and mapping its shared memory, and nothing crosses the link meanwhile:
-//! measured on a 2-core VM, 3-6 ms at p50, 10-16 ms at p90 and up to 140 ms
-//! (an unmap waits for the other vCPU, which the host may hold). Every 50 ms,
+//! milliseconds, and far longer now and then (an unmap waits for the other
+//! CPU, which a virtual machine's host may hold). Every 50 ms,
 //! as the first version did, that blinded the link a tenth of the time: at
 //! 1 kHz samples crossed in bunches (a client answers the newest only) and
 //! some lockstep answers waited for the plant's repeat. So the link looks
@@ -15,12 +15,12 @@
 use std::time::{Duration, Instant};
 
 use iceoryx2::service::port_factory::PortFactory as _;
-use qrm_bridge::ports::InstanceServices;
+use qrm_protocol::ports::InstanceServices;
 
 /// While the services settle.
-pub(super) const SETTLING_INTERVAL: Duration = Duration::from_millis(50);
+pub(crate) const SETTLING_INTERVAL: Duration = Duration::from_millis(50);
 /// Once they have settled.
-pub(super) const SETTLED_INTERVAL: Duration = Duration::from_secs(1);
+pub(crate) const SETTLED_INTERVAL: Duration = Duration::from_secs(1);
 /// How long everything must stay bridged, with the same ports, to have settled.
 const SETTLE_TIME: Duration = Duration::from_secs(2);
 
@@ -52,7 +52,7 @@ fn census(s: &InstanceServices) -> Census {
 }
 
 /// The discovery's pace.
-pub(super) struct DiscoveryPace {
+pub(crate) struct DiscoveryPace {
     census: Option<Census>,
     settled_since: Option<Instant>,
     next: Instant,
@@ -60,7 +60,7 @@ pub(super) struct DiscoveryPace {
 
 impl DiscoveryPace {
     /// A discovery due at once.
-    pub(super) fn new(now: Instant) -> Self {
+    pub(crate) fn new(now: Instant) -> Self {
         DiscoveryPace {
             census: None,
             settled_since: None,
@@ -69,7 +69,7 @@ impl DiscoveryPace {
     }
 
     /// A discovery is due: its time came, or a port came or went.
-    pub(super) fn due(&mut self, now: Instant, services: &InstanceServices) -> bool {
+    pub(crate) fn due(&mut self, now: Instant, services: &InstanceServices) -> bool {
         let census = Some(census(services));
         if census != self.census {
             self.census = census;
@@ -81,12 +81,12 @@ impl DiscoveryPace {
 
     /// A discovery ran at `now`, after which `all_bridged` said whether every
     /// service of the instance is bridged.
-    pub(super) fn discovered(&mut self, now: Instant, all_bridged: bool) {
+    pub(crate) fn discovered(&mut self, now: Instant, all_bridged: bool) {
         self.next = now + self.interval(now, all_bridged);
     }
 
     /// How long until the next discovery is due by the clock.
-    pub(super) fn until_next(&self, now: Instant) -> Duration {
+    pub(crate) fn until_next(&self, now: Instant) -> Duration {
         self.next.saturating_duration_since(now)
     }
 
