@@ -11,9 +11,9 @@ mod common;
 
 use std::sync::atomic::AtomicBool;
 
-use qrm_bridge::clock::MonotonicClock;
-use qrm_bridge::ports::PlantPorts;
 use qrm_bridge::step_loop::{Mode, StepLoop};
+use qrm_protocol::clock::MonotonicClock;
+use qrm_protocol::ports::PlantPorts;
 
 fn main() {
     println!("machine: {}", common::machine());

@@ -12,11 +12,11 @@ mod common;
 
 use std::sync::atomic::AtomicBool;
 
-use qrm_bridge::clock::{monotonic_ns, MonotonicClock};
-use qrm_bridge::ports::PlantPorts;
 use qrm_bridge::records::Hist;
 use qrm_bridge::step_loop::{Mode, StepLoop};
 use qrm_plant::StageInputs;
+use qrm_protocol::clock::{monotonic_ns, MonotonicClock};
+use qrm_protocol::ports::PlantPorts;
 
 fn main() {
     println!("machine: {}", common::machine());

@@ -66,7 +66,7 @@ fn the_header_layout_is_the_rust_layout() {
     if !have_cc("the_header_layout_is_the_rust_layout") {
         return;
     }
-    use qrm_bridge::wire::SensorSample;
+    use qrm_protocol::wire::SensorSample;
     use std::mem::offset_of;
     let dir = scratch("c-layout");
     let libdir = c_library_dir();

@@ -13,8 +13,8 @@ use std::time::Duration;
 
 use common::{check, instance, qrm, scratch, Owned, Proc};
 use qrm_bridge::flight_log::{record_bits, FlightLogReader, FILE_NAME};
-use qrm_bridge::ports::StatsPort;
-use qrm_bridge::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
+use qrm_protocol::ports::StatsPort;
+use qrm_protocol::wire::{sensor_flags, LatencySnapshot, HISTOGRAM_NAMES};
 
 const SCENARIO: &str = "config/scenarios/demo.toml";
 

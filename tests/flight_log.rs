@@ -50,7 +50,7 @@ fn a_sigkilled_plant_keeps_every_step_a_subscriber_saw() {
     common::wait_owner(&inst, common::Owned::Damper, ctl.pid());
     // Our own subscriber: the newest sample it has seen when the plant dies.
     let ports = common::wait_for("the plant's samples", START_LIMIT, || {
-        qrm_bridge::ports::ClientPorts::open(&inst, "kill-probe", false).ok()
+        qrm_protocol::ports::ClientPorts::open(&inst, "kill-probe", false).ok()
     });
     let mut seen = 0u64;
     common::wait_for("a sample past step 1000", START_LIMIT, || {

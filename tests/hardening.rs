@@ -481,7 +481,7 @@ fn a_disk_filled_during_the_run_says_the_log_is_intact_and_how_to_recover() {
 
 #[test]
 fn an_estop_gets_through_on_the_other_service_when_one_is_squatted() {
-    use qrm_bridge::wire::DamperCommand;
+    use qrm_protocol::wire::DamperCommand;
     let dir = scratch("estop-squat");
     let inst = instance("estop-squat");
     let plant = common::demo_plant(&[
@@ -494,7 +494,7 @@ fn an_estop_gets_through_on_the_other_service_when_one_is_squatted() {
     ]);
     common::wait_steps(&inst, 1);
     // Another process's publishers fill cmd/damper.
-    let ports = qrm_bridge::ports::ClientPorts::open(&inst, "squatter", false).unwrap();
+    let ports = qrm_protocol::ports::ClientPorts::open(&inst, "squatter", false).unwrap();
     let damper = ports.names.damper.clone();
     let mut held = Vec::new();
     while let Ok(p) = ports.command_publisher::<DamperCommand>(&damper) {

@@ -12,8 +12,8 @@ use crate::common;
 
 use common::{check, instance, scratch, signal, Proc, QRM, START_LIMIT};
 use qrm_bridge::flight_log::{record_bits, FlightLogReader, LogRecord, NONE_NS};
-use qrm_bridge::wire::{sensor_flags, LatencySnapshot};
 use qrm_clients::{is_final, PlantClient, SampleWait};
+use qrm_protocol::wire::{sensor_flags, LatencySnapshot};
 
 /// The run's steps as its flight log holds them.
 fn log_of(record: &Path) -> Vec<LogRecord> {
@@ -180,7 +180,7 @@ fn realtime_records_one_entry_per_step() {
     );
     // A monitor sees live snapshots on qrm/<instance>/stats, then the final one.
     let port = common::wait_for("the plant's stats", START_LIMIT, || {
-        qrm_bridge::ports::StatsPort::open(&inst, "stats-probe").ok()
+        qrm_protocol::ports::StatsPort::open(&inst, "stats-probe").ok()
     });
     let mut seen: Vec<LatencySnapshot> = Vec::new();
     common::wait_for("the final stats snapshot", START_LIMIT, || {
@@ -206,7 +206,7 @@ fn realtime_records_one_entry_per_step() {
     );
     assert!(seen.windows(2).all(|w| w[0].step <= w[1].step));
     let last = seen.last().unwrap();
-    assert_eq!(last.version, qrm_bridge::wire::PROTOCOL_VERSION);
+    assert_eq!(last.version, qrm_protocol::wire::PROTOCOL_VERSION);
     assert_eq!(last.step, 3000, "{last:?}");
     assert_eq!(last.histograms[0].count, 3000, "{last:?}");
     assert!(last.rate_hz > 0.0, "{last:?}");

@@ -100,7 +100,7 @@ fn the_ctypes_twins_have_the_rust_layout() {
     if !have_python("the_ctypes_twins_have_the_rust_layout") {
         return;
     }
-    use qrm_bridge::wire::{DamperCommand, RoadCommand, SensorSample};
+    use qrm_protocol::wire::{DamperCommand, RoadCommand, SensorSample};
     use std::mem::{offset_of, size_of};
     let script = "import qrm_client as q\n\
                   assert q.BACKEND == 'pure', q.BACKEND\n\

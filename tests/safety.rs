@@ -12,8 +12,8 @@ use common::{
     START_LIMIT,
 };
 use qrm_bridge::flight_log::{record_bits, FlightLogReader, LogRecord};
-use qrm_bridge::wire::{sensor_flags, DamperCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_clients::{is_final, PlantClient, SampleWait};
+use qrm_protocol::wire::{sensor_flags, DamperCommand, SensorSample, PROTOCOL_VERSION};
 
 fn json(out: &std::process::Output) -> serde_json::Value {
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
@@ -31,7 +31,7 @@ fn wait_sample(inst: &str, what: &str, ready: impl Fn(&SensorSample) -> bool) ->
     let ports = common::wait_for(
         &format!("the plant's samples on {inst}"),
         START_LIMIT,
-        || qrm_bridge::ports::ClientPorts::open(inst, "test-sample", false).ok(),
+        || qrm_protocol::ports::ClientPorts::open(inst, "test-sample", false).ok(),
     );
     common::wait_for(what, START_LIMIT, || match ports.sensors.receive() {
         Ok(Some(s)) if ready(s.payload()) => Some(*s.payload()),

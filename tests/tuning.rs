@@ -10,8 +10,8 @@ use std::process::Command;
 use std::time::Duration;
 
 use common::{check, instance, qrm, scratch, signal, Proc, QRM, START_LIMIT};
-use qrm_bridge::params::{param_status, ParamRequest};
 use qrm_clients::Tuner;
+use qrm_protocol::params::{param_status, ParamRequest};
 
 const DEMO: &str = "config/scenarios/demo.toml";
 
@@ -242,7 +242,7 @@ fn a_tuner_turned_away_by_held_slots_is_told_who_holds_them() {
     let record = dir.join("run");
     let plant = realtime_plant(&inst, &record, &tuned_scenario(&dir, "long.toml", 60.0, ""));
     // Every client slot of `params` held, by this process.
-    let held: Vec<Tuner> = (0..qrm_bridge::ports::MAX_PARAM_CLIENTS)
+    let held: Vec<Tuner> = (0..qrm_protocol::ports::MAX_PARAM_CLIENTS)
         .map(|_| Tuner::connect(&inst, START_LIMIT).unwrap())
         .collect();
     let out = qrm(&["set", "--instance", &inst, "c_s=12000"]);

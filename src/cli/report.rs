@@ -9,7 +9,7 @@ use anyhow::{bail, Context, Result};
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
 use qrm_bridge::latency_study::{point_from_log, LatencyPoint, METRICS};
 use qrm_bridge::run_folder::{check_output, write_atomic, OutputKind};
-use qrm_view::table::table;
+use qrm_view::report::Measured;
 
 use super::args::ReportArgs;
 use super::lockstep_run::{law_cmd, recorded, resimulate, Recorded};
@@ -20,24 +20,6 @@ fn controller_cmd(a: &ReportArgs, r: &Recorded) -> Result<String> {
     match &a.controller_cmd {
         Some(c) => Ok(c.clone()),
         None => law_cmd(r),
-    }
-}
-
-/// The three runs, measured: the realtime run and its two resimulations.
-struct Measured {
-    realtime: LatencyPoint,
-    zero: LatencyPoint,
-    profile: LatencyPoint,
-    /// The delay-profile resimulation repeats the run bit for bit.
-    identical: bool,
-}
-
-impl Measured {
-    /// What the loop's latency cost metric `m` against zero delay \[%\].
-    fn cost(&self, m: &str) -> f64 {
-        let z = self.zero.metric(m).unwrap_or(f64::NAN);
-        let p = self.realtime.metric(m).unwrap_or(f64::NAN);
-        100.0 * (p - z) / z
     }
 }
 
@@ -78,7 +60,7 @@ pub fn run(a: &ReportArgs) -> Result<i32> {
     if a.json {
         println!("{}", serde_json::to_string_pretty(&json)?);
     } else {
-        print_report(&r, &cmd, &m, &out_dir);
+        print!("{}", m.text(&r.dir, r.steps, &cmd, &out_dir));
     }
     Ok(0)
 }
@@ -125,48 +107,4 @@ fn measure(
         identical,
     };
     Ok((m, zero))
-}
-
-fn print_report(r: &Recorded, cmd: &str, m: &Measured, out_dir: &Path) {
-    let mut rows = vec![vec![
-        "metric".to_string(),
-        "zero delay (lockstep)".into(),
-        "delay profile (lockstep)".into(),
-        "the realtime run".into(),
-        "latency cost".into(),
-    ]];
-    for x in METRICS {
-        rows.push(vec![
-            x.to_string(),
-            format!("{:.6}", m.zero.metric(x).unwrap_or(f64::NAN)),
-            format!("{:.6}", m.profile.metric(x).unwrap_or(f64::NAN)),
-            format!("{:.6}", m.realtime.metric(x).unwrap_or(f64::NAN)),
-            format!("{:+.2} %", m.cost(x)),
-        ]);
-    }
-    println!(
-        "{}: {} realtime steps; controller for the resimulations: {cmd}",
-        r.dir.display(),
-        r.steps
-    );
-    print!("{}", table(&rows));
-    println!(
-        "\nthis loop's latency cost {:+.2} % of W_k comfort ({:+.2} % dynamic tire load)",
-        m.cost("wk_rms_m_s2"),
-        m.cost("dynamic_tire_load")
-    );
-    println!(
-        "the delay-profile resimulation {} the realtime run{}",
-        if m.identical {
-            "repeats"
-        } else {
-            "differs from"
-        },
-        if m.identical {
-            " bit for bit"
-        } else {
-            " (a controller that is not deterministic, or not the run's)"
-        }
-    );
-    println!("wrote {}", out_dir.display());
 }

@@ -3,11 +3,10 @@
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::tuning::with_unit;
 use qrm_clients::Tuner;
 use qrm_plant::error::show_number;
-use qrm_protocol::params::{param_flags, param_status, ParamRequest, ParamResponse};
-use serde_json::json;
+use qrm_protocol::params::{param_flags, ParamRequest, ParamResponse};
+use qrm_view::params::{accepted, as_json, parameter_header, parameter_row};
 
 use super::args::{GetArgs, SetArgs};
 
@@ -52,36 +51,6 @@ fn parse_change(text: &str) -> Result<(&str, f64)> {
     Ok((name, v))
 }
 
-fn show(v: f64) -> String {
-    if v.is_nan() {
-        "-".into()
-    } else if v == f64::MIN_POSITIVE {
-        // The least of a value that must be above 0.
-        "> 0".into()
-    } else if v.is_infinite() {
-        "off".into()
-    } else {
-        show_number(v)
-    }
-}
-
-fn as_json(r: &ParamResponse) -> serde_json::Value {
-    let num = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
-    json!({
-        "name": r.name(),
-        "status": param_status::name(r.status),
-        "value": num(r.value),
-        "previous": num(r.previous),
-        "unit": r.unit(),
-        "min": num(r.min),
-        "max": num(r.max),
-        "step": r.step,
-        "tighter_only": r.tighter_only == 1,
-        "changes": r.changes,
-        "reason": r.reason(),
-    })
-}
-
 /// `qrm set`: exit 0 when every change was accepted, 1 when one was refused.
 pub fn set(a: &SetArgs) -> Result<i32> {
     let changes: Vec<(&str, f64)> = a
@@ -107,14 +76,7 @@ pub fn set(a: &SetArgs) -> Result<i32> {
         if a.json {
             println!("{}", as_json(&r));
         } else if r.ok() {
-            println!(
-                "{} = {}{} (was {}) from step {}",
-                r.name(),
-                show(r.value),
-                with_unit(r.unit()),
-                show(r.previous),
-                r.step
-            );
+            println!("{}", accepted(&r));
         } else {
             eprintln!("refused: {name}={}: {}", show_number(value), r.reason());
         }
@@ -144,10 +106,7 @@ pub fn get(a: &GetArgs) -> Result<i32> {
     };
     let mut refused = 0;
     if !a.json {
-        println!(
-            "{:<32} {:>14} {:<10} {:>12} {:>12}  note",
-            "name", "value", "unit", "min", "max"
-        );
+        println!("{}", parameter_header());
     }
     for (i, r) in answers.iter().enumerate() {
         if a.json {
@@ -159,25 +118,8 @@ pub fn get(a: &GetArgs) -> Result<i32> {
         } else {
             r.name()
         };
-        if r.ok() {
-            let note = if r.value.is_nan() {
-                r.reason()
-            } else if r.tighter_only == 1 {
-                "safety limit: tighter only (--allow-looser)"
-            } else {
-                ""
-            };
-            println!(
-                "{name:<32} {:>14} {:<10} {:>12} {:>12}  {note}",
-                show(r.value),
-                r.unit(),
-                show(r.min),
-                show(r.max)
-            );
-        } else {
-            refused += 1;
-            println!("{name:<32} {:>14}  {}", "-", r.reason());
-        }
+        refused += u32::from(!r.ok());
+        println!("{}", parameter_row(name, r));
     }
     Ok(i32::from(refused > 0 && !a.names.is_empty()))
 }

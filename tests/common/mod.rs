@@ -256,7 +256,7 @@ pub const START_LIMIT: Duration = Duration::from_secs(60);
 /// Stats come in the plant's slack, every 100 ms of wall time by default.
 pub fn wait_steps(inst: &str, step: u64) -> u64 {
     let port = wait_for(&format!("the plant's stats on {inst}"), START_LIMIT, || {
-        qrm_bridge::ports::StatsPort::open(inst, "test-readiness").ok()
+        qrm_protocol::ports::StatsPort::open(inst, "test-readiness").ok()
     });
     wait_for(
         &format!("a stats snapshot of {inst} at step {step} or later"),
@@ -281,7 +281,7 @@ pub fn wait_owner(inst: &str, source: Owned, pid: u32) {
     let ports = wait_for(
         &format!("the plant's samples on {inst}"),
         START_LIMIT,
-        || qrm_bridge::ports::ClientPorts::open(inst, "test-owner", false).ok(),
+        || qrm_protocol::ports::ClientPorts::open(inst, "test-owner", false).ok(),
     );
     wait_for(
         &format!("a sample of {inst} naming process {pid} as the {source:?} owner"),
