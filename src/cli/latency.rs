@@ -1,11 +1,9 @@
 //! `qrm study latency`: what each step of delay costs the rig.
 
-use std::io::IsTerminal;
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{bail, Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::flight_log::{FlightLogReader, FILE_NAME};
 use qrm_bridge::latency_study::{
     finish, linear_margin, point_from_log, run_latency_study, LatencyPoint, LatencyStudy,
@@ -13,12 +11,12 @@ use qrm_bridge::latency_study::{
 };
 use qrm_bridge::run_folder::{check_output, write_atomic, OutputKind};
 use qrm_plant::{Params, Scenario, MAX_DELAY_STEPS};
-use qrm_view::studies::{latency_csv, latency_text};
+use qrm_view::studies::{latency_csv, latency_text, profile_text};
 use serde_json::Value;
 
 use super::args::LatencyStudyArgs;
 use super::lockstep_run::{law_cmd, lockstep_run, recorded, resimulate, Answerers};
-use super::shared::load_rover;
+use super::shared::{load_rover, progress_bar};
 
 /// `A..B` (every `step`, both ends) or `a,b,c`.
 fn parse_delays(text: &str, step: u32) -> Result<Vec<u32>> {
@@ -48,18 +46,6 @@ fn parse_delays(text: &str, step: u32) -> Result<Vec<u32>> {
         return Ok(v);
     }
     text.split(',').map(num).collect()
-}
-
-fn bar(total: u64) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let b = ProgressBar::new(total);
-    b.set_style(
-        ProgressStyle::with_template("study latency {bar:40} {pos}/{len} delays, {eta} left")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    b
 }
 
 pub fn run(a: &LatencyStudyArgs) -> Result<()> {
@@ -105,7 +91,7 @@ pub fn run(a: &LatencyStudyArgs) -> Result<()> {
     } else {
         print!("{}", latency_text(&study, wall_s));
         if let Some(p) = &profile {
-            print_profile(p);
+            println!("{}", profile_text(p));
         }
         println!("\nwrote {files}");
     }
@@ -122,7 +108,8 @@ fn sweep(
     delays: &[u32],
 ) -> Result<LatencyStudy> {
     let stop = qrm_bridge::signals::install();
-    let progress = bar(delays.len() as u64);
+    let template = "study latency {bar:40} {pos}/{len} delays, {eta} left";
+    let progress = progress_bar(delays.len() as u64, template);
     let study = match &a.controller_cmd {
         None => run_latency_study(p, scenario, opts, stop, &|done, _| {
             progress.set_position(done as u64)
@@ -170,21 +157,6 @@ fn write_files(
         json_path.display(),
         png_path.display()
     ))
-}
-
-fn print_profile(p: &Value) {
-    println!(
-        "\nThe delay profile of {}: W_k RMS {:.5} m/s^2 (the run itself: {:.5}); {}",
-        p["run"].as_str().unwrap_or("?"),
-        p["point"]["wk_rms_m_s2"].as_f64().unwrap_or(f64::NAN),
-        p["realtime_run"]["wk_rms_m_s2"]
-            .as_f64()
-            .unwrap_or(f64::NAN),
-        match p["equivalent_delay_steps"].as_u64() {
-            Some(n) => format!("as a fixed delay, about {n} steps"),
-            None => "the run is not as long as the study's runs: no fixed delay to compare".into(),
-        }
-    );
 }
 
 /// A recorded realtime run's delay profile replayed in lockstep, measured,

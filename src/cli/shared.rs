@@ -1,8 +1,11 @@
-//! What the commands share: the checks of a wait given by a flag, and the
-//! rover. A leaf: it uses no command. (The tables they print are crate
+//! What the commands share: the checks of a wait given by a flag, the
+//! rover, the progress bar. A leaf: it uses no command. (The tables they print are crate
 //! qrm-view's.)
 
+use std::io::IsTerminal;
+
 use anyhow::{Context, Result};
+use indicatif::{ProgressBar, ProgressStyle};
 use qrm_plant::Params;
 
 use super::args::RoverArg;
@@ -34,4 +37,17 @@ pub fn load_rover(arg: &RoverArg) -> Result<(Params, String)> {
         )),
         None => Ok((Params::TABLE1, "Table 1 (built in)".to_string())),
     }
+}
+
+/// A progress bar of `len` on standard error in indicatif's `template`;
+/// hidden when standard error is no terminal.
+pub fn progress_bar(len: u64, template: &str) -> ProgressBar {
+    if !std::io::stderr().is_terminal() {
+        return ProgressBar::hidden();
+    }
+    let bar = ProgressBar::new(len);
+    bar.set_style(
+        ProgressStyle::with_template(template).unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar
 }

@@ -1,10 +1,10 @@
 //! `qrm simulate`: an offline run of a scenario.
 
-use std::io::{IsTerminal, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
+use indicatif::ProgressBar;
 use qrm_bridge::export::{trajectory_to, write_trajectory};
 use qrm_bridge::flight_log::{
     ChangeRecord, FlightLog, FlightLogReader, LogHeader, LogRecord, RunIdentity, StepSink,
@@ -22,7 +22,7 @@ use qrm_view::table::ride_table;
 use serde_json::json;
 
 use super::args::SimulateArgs;
-use super::shared::load_rover;
+use super::shared::{load_rover, progress_bar};
 
 /// The run as planned from the flags.
 struct Planned {
@@ -221,7 +221,11 @@ fn step_loop(
         Schedule::for_scenario(&s.tune, &start, &setup.plant).context("the scenario's [[tune]]")?;
     let sink = Progress {
         log,
-        bar: progress(steps),
+        // A short run ends before a bar could say anything.
+        bar: match steps {
+            0..500_000 => ProgressBar::hidden(),
+            _ => progress_bar(steps, "{bar:40} {pos}/{len} steps, {eta} left"),
+        },
     };
     let (outcome, Progress { log, bar }) = StepLoop::offline(setup, &cfg, sink)
         .with_schedule(schedule)
@@ -329,16 +333,4 @@ impl StepSink for Progress {
     fn note_change(&mut self, change: &ChangeRecord) {
         self.log.note_change(change);
     }
-}
-
-fn progress(steps: u64) -> ProgressBar {
-    if steps < 500_000 || !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let bar = ProgressBar::new(steps);
-    bar.set_style(
-        ProgressStyle::with_template("{bar:40} {pos}/{len} steps, {eta} left")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    bar
 }

@@ -1,16 +1,14 @@
 //! `qrm study`: the paper's parametric studies.
 
 use std::fmt::Write as _;
-use std::io::IsTerminal;
 
 use anyhow::{Context, Result};
-use indicatif::{ProgressBar, ProgressStyle};
 use qrm_bridge::run_folder::{check_output, write_atomic, OutputKind};
 use qrm_plant::study::{run_study, StudyKind, StudyOptions};
 use qrm_view::studies::{study_csv, study_text};
 
 use super::args::StudyArgs;
-use super::shared::load_rover;
+use super::shared::{load_rover, progress_bar};
 
 pub fn run(kind: StudyKind, a: &StudyArgs) -> Result<()> {
     check_output(&a.out, OutputKind::Folder).context("--out")?;
@@ -18,7 +16,8 @@ pub fn run(kind: StudyKind, a: &StudyArgs) -> Result<()> {
     let opts = options(kind, a);
     std::fs::create_dir_all(&a.out)
         .with_context(|| format!("cannot create {}", a.out.display()))?;
-    let bar = bar(kind);
+    let bar = progress_bar(0, "{msg} {bar:40} {pos}/{len} runs, {eta} left");
+    bar.set_message(format!("study {}", kind));
     let table = run_study(kind, &opts, &p, &mut |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
@@ -87,17 +86,4 @@ fn options(kind: StudyKind, a: &StudyArgs) -> StudyOptions {
     opts.phi0 = a.phi0;
     opts.waviness = a.waviness;
     opts
-}
-
-fn bar(kind: StudyKind) -> ProgressBar {
-    if !std::io::stderr().is_terminal() {
-        return ProgressBar::hidden();
-    }
-    let b = ProgressBar::new(0);
-    b.set_style(
-        ProgressStyle::with_template("{msg} {bar:40} {pos}/{len} runs, {eta} left")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
-    b.set_message(format!("study {}", kind));
-    b
 }

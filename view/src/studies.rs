@@ -138,3 +138,20 @@ pub fn latency_text(s: &LatencyStudy, wall_s: f64) -> String {
     );
     out
 }
+
+/// A recorded run's delay profile placed among the latency study's fixed
+/// delays (the `profile` of latency.json), as a paragraph.
+pub fn profile_text(p: &serde_json::Value) -> String {
+    format!(
+        "\nThe delay profile of {}: W_k RMS {:.5} m/s^2 (the run itself: {:.5}); {}",
+        p["run"].as_str().unwrap_or("?"),
+        p["point"]["wk_rms_m_s2"].as_f64().unwrap_or(f64::NAN),
+        p["realtime_run"]["wk_rms_m_s2"]
+            .as_f64()
+            .unwrap_or(f64::NAN),
+        match p["equivalent_delay_steps"].as_u64() {
+            Some(n) => format!("as a fixed delay, about {n} steps"),
+            None => "the run is not as long as the study's runs: no fixed delay to compare".into(),
+        }
+    )
+}
