@@ -1,7 +1,6 @@
-//! qrm-bridge: the hard-rate plant service. Wire types, iceoryx2 ports, the
-//! step loop with its pacing, the flight log and the run folder made from it.
-
-pub use qrm_protocol::{clock, params, ports, wire};
+//! qrm-bridge: the hard-rate plant service. The run plan, the step loop with
+//! its pacing, the flight log and the run folder made from it, over the wire
+//! types and iceoryx2 ports of `qrm-protocol` (imported by its own name).
 
 pub mod config;
 pub mod export;

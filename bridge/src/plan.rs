@@ -3,7 +3,7 @@
 //! typed plan before anything is opened: the loop's [`RunConfig`] (its
 //! [`WaitStrategy`](crate::pacing::WaitStrategy) typed), the steps, the
 //! schedule of changes, the delay profile, the flight log's identity. The
-//! run is then one straight line ([`crate::plant_service::run_plant`]): open
+//! run is then one straight line (`plant_service::run_plant`): open
 //! the run folder, run the loop, finish the folder, report.
 
 use std::path::{Path, PathBuf};

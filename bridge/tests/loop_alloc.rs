@@ -15,16 +15,16 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::Arc;
 
-use qrm_bridge::clock::MonotonicClock;
 use qrm_bridge::flight_log::{FlightLog, FlightLogReader, LogHeader, RunIdentity};
 use qrm_bridge::pacing::{OverrunPolicy, PacerConfig, WaitStrategy};
-use qrm_bridge::ports::{ClientPorts, PlantPorts};
 use qrm_bridge::records::Hist;
 use qrm_bridge::step_loop::{
     wait_for_sources, EndReason, Mode, Offline, RunConfig, RunOutcome, Source, StepLoop, Transport,
 };
-use qrm_bridge::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
 use qrm_plant::{Params, Scenario, Setup};
+use qrm_protocol::clock::MonotonicClock;
+use qrm_protocol::ports::{ClientPorts, PlantPorts};
+use qrm_protocol::wire::{DamperCommand, SensorSample, PROTOCOL_VERSION};
 
 struct Counting;
 
@@ -67,13 +67,13 @@ impl Transport for Attributed<'_> {
     fn prepare_next_sample(&self) {
         inside(|| self.0.prepare_next_sample())
     }
-    fn take_road(&self) -> Option<(qrm_bridge::wire::RoadCommand, u128)> {
+    fn take_road(&self) -> Option<(qrm_protocol::wire::RoadCommand, u128)> {
         inside(|| self.0.take_road())
     }
     fn take_damper(&self) -> Option<(DamperCommand, u128)> {
         inside(|| self.0.take_damper())
     }
-    fn publish_stats(&self, s: &qrm_bridge::wire::LatencySnapshot) {
+    fn publish_stats(&self, s: &qrm_protocol::wire::LatencySnapshot) {
         inside(|| self.0.publish_stats(s))
     }
     fn road_publishers(&self) -> usize {
@@ -219,10 +219,10 @@ fn controller(instance: String, stop: Arc<AtomicBool>) -> std::thread::JoinHandl
                 flags: 0,
                 seq,
                 answers_step: s.step,
-                sent_time_ns: qrm_bridge::clock::monotonic_ns(),
+                sent_time_ns: qrm_protocol::clock::monotonic_ns(),
                 t_a_nm: -(s.beta_dot_rad_s * 10.0),
             });
-            if s.flags & qrm_bridge::wire::sensor_flags::FINAL != 0 {
+            if s.flags & qrm_protocol::wire::sensor_flags::FINAL != 0 {
                 break;
             }
         }

@@ -489,7 +489,7 @@ pub struct PlantArgs {
     /// controllers this resimulates the realtime run bit for bit. The run is as long as that one.
     #[arg(long, value_name = "RUN_DIR", conflicts_with = "delay_steps")]
     pub delay_profile: Option<PathBuf>,
-    /// Run folder (default runs/<instance>-<unix ms>). A folder that holds
+    /// Run folder (default runs/<instance>-<UTC time>, e.g. runs/default-20261221T141305Z). A folder that holds
     /// another run is refused unless --overwrite; it is locked for the run.
     #[arg(long, value_name = "DIR")]
     pub record: Option<PathBuf>,
@@ -624,7 +624,7 @@ pub struct DemoArgs {
     /// How the rig and the controller wait for samples.
     #[arg(long, default_value = "hybrid", value_parser = ["poll", "event", "hybrid"])]
     pub client_wait: String,
-    /// Run folder (default runs/demo-<unix ms>).
+    /// Run folder (default runs/demo-<UTC time>, e.g. runs/demo-20261221T141305Z).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }

@@ -18,7 +18,7 @@ use super::args::{
     BenchFloodArgs, BenchJitterArgs, BenchLoopArgs, BenchServeArgs, BenchThroughputArgs, WaitArg,
 };
 // The one place bench code uses the commands' shared printing helpers.
-use super::output::{percentile_header, table};
+use qrm_view::table::{percentile_header, table};
 
 /// The `qrm` the benches start: this one.
 fn qrm_exe() -> Result<PathBuf> {

@@ -20,11 +20,11 @@ const LINK_ZENOH: ZenohSetup = ZenohSetup {
 };
 
 fn link_config(connect: &[String], listen: &[String]) -> Result<zenoh::Config, String> {
-    super::link::zenoh_config(None, connect, listen).map_err(|e| format!("{e:#}"))
+    qrm_link::zenoh_config(None, connect, listen).map_err(|e| format!("{e:#}"))
 }
 
 fn link_reason(e: &dyn std::fmt::Display) -> String {
-    super::link::zenoh_reason(e)
+    qrm_link::zenoh_reason(e)
 }
 
 /// `qrm bench serve zenoh`: the echo side, connecting to `--endpoint`.

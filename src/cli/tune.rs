@@ -3,11 +3,12 @@
 use std::time::Duration;
 
 use anyhow::{bail, Context, Result};
-use qrm_bridge::params::{param_flags, param_status, ParamRequest, ParamResponse};
-use qrm_bridge::tuning::with_unit;
 use qrm_clients::Tuner;
 use qrm_plant::error::show_number;
-use serde_json::json;
+use qrm_protocol::params::{param_flags, ParamRequest, ParamResponse};
+use qrm_view::params::{accepted, as_json, parameter_header, parameter_row};
+
+use super::args::{GetArgs, SetArgs};
 
 fn timeout(s: f64) -> Result<Duration> {
     if !(s.is_finite() && s > 0.0 && s <= 3600.0) {
@@ -26,11 +27,11 @@ fn check_name<'a>(text: &str, name: &'a str) -> Result<&'a str> {
     if name.is_empty() {
         bail!("`{text}`: no parameter name (`qrm get` lists them)");
     }
-    if name.len() > qrm_bridge::params::NAME_BYTES {
+    if name.len() > qrm_protocol::params::NAME_BYTES {
         bail!(
             "`{name}` is {} bytes: a parameter name has at most {} (`qrm get` lists them)",
             name.len(),
-            qrm_bridge::params::NAME_BYTES
+            qrm_protocol::params::NAME_BYTES
         );
     }
     Ok(name)
@@ -50,38 +51,8 @@ fn parse_change(text: &str) -> Result<(&str, f64)> {
     Ok((name, v))
 }
 
-fn show(v: f64) -> String {
-    if v.is_nan() {
-        "-".into()
-    } else if v == f64::MIN_POSITIVE {
-        // The least of a value that must be above 0.
-        "> 0".into()
-    } else if v.is_infinite() {
-        "off".into()
-    } else {
-        show_number(v)
-    }
-}
-
-fn as_json(r: &ParamResponse) -> serde_json::Value {
-    let num = |v: f64| if v.is_finite() { json!(v) } else { json!(null) };
-    json!({
-        "name": r.name(),
-        "status": param_status::name(r.status),
-        "value": num(r.value),
-        "previous": num(r.previous),
-        "unit": r.unit(),
-        "min": num(r.min),
-        "max": num(r.max),
-        "step": r.step,
-        "tighter_only": r.tighter_only == 1,
-        "changes": r.changes,
-        "reason": r.reason(),
-    })
-}
-
 /// `qrm set`: exit 0 when every change was accepted, 1 when one was refused.
-pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
+pub fn set(a: &SetArgs) -> Result<i32> {
     let changes: Vec<(&str, f64)> = a
         .changes
         .iter()
@@ -105,14 +76,7 @@ pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
         if a.json {
             println!("{}", as_json(&r));
         } else if r.ok() {
-            println!(
-                "{} = {}{} (was {}) from step {}",
-                r.name(),
-                show(r.value),
-                with_unit(r.unit()),
-                show(r.previous),
-                r.step
-            );
+            println!("{}", accepted(&r));
         } else {
             eprintln!("refused: {name}={}: {}", show_number(value), r.reason());
         }
@@ -121,7 +85,7 @@ pub fn set(a: &crate::cli::args::SetArgs) -> Result<i32> {
 }
 
 /// `qrm get`.
-pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
+pub fn get(a: &GetArgs) -> Result<i32> {
     let mut tuner = Tuner::connect(&a.instance, timeout(a.timeout_s)?)
         .with_context(|| format!("cannot reach instance `{}`", a.instance))?;
     let answers: Vec<ParamResponse> = if a.names.is_empty() {
@@ -142,10 +106,7 @@ pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
     };
     let mut refused = 0;
     if !a.json {
-        println!(
-            "{:<32} {:>14} {:<10} {:>12} {:>12}  note",
-            "name", "value", "unit", "min", "max"
-        );
+        println!("{}", parameter_header());
     }
     for (i, r) in answers.iter().enumerate() {
         if a.json {
@@ -157,25 +118,8 @@ pub fn get(a: &crate::cli::args::GetArgs) -> Result<i32> {
         } else {
             r.name()
         };
-        if r.ok() {
-            let note = if r.value.is_nan() {
-                r.reason()
-            } else if r.tighter_only == 1 {
-                "safety limit: tighter only (--allow-looser)"
-            } else {
-                ""
-            };
-            println!(
-                "{name:<32} {:>14} {:<10} {:>12} {:>12}  {note}",
-                show(r.value),
-                r.unit(),
-                show(r.min),
-                show(r.max)
-            );
-        } else {
-            refused += 1;
-            println!("{name:<32} {:>14}  {}", "-", r.reason());
-        }
+        refused += u32::from(!r.ok());
+        println!("{}", parameter_row(name, r));
     }
     Ok(i32::from(refused > 0 && !a.names.is_empty()))
 }
