@@ -7,6 +7,7 @@
 //! the run folder, run the loop, finish the folder, report.
 
 use std::path::{Path, PathBuf};
+use std::time::Instant;
 
 use qrm_plant::scenario::steps_in;
 use qrm_plant::{DelaySteps, FieldError, Params, Scenario, Setup};
@@ -83,11 +84,15 @@ pub struct RunPlan {
     pub delay_steps: DelaySteps,
     /// The run's identity, as the flight log's header records it.
     pub identity: RunIdentity,
+    /// When the plan began to be resolved: the service's start, for
+    /// `summary.json` `startup.setup_s`.
+    pub begun: Instant,
 }
 
 impl RunPlan {
     /// Resolves `options` into a plan, or says what is wrong.
     pub fn resolve(options: PlantOptions) -> Result<RunPlan, PlanError> {
+        let begun = Instant::now();
         let cfg = &options.config;
         cfg.validate()?;
         let (scenario, mut steps) = planned(cfg, &options.scenario)?;
@@ -115,6 +120,7 @@ impl RunPlan {
             profile,
             delay_steps,
             identity,
+            begun,
         })
     }
 

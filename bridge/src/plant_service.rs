@@ -60,7 +60,6 @@ pub enum PlantError {
 
 /// Runs the plant service once, as `plan` says.
 pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantError> {
-    let begun = Instant::now();
     let cfg = plan.config();
     let ports = PlantPorts::create(&cfg.instance)?;
     let (record, log) = RunRecord::open(&plan)?;
@@ -87,7 +86,11 @@ pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantErr
         lp = lp.with_delay_profile(p);
     }
     let startup = Startup {
-        setup_s: begun.elapsed().saturating_sub(sources_wait).as_secs_f64(),
+        setup_s: plan
+            .begun
+            .elapsed()
+            .saturating_sub(sources_wait)
+            .as_secs_f64(),
         sources_wait_s: sources_wait.as_secs_f64(),
     };
     let (outcome, log) = lp.run(stop);

@@ -120,6 +120,12 @@ impl Gate {
         matches!(self, Gate::Realtime(_))
     }
 
+    /// A step waits for every external source's answer to its sample.
+    #[inline]
+    pub fn awaits_answers(&self) -> bool {
+        matches!(self, Gate::Lockstep { .. })
+    }
+
     /// A step's time starts when its sample goes out (not at a deadline).
     #[inline]
     pub fn starts_at_publish(&self) -> bool {

@@ -255,6 +255,9 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// sources meanwhile).
     #[inline]
     fn wait_for_deadline(&mut self, k: u64, st: &mut StepState) -> Result<(), EndReason> {
+        if !self.gate.has_deadlines() {
+            return Ok(());
+        }
         let woke = self.gate.wait_for_deadline(
             k,
             self.clock,
@@ -265,6 +268,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         )?;
         if let Some(w) = woke {
             st.woke_ns = w.woke_ns;
+            st.computing_from_ns = w.woke_ns;
             st.wakeup_latency_ns = w.latency_ns;
         }
         Ok(())
@@ -338,6 +342,9 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
         st: &mut StepState,
         stop: &AtomicBool,
     ) -> Result<(), EndReason> {
+        if !self.gate.awaits_answers() {
+            return Ok(());
+        }
         let mut republish_at = st.woke_ns + gate::LOCKSTEP_REPUBLISH_NS;
         loop {
             let awaited = self.gate.await_answers(
