@@ -152,14 +152,17 @@ impl Proc {
         }
     }
 
-    /// Waits until the child's standard error contains `needle` (a hang
-    /// guard of `limit`); returns what it wrote so far. Panics, with that
-    /// text, if the child ends first.
+    /// Waits until the child's standard error holds the whole line with
+    /// `needle` (a hang guard of `limit`): what follows the needle on its
+    /// line, a step number say, may arrive in a later read of the pipe.
+    /// Returns what it wrote so far. Panics, with that text, if the child
+    /// ends first.
     pub fn wait_stderr(&mut self, needle: &str, limit: Duration) -> String {
         let t0 = Instant::now();
+        let whole_line = |t: &str| t.find(needle).is_some_and(|i| t[i..].contains('\n'));
         loop {
             let text = self.2.now();
-            if text.contains(needle) {
+            if whole_line(&text) {
                 return text;
             }
             let ended = self
