@@ -84,6 +84,64 @@ fn the_flight_log_is_never_written_through_a_planted_link() {
     assert_eq!(std::fs::read(&victim).unwrap(), b"precious");
 }
 
+/// Every file of a run folder, name to bytes (the lock aside).
+fn folder_bytes(dir: &Path) -> std::collections::BTreeMap<String, Vec<u8>> {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_type().is_ok_and(|t| t.is_file()))
+        .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
+        .filter(|(n, _)| n != ".qrm-run.lock")
+        .map(|(n, p)| (n, std::fs::read(p).unwrap()))
+        .collect()
+}
+
+#[test]
+fn an_overwrite_refused_at_its_start_puts_the_old_run_back_whole() {
+    let dir = scratch("overwrite-refused");
+    let rec = recorded_run("overwrite-refused", &dir, "run", "0.2");
+    std::fs::write(rec.join("notes.txt"), b"the operator's own").unwrap();
+    let before = folder_bytes(&rec);
+    assert!(before.contains_key("steps.qlog") && before.contains_key("summary.json"));
+    // A lockstep start whose controller never comes: refused after the
+    // folder was opened and the new log made.
+    let out = plant_into(
+        "overwrite-refused",
+        &rec,
+        &[
+            "--damper",
+            "external",
+            "--connect-timeout-s",
+            "0.2",
+            "--overwrite",
+        ],
+    );
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("SourcesMissing"), "{}", text(&out));
+    assert_eq!(folder_bytes(&rec), before, "the old run, byte for byte");
+    let left: Vec<String> = std::fs::read_dir(&rec)
+        .unwrap()
+        .flatten()
+        .map(|e| e.file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with(".qrm"))
+        .collect();
+    assert!(
+        left.is_empty(),
+        "nothing of the refused start left: {left:?}"
+    );
+    // The old run is still one: it replays.
+    check(&qrm(&["replay", rec.to_str().unwrap()]), "replay");
+    // An overwrite that starts replaces it, the operator's file kept.
+    let out = plant_into("overwrite-done", &rec, &["--overwrite"]);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+    let after = folder_bytes(&rec);
+    assert_eq!(
+        after.get("notes.txt").map(Vec::as_slice),
+        Some(&b"the operator's own"[..])
+    );
+    assert_ne!(after.get("summary.json"), before.get("summary.json"));
+}
+
 #[test]
 fn an_export_never_overwrites_the_runs_own_files_nor_loses_rows() {
     let dir = scratch("export-own");

@@ -62,7 +62,7 @@ pub enum PlantError {
 pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let cfg = plan.config();
     let ports = PlantPorts::create(&cfg.instance)?;
-    let (record, log) = RunRecord::open(&plan)?;
+    let (mut record, log) = RunRecord::open(&plan)?;
     let clock = MonotonicClock;
     let waiting = Instant::now();
     let connect_ns = (cfg.connect_timeout_s * 1e9) as u64;
@@ -74,6 +74,7 @@ pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantErr
         let names: Vec<&str> = missing.iter().map(|s| s.name()).collect();
         return Err(PlantError::SourcesMissing(names.join(" and ")));
     }
+    record.started();
     let realtime_setup = match cfg.mode {
         Mode::Realtime => realtime_setup(cfg, &log),
         _ => Vec::new(),

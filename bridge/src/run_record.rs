@@ -129,8 +129,28 @@ fn export_bytes(steps: u64) -> u64 {
 pub struct RunRecord {
     dir: PathBuf,
     created: bool,
+    /// The run the folder held, set aside (an overwrite) until this one
+    /// starts: a start refused puts it back whole.
+    replaced: Option<PathBuf>,
     /// Held for the run: a second plant cannot write here meanwhile.
     _lock: std::fs::File,
+}
+
+/// A file a run writes into its folder (what an overwrite sets aside).
+fn is_run_file(name: &str) -> bool {
+    const NAMES: [&str; 10] = [
+        flight_log::FILE_NAME,
+        "summary.json",
+        "trajectory.csv",
+        "commands.csv",
+        "tuning.csv",
+        "scenario.toml",
+        "rover.toml",
+        "latency.hlog",
+        "trajectory.png",
+        "latency.png",
+    ];
+    NAMES.contains(&name) || name.ends_with(".hgrm")
 }
 
 /// The lock file goes with the writer, however the run ends.
@@ -141,37 +161,98 @@ impl Drop for RunRecord {
 }
 
 impl RunRecord {
-    /// Creates the folder of `plan`, checks its room, writes the copies and
-    /// the flight log.
+    /// Creates the folder of `plan` (or takes the one there, locked against
+    /// a second plant first), checks its room, writes the copies and the
+    /// flight log. A run already there is refused, or with `overwrite` set
+    /// aside until [`Self::started`].
     pub fn open(plan: &RunPlan) -> Result<(RunRecord, FlightLog), FolderError> {
         let dir = plan.options.record_dir.clone();
         let created = !dir.exists();
-        if !created && !plan.options.overwrite {
-            // A dangling link counts: it is something the run would replace.
-            if let Some(f) = RUN_FILES
-                .iter()
-                .find(|f| std::fs::symlink_metadata(dir.join(f)).is_ok())
-            {
-                let file = f.to_string();
-                return Err(FolderError::RunExists { dir, file });
-            }
-        }
         std::fs::create_dir_all(&dir).map_err(|source| FolderError::Io {
             dir: dir.clone(),
             source,
         })?;
         let lock = lock_folder(&dir)?;
-        let record = RunRecord {
+        let mut record = RunRecord {
             dir,
             created,
+            replaced: None,
             _lock: lock,
         };
+        if !created {
+            // A dangling link counts: it is something the run would replace.
+            let held = RUN_FILES
+                .iter()
+                .find(|f| std::fs::symlink_metadata(record.dir.join(f)).is_ok());
+            match held {
+                Some(f) if !plan.options.overwrite => {
+                    let file = f.to_string();
+                    let dir = record.dir.clone();
+                    return Err(FolderError::RunExists { dir, file });
+                }
+                Some(_) => record.set_aside()?,
+                None => {}
+            }
+        }
         match record.make_log(plan) {
             Ok(log) => Ok((record, log)),
             Err(e) => {
                 record.undo();
                 Err(e)
             }
+        }
+    }
+
+    /// Moves the run the folder holds into `.qrm-replaced-<pid>/`, never
+    /// through a link planted among its files.
+    fn set_aside(&mut self) -> Result<(), FolderError> {
+        let aside = self
+            .dir
+            .join(format!(".qrm-replaced-{}", std::process::id()));
+        std::fs::create_dir(&aside).map_err(|e| self.io(e))?;
+        self.replaced = Some(aside.clone());
+        let entries = std::fs::read_dir(&self.dir).map_err(|e| self.io(e))?;
+        for entry in entries {
+            let entry = entry.map_err(|e| self.io(e))?;
+            let name = entry.file_name().to_string_lossy().into_owned();
+            if !is_run_file(&name) {
+                continue;
+            }
+            let from = entry.path();
+            let linked = std::fs::symlink_metadata(&from).is_ok_and(|m| m.file_type().is_symlink());
+            let moved = if linked {
+                Err(std::io::Error::other(format!(
+                    "{} is a symbolic link: refused, nothing is written through it (remove the link)",
+                    from.display()
+                )))
+            } else {
+                std::fs::rename(&from, aside.join(&name))
+            };
+            if let Err(e) = moved {
+                self.put_back();
+                return Err(self.io(e));
+            }
+        }
+        Ok(())
+    }
+
+    /// The run set aside goes back into the folder.
+    fn put_back(&mut self) {
+        let Some(aside) = self.replaced.take() else {
+            return;
+        };
+        if let Ok(entries) = std::fs::read_dir(&aside) {
+            for entry in entries.flatten() {
+                let _ = std::fs::rename(entry.path(), self.dir.join(entry.file_name()));
+            }
+        }
+        let _ = std::fs::remove_dir(&aside);
+    }
+
+    /// The run has started: the run it replaces is gone for good.
+    pub fn started(&mut self) {
+        if let Some(aside) = self.replaced.take() {
+            let _ = std::fs::remove_dir_all(aside);
         }
     }
 
@@ -203,14 +284,16 @@ impl RunRecord {
         Ok(FlightLog::create(&path, &header, steps)?)
     }
 
-    /// A run refused at start leaves nothing behind.
-    pub fn undo(&self) {
+    /// A run refused at start leaves nothing behind, and a run it was to
+    /// replace as it was.
+    pub fn undo(&mut self) {
         if self.created {
             let _ = std::fs::remove_dir_all(&self.dir);
         } else {
             for f in ["scenario.toml", "rover.toml", flight_log::FILE_NAME] {
                 let _ = std::fs::remove_file(self.dir.join(f));
             }
+            self.put_back();
         }
     }
 
