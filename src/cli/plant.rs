@@ -27,10 +27,6 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
         .unwrap_or_else(|| default_record_dir(&config.instance));
     qrm_bridge::run_folder::check_output(&record_dir, qrm_bridge::run_folder::OutputKind::Folder)
         .context("--record")?;
-    // From here on the run finishes whoever reads (or stops reading) its output.
-    qrm_bridge::signals::ignore_sigpipe();
-    announce_interlocks(&config, a.no_limits);
-    let stop = qrm_bridge::signals::install();
     let opts = PlantOptions {
         no_limits: a.no_limits,
         overwrite: a.overwrite,
@@ -44,10 +40,15 @@ pub fn run(a: &PlantArgs) -> Result<i32> {
     };
     let plan = RunPlan::resolve(opts)
         .map_err(|e| {
-            let hint = plan_hint(&e);
+            let hint = plan_hint(&e, a.delay_steps.is_some());
             with_flag_hint(anyhow::Error::new(e), hint)
         })
         .context("the plant could not run")?;
+    // Every setting is good: from here on the run finishes whoever reads
+    // (or stops reading) its output.
+    qrm_bridge::signals::ignore_sigpipe();
+    announce_interlocks(plan.config(), a.no_limits);
+    let stop = qrm_bridge::signals::install();
     let report = run_plant(plan, stop)
         .map_err(|e| {
             let hint = run_hint(&e);
@@ -103,15 +104,23 @@ fn run_hint(e: &PlantError) -> Option<&'static str> {
     }
 }
 
-fn plan_hint(e: &PlanError) -> Option<&'static str> {
-    match e {
-        PlanError::Invalid(f) if f.field == "delay_profile" => Some(
+fn plan_hint(e: &PlanError, delay_flag: bool) -> Option<&'static str> {
+    let PlanError::Invalid(f) = e else {
+        return None;
+    };
+    match f.field.as_str() {
+        "delay_profile" if f.allowed.starts_with("a run with the same step") => {
+            Some("--rate-hz (or the scenario's dt_s) must give the recorded run's step")
+        }
+        "delay_profile" => Some(
             "--delay-profile replays a realtime run folder with --mode lockstep, an external \
              --road or --damper, and no --delay-steps",
         ),
-        PlanError::Invalid(f) if f.field == "delay_steps" => {
-            Some("--delay-steps needs --mode lockstep")
-        }
+        "delay_steps" if delay_flag => Some("--delay-steps needs --mode lockstep"),
+        "delay_steps" => Some(
+            "the scenario's delay_steps act in lockstep only: run it with --mode lockstep, or \
+             without them with --delay-steps 0",
+        ),
         _ => None,
     }
 }
