@@ -14,7 +14,6 @@ use qrm_protocol::clock::MonotonicClock;
 use qrm_protocol::ports::{PlantPorts, ServiceError};
 
 pub use crate::plan::{note_tune_beyond_the_end, PlanError, PlantOptions, RunPlan};
-pub use crate::run_folder::LOCK_FILE;
 pub use crate::run_record::{default_record_dir, window_within, FinishError, FolderError};
 pub use crate::summary::{AppliedChange, IoxConfigUsed, RunReport, RunSummary, Startup};
 
@@ -59,7 +58,7 @@ pub enum PlantError {
 }
 
 /// Runs the plant service once, as `plan` says.
-pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantError> {
+pub fn run_plant(mut plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantError> {
     let cfg = plan.config();
     let ports = PlantPorts::create(&cfg.instance)?;
     let (mut record, log) = RunRecord::open(&plan)?;
@@ -82,7 +81,7 @@ pub fn run_plant(plan: RunPlan, stop: &AtomicBool) -> Result<RunReport, PlantErr
     let started = SystemTime::now();
     let setup = plan.setup.clone();
     let mut lp = StepLoop::new(setup.plant, setup.inputs, &plan.run, &ports, &clock, log)
-        .with_schedule(plan.schedule.clone());
+        .with_schedule(std::mem::take(&mut plan.schedule));
     if let Some(p) = &plan.profile {
         lp = lp.with_delay_profile(p);
     }

@@ -13,7 +13,9 @@ use crate::export::{export_csvs, ExportError};
 use crate::files::{open_no_follow, write_atomic};
 use crate::flight_log::{self, FlightLog, FlightLogError, FlightLogReader, LogHeader};
 use crate::plan::RunPlan;
-use crate::run_folder::{digests, write_histograms, write_interval_log, write_summary, LOCK_FILE};
+use crate::run_folder::{
+    digests, write_histograms, write_interval_log, write_summary, DIGESTED, LOCK_FILE,
+};
 use crate::step_loop::RunOutcome;
 use crate::summary::{summarize, AppliedChange, FinishedRun, RunReport, Startup};
 
@@ -136,21 +138,12 @@ pub struct RunRecord {
     _lock: std::fs::File,
 }
 
-/// A file a run writes into its folder (what an overwrite sets aside).
+/// A file a run writes into its folder (what an overwrite sets aside): the
+/// digested files, the summary, the plots and the histograms.
 fn is_run_file(name: &str) -> bool {
-    const NAMES: [&str; 10] = [
-        flight_log::FILE_NAME,
-        "summary.json",
-        "trajectory.csv",
-        "commands.csv",
-        "tuning.csv",
-        "scenario.toml",
-        "rover.toml",
-        "latency.hlog",
-        "trajectory.png",
-        "latency.png",
-    ];
-    NAMES.contains(&name) || name.ends_with(".hgrm")
+    DIGESTED.contains(&name)
+        || ["summary.json", "trajectory.png", "latency.png"].contains(&name)
+        || name.ends_with(".hgrm")
 }
 
 /// The lock file goes with the writer, however the run ends.

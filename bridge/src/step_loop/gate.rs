@@ -14,7 +14,7 @@ use qrm_protocol::wire::sensor_flags;
 use super::overrun_watch::OverrunWatch;
 use super::sources::Sources;
 use super::transport::Transport;
-use crate::pacing::{wait_until, Pace, PaceCounts, Pacer, PacerConfig};
+use crate::pacing::{wait_until, Pace, PaceCounts, Pacer};
 use crate::records::LatencyRecords;
 use crate::run_config::RunConfig;
 use crate::words::{EndReason, Mode};
@@ -162,15 +162,6 @@ impl Gate {
     pub fn next_deadline_ns(&self) -> Option<u64> {
         match self {
             Gate::Realtime(d) => Some(d.pacer.next_deadline_ns()),
-            _ => None,
-        }
-    }
-
-    /// Realtime: the pacer's configuration (for the relayed sources'
-    /// pre-roll, the one wait before step 0).
-    pub fn realtime_pacing(&self) -> Option<PacerConfig> {
-        match self {
-            Gate::Realtime(d) => Some(*d.pacer.config()),
             _ => None,
         }
     }

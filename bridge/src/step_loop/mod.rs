@@ -726,7 +726,7 @@ impl<'a, T: Transport, C: Clock, S: StepSink> StepLoop<'a, T, C, S> {
     /// (the clients answer sample 1 next, the copy of sample 0 at the start
     /// being one they have).
     fn relay_preroll(&mut self, stop: &AtomicBool) -> Result<(), EndReason> {
-        if self.gate.realtime_pacing().is_none() {
+        if !self.gate.has_deadlines() {
             return Ok(());
         }
         let (road, damper) = (&self.sources.road, &self.sources.damper);
