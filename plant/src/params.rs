@@ -119,6 +119,11 @@ impl Params {
         mu: 1.0,
     };
 
+    /// The rover file's keys, in the file's order.
+    pub fn keys() -> [&'static str; 18] {
+        Params::TABLE1.checks().map(|(key, _, _)| key)
+    }
+
     fn checks(&self) -> [(&'static str, f64, Range); 18] {
         use Range::Between;
         const LENGTH: Range = Between(1e-3, 10.0);

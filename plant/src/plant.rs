@@ -56,6 +56,21 @@ impl Plant {
         }
     }
 
+    /// A plant at step `step` in `state`: one taken up again where it was
+    /// (an FMU's saved state set back).
+    pub fn resume(
+        model: Model,
+        integrator: IntegratorKind,
+        dt_ns: u64,
+        step: u64,
+        state: State,
+    ) -> Plant {
+        Plant {
+            step,
+            ..Plant::new(model, integrator, dt_ns, state)
+        }
+    }
+
     /// The model.
     pub fn model(&self) -> &Model {
         &self.model

@@ -65,6 +65,85 @@ pub enum Command {
     /// Benchmarks: the control loop against raw transports.
     #[command(subcommand)]
     Bench(BenchCommand),
+    /// FMI: the plant, or a shipped controller, as an FMI 2.0 / 3.0
+    /// co-simulation FMU for tools that import FMUs (docs/fmi.md).
+    #[command(subcommand)]
+    Fmu(FmuCommand),
+}
+
+/// `qrm fmu`.
+#[derive(Debug, Subcommand)]
+pub enum FmuCommand {
+    /// Write a co-simulation FMU: the plant stepped as `qrm simulate --inputs
+    /// sampled` steps it (plate and torque as inputs, or a scenario's road baked
+    /// in), or the skyhook controller. Its trajectory equals the plant's bit for bit.
+    Export(FmuExportArgs),
+}
+
+/// The model an FMU holds.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum FmuModel {
+    /// The quarter rover on the rig: inputs u_m, u_dot_m_s (none with
+    /// --scenario), t_a_nm; outputs the state, forces and accelerations.
+    Plant,
+    /// The skyhook damper (docs/model.md §11): inputs z_dot_m_s, beta_rad; output t_a_nm.
+    Skyhook,
+    /// The skyhook with parameters fault and fault_at_step that make doStep
+    /// fail (Error, Discard, a hang, an abort): for testing an FMU host.
+    Fault,
+}
+
+/// `qrm fmu export`.
+#[derive(Debug, Args)]
+pub struct FmuExportArgs {
+    /// The FMU file to write (refused if it exists, unless --overwrite).
+    #[arg(long, value_name = "FILE.fmu")]
+    pub out: PathBuf,
+    /// Replace --out if it exists.
+    #[arg(long)]
+    pub overwrite: bool,
+    /// The FMI version: 2 (binaries/linux64) or 3 (binaries/x86_64-linux).
+    #[arg(long, default_value_t = 2, value_parser = clap::value_parser!(u8).range(2..=3))]
+    pub fmi: u8,
+    /// The model.
+    #[arg(long, value_enum, default_value = "plant")]
+    pub model: FmuModel,
+    #[command(flatten)]
+    pub rover: RoverArg,
+    /// Plant: bake this scenario's road in (ISO 8608 phases, drive files
+    /// included); the FMU then has no plate inputs, plays the road and
+    /// starts as the scenario does. Its dt_s and duration_s are the defaults.
+    #[arg(long, value_name = "FILE")]
+    pub scenario: Option<PathBuf>,
+    /// Plant with --scenario: how the baked road is sampled (exact or
+    /// sampled); default: the scenario's.
+    #[arg(long, value_parser = parse_inputs)]
+    pub inputs: Option<InputSampling>,
+    /// Plant: the internal step's default [s] (parameter dt_s); default: the
+    /// scenario's, else 0.001. Every doStep must be a whole number of them.
+    #[arg(long)]
+    pub dt_s: Option<f64>,
+    /// Plant: the integrator's default (parameter integrator): rk4, heun or
+    /// semi_implicit_euler; default: the scenario's, else rk4.
+    #[arg(long, value_parser = parse_integrator)]
+    pub integrator: Option<IntegratorKind>,
+    /// The default experiment's length [s]; default: the scenario's, else 10.
+    #[arg(long)]
+    pub duration_s: Option<f64>,
+    /// Skyhook: the damping's default [N s/m].
+    #[arg(long, default_value_t = 2000.0)]
+    pub c_sky_n_s_m: f64,
+    /// Skyhook: the torque limit's default [N m]; none when absent.
+    #[arg(long)]
+    pub max_torque_nm: Option<f64>,
+    /// A variable's start value, NAME=VALUE (repeatable), e.g. c_s_nm_rad=12000
+    /// or fault=1; checked against the variable's range.
+    #[arg(long = "start", value_name = "NAME=VALUE")]
+    pub starts: Vec<String>,
+    /// The FMUs' shared library; default: libqrm_fmu.so beside the qrm
+    /// executable (`cargo build --release` builds both).
+    #[arg(long, value_name = "FILE.so", env = "QRM_FMU_LIBRARY")]
+    pub library: Option<PathBuf>,
 }
 
 /// `qrm link`.

@@ -12,6 +12,7 @@ mod clients;
 mod demo;
 mod equilibrium;
 mod export;
+mod fmu;
 mod latency;
 mod link;
 mod lockstep_run;
@@ -26,7 +27,7 @@ mod tune;
 
 use anyhow::Result;
 
-use args::{BenchCommand, Cli, Command, StudyCommand};
+use args::{BenchCommand, Cli, Command, FmuCommand, StudyCommand};
 
 /// Runs one command; returns the process exit status.
 pub fn run(cli: Cli) -> Result<i32> {
@@ -57,5 +58,6 @@ pub fn run(cli: Cli) -> Result<i32> {
         Command::Bench(BenchCommand::Viewer(a)) => monitor::viewer(&a).map(|_| 0),
         Command::Bench(BenchCommand::Jitter(a)) => bench::jitter(&a).map(|_| 0),
         Command::Bench(BenchCommand::Throughput(a)) => bench::throughput(&a).map(|_| 0),
+        Command::Fmu(FmuCommand::Export(a)) => fmu::export(&a).map(|_| 0),
     }
 }

@@ -1,6 +1,7 @@
 //! Helpers shared by the end-to-end tests: child processes that die with
 //! the test, unique instance names, scratch folders.
 
+pub mod fmi;
 pub mod hlog;
 
 use std::path::PathBuf;

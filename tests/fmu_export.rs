@@ -1,0 +1,240 @@
+//! The plant as an FMU (`qrm fmu export`), judged by FMPy: every kind of
+//! FMU validates, the plant FMU's trajectory is `qrm simulate --inputs
+//! sampled`'s bit for bit (plate inputs and a baked road, FMI 2 and 3),
+//! saved states step the same bits twice, and bad calls are refused with a
+//! logged reason while the instance goes on working.
+
+use crate::common;
+
+use std::path::Path;
+
+use common::fmi::{export, fmpy_python, have_fmpy, run_script};
+use common::{check, qrm, scratch};
+
+const BUMP: &str = "config/scenarios/cosine_bump_5ms.toml";
+const SKYHOOK_CLASS_C: &str = "config/scenarios/skyhook_class_c.toml";
+
+fn scenario(path: &str) -> String {
+    format!("{}/{path}", env!("CARGO_MANIFEST_DIR"))
+}
+
+/// `qrm simulate --inputs sampled` of `path` into `dir/name`.
+fn simulate(dir: &Path, name: &str, path: &str) -> std::path::PathBuf {
+    let out = dir.join(name);
+    let s = scenario(path);
+    check(
+        &qrm(&[
+            "simulate",
+            "--scenario",
+            &s,
+            "--inputs",
+            "sampled",
+            "--out",
+            out.to_str().unwrap(),
+        ]),
+        "qrm simulate",
+    );
+    out
+}
+
+/// The start values that make the plate-input FMU start where `qrm
+/// simulate` does: the equilibrium on the road's plate at t = 0.
+fn start_on_road(path: &str) -> [String; 2] {
+    let s = qrm_plant::Scenario::load(Path::new(&scenario(path))).unwrap();
+    let r0 = s.road.sample(0.0);
+    [
+        format!("initial_u_m={:?}", r0.u_m),
+        format!("initial_u_dot_m_s={:?}", r0.u_dot_m_s),
+    ]
+}
+
+fn check_fmu(fmu: &Path, trajectory: &Path) -> String {
+    let out = run_script("check_plant_fmu.py", &[fmu, trajectory]);
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        out.status.success(),
+        "{} against {}:\n{text}",
+        fmu.display(),
+        trajectory.display()
+    );
+    for needle in [
+        "rows equal",
+        "the same bits, the trajectory's",
+        "fmpy.simulate_fmu:",
+        "fmpy simulate:",
+    ] {
+        assert!(text.contains(needle), "no `{needle}` in:\n{text}");
+    }
+    text
+}
+
+#[test]
+fn fmpy_validates_every_kind_of_fmu_in_both_versions() {
+    if !have_fmpy("fmu_export::fmpy_validates_every_kind_of_fmu_in_both_versions") {
+        return;
+    }
+    let dir = scratch("fmu-validate");
+    let baked = scenario(SKYHOOK_CLASS_C);
+    for fmi in ["2", "3"] {
+        let kinds: [(&str, Vec<&str>); 4] = [
+            ("plant", vec![]),
+            ("baked", vec!["--scenario", &baked]),
+            ("skyhook", vec!["--model", "skyhook"]),
+            ("fault", vec!["--model", "fault"]),
+        ];
+        for (name, args) in kinds {
+            let mut a = vec!["--fmi", fmi];
+            a.extend(args);
+            let fmu = export(&dir, &format!("{name}{fmi}.fmu"), &a);
+            let out = std::process::Command::new(fmpy_python().unwrap())
+                .args(["-m", "fmpy", "validate"])
+                .arg(&fmu)
+                .output()
+                .unwrap();
+            let text = String::from_utf8_lossy(&out.stdout);
+            assert!(
+                out.status.success(),
+                "fmpy validate {name} FMI {fmi}: {text}"
+            );
+            assert!(text.contains("No problems found"), "{text}");
+        }
+    }
+}
+
+#[test]
+fn the_plant_fmu_with_plate_inputs_equals_qrm_simulate_bit_for_bit() {
+    if !have_fmpy("fmu_export::the_plant_fmu_with_plate_inputs_equals_qrm_simulate_bit_for_bit") {
+        return;
+    }
+    let dir = scratch("fmu-plate-inputs");
+    for (name, path) in [("bump", BUMP), ("class_c", SKYHOOK_CLASS_C)] {
+        let trajectory = simulate(&dir, &format!("{name}.csv"), path);
+        let [u0, u_dot0] = start_on_road(path);
+        for fmi in ["2", "3"] {
+            let fmu = export(
+                &dir,
+                &format!("{name}{fmi}.fmu"),
+                &["--fmi", fmi, "--start", &u0, "--start", &u_dot0],
+            );
+            let text = check_fmu(&fmu, &trajectory);
+            assert!(text.contains("plate inputs"), "{text}");
+        }
+    }
+}
+
+#[test]
+fn the_plant_fmu_with_a_baked_road_equals_qrm_simulate_bit_for_bit() {
+    if !have_fmpy("fmu_export::the_plant_fmu_with_a_baked_road_equals_qrm_simulate_bit_for_bit") {
+        return;
+    }
+    let dir = scratch("fmu-baked-road");
+    let trajectory = simulate(&dir, "class_c.csv", SKYHOOK_CLASS_C);
+    let s = scenario(SKYHOOK_CLASS_C);
+    for fmi in ["2", "3"] {
+        let fmu = export(
+            &dir,
+            &format!("baked{fmi}.fmu"),
+            &["--fmi", fmi, "--scenario", &s, "--inputs", "sampled"],
+        );
+        let text = check_fmu(&fmu, &trajectory);
+        assert!(text.contains("baked road"), "{text}");
+    }
+}
+
+#[test]
+fn bad_calls_are_refused_with_a_logged_reason_and_the_instance_goes_on() {
+    if !have_fmpy("fmu_export::bad_calls_are_refused_with_a_logged_reason_and_the_instance_goes_on")
+    {
+        return;
+    }
+    let dir = scratch("fmu-refusals");
+    for fmi in ["2", "3"] {
+        let fmu = export(&dir, &format!("plant{fmi}.fmu"), &["--fmi", fmi]);
+        let out = run_script("check_refusals.py", &[&fmu]);
+        let text = String::from_utf8_lossy(&out.stdout).into_owned();
+        assert!(
+            out.status.success(),
+            "FMI {fmi}:\n{text}{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let lines = |head: &str| text.lines().filter(|l| l.starts_with(head)).count();
+        assert_eq!(lines("refused: "), 12, "FMI {fmi}:\n{text}");
+        assert_eq!(lines("usable: "), 3, "FMI {fmi}:\n{text}");
+        assert_eq!(
+            lines("[ERROR] "),
+            11,
+            "every refusal logged, FMI {fmi}:\n{text}"
+        );
+        for logged in [
+            "c_s_nm_rad = -1 refused: it must be finite and in [0.001, 1000000000]",
+            "dt_s = inf refused",
+            "valueReference 9999 is no variable of this FMU",
+            "z_m is an output: it cannot be set",
+            "u_m = NaN refused: it must be finite and in [-10, 10]",
+            "m_c_kg is a fixed parameter",
+            "is not a whole number (>= 1) of the internal step dt_s = 0.001 s; the instance is unchanged",
+            "currentCommunicationPoint = 1 s refused: the FMU is at t = 0 s",
+            "not allowed while the instance is Terminated",
+            "is not this FMU's",
+            "usable: stepped to t = 0.004 after the refusals",
+        ] {
+            assert!(text.contains(logged), "FMI {fmi}: no `{logged}` in:\n{text}");
+        }
+    }
+}
+
+#[test]
+fn qrm_fmu_export_refuses_bad_flags_naming_them() {
+    let dir = scratch("fmu-export-flags");
+    let out = dir.join("x.fmu");
+    let o = out.to_str().unwrap();
+    let s = scenario(BUMP);
+    let cases: [(&[&str], &str); 7] = [
+        (
+            &["--start", "c_s_nm_rad=-1"],
+            "c_s_nm_rad = -1 refused: it must be finite and in [0.001, 1000000000]",
+        ),
+        (
+            &["--start", "k_nm=1"],
+            "k_nm is no variable of this model; the parameters and inputs are: g_m_s2",
+        ),
+        (&["--start", "z_m=0.1"], "z_m is an output"),
+        (&["--start", "mu"], "give NAME=VALUE"),
+        (
+            &["--model", "skyhook", "--scenario", &s],
+            "--scenario is for --model plant",
+        ),
+        (
+            &["--dt-s", "0.0010000005"],
+            "`--dt-s` = 0.0010000005 is not allowed: must be a whole number of nanoseconds",
+        ),
+        (
+            &["--library", "/nonexistent/libqrm_fmu.so"],
+            "ExportError::Library: /nonexistent/libqrm_fmu.so",
+        ),
+    ];
+    for (args, needle) in cases {
+        let mut a = vec!["fmu", "export", "--out", o];
+        a.extend_from_slice(args);
+        let r = qrm(&a);
+        let err = String::from_utf8_lossy(&r.stderr);
+        assert_eq!(r.status.code(), Some(2), "{args:?}: {err}");
+        assert!(err.contains(needle), "{args:?}: no `{needle}` in {err}");
+        assert!(!out.exists(), "{args:?} wrote the FMU");
+    }
+    check(&qrm(&["fmu", "export", "--out", o]), "a first export");
+    let again = qrm(&["fmu", "export", "--out", o]);
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(
+        err.contains("exists: choose another --out, or pass --overwrite"),
+        "{err}"
+    );
+    check(
+        &qrm(&["fmu", "export", "--out", o, "--overwrite"]),
+        "an overwrite",
+    );
+}
