@@ -166,7 +166,7 @@ fn bad_calls_are_refused_with_a_logged_reason_and_the_instance_goes_on() {
         assert_eq!(lines("usable: "), 3, "FMI {fmi}:\n{text}");
         assert_eq!(
             lines("[ERROR] "),
-            11,
+            12,
             "every refusal logged, FMI {fmi}:\n{text}"
         );
         for logged in [
