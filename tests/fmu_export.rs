@@ -238,3 +238,89 @@ fn qrm_fmu_export_refuses_bad_flags_naming_them() {
         "an overwrite",
     );
 }
+
+/// docs/fmi.md's variable tables, written from the models' own tables
+/// (`QRM_BLESS_FMI_DOC=1` writes them).
+#[test]
+fn docs_fmi_md_lists_the_variables_the_fmus_have() {
+    use qrm_fmi::plant::PlantSpec;
+    use qrm_fmi::skyhook::SkyhookSpec;
+    use qrm_fmi::variable::markdown_table;
+    let plant = PlantSpec {
+        rover: qrm_plant::Params::TABLE1,
+        dt_s: 0.001,
+        integrator: qrm_plant::IntegratorKind::Rk4,
+        scenario: None,
+        duration_s: 10.0,
+    };
+    let skyhook = SkyhookSpec {
+        c_sky_n_s_m: 2000.0,
+        max_torque_nm: 0.0,
+        a_m: 0.4,
+        faults: true,
+    };
+    let tables = [
+        ("plant", markdown_table(&qrm_fmi::plant::variables(&plant))),
+        ("skyhook", markdown_table(&qrm_fmi::skyhook::variables(&skyhook))),
+    ];
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md");
+    let mut doc = std::fs::read_to_string(&path).unwrap();
+    for (name, table) in tables {
+        let open = format!("<!-- variables:{name} -->\n");
+        let close = "<!-- /variables -->";
+        let a = doc.find(&open).unwrap_or_else(|| panic!("docs/fmi.md has no {open}")) + open.len();
+        let b = a + doc[a..].find(close).expect("a closing marker");
+        if std::env::var_os("QRM_BLESS_FMI_DOC").is_some() {
+            doc.replace_range(a..b, &table);
+        } else {
+            assert_eq!(
+                doc[a..b],
+                table,
+                "docs/fmi.md's {name} table is not the model's: QRM_BLESS_FMI_DOC=1 cargo test ... docs_fmi_md"
+            );
+        }
+    }
+    if std::env::var_os("QRM_BLESS_FMI_DOC").is_some() {
+        std::fs::write(&path, doc).unwrap();
+    }
+}
+
+/// The FMPy example of docs/fmi.md, run as it is written there.
+#[test]
+fn the_fmpy_example_of_docs_fmi_md_runs() {
+    if !have_fmpy("fmu_export::the_fmpy_example_of_docs_fmi_md_runs") {
+        return;
+    }
+    let dir = scratch("fmu-doc-example");
+    let doc = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
+    let block = |tag: &str| {
+        let open = format!("```{tag}\n");
+        let a = doc.find(&open).unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block")) + open.len();
+        doc[a..a + doc[a..].find("```").unwrap()].to_string()
+    };
+    // The shell block's exports, with this build's qrm.
+    for line in block("sh").lines().filter(|l| l.starts_with("qrm fmu export")) {
+        let command = line.split('#').next().unwrap_or(line);
+        let words: Vec<String> = command
+            .split_whitespace()
+            .skip(1)
+            .map(|w| w.replace("config/", &format!("{}/config/", env!("CARGO_MANIFEST_DIR"))))
+            .collect();
+        let out = std::process::Command::new(common::QRM)
+            .args(&words)
+            .current_dir(&*dir)
+            .output()
+            .unwrap();
+        check(&out, line);
+    }
+    let script = dir.join("example.py");
+    std::fs::write(&script, block("python")).unwrap();
+    let out = std::process::Command::new(fmpy_python().unwrap())
+        .arg(&script)
+        .current_dir(&*dir)
+        .output()
+        .unwrap();
+    let text = check(&out, "the docs/fmi.md example");
+    assert!(text.contains("peak chassis lift"), "{text}");
+    assert!(text.contains("the same bits after a rollback: True"), "{text}");
+}

@@ -269,3 +269,46 @@ pub fn units_used(table: &[Variable]) -> Vec<(&'static str, [i32; 4])> {
         .copied()
         .collect()
 }
+
+/// The variables as a Markdown table (docs/fmi.md's tables are these,
+/// checked by a test).
+pub fn markdown_table(table: &[Variable]) -> String {
+    let mut out = String::from(
+        "| name | vr | causality | type | unit | start | range | description |\n|---|---|---|---|---|---|---|---|\n",
+    );
+    for v in table {
+        let (two, three) = v.kind.type_names();
+        let (unit, start, range) = match v.kind {
+            Kind::Real {
+                unit,
+                start,
+                min,
+                max,
+            } => (
+                unit.unwrap_or(""),
+                start.map(|s| format!("{s}")).unwrap_or_default(),
+                match (min, max) {
+                    (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
+                    _ => String::new(),
+                },
+            ),
+            Kind::Integer { start, min, max } => (
+                "",
+                start.map(|s| s.to_string()).unwrap_or_default(),
+                match (min, max) {
+                    (Some(lo), Some(hi)) => format!("[{lo}, {hi}]"),
+                    _ => String::new(),
+                },
+            ),
+            Kind::Boolean => ("", String::new(), String::new()),
+        };
+        out.push_str(&format!(
+            "| `{}` | {} | {} | {two} / {three} | {unit} | {start} | {range} | {} |\n",
+            v.name,
+            v.vr,
+            v.causality.name(),
+            v.description
+        ));
+    }
+    out
+}
