@@ -261,14 +261,20 @@ fn docs_fmi_md_lists_the_variables_the_fmus_have() {
     };
     let tables = [
         ("plant", markdown_table(&qrm_fmi::plant::variables(&plant))),
-        ("skyhook", markdown_table(&qrm_fmi::skyhook::variables(&skyhook))),
+        (
+            "skyhook",
+            markdown_table(&qrm_fmi::skyhook::variables(&skyhook)),
+        ),
     ];
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md");
     let mut doc = std::fs::read_to_string(&path).unwrap();
     for (name, table) in tables {
         let open = format!("<!-- variables:{name} -->\n");
         let close = "<!-- /variables -->";
-        let a = doc.find(&open).unwrap_or_else(|| panic!("docs/fmi.md has no {open}")) + open.len();
+        let a = doc
+            .find(&open)
+            .unwrap_or_else(|| panic!("docs/fmi.md has no {open}"))
+            + open.len();
         let b = a + doc[a..].find(close).expect("a closing marker");
         if std::env::var_os("QRM_BLESS_FMI_DOC").is_some() {
             doc.replace_range(a..b, &table);
@@ -292,19 +298,31 @@ fn the_fmpy_example_of_docs_fmi_md_runs() {
         return;
     }
     let dir = scratch("fmu-doc-example");
-    let doc = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
     let block = |tag: &str| {
         let open = format!("```{tag}\n");
-        let a = doc.find(&open).unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block")) + open.len();
+        let a = doc
+            .find(&open)
+            .unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block"))
+            + open.len();
         doc[a..a + doc[a..].find("```").unwrap()].to_string()
     };
     // The shell block's exports, with this build's qrm.
-    for line in block("sh").lines().filter(|l| l.starts_with("qrm fmu export")) {
+    for line in block("sh")
+        .lines()
+        .filter(|l| l.starts_with("qrm fmu export"))
+    {
         let command = line.split('#').next().unwrap_or(line);
         let words: Vec<String> = command
             .split_whitespace()
             .skip(1)
-            .map(|w| w.replace("config/", &format!("{}/config/", env!("CARGO_MANIFEST_DIR"))))
+            .map(|w| {
+                w.replace(
+                    "config/",
+                    &format!("{}/config/", env!("CARGO_MANIFEST_DIR")),
+                )
+            })
             .collect();
         let out = std::process::Command::new(common::QRM)
             .args(&words)
@@ -322,5 +340,8 @@ fn the_fmpy_example_of_docs_fmi_md_runs() {
         .unwrap();
     let text = check(&out, "the docs/fmi.md example");
     assert!(text.contains("peak chassis lift"), "{text}");
-    assert!(text.contains("the same bits after a rollback: True"), "{text}");
+    assert!(
+        text.contains("the same bits after a rollback: True"),
+        "{text}"
+    );
 }

@@ -141,3 +141,90 @@ mod tests {
         assert_eq!(path_of_uri("file:///a%zz"), None);
     }
 }
+
+#[cfg(test)]
+mod panic_tests {
+    use super::with_instance;
+    use crate::instance::{Instance, Logger, Phase};
+    use std::ffi::{c_char, c_void, CStr};
+    use std::sync::Mutex;
+
+    static LOGGED: Mutex<Vec<String>> = Mutex::new(Vec::new());
+
+    unsafe extern "C" fn logger(
+        _env: *mut c_void,
+        status: i32,
+        _cat: *const c_char,
+        msg: *const c_char,
+    ) {
+        // SAFETY: the library passes a NUL-terminated message.
+        let text = unsafe { CStr::from_ptr(msg) }
+            .to_string_lossy()
+            .into_owned();
+        LOGGED.lock().unwrap().push(format!("{status} {text}"));
+    }
+
+    /// A skyhook FMU's resources, as an export writes them.
+    fn resources() -> std::path::PathBuf {
+        let dir = std::env::temp_dir().join(format!("qrm-fmu-guard-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        let manifest = qrm_fmi::Manifest {
+            model: qrm_fmi::ModelKind::Skyhook,
+            dt_s: 0.001,
+            duration_s: 1.0,
+            integrator: None,
+            scenario: None,
+            rover: None,
+            skyhook: Some(qrm_fmi::manifest::SkyhookStarts {
+                c_sky_n_s_m: 2000.0,
+                max_torque_nm: 0.0,
+                a_m: 0.4,
+            }),
+            starts: Default::default(),
+        };
+        std::fs::write(dir.join(qrm_fmi::manifest::MANIFEST), manifest.to_toml()).unwrap();
+        let loaded = qrm_fmi::Loaded::open(&dir).unwrap();
+        let xml = loaded.description.to_xml(qrm_fmi::FmiVersion::Fmi3);
+        std::fs::write(dir.join(qrm_fmi::manifest::DESCRIPTION_COPY), xml).unwrap();
+        dir
+    }
+
+    #[test]
+    fn a_panic_becomes_error_with_its_message_logged() {
+        let dir = resources();
+        let token = qrm_fmi::Loaded::open(&dir).unwrap().description.token;
+        let instance = Instance::new(
+            "t",
+            &token,
+            &dir,
+            Logger::Fmi3(Some(logger), std::ptr::null_mut()),
+            false,
+        )
+        .unwrap();
+        let ptr = Box::into_raw(Box::new(instance)) as *mut c_void;
+        // SAFETY: a pointer made just above, freed below.
+        let status = unsafe { with_instance(ptr, "fmi3DoStep", |_| panic!("boom in the model")) };
+        assert_eq!(status, 3, "Error");
+        // SAFETY: as above.
+        let inst = unsafe { Box::from_raw(ptr as *mut Instance) };
+        assert_eq!(inst.phase(), Phase::Failed);
+        let logged = LOGGED.lock().unwrap().clone();
+        assert!(
+            logged
+                .iter()
+                .any(|l| l == "3 fmi3DoStep: internal error (a panic, caught): boom in the model"),
+            "{logged:?}"
+        );
+        // A token of another export is refused.
+        let other = Instance::new(
+            "t",
+            "{0}",
+            &dir,
+            Logger::Fmi3(None, std::ptr::null_mut()),
+            false,
+        );
+        assert!(other.err().unwrap().contains("is not this FMU's"));
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
