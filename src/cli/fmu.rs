@@ -17,7 +17,7 @@ use super::shared::load_rover;
 const LIBRARY: &str = "libqrm_fmu.so";
 
 /// `--library`, else the library beside this executable (a `cargo build`
-/// puts both in target/<profile>/; a test build keeps it in deps/).
+/// puts both in `target/<profile>/`; a test build keeps it in `deps/`).
 fn library(a: &FmuExportArgs) -> Result<PathBuf> {
     if let Some(l) = &a.library {
         return Ok(l.clone());
