@@ -200,17 +200,14 @@ fn main() {
         library.display()
     );
     let (s, plate) = road(n);
-    let r0 = s.road.sample(0.0);
     let fmu = dir.join("plant.fmu");
     let exported = Command::new(qrm)
         .args(["fmu", "export", "--out"])
         .arg(&fmu)
         .arg("--library")
         .arg(&library)
-        .arg("--start")
-        .arg(format!("initial_u_m={:?}", r0.u_m))
-        .arg("--start")
-        .arg(format!("initial_u_dot_m_s={:?}", r0.u_dot_m_s))
+        .arg("--start-as")
+        .arg(root().join(SCENARIO))
         .output()
         .unwrap();
     assert!(

@@ -13,6 +13,7 @@ use common::{check, qrm, scratch};
 
 const BUMP: &str = "config/scenarios/cosine_bump_5ms.toml";
 const SKYHOOK_CLASS_C: &str = "config/scenarios/skyhook_class_c.toml";
+const DRIVE_FILE: &str = "config/scenarios/drive_file_example.toml";
 
 fn scenario(path: &str) -> String {
     format!("{}/{path}", env!("CARGO_MANIFEST_DIR"))
@@ -37,17 +38,6 @@ fn simulate(dir: &Path, name: &str, path: &str) -> std::path::PathBuf {
     out
 }
 
-/// The start values that make the plate-input FMU start where `qrm
-/// simulate` does: the equilibrium on the road's plate at t = 0.
-fn start_on_road(path: &str) -> [String; 2] {
-    let s = qrm_plant::Scenario::load(Path::new(&scenario(path))).unwrap();
-    let r0 = s.road.sample(0.0);
-    [
-        format!("initial_u_m={:?}", r0.u_m),
-        format!("initial_u_dot_m_s={:?}", r0.u_dot_m_s),
-    ]
-}
-
 fn check_fmu(fmu: &Path, trajectory: &Path) -> String {
     let out = run_script("check_plant_fmu.py", &[fmu, trajectory]);
     let text = format!(
@@ -66,6 +56,7 @@ fn check_fmu(fmu: &Path, trajectory: &Path) -> String {
         "the same bits, the trajectory's",
         "fmpy.simulate_fmu:",
         "fmpy simulate:",
+        "reset: the first 10 rows again",
     ] {
         assert!(text.contains(needle), "no `{needle}` in:\n{text}");
     }
@@ -113,12 +104,13 @@ fn the_plant_fmu_with_plate_inputs_equals_qrm_simulate_bit_for_bit() {
     let dir = scratch("fmu-plate-inputs");
     for (name, path) in [("bump", BUMP), ("class_c", SKYHOOK_CLASS_C)] {
         let trajectory = simulate(&dir, &format!("{name}.csv"), path);
-        let [u0, u_dot0] = start_on_road(path);
+        // Started where `qrm simulate` starts: on the road's plate at t = 0.
+        let s = scenario(path);
         for fmi in ["2", "3"] {
             let fmu = export(
                 &dir,
                 &format!("{name}{fmi}.fmu"),
-                &["--fmi", fmi, "--start", &u0, "--start", &u_dot0],
+                &["--fmi", fmi, "--start-as", &s],
             );
             let text = check_fmu(&fmu, &trajectory);
             assert!(text.contains("plate inputs"), "{text}");
@@ -132,16 +124,20 @@ fn the_plant_fmu_with_a_baked_road_equals_qrm_simulate_bit_for_bit() {
         return;
     }
     let dir = scratch("fmu-baked-road");
-    let trajectory = simulate(&dir, "class_c.csv", SKYHOOK_CLASS_C);
-    let s = scenario(SKYHOOK_CLASS_C);
-    for fmi in ["2", "3"] {
-        let fmu = export(
-            &dir,
-            &format!("baked{fmi}.fmu"),
-            &["--fmi", fmi, "--scenario", &s, "--inputs", "sampled"],
-        );
-        let text = check_fmu(&fmu, &trajectory);
-        assert!(text.contains("baked road"), "{text}");
+    // The ISO 8608 road (its phases from the seed) and a drive file, which
+    // the FMU carries in resources/road/.
+    for (name, path) in [("class_c", SKYHOOK_CLASS_C), ("drive", DRIVE_FILE)] {
+        let trajectory = simulate(&dir, &format!("{name}.csv"), path);
+        let s = scenario(path);
+        for fmi in ["2", "3"] {
+            let fmu = export(
+                &dir,
+                &format!("{name}{fmi}.fmu"),
+                &["--fmi", fmi, "--scenario", &s, "--inputs", "sampled"],
+            );
+            let text = check_fmu(&fmu, &trajectory);
+            assert!(text.contains("baked road"), "{text}");
+        }
     }
 }
 

@@ -9,7 +9,8 @@
 use std::ffi::{c_char, c_void};
 
 use crate::guard::{path_of_uri, slice, slice_mut, text, with_instance, without_instance};
-use crate::instance::{Fmi2Logger, Instance, Logger, SavedState, Status};
+use crate::instance::{Fmi2Logger, Instance, Logger, Status};
+use crate::state;
 
 type Component = *mut c_void;
 type Fmi2Status = i32;
@@ -331,49 +332,19 @@ pub unsafe extern "C" fn fmi2SetString(
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetFMUstate(c: Component, state: *mut *mut c_void) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(c, "fmi2GetFMUstate", |i| {
-            if state.is_null() {
-                return i.refuse("fmi2GetFMUstate", Status::Error, "FMUstate is null");
-            }
-            let saved = i.save();
-            // A state given back is reused, as the standard allows.
-            if !(*state).is_null() {
-                *(*state as *mut SavedState) = saved;
-            } else {
-                *state = Box::into_raw(Box::new(saved)) as *mut c_void;
-            }
-            Status::Ok
-        })
-    }
+    unsafe { state::get(c, "fmi2GetFMUstate", state) }
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2SetFMUstate(c: Component, state: *mut c_void) -> Fmi2Status {
-    // SAFETY: as above; `state` is one fmi2GetFMUstate made.
-    unsafe {
-        with_instance(c, "fmi2SetFMUstate", |i| {
-            if state.is_null() {
-                return i.refuse("fmi2SetFMUstate", Status::Error, "FMUstate is null");
-            }
-            let saved = &*(state as *const SavedState);
-            i.restore("fmi2SetFMUstate", &saved.0)
-        })
-    }
+    // SAFETY: as above; `state` is one this library made.
+    unsafe { state::set(c, "fmi2SetFMUstate", state) }
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi2FreeFMUstate(c: Component, state: *mut *mut c_void) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(c, "fmi2FreeFMUstate", |_| {
-            if !state.is_null() && !(*state).is_null() {
-                drop(Box::from_raw(*state as *mut SavedState));
-                *state = std::ptr::null_mut();
-            }
-            Status::Ok
-        })
-    }
+    unsafe { state::free(c, "fmi2FreeFMUstate", state) }
 }
 
 #[no_mangle]
@@ -383,19 +354,7 @@ pub unsafe extern "C" fn fmi2SerializedFMUstateSize(
     size: *mut usize,
 ) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(c, "fmi2SerializedFMUstateSize", |i| {
-            if state.is_null() || size.is_null() {
-                return i.refuse(
-                    "fmi2SerializedFMUstateSize",
-                    Status::Error,
-                    "a null argument",
-                );
-            }
-            *size = (*(state as *const SavedState)).0.len();
-            Status::Ok
-        })
-    }
+    unsafe { state::size(c, "fmi2SerializedFMUstateSize", state, size) }
 }
 
 #[no_mangle]
@@ -406,25 +365,7 @@ pub unsafe extern "C" fn fmi2SerializeFMUstate(
     size: usize,
 ) -> Fmi2Status {
     // SAFETY: as above; `bytes` holds `size` bytes.
-    unsafe {
-        with_instance(c, "fmi2SerializeFMUstate", |i| {
-            if state.is_null() {
-                return i.refuse("fmi2SerializeFMUstate", Status::Error, "FMUstate is null");
-            }
-            let saved = &(*(state as *const SavedState)).0;
-            match slice_mut(bytes, size) {
-                Some(out) if out.len() == saved.len() => {
-                    out.copy_from_slice(saved);
-                    Status::Ok
-                }
-                _ => i.refuse(
-                    "fmi2SerializeFMUstate",
-                    Status::Error,
-                    &format!("size = {size} bytes, the state has {}", saved.len()),
-                ),
-            }
-        })
-    }
+    unsafe { state::serialize(c, "fmi2SerializeFMUstate", state, bytes, size) }
 }
 
 #[no_mangle]
@@ -435,15 +376,7 @@ pub unsafe extern "C" fn fmi2DeSerializeFMUstate(
     state: *mut *mut c_void,
 ) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(c, "fmi2DeSerializeFMUstate", |i| {
-            let (Some(b), false) = (slice(bytes, size), state.is_null()) else {
-                return i.refuse("fmi2DeSerializeFMUstate", Status::Error, "a null argument");
-            };
-            *state = Box::into_raw(Box::new(SavedState(b.to_vec()))) as *mut c_void;
-            Status::Ok
-        })
-    }
+    unsafe { state::deserialize(c, "fmi2DeSerializeFMUstate", bytes, size, state) }
 }
 
 #[no_mangle]

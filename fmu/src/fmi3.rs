@@ -10,7 +10,8 @@
 use std::ffi::{c_char, c_void};
 
 use crate::guard::{slice, slice_mut, text, with_instance, without_instance};
-use crate::instance::{Fmi3Logger, Instance, Logger, SavedState, Status};
+use crate::instance::{Fmi3Logger, Instance, Logger, Status};
+use crate::state;
 
 type Inst = *mut c_void;
 type Fmi3Status = i32;
@@ -449,48 +450,19 @@ pub unsafe extern "C" fn fmi3SetBoolean(
 #[no_mangle]
 pub unsafe extern "C" fn fmi3GetFMUState(inst: Inst, state: *mut *mut c_void) -> Fmi3Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(inst, "fmi3GetFMUState", |i| {
-            if state.is_null() {
-                return i.refuse("fmi3GetFMUState", Status::Error, "FMUState is null");
-            }
-            let saved = i.save();
-            if !(*state).is_null() {
-                *(*state as *mut SavedState) = saved;
-            } else {
-                *state = Box::into_raw(Box::new(saved)) as *mut c_void;
-            }
-            Status::Ok
-        })
-    }
+    unsafe { state::get(inst, "fmi3GetFMUState", state) }
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3SetFMUState(inst: Inst, state: *mut c_void) -> Fmi3Status {
-    // SAFETY: as above; `state` is one fmi3GetFMUState made.
-    unsafe {
-        with_instance(inst, "fmi3SetFMUState", |i| {
-            if state.is_null() {
-                return i.refuse("fmi3SetFMUState", Status::Error, "FMUState is null");
-            }
-            let saved = &*(state as *const SavedState);
-            i.restore("fmi3SetFMUState", &saved.0)
-        })
-    }
+    // SAFETY: as above; `state` is one this library made.
+    unsafe { state::set(inst, "fmi3SetFMUState", state) }
 }
 
 #[no_mangle]
 pub unsafe extern "C" fn fmi3FreeFMUState(inst: Inst, state: *mut *mut c_void) -> Fmi3Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(inst, "fmi3FreeFMUState", |_| {
-            if !state.is_null() && !(*state).is_null() {
-                drop(Box::from_raw(*state as *mut SavedState));
-                *state = std::ptr::null_mut();
-            }
-            Status::Ok
-        })
-    }
+    unsafe { state::free(inst, "fmi3FreeFMUState", state) }
 }
 
 #[no_mangle]
@@ -500,19 +472,7 @@ pub unsafe extern "C" fn fmi3SerializedFMUStateSize(
     size: *mut usize,
 ) -> Fmi3Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(inst, "fmi3SerializedFMUStateSize", |i| {
-            if state.is_null() || size.is_null() {
-                return i.refuse(
-                    "fmi3SerializedFMUStateSize",
-                    Status::Error,
-                    "a null argument",
-                );
-            }
-            *size = (*(state as *const SavedState)).0.len();
-            Status::Ok
-        })
-    }
+    unsafe { state::size(inst, "fmi3SerializedFMUStateSize", state, size) }
 }
 
 #[no_mangle]
@@ -523,25 +483,7 @@ pub unsafe extern "C" fn fmi3SerializeFMUState(
     size: usize,
 ) -> Fmi3Status {
     // SAFETY: as above; `bytes` holds `size` bytes.
-    unsafe {
-        with_instance(inst, "fmi3SerializeFMUState", |i| {
-            if state.is_null() {
-                return i.refuse("fmi3SerializeFMUState", Status::Error, "FMUState is null");
-            }
-            let saved = &(*(state as *const SavedState)).0;
-            match slice_mut(bytes, size) {
-                Some(out) if out.len() == saved.len() => {
-                    out.copy_from_slice(saved);
-                    Status::Ok
-                }
-                _ => i.refuse(
-                    "fmi3SerializeFMUState",
-                    Status::Error,
-                    &format!("size = {size} bytes, the state has {}", saved.len()),
-                ),
-            }
-        })
-    }
+    unsafe { state::serialize(inst, "fmi3SerializeFMUState", state, bytes, size) }
 }
 
 #[no_mangle]
@@ -552,15 +494,7 @@ pub unsafe extern "C" fn fmi3DeserializeFMUState(
     state: *mut *mut c_void,
 ) -> Fmi3Status {
     // SAFETY: as above.
-    unsafe {
-        with_instance(inst, "fmi3DeserializeFMUState", |i| {
-            let (Some(b), false) = (slice(bytes, size), state.is_null()) else {
-                return i.refuse("fmi3DeserializeFMUState", Status::Error, "a null argument");
-            };
-            *state = Box::into_raw(Box::new(SavedState(b.to_vec()))) as *mut c_void;
-            Status::Ok
-        })
-    }
+    unsafe { state::deserialize(inst, "fmi3DeserializeFMUState", bytes, size, state) }
 }
 
 #[no_mangle]

@@ -12,3 +12,4 @@ pub mod fmi2;
 pub mod fmi3;
 pub mod guard;
 pub mod instance;
+pub mod state;

@@ -115,6 +115,12 @@ pub struct FmuExportArgs {
     /// starts as the scenario does. Its dt_s and duration_s are the defaults.
     #[arg(long, value_name = "FILE")]
     pub scenario: Option<PathBuf>,
+    /// Plant with plate inputs: start where this scenario starts (the start
+    /// values initial_u_m, initial_u_dot_m_s of its road at t = 0, and
+    /// initial_torque_nm of a constant controller), so that the FMU driven by the
+    /// scenario's plate and torque sequence equals `qrm simulate` of it.
+    #[arg(long, value_name = "FILE", conflicts_with = "scenario")]
+    pub start_as: Option<PathBuf>,
     /// Plant with --scenario: how the baked road is sampled (exact or
     /// sampled); default: the scenario's.
     #[arg(long, value_parser = parse_inputs)]

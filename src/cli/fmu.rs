@@ -103,8 +103,41 @@ fn manifest(a: &FmuExportArgs) -> Result<Manifest> {
         scenario: None,
         rover: Some(rover),
         skyhook: (!plant).then_some(skyhook),
-        starts: starts(a)?,
+        starts: with_start_as(a, starts(a)?)?,
     })
+}
+
+/// The start values `--start-as` gives, where `--start` gave none.
+fn with_start_as(
+    a: &FmuExportArgs,
+    mut out: BTreeMap<String, f64>,
+) -> Result<BTreeMap<String, f64>> {
+    let Some(path) = &a.start_as else {
+        return Ok(out);
+    };
+    if a.model != FmuModel::Plant {
+        bail!("--start-as is for --model plant");
+    }
+    let s = Scenario::load(path).context("cannot use the --start-as scenario")?;
+    if s.initial != qrm_plant::scenario::InitialKind::Equilibrium {
+        bail!(
+            "--start-as {}: the scenario starts from its [initial_state], which a plate-input FMU cannot take: bake it in with --scenario",
+            path.display()
+        );
+    }
+    let r0 = s.road.sample(0.0);
+    let torque = match s.controller {
+        qrm_plant::Controller::Constant { torque_nm } => torque_nm,
+        _ => 0.0,
+    };
+    for (name, v) in [
+        ("initial_u_m", r0.u_m),
+        ("initial_u_dot_m_s", r0.u_dot_m_s),
+        ("initial_torque_nm", torque),
+    ] {
+        out.entry(name.to_string()).or_insert(v);
+    }
+    Ok(out)
 }
 
 pub fn export(a: &FmuExportArgs) -> Result<()> {

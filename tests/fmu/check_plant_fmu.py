@@ -148,6 +148,22 @@ def check_state(path, rows, dt):
         fail("a serialized and deserialized state differs")
     print(f"state: set back at step {k0} twice, 10 steps each: the same bits, the trajectory's; "
           f"serialized ({len(blob)} bytes) and back: the same")
+    # A reset starts the run again from the start values: the first rows again.
+    loop.fmu.reset()
+    if loop.fmi3:
+        loop.fmu.enterInitializationMode(startTime=0.0)
+    else:
+        loop.fmu.setupExperiment(startTime=0.0)
+        loop.fmu.enterInitializationMode()
+    loop.set_inputs(rows[0])
+    loop.fmu.exitInitializationMode()
+    for k in range(10):
+        if k > 0:
+            loop.set_inputs(rows[k])
+        for name, value in zip(STATE, loop.get(STATE)):
+            same(value, float(rows[k][name]), f"after reset, row {k} {name}")
+        loop.step(k * dt, dt)
+    print("reset: the first 10 rows again, bit for bit")
 
 
 def signal(rows, inputs, dt):
