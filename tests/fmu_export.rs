@@ -341,3 +341,136 @@ fn the_fmpy_example_of_docs_fmi_md_runs() {
         "{text}"
     );
 }
+
+/// The columns `names` of a CSV, as floats, row by row.
+fn columns(path: &Path, names: &[&str]) -> Vec<Vec<f64>> {
+    let text = std::fs::read_to_string(path).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let at: Vec<usize> = names
+        .iter()
+        .map(|n| {
+            header
+                .iter()
+                .position(|h| h == n)
+                .unwrap_or_else(|| panic!("{} has no {n}", path.display()))
+        })
+        .collect();
+    lines
+        .map(|l| {
+            let f: Vec<&str> = l.split(',').collect();
+            at.iter().map(|&i| f[i].parse().unwrap()).collect()
+        })
+        .collect()
+}
+
+fn same_bits(a: &Path, b: &Path, what: &str) {
+    const NAMES: [&str; 8] = [
+        "z_m",
+        "beta_rad",
+        "phi_rad",
+        "z_dot_m_s",
+        "beta_dot_rad_s",
+        "phi_dot_rad_s",
+        "delta_m",
+        "t_a_nm",
+    ];
+    let (x, y) = (columns(a, &NAMES), columns(b, &NAMES));
+    assert_eq!(x.len(), y.len(), "{what}: rows");
+    for (k, (r, s)) in x.iter().zip(&y).enumerate() {
+        for (i, (u, v)) in r.iter().zip(s).enumerate() {
+            assert_eq!(
+                u.to_bits(),
+                v.to_bits(),
+                "{what}: row {k} {}: {u} vs {v}",
+                NAMES[i]
+            );
+        }
+    }
+}
+
+/// docs/fmi.md's co-simulation of the plant FMU and the skyhook FMU by
+/// FMPy alone: in the Gauss-Seidel order it is the lockstep run with `qrm
+/// control skyhook`, in the Jacobi order `qrm simulate --delay-steps 1`.
+#[test]
+fn the_cosimulation_of_docs_fmi_md_equals_the_lockstep_run() {
+    if !have_fmpy("fmu_export::the_cosimulation_of_docs_fmi_md_equals_the_lockstep_run") {
+        return;
+    }
+    let dir = scratch("fmu-cosim");
+    let doc =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
+    let block = |tag: &str| {
+        let open = format!("```{tag}\n");
+        let a = doc
+            .find(&open)
+            .unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block"))
+            + open.len();
+        doc[a..a + doc[a..].find("```").unwrap()].to_string()
+    };
+    let script = dir.join("cosim.py");
+    std::fs::write(&script, block("python cosim")).unwrap();
+    let s = scenario(SKYHOOK_CLASS_C);
+    let (record, _) = common::lockstep_run(
+        "fmu-cosim",
+        &s,
+        &["skyhook", "--c-sky-n-s-m", "2000", "--max-torque-nm", "400"],
+        &dir,
+    );
+    let lockstep = record.join("trajectory.csv");
+    let delayed = dir.join("delay1.csv");
+    check(
+        &qrm(&[
+            "simulate",
+            "--scenario",
+            &s,
+            "--inputs",
+            "sampled",
+            "--delay-steps",
+            "1",
+            "--out",
+            delayed.to_str().unwrap(),
+        ]),
+        "qrm simulate --delay-steps 1",
+    );
+    for fmi in ["2", "3"] {
+        for line in block("sh cosim")
+            .lines()
+            .filter(|l| l.starts_with("qrm fmu export"))
+        {
+            let mut words: Vec<String> = line
+                .split_whitespace()
+                .skip(1)
+                .map(|w| {
+                    w.replace(
+                        "config/",
+                        &format!("{}/config/", env!("CARGO_MANIFEST_DIR")),
+                    )
+                })
+                .collect();
+            words.extend(["--fmi", fmi, "--overwrite"].map(String::from));
+            let out = std::process::Command::new(common::QRM)
+                .args(&words)
+                .current_dir(&*dir)
+                .output()
+                .unwrap();
+            check(&out, line);
+        }
+        for (order, twin) in [("seidel", &lockstep), ("jacobi", &delayed)] {
+            let csv = dir.join(format!("{order}{fmi}.csv"));
+            let out = std::process::Command::new(fmpy_python().unwrap())
+                .arg(&script)
+                .args(["road.fmu", "skyhook.fmu", order])
+                .arg(&csv)
+                .current_dir(&*dir)
+                .output()
+                .unwrap();
+            check(&out, &format!("cosim.py {order} FMI {fmi}"));
+            same_bits(
+                &csv,
+                twin,
+                &format!("{order} FMI {fmi} against {}", twin.display()),
+            );
+        }
+    }
+}
