@@ -86,16 +86,9 @@ fn integer(name: &'static str, vr: u32, max: i32, doc: &str) -> Variable {
     }
 }
 
-/// The skyhook FMU's variables, in the XML's order.
-pub fn variables(spec: &SkyhookSpec) -> Vec<Variable> {
+/// The gains' parameters, and the fault parameters when asked for.
+fn parameters(spec: &SkyhookSpec) -> Vec<Variable> {
     let mut v = vec![
-        Variable::real(
-            "time",
-            vr::TIME,
-            Causality::Independent,
-            Some("s"),
-            "simulation time",
-        ),
         Variable::real(
             "c_sky_n_s_m",
             vr::C_SKY_N_S_M,
@@ -131,19 +124,26 @@ pub fn variables(spec: &SkyhookSpec) -> Vec<Variable> {
             4,
             "the fault at fault_at_step: 0 none, 1 Error, 2 Discard, 3 hang, 4 abort",
         ));
-        let mut at = integer(
+        v.push(integer(
             "fault_at_step",
             vr::FAULT_AT_STEP,
             i32::MAX,
             "the doStep call, counted from 0, the fault happens in",
-        );
-        at.kind = Kind::Integer {
-            start: Some(0),
-            min: Some(0),
-            max: Some(i32::MAX),
-        };
-        v.push(at);
+        ));
     }
+    v
+}
+
+/// The skyhook FMU's variables, in the XML's order.
+pub fn variables(spec: &SkyhookSpec) -> Vec<Variable> {
+    let mut v = vec![Variable::real(
+        "time",
+        vr::TIME,
+        Causality::Independent,
+        Some("s"),
+        "simulation time",
+    )];
+    v.extend(parameters(spec));
     v.push(
         Variable::real(
             "z_dot_m_s",
