@@ -51,6 +51,10 @@ pub enum ExportError {
     /// The FMU file exists.
     #[error("ExportError::Exists: {} exists", .0.display())]
     Exists(PathBuf),
+    /// The FMU's path holds something that is no regular file (a folder, a
+    /// device, a pipe): never replaced, with or without overwrite.
+    #[error("ExportError::NotAFile: {} exists and is no regular file", .0.display())]
+    NotAFile(PathBuf),
     /// The shared library is missing or no ELF shared object.
     #[error("ExportError::Library: {}: {reason}", path.display())]
     Library {
@@ -178,13 +182,31 @@ fn read_library(path: &Path) -> Result<Vec<u8>, ExportError> {
             reason: "not an ELF shared library".into(),
         });
     }
+    // The FMI functions by name: any other shared library is refused here,
+    // not by the importing tool.
+    for symbol in [&b"fmi2Instantiate\0"[..], b"fmi3InstantiateCoSimulation\0"] {
+        if !bytes.windows(symbol.len()).any(|w| w == symbol) {
+            return Err(ExportError::Library {
+                path: path.to_path_buf(),
+                reason: format!(
+                    "no {} in it: not qrm-hil's FMU library (libqrm_fmu.so)",
+                    String::from_utf8_lossy(&symbol[..symbol.len() - 1])
+                ),
+            });
+        }
+    }
     Ok(bytes)
 }
 
 /// Writes the FMU `request` asks for.
 pub fn export(request: &ExportRequest) -> Result<Exported, ExportError> {
-    if request.out.exists() && !request.overwrite {
-        return Err(ExportError::Exists(request.out.clone()));
+    if let Ok(m) = std::fs::metadata(&request.out) {
+        if !m.is_file() {
+            return Err(ExportError::NotAFile(request.out.clone()));
+        }
+        if !request.overwrite {
+            return Err(ExportError::Exists(request.out.clone()));
+        }
     }
     let library = read_library(&request.library)?;
     let staging = Staging(std::env::temp_dir().join(format!(

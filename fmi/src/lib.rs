@@ -105,17 +105,60 @@ fn apply_starts(
         }
         match v.kind {
             Kind::Real { .. } => v.check_real(*value),
-            Kind::Integer { .. } if value.fract() == 0.0 && value.abs() < 2.2e9 => {
+            Kind::Integer { .. }
+                if value.fract() == 0.0
+                    && *value >= f64::from(i32::MIN)
+                    && *value <= f64::from(i32::MAX) =>
+            {
                 v.check_integer(*value as i32)
             }
             _ => Err(format!(
-                "{name} = {value} refused: it must be a whole number"
+                "{name} = {value} refused: it must be a whole number in [{}, {}]",
+                i32::MIN,
+                i32::MAX
             )),
         }
         .map_err(ResourcesError::Start)?;
         *v = v.clone().start(*value);
     }
     Ok(())
+}
+
+/// A real variable's start value.
+fn start_of(variables: &[Variable], vr: u32) -> Option<f64> {
+    variables
+        .iter()
+        .find(|v| v.vr == vr)
+        .and_then(|v| match v.kind {
+            Kind::Real { start, .. } => start,
+            _ => None,
+        })
+}
+
+/// Every start value within its variable's range, whichever way it came
+/// (the rover file, a flag, `--start`).
+fn check_starts(variables: &[Variable]) -> Result<(), ResourcesError> {
+    for v in variables {
+        let checked = match v.kind {
+            Kind::Real { start: Some(s), .. } => v.check_real(s),
+            Kind::Integer { start: Some(s), .. } => v.check_integer(s),
+            _ => Ok(()),
+        };
+        checked.map_err(ResourcesError::Start)?;
+    }
+    Ok(())
+}
+
+/// The default experiment: a length of a whole number (>= 1) of steps.
+fn check_experiment(duration_s: f64, step_s: f64) -> Result<(), ResourcesError> {
+    let steps = duration_s / step_s;
+    let whole = steps.round();
+    if duration_s.is_finite() && whole >= 1.0 && (steps - whole).abs() <= 1e-6 * whole {
+        return Ok(());
+    }
+    Err(ResourcesError::Start(format!(
+        "duration_s = {duration_s} refused: the default experiment must be a whole number (>= 1) of its step, {step_s} s"
+    )))
 }
 
 impl Loaded {
@@ -128,6 +171,13 @@ impl Loaded {
             Spec::Skyhook(s) => skyhook::variables(s),
         };
         apply_starts(&mut variables, &manifest.starts)?;
+        check_starts(&variables)?;
+        let step_s = match manifest.model {
+            // The plant's communication steps are whole numbers of its dt_s.
+            ModelKind::Plant => start_of(&variables, plant::vr::DT_S).unwrap_or(manifest.dt_s),
+            _ => manifest.dt_s,
+        };
+        check_experiment(manifest.duration_s, step_s)?;
         let (model_name, description) = match (&spec, manifest.model) {
             (Spec::Plant(p), _) => (
                 "qrm_plant",
@@ -148,7 +198,7 @@ impl Loaded {
             token: manifest::token(dir)?,
             description,
             variables,
-            default_experiment: Some((0.0, manifest.duration_s, manifest.dt_s)),
+            default_experiment: Some((0.0, manifest.duration_s, step_s)),
         };
         Ok(Loaded {
             manifest,

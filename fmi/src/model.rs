@@ -53,6 +53,15 @@ pub trait CoSimModel: Send {
         false
     }
 
+    /// Whether the outputs can be read before initialization ends, and why
+    /// not (parameters without a start state).
+    fn outputs_ready(&mut self) -> Result<(), ModelError> {
+        Ok(())
+    }
+
+    /// Initialized: stepping (after a saved state is set back too).
+    fn initialized(&self) -> bool;
+
     /// Ends initialization: builds the running model from the parameters and
     /// the inputs as set, at `start_time_s`.
     fn initialize(&mut self, start_time_s: f64) -> Result<(), ModelError>;

@@ -421,6 +421,15 @@ impl PlantFmu {
         self.sample
     }
 
+    /// Before initialization ends: the model as it would start now, for
+    /// reading the initial outputs.
+    fn provisional(&self) -> Option<PlantFmu> {
+        let run = self.build(0.0).ok()?;
+        let mut p = self.clone();
+        p.running = Some(run);
+        Some(p)
+    }
+
     fn parameter(&self, vr: u32) -> Option<f64> {
         let s = &self.settings;
         match vr {
@@ -434,6 +443,46 @@ impl PlantFmu {
             _ => None,
         }
     }
+}
+
+/// A saved state's values within what the FMU could have reached: a state
+/// made of other bytes is refused, not stepped.
+fn check_saved(
+    s: &Settings,
+    h: &Held,
+    running: Option<(f64, u64, &State)>,
+) -> Result<(), ModelError> {
+    let bad = |what: String| Err(ModelError::State(format!("the saved state's {what}")));
+    if !(0..=2).contains(&s.integrator) {
+        return bad(format!("integrator {} is not 0, 1 or 2", s.integrator));
+    }
+    for (name, v, bound) in [
+        ("dt_s", s.dt_s, 0.1),
+        ("initial_torque_nm", s.initial_torque_nm, 1e6),
+        ("initial_u_m", s.initial_u_m, 10.0),
+        ("initial_u_dot_m_s", s.initial_u_dot_m_s, 1e3),
+        ("u_m", h.u_m, 10.0),
+        ("u_dot_m_s", h.u_dot_m_s, 1e3),
+        ("t_a_nm", h.t_a_nm, 1e6),
+    ] {
+        if !(v.is_finite() && v.abs() <= bound) {
+            return bad(format!("{name} = {v} is out of range"));
+        }
+    }
+    if let Some((start_time_s, step, x)) = running {
+        if !start_time_s.is_finite() || step > 1 << 53 || h.since_step > step {
+            return bad(format!(
+                "time (start {start_time_s} s, step {step}, hold from step {})",
+                h.since_step
+            ));
+        }
+        if !x.to_array().iter().all(|v| v.is_finite()) {
+            return bad("state is not finite".into());
+        }
+    } else if h.since_step != 0 {
+        return bad("hold is from a step of an uninitialized FMU".into());
+    }
+    Ok(())
 }
 
 fn sample_value(s: &Sample, vr: u32) -> f64 {
@@ -510,11 +559,10 @@ impl CoSimModel for PlantFmu {
                 vr::U_M => self.held.u_m,
                 vr::U_DOT_M_S => self.held.u_dot_m_s,
                 vr::T_A_NM => self.held.t_a_nm,
-                _ => self.build(0.0).ok().map_or(f64::NAN, |r| {
-                    let mut probe = self.clone();
-                    probe.running = Some(r);
-                    probe.current().map_or(f64::NAN, |s| sample_value(&s, vr))
-                }),
+                _ => self
+                    .provisional()
+                    .and_then(|mut p| p.current())
+                    .map_or(f64::NAN, |s| sample_value(&s, vr)),
             };
         }
         self.current().map_or(f64::NAN, |s| sample_value(&s, vr))
@@ -534,7 +582,11 @@ impl CoSimModel for PlantFmu {
     }
 
     fn get_boolean(&mut self, vr: u32) -> bool {
-        let Some(s) = self.current() else {
+        let sample = match self.running {
+            Some(_) => self.current(),
+            None => self.provisional().and_then(|mut p| p.current()),
+        };
+        let Some(s) = sample else {
             return false;
         };
         match vr {
@@ -542,6 +594,17 @@ impl CoSimModel for PlantFmu {
             vr::SLIP => s.outputs.slip,
             _ => false,
         }
+    }
+
+    fn outputs_ready(&mut self) -> Result<(), ModelError> {
+        match self.running {
+            Some(_) => Ok(()),
+            None => self.build(0.0).map(|_| ()),
+        }
+    }
+
+    fn initialized(&self) -> bool {
+        self.running.is_some()
     }
 
     fn initialize(&mut self, start_time_s: f64) -> Result<(), ModelError> {
@@ -661,6 +724,11 @@ impl CoSimModel for PlantFmu {
             }
         };
         r.done()?;
+        check_saved(
+            &settings,
+            &held,
+            running.as_ref().map(|(t, k, x)| (*t, *k, x)),
+        )?;
         let mut next = self.clone();
         next.settings = settings;
         next.held = held;

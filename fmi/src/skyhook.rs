@@ -128,7 +128,7 @@ fn parameters(spec: &SkyhookSpec) -> Vec<Variable> {
             "fault_at_step",
             vr::FAULT_AT_STEP,
             i32::MAX,
-            "the doStep call, counted from 0, the fault happens in",
+            "the fault happens in the doStep after this many successful ones (a retry meets it again)",
         ));
     }
     v
@@ -188,6 +188,7 @@ pub struct SkyhookFmu {
     steps: u64,
     time_s: f64,
     start_time_s: f64,
+    initialized: bool,
 }
 
 const STATE_TAG: u64 = 0x716d_5f73_6b79_686b;
@@ -203,6 +204,7 @@ impl SkyhookFmu {
             steps: 0,
             time_s: 0.0,
             start_time_s: 0.0,
+            initialized: false,
         }
     }
 
@@ -256,7 +258,11 @@ impl SkyhookFmu {
             Fault::Hang => loop {
                 std::thread::sleep(std::time::Duration::from_secs(3600));
             },
-            Fault::Abort => std::process::abort(),
+            Fault::Abort => {
+                // The only word the host gets: the abort ends it before any log could be read.
+                eprintln!("qrm_fault: fault = 4: aborting the process in doStep call {at}");
+                std::process::abort()
+            }
         }
     }
 }
@@ -300,6 +306,7 @@ impl CoSimModel for SkyhookFmu {
         self.start_time_s = start_time_s;
         self.time_s = start_time_s;
         self.steps = 0;
+        self.initialized = true;
         Ok(())
     }
 
@@ -319,10 +326,15 @@ impl CoSimModel for SkyhookFmu {
         self.time_s
     }
 
+    fn initialized(&self) -> bool {
+        self.initialized
+    }
+
     fn reset(&mut self) {
         self.steps = 0;
         self.time_s = 0.0;
         self.start_time_s = 0.0;
+        self.initialized = false;
     }
 
     fn save(&self) -> Vec<u8> {
@@ -335,7 +347,8 @@ impl CoSimModel for SkyhookFmu {
             .u64(self.fault_at_step as u64)
             .u64(self.steps)
             .f64(self.time_s)
-            .f64(self.start_time_s);
+            .f64(self.start_time_s)
+            .u64(self.initialized as u64);
         w.0
     }
 
@@ -346,8 +359,32 @@ impl CoSimModel for SkyhookFmu {
             *v = r.f64()?;
         }
         let (fault, at, steps) = (r.u64()? as i32, r.u64()? as i32, r.u64()?);
-        let (time_s, start_time_s) = (r.f64()?, r.f64()?);
+        let (time_s, start_time_s, initialized) = (r.f64()?, r.f64()?, r.u64()? == 1);
         r.done()?;
+        let bad = |what: &str| {
+            Err(ModelError::State(format!(
+                "the saved state's {what} is out of range"
+            )))
+        };
+        for (v, var) in values.iter().zip(["c_sky_n_s_m", "max_torque_nm", "a_m"]) {
+            let checked = self
+                .variables
+                .iter()
+                .find(|x| x.name == var)
+                .map(|x| x.check_real(*v));
+            if let Some(Err(e)) = checked {
+                return Err(ModelError::State(e));
+            }
+        }
+        if !values[3..].iter().all(|v| v.is_finite()) {
+            return bad("inputs");
+        }
+        if !(0..=4).contains(&fault) || at < 0 {
+            return bad("fault");
+        }
+        if !(time_s.is_finite() && start_time_s.is_finite()) || steps > 1 << 53 {
+            return bad("time");
+        }
         *self = SkyhookFmu {
             variables: std::mem::take(&mut self.variables),
             values,
@@ -356,6 +393,7 @@ impl CoSimModel for SkyhookFmu {
             steps,
             time_s,
             start_time_s,
+            initialized,
         };
         Ok(())
     }

@@ -172,8 +172,9 @@ impl Variable {
             return Ok(());
         }
         Err(format!(
-            "{} = {value} refused: it must be finite{}",
+            "{} = {} refused: it must be finite{}",
             self.name,
+            qrm_plant::error::show_number(value),
             match (min, max) {
                 (Some(lo), Some(hi)) => format!(" and in [{lo}, {hi}]"),
                 (Some(lo), None) => format!(" and >= {lo}"),

@@ -260,7 +260,7 @@ pub unsafe extern "C" fn fmi2GetString(
     unsafe {
         with_instance(c, "fmi2GetString", |i| match slice(vr, nvr) {
             Some(vrs) => i.wrong_type("fmi2GetString", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }
@@ -308,7 +308,7 @@ pub unsafe extern "C" fn fmi2SetBoolean(
     unsafe {
         with_instance(c, "fmi2SetBoolean", |i| match slice(vr, nvr) {
             Some(vrs) => i.set_booleans("fmi2SetBoolean", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }
@@ -324,7 +324,7 @@ pub unsafe extern "C" fn fmi2SetString(
     unsafe {
         with_instance(c, "fmi2SetString", |i| match slice(vr, nvr) {
             Some(vrs) => i.set_other("fmi2SetString", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }
@@ -474,6 +474,14 @@ pub unsafe extern "C" fn fmi2CancelStep(c: Component) -> Fmi2Status {
     }
 }
 
+/// Why a status query is not answered.
+fn no_status(kind: i32) -> String {
+    format!(
+        "status kind {kind} is not provided (doStep never returns pending; fmi2DoStepStatus, \
+         fmi2LastSuccessfulTime and fmi2Terminated are), or the value pointer is null"
+    )
+}
+
 const DO_STEP_STATUS: i32 = 0;
 const LAST_SUCCESSFUL_TIME: i32 = 2;
 const TERMINATED: i32 = 3;
@@ -491,7 +499,7 @@ pub unsafe extern "C" fn fmi2GetStatus(
                 *value = i.last_step_status as i32;
                 Status::Ok
             }
-            _ => Status::Discard,
+            _ => i.refuse("fmi2GetStatus", Status::Discard, &no_status(kind)),
         })
     }
 }
@@ -505,7 +513,7 @@ pub unsafe extern "C" fn fmi2GetRealStatus(c: Component, kind: i32, value: *mut 
                 *value = i.last_successful_time_s;
                 Status::Ok
             }
-            _ => Status::Discard,
+            _ => i.refuse("fmi2GetRealStatus", Status::Discard, &no_status(kind)),
         })
     }
 }
@@ -517,7 +525,11 @@ pub unsafe extern "C" fn fmi2GetIntegerStatus(
     _value: *mut i32,
 ) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe { with_instance(c, "fmi2GetIntegerStatus", |_| Status::Discard) }
+    unsafe {
+        with_instance(c, "fmi2GetIntegerStatus", |i| {
+            i.refuse("fmi2GetIntegerStatus", Status::Discard, &no_status(_kind))
+        })
+    }
 }
 
 #[no_mangle]
@@ -548,5 +560,9 @@ pub unsafe extern "C" fn fmi2GetStringStatus(
     _value: *mut *const c_char,
 ) -> Fmi2Status {
     // SAFETY: as above.
-    unsafe { with_instance(c, "fmi2GetStringStatus", |_| Status::Discard) }
+    unsafe {
+        with_instance(c, "fmi2GetStringStatus", |i| {
+            i.refuse("fmi2GetStringStatus", Status::Discard, &no_status(_kind))
+        })
+    }
 }

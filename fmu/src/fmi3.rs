@@ -256,7 +256,7 @@ macro_rules! other_types {
             unsafe {
                 with_instance(inst, stringify!($get), |i| match slice(vr, nvr) {
                     Some(vrs) => i.wrong_type(stringify!($get), vrs),
-                    None => Status::Error,
+                    None => i.refuse_null(),
                 })
             }
         }
@@ -273,7 +273,7 @@ macro_rules! other_types {
             unsafe {
                 with_instance(inst, stringify!($set), |i| match slice(vr, nvr) {
                     Some(vrs) => i.wrong_type(stringify!($set), vrs),
-                    None => Status::Error,
+                    None => i.refuse_null(),
                 })
             }
         }
@@ -305,7 +305,7 @@ pub unsafe extern "C" fn fmi3GetBinary(
     unsafe {
         with_instance(inst, "fmi3GetBinary", |i| match slice(vr, nvr) {
             Some(vrs) => i.wrong_type("fmi3GetBinary", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }
@@ -323,7 +323,7 @@ pub unsafe extern "C" fn fmi3SetBinary(
     unsafe {
         with_instance(inst, "fmi3SetBinary", |i| match slice(vr, nvr) {
             Some(vrs) => i.wrong_type("fmi3SetBinary", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }
@@ -442,7 +442,7 @@ pub unsafe extern "C" fn fmi3SetBoolean(
     unsafe {
         with_instance(inst, "fmi3SetBoolean", |i| match slice(vr, nvr) {
             Some(vrs) => i.set_booleans("fmi3SetBoolean", vrs),
-            None => Status::Error,
+            None => i.refuse_null(),
         })
     }
 }

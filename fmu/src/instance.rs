@@ -78,6 +78,41 @@ pub struct Instance {
     pub last_step_status: Status,
 }
 
+/// The description this library writes of the model, against the copy the
+/// export left in the resources and, where the tool unpacked it beside them,
+/// the FMU's own modelDescription.xml: an FMU exported by another build, or
+/// whose XML was edited, is refused rather than run as another model.
+fn check_description(
+    loaded: &Loaded,
+    version: qrm_fmi::FmiVersion,
+    resources: &Path,
+) -> Result<(), String> {
+    let ours = loaded.description.to_xml(version);
+    let copy = resources.join(qrm_fmi::manifest::DESCRIPTION_COPY);
+    let written = std::fs::read_to_string(&copy).map_err(|e| format!("{}: {e}", copy.display()))?;
+    if written != ours {
+        return Err(format!(
+            "this library (qrm-hil {}, FMI {}) describes the model otherwise than the FMU's export did: the FMU was exported by another build or for the other FMI version; export it again",
+            env!("CARGO_PKG_VERSION"),
+            version.number()
+        ));
+    }
+    let beside = resources
+        .components()
+        .as_path()
+        .parent()
+        .map(|d| d.join("modelDescription.xml"));
+    if let Some(Ok(tools)) = beside.map(std::fs::read_to_string) {
+        if tools != ours {
+            return Err(
+                "the modelDescription.xml beside the resources folder is not the one exported with them (edited?): the library would run another model than it says"
+                    .into(),
+            );
+        }
+    }
+    Ok(())
+}
+
 /// A saved FMU state (`fmi2FMUstate`, `fmi3FMUState`).
 pub struct SavedState(pub Vec<u8>);
 
@@ -91,6 +126,10 @@ impl Instance {
         logger: Logger,
         logging_on: bool,
     ) -> Result<Instance, String> {
+        let version = match logger {
+            Logger::Fmi2(..) => qrm_fmi::FmiVersion::Fmi2,
+            Logger::Fmi3(..) => qrm_fmi::FmiVersion::Fmi3,
+        };
         let loaded = Loaded::open(resources).map_err(|e| e.to_string())?;
         if loaded.description.token != token {
             return Err(format!(
@@ -99,17 +138,7 @@ impl Instance {
                 resources.display()
             ));
         }
-        let copy = resources.join(qrm_fmi::manifest::DESCRIPTION_COPY);
-        let written =
-            std::fs::read_to_string(&copy).map_err(|e| format!("{}: {e}", copy.display()))?;
-        let ours = [qrm_fmi::FmiVersion::Fmi2, qrm_fmi::FmiVersion::Fmi3]
-            .map(|v| loaded.description.to_xml(v));
-        if !ours.contains(&written) {
-            return Err(format!(
-                "this library (qrm-hil {}) describes the model otherwise than the FMU's modelDescription.xml: the FMU was exported by another build; export it again",
-                env!("CARGO_PKG_VERSION")
-            ));
-        }
+        check_description(&loaded, version, resources)?;
         let model = loaded.instantiate();
         let index = model
             .variables()
@@ -170,6 +199,15 @@ impl Instance {
         status
     }
 
+    /// Refuses a null value-reference array with a count > 0.
+    pub fn refuse_null(&self) -> Status {
+        self.refuse(
+            "a getter or setter",
+            Status::Error,
+            "a null array with a count > 0",
+        )
+    }
+
     /// Turns logging on or off.
     pub fn set_logging(&mut self, on: bool) {
         self.logging_on = on;
@@ -218,10 +256,10 @@ impl Instance {
             )),
             Causality::Input if !matches!(self.phase, Phase::Terminated | Phase::Failed) => Ok(()),
             Causality::Input => Err(format!("{} cannot be set: the instance is {:?}", v.name, self.phase)),
-            Causality::Output | Causality::Independent => Err(format!(
-                "{} is {}: it cannot be set",
-                v.name,
-                if v.causality == Causality::Output { "an output" } else { "the time" }
+            Causality::Output => Err(format!("{} is an output: it cannot be set", v.name)),
+            Causality::Independent => Err(format!(
+                "{} is the independent variable (the FMU's time): it cannot be set",
+                v.name
             )),
         }
     }
@@ -292,12 +330,20 @@ impl Instance {
             );
             return self.refuse(function, Status::Error, &why);
         }
+        let mut outputs = false;
         for &vr in vrs {
             let Some(v) = self.variable(vr) else {
                 return self.refuse(function, Status::Error, &self.unknown(vr));
             };
             if !is_kind(&v.kind) {
                 let why = self.type_of(vr);
+                return self.refuse(function, Status::Error, &why);
+            }
+            outputs |= v.causality == Causality::Output;
+        }
+        if outputs && matches!(self.phase, Phase::Instantiated | Phase::Initialization) {
+            if let Err(e) = self.model.outputs_ready() {
+                let why = format!("the initial outputs cannot be made from these parameters: {e}");
                 return self.refuse(function, Status::Error, &why);
             }
         }

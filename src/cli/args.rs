@@ -117,8 +117,10 @@ pub struct FmuExportArgs {
     pub scenario: Option<PathBuf>,
     /// Plant with plate inputs: start where this scenario starts (the start
     /// values initial_u_m, initial_u_dot_m_s of its road at t = 0, and
-    /// initial_torque_nm of a constant controller), so that the FMU driven by the
-    /// scenario's plate and torque sequence equals `qrm simulate` of it.
+    /// initial_torque_nm of a constant controller) and take its dt_s,
+    /// integrator and duration_s as defaults, so that the FMU driven by the
+    /// scenario's plate and torque sequence equals `qrm simulate` of it. A
+    /// --start or flag given as well wins.
     #[arg(long, value_name = "FILE", conflicts_with = "scenario")]
     pub start_as: Option<PathBuf>,
     /// Plant with --scenario: how the baked road is sampled (exact or
@@ -136,10 +138,10 @@ pub struct FmuExportArgs {
     /// The default experiment's length [s]; default: the scenario's, else 10.
     #[arg(long)]
     pub duration_s: Option<f64>,
-    /// Skyhook: the damping's default [N s/m].
+    /// Skyhook and fault: the damping's default [N s/m], in [0, 1e6].
     #[arg(long, default_value_t = 2000.0)]
     pub c_sky_n_s_m: f64,
-    /// Skyhook: the torque limit's default [N m]; none when absent.
+    /// Skyhook and fault: the torque limit's default [N m], in (0, 1e6]; none when absent.
     #[arg(long)]
     pub max_torque_nm: Option<f64>,
     /// A variable's start value, NAME=VALUE (repeatable), e.g. c_s_nm_rad=12000

@@ -62,17 +62,29 @@ fn manifest(a: &FmuExportArgs) -> Result<Manifest> {
         (Some(_), _) => bail!("--scenario is for --model plant: a controller FMU has no road"),
         (None, _) => None,
     };
+    let given = |name: &str| {
+        a.starts
+            .iter()
+            .any(|s| s.split('=').next().map(str::trim) == Some(name))
+    };
+    if a.dt_s.is_some() && given("dt_s") {
+        bail!("--dt-s and --start dt_s=... both set dt_s: give one");
+    }
+    // `--start-as` starts where that scenario starts, at its step, with its
+    // integrator and length, as `--scenario` does.
+    let start_as = match &a.start_as {
+        Some(p) => Some(Scenario::load(p).context("cannot use the --start-as scenario")?),
+        None => None,
+    };
+    let defaults = scenario.as_ref().or(start_as.as_ref());
     if a.inputs.is_some() && scenario.is_none() {
         bail!("--inputs is for a baked road (--scenario): with plate inputs the tool sets them");
     }
-    let dt_s = a
-        .dt_s
-        .or(scenario.as_ref().map(|s| s.dt_s()))
-        .unwrap_or(0.001);
+    let dt_s = a.dt_s.or(defaults.map(|s| s.dt_s())).unwrap_or(0.001);
     qrm_plant::scenario::dt_ns_from_s("--dt-s", dt_s)?;
     let duration_s = a
         .duration_s
-        .or(scenario.as_ref().map(|s| s.duration_s))
+        .or(defaults.map(|s| s.duration_s))
         .unwrap_or(10.0);
     if !(duration_s.is_finite() && duration_s > 0.0 && duration_s <= 1e6) {
         bail!("--duration-s {duration_s} refused: it must be in (0, 1e6] s");
@@ -97,7 +109,7 @@ fn manifest(a: &FmuExportArgs) -> Result<Manifest> {
         duration_s,
         integrator: plant.then(|| {
             a.integrator
-                .or(scenario.as_ref().map(|s| s.integrator))
+                .or(defaults.map(|s| s.integrator))
                 .unwrap_or_default()
         }),
         scenario: None,
@@ -157,6 +169,7 @@ pub fn export(a: &FmuExportArgs) -> Result<()> {
     };
     let done = write_fmu(&request).map_err(|e| match e {
         ExportError::Exists(_) => anyhow!("{e}: choose another --out, or pass --overwrite"),
+        ExportError::NotAFile(_) => anyhow!("{e}: choose another --out"),
         ExportError::Resources(_) | ExportError::Setup(_) => {
             anyhow!("{e} (the values come from --rover, --start and the model's defaults)")
         }
