@@ -12,6 +12,7 @@ mod cli_offline;
 mod delay;
 mod exit_codes;
 mod flight_log;
+mod fmu_host;
 mod foxglove;
 mod hardening;
 mod hil;

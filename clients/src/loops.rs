@@ -1,6 +1,7 @@
 //! The shipped client processes' loops: a damper controller and the
 //! hydro-pulse rig. Both answer every sample until the plant's last.
 
+use std::convert::Infallible;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -64,6 +65,17 @@ fn next(
     }
 }
 
+/// What ended a controller loop early: the plant's side or the law's.
+#[derive(Debug, thiserror::Error)]
+pub enum LawLoopError<E> {
+    /// The link to the plant failed (or the source was taken over).
+    #[error(transparent)]
+    Client(#[from] ClientError),
+    /// The law could not answer a sample.
+    #[error(transparent)]
+    Law(E),
+}
+
 /// Answers every sample with `law`'s torque (the same law the plant runs
 /// internally, so lockstep runs match offline ones bit for bit).
 pub fn run_controller(
@@ -74,13 +86,30 @@ pub fn run_controller(
     timeout: Duration,
     resume: Duration,
 ) -> Result<LoopReport, ClientError> {
+    let torque = |s: &SensorSample| Ok::<_, Infallible>(law.torque_nm(params, &state_of(s)));
+    run_law(client, torque, stop, timeout, resume).map_err(|e| match e {
+        LawLoopError::Client(e) => e,
+        LawLoopError::Law(never) => match never {},
+    })
+}
+
+/// Answers every sample with the torque `law` computes from it \[N m\]; a
+/// law's error ends the loop (the plant then falls back as for any silent
+/// controller).
+pub fn run_law<E>(
+    client: &mut PlantClient,
+    mut law: impl FnMut(&SensorSample) -> Result<f64, E>,
+    stop: &AtomicBool,
+    timeout: Duration,
+    resume: Duration,
+) -> Result<LoopReport, LawLoopError<E>> {
     client.enable_damper()?;
     let (mut n, mut last) = (0u64, 0u64);
     while !stop.load(Ordering::Relaxed) {
         let Some(s) = next(client, timeout, resume, stop)? else {
             break;
         };
-        let t_a = law.torque_nm(params, &state_of(&s));
+        let t_a = law(&s).map_err(LawLoopError::Law)?;
         client.send_damper(&s, t_a, 0)?;
         n += 1;
         last = s.step;

@@ -513,6 +513,10 @@ pub enum Law {
     Skyhook,
     /// A constant torque.
     Constant,
+    /// An FMI 2.0 or 3.0 co-simulation FMU (the positional FMU path): its
+    /// inputs from each sample, one doStep over the plant's step, its
+    /// output the torque.
+    Fmu,
 }
 
 /// How a client waits for samples.
@@ -528,7 +532,9 @@ pub struct ClientArgs {
     /// Longest wait for the plant to appear [s].
     #[arg(long, default_value_t = 10.0)]
     pub connect_timeout_s: f64,
-    /// Longest wait for the next sample; past it the plant is taken as gone [s].
+    /// Longest wait for the next sample; past it the plant is taken as gone
+    /// (`qrm control fmu`: also the longest FMU call; past it the FMU is
+    /// taken as hung and the process exits 1) [s].
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
     /// When the plant is gone, wait this long for a plant on the instance
@@ -551,6 +557,23 @@ pub struct ControlArgs {
     /// The control law.
     #[arg(value_enum)]
     pub law: Law,
+    /// The FMU of `qrm control fmu`: an FMI 2.0 or 3.0 co-simulation FMU
+    /// (binaries/linux64 or binaries/x86_64-linux). By default each FMU
+    /// input named like a sample field (z_dot_m_s, beta_rad, ..., t_s) gets
+    /// that field and the output t_a_nm is the torque [N m]; --map says
+    /// otherwise.
+    #[arg(value_name = "FMU", required_if_eq("law", "fmu"))]
+    pub fmu: Option<PathBuf>,
+    /// `qrm control fmu`: a TOML map of the FMU's names: [parameters]
+    /// name = value (set before initialization), [inputs.NAME] field =
+    /// "z_dot_m_s", scale, sign (input = sign * scale * field), [output]
+    /// name, scale, sign (torque = sign * scale * output).
+    #[arg(long, value_name = "MAP.toml")]
+    pub map: Option<PathBuf>,
+    /// `qrm control fmu`: turn the FMU's own debug logging on (loggingOn);
+    /// its warnings and errors are printed either way.
+    #[arg(long)]
+    pub fmu_logging: bool,
     #[command(flatten)]
     pub client: ClientArgs,
     #[command(flatten)]

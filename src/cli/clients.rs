@@ -11,7 +11,7 @@ use qrm_plant::{Controller, RoadProfile, Scenario};
 use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs};
 use super::shared::{check_wait_s, load_rover};
 
-fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
+pub(super) fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
     let wait: SampleWait = c.wait.parse().map_err(anyhow::Error::msg)?;
     check_wait_s("--connect-timeout-s", c.connect_timeout_s, true)?;
     check_wait_s("--resume-s", c.resume_s, true)?;
@@ -29,7 +29,11 @@ fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
 
 /// The loop's end as an exit status: losing the source to another client
 /// is a fault of the run (1), not bad input (2).
-fn finish(role: &str, c: &ClientArgs, r: Result<LoopReport, ClientError>) -> Result<i32> {
+pub(super) fn finish(
+    role: &str,
+    c: &ClientArgs,
+    r: Result<LoopReport, ClientError>,
+) -> Result<i32> {
     match r {
         Ok(r) => print_report(role, c, &r).map(|_| 0),
         Err(e @ (ClientError::NotOwner { .. } | ClientError::TakenOver { .. })) => {
@@ -60,8 +64,12 @@ fn print_report(role: &str, c: &ClientArgs, r: &LoopReport) -> Result<()> {
 }
 
 pub fn control(a: &ControlArgs) -> Result<i32> {
+    if a.law != Law::Fmu && (a.fmu.is_some() || a.map.is_some() || a.fmu_logging) {
+        anyhow::bail!("an FMU, --map and --fmu-logging are for `qrm control fmu` only");
+    }
     let (params, _) = load_rover(&a.rover)?;
     let law = match a.law {
+        Law::Fmu => return super::control_fmu::run(a),
         Law::Passive => Controller::Passive {},
         Law::Skyhook => Controller::Skyhook {
             c_sky_n_s_m: a.c_sky_n_s_m,

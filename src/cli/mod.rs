@@ -9,6 +9,7 @@ mod bench;
 #[cfg(feature = "zenoh")]
 mod bench_zenoh;
 mod clients;
+mod control_fmu;
 mod demo;
 mod equilibrium;
 mod export;

@@ -1,0 +1,275 @@
+//! `qrm control fmu`: an FMU as the damper controller. With the skyhook
+//! law in the FMU, a lockstep run equals the internal skyhook bit for bit
+//! (FMI 2 and 3) and so does the latency study; an FMU that fails, hangs
+//! or crashes makes the host exit non-zero naming the call, the status and
+//! the FMU's message; a map that does not fit is refused with what the FMU
+//! has.
+//!
+//! The FMUs: the test FMU of `fmi-host/fixture/` (C, compiled here, written
+//! apart from the repository's exporter).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use crate::common;
+
+use common::{check, instance, scratch, Proc, QRM};
+
+const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fmi-host/fixture");
+const DEMO: &str = "config/scenarios/demo.toml";
+
+#[derive(Clone, Copy)]
+enum Fmi {
+    V2,
+    V3,
+}
+
+/// The fixture FMU of version `v` at `dir/fixture-fmiN.fmu`.
+fn fixture_fmu(dir: &Path, v: Fmi) -> PathBuf {
+    let (n, platform) = match v {
+        Fmi::V2 => (2, "linux64"),
+        Fmi::V3 => (3, "x86_64-linux"),
+    };
+    let lib = dir.join(format!("qrm_fixture-{n}.so"));
+    let out = Command::new("gcc")
+        .args(["-shared", "-fPIC", "-O2", "-o"])
+        .arg(&lib)
+        .arg(format!("{FIXTURE}/skyhook.c"))
+        .arg("-lm")
+        .output()
+        .expect("gcc runs");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let path = dir.join(format!("fixture-fmi{n}.fmu"));
+    let mut zip = zip::ZipWriter::new(std::fs::File::create(&path).unwrap());
+    let stored =
+        zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
+    zip.start_file("modelDescription.xml", stored).unwrap();
+    zip.write_all(&std::fs::read(format!("{FIXTURE}/fmi{n}.xml")).unwrap())
+        .unwrap();
+    zip.start_file(format!("binaries/{platform}/qrm_fixture.so"), stored)
+        .unwrap();
+    zip.write_all(&std::fs::read(&lib).unwrap()).unwrap();
+    zip.finish().unwrap();
+    path
+}
+
+/// A map file at `dir/name` with `text`.
+fn map(dir: &Path, name: &str, text: &str) -> PathBuf {
+    let p = dir.join(name);
+    std::fs::write(&p, text).unwrap();
+    p
+}
+
+/// The demo scenario's internal law is the skyhook at 2000 N s/m, 400 N m.
+const DEMO_LAW: &str = "[parameters]\nc_sky_n_s_m = 2000.0\nmax_torque_nm = 400.0\n";
+
+/// `qrm control fmu FMU --instance INST --wait poll` and `extra`.
+fn control_fmu(fmu: &Path, inst: &str, extra: &[&str]) -> Command {
+    let mut c = Command::new(QRM);
+    c.args(["control", "fmu"])
+        .arg(fmu)
+        .args(["--instance", inst, "--wait", "poll"])
+        .args(extra)
+        .current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+/// A lockstep run of the demo scenario with `fmu` as the controller equals
+/// `qrm simulate` of it (the internal skyhook), byte for byte.
+fn lockstep_equals_internal(test: &str, fmu: impl Fn(&Path) -> PathBuf, map_text: &str) {
+    let dir = scratch(test);
+    let fmu = fmu(&dir);
+    let law = map(&dir, "law.toml", map_text);
+    let offline = dir.join("offline.csv");
+    check(
+        &common::qrm(&[
+            "simulate",
+            "--scenario",
+            DEMO,
+            "--out",
+            offline.to_str().unwrap(),
+        ]),
+        "simulate",
+    );
+    let inst = instance(test);
+    let record = dir.join("run");
+    let plant = common::lockstep_damper_plant(DEMO, &inst, &record);
+    let out = check(
+        &control_fmu(&fmu, &inst, &["--map", law.to_str().unwrap(), "--json"])
+            .output()
+            .unwrap(),
+        "qrm control fmu",
+    );
+    let report: serde_json::Value = serde_json::from_str(&out).expect("the JSON report");
+    assert_eq!(report["samples"], 5001, "{out}");
+    assert_eq!(report["ended"], "final sample");
+    assert!(
+        report["reaction_ns"]["count"].as_u64().unwrap() > 0,
+        "{out}"
+    );
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    assert!(
+        std::fs::read(offline).unwrap() == std::fs::read(record.join("trajectory.csv")).unwrap(),
+        "the FMU's run differs from the internal skyhook's"
+    );
+}
+
+#[test]
+fn an_fmi2_skyhook_fmu_equals_the_internal_skyhook_bit_for_bit() {
+    lockstep_equals_internal("fmu-fix2", |d| fixture_fmu(d, Fmi::V2), DEMO_LAW);
+}
+
+#[test]
+fn an_fmi3_skyhook_fmu_equals_the_internal_skyhook_bit_for_bit() {
+    lockstep_equals_internal("fmu-fix3", |d| fixture_fmu(d, Fmi::V3), DEMO_LAW);
+}
+
+#[test]
+fn the_latency_study_with_an_fmu_controller_equals_the_internal_one() {
+    let dir = scratch("fmu-lat");
+    let fmu = fixture_fmu(&dir, Fmi::V2);
+    let law = map(&dir, "law.toml", DEMO_LAW);
+    let study = |args: &[&str]| -> serde_json::Value {
+        let mut a = vec!["study", "latency", "--scenario", DEMO, "--delays", "0,3"];
+        a.extend_from_slice(args);
+        a.push("--json");
+        serde_json::from_str(&check(&common::qrm(&a), "study latency")).unwrap()
+    };
+    let internal = study(&["--out", dir.join("internal").to_str().unwrap()]);
+    let cmd = format!(
+        "{QRM} control fmu {} --map {} --instance {{instance}} --wait poll",
+        fmu.display(),
+        law.display()
+    );
+    let external = study(&[
+        "--controller-cmd",
+        &cmd,
+        "--out",
+        dir.join("external").to_str().unwrap(),
+    ]);
+    assert_eq!(internal["study"]["points"], external["study"]["points"]);
+}
+
+/// The FMU of `fmu` with `fault` at doStep number 3 against a lockstep
+/// plant: the host's exit status and stderr.
+fn failing(
+    test: &str,
+    fmu: &Path,
+    fault: u32,
+    extra: &[&str],
+) -> (std::process::ExitStatus, String) {
+    let dir = scratch(test);
+    let law = map(
+        &dir,
+        "fault.toml",
+        &format!("[parameters]\nfault = {fault}.0\nfault_at_step = 3.0\n"),
+    );
+    let inst = instance(test);
+    let _plant = common::lockstep_damper_plant(DEMO, &inst, &dir.join("run"));
+    let mut args = vec!["--map", law.to_str().unwrap()];
+    args.extend_from_slice(extra);
+    let ctl = Proc::start("control", &mut control_fmu(fmu, &inst, &args));
+    let out = ctl.finish(Duration::from_secs(60));
+    (
+        out.status,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn a_failing_fmu_ends_the_host_naming_its_call_status_and_message() {
+    let dir = scratch("fmu-fail");
+    for (v, fault, words) in [
+        (Fmi::V2, 1, "the FMU failed: ControlError::Step: at step 3: StepError::Failed: fmi2DoStep returned fmi2Error; the FMU's last message: fault error at step 3"),
+        (Fmi::V2, 2, "fmi2DoStep returned fmi2Discard; the FMU's last message: fault discard at step 3"),
+        (Fmi::V3, 1, "fmi3DoStep returned fmi3Error; the FMU's last message: error"),
+    ] {
+        let fmu = fixture_fmu(&dir, v);
+        let test = format!("fmu-fail-{fault}-{}", matches!(v, Fmi::V3) as u8 + 2);
+        let (status, err) = failing(&test, &fmu, fault, &[]);
+        assert_eq!(status.code(), Some(1), "{err}");
+        assert!(err.contains(words), "{words}: {err}");
+    }
+}
+
+#[test]
+fn a_hanging_fmu_is_named_by_the_watchdog() {
+    let dir = scratch("fmu-hang");
+    let fmu = fixture_fmu(&dir, Fmi::V2);
+    let (status, err) = failing("fmu-hang-run", &fmu, 3, &["--timeout-s", "0.5"]);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("qrm control: the FMU hangs: fmi2DoStep has not returned within 0.500 s (--timeout-s); its last logged message: fault hang at step 3"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_crashing_fmu_is_named_before_the_process_dies() {
+    use std::os::unix::process::ExitStatusExt;
+    let dir = scratch("fmu-crash");
+    for (v, fault, signal, words) in [
+        (Fmi::V2, 4, libc::SIGABRT, "the FMU crashed with SIGABRT inside fmi2DoStep; its last logged message: fault abort at step 3"),
+        (Fmi::V3, 5, libc::SIGSEGV, "the FMU crashed with SIGSEGV inside fmi3DoStep; its last logged message: segfault"),
+    ] {
+        let fmu = fixture_fmu(&dir, v);
+        let (status, err) = failing(&format!("fmu-crash-{fault}"), &fmu, fault, &[]);
+        assert_eq!(status.signal(), Some(signal), "{err}");
+        assert!(err.contains(words), "{words}: {err}");
+    }
+}
+
+#[test]
+fn maps_that_do_not_fit_the_fmu_are_refused_with_what_it_has() {
+    let dir = scratch("fmu-maps");
+    let fmu = fixture_fmu(&dir, Fmi::V3);
+    for (text, words) in [
+        ("[paramters]\nc = 1.0\n", "unknown field `paramters`"),
+        (
+            "[inputs.speed]\nfield = \"z_dot_m_s\"\n",
+            "no input named speed; its inputs: z_dot_m_s (input Float64 [m/s], start 0), beta_rad",
+        ),
+        (
+            "[inputs.beta_rad]\nfield = \"beta\"\n",
+            "no sample field beta; the fields: t_s, z_m, beta_rad",
+        ),
+        (
+            "[output]\nname = \"torque\"\n",
+            "no output named torque; its outputs: t_a_nm (output Float64 [N.m])",
+        ),
+        (
+            "[parameters]\nc_sky = 1.0\n",
+            "no parameter named c_sky; its parameters: c_sky_n_s_m",
+        ),
+        (
+            "[inputs.beta_rad]\nfield = \"beta_rad\"\nsign = 0\n",
+            "inputs.beta_rad.sign = 0: 1 or -1",
+        ),
+    ] {
+        let m = map(&dir, "bad.toml", text);
+        let out = control_fmu(&fmu, "nowhere", &["--map", m.to_str().unwrap()])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{text}: {err}");
+        assert!(
+            err.contains("--map") && err.contains(words),
+            "{words}: {err}"
+        );
+    }
+    let out = control_fmu(&dir.join("absent.fmu"), "nowhere", &[])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("cannot use the FMU") && err.contains("absent.fmu"),
+        "{err}"
+    );
+}
