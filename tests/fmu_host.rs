@@ -26,17 +26,14 @@ enum Fmi {
     V3,
 }
 
-/// The fixture FMU of version `v` at `dir/fixture-fmiN.fmu`.
-fn fixture_fmu(dir: &Path, v: Fmi) -> PathBuf {
-    let (n, platform) = match v {
-        Fmi::V2 => (2, "linux64"),
-        Fmi::V3 => (3, "x86_64-linux"),
-    };
-    let lib = dir.join(format!("qrm_fixture-{n}.so"));
+/// Compiles `fixture/SOURCE.c` and zips it with `fixture/XML` as
+/// `dir/NAME.fmu`, the library as `binaries/PLATFORM/ID.so`.
+fn zip_fmu(dir: &Path, source: &str, xml: &str, platform: &str, id: &str, name: &str) -> PathBuf {
+    let lib = dir.join(format!("{name}.so"));
     let out = Command::new("gcc")
         .args(["-shared", "-fPIC", "-O2", "-o"])
         .arg(&lib)
-        .arg(format!("{FIXTURE}/skyhook.c"))
+        .arg(format!("{FIXTURE}/{source}.c"))
         .arg("-lm")
         .output()
         .expect("gcc runs");
@@ -45,18 +42,34 @@ fn fixture_fmu(dir: &Path, v: Fmi) -> PathBuf {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let path = dir.join(format!("fixture-fmi{n}.fmu"));
+    let path = dir.join(format!("{name}.fmu"));
     let mut zip = zip::ZipWriter::new(std::fs::File::create(&path).unwrap());
     let stored =
         zip::write::SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     zip.start_file("modelDescription.xml", stored).unwrap();
-    zip.write_all(&std::fs::read(format!("{FIXTURE}/fmi{n}.xml")).unwrap())
+    zip.write_all(&std::fs::read(format!("{FIXTURE}/{xml}")).unwrap())
         .unwrap();
-    zip.start_file(format!("binaries/{platform}/qrm_fixture.so"), stored)
+    zip.start_file(format!("binaries/{platform}/{id}.so"), stored)
         .unwrap();
     zip.write_all(&std::fs::read(&lib).unwrap()).unwrap();
     zip.finish().unwrap();
     path
+}
+
+/// The fixture skyhook FMU of version `v` at `dir/fixture-fmiN.fmu`.
+fn fixture_fmu(dir: &Path, v: Fmi) -> PathBuf {
+    let (n, platform) = match v {
+        Fmi::V2 => (2, "linux64"),
+        Fmi::V3 => (3, "x86_64-linux"),
+    };
+    zip_fmu(
+        dir,
+        "skyhook",
+        &format!("fmi{n}.xml"),
+        platform,
+        "qrm_fixture",
+        &format!("fixture-fmi{n}"),
+    )
 }
 
 /// A map file at `dir/name` with `text`.
@@ -272,4 +285,71 @@ fn maps_that_do_not_fit_the_fmu_are_refused_with_what_it_has() {
         err.contains("cannot use the FMU") && err.contains("absent.fmu"),
         "{err}"
     );
+}
+
+#[test]
+fn qrm_rig_fmu_plays_the_fmus_plate_at_each_answers_time() {
+    let dir = scratch("fmu-rig");
+    let road = zip_fmu(
+        &dir,
+        "road",
+        "road3.xml",
+        "x86_64-linux",
+        "qrm_road",
+        "road",
+    );
+    let inst = instance("fmu-rig");
+    let record = dir.join("run");
+    let plant = Proc::spawn(
+        "plant",
+        &[
+            "plant",
+            "--scenario",
+            DEMO,
+            "--instance",
+            &inst,
+            "--mode",
+            "lockstep",
+            "--road",
+            "external",
+            "--record",
+            record.to_str().unwrap(),
+            "--no-plots",
+        ],
+    );
+    let rig = Command::new(QRM)
+        .args(["rig", "fmu"])
+        .arg(&road)
+        .args(["--instance", &inst, "--wait", "poll", "--json"])
+        .output()
+        .unwrap();
+    let report: serde_json::Value =
+        serde_json::from_str(&check(&rig, "qrm rig fmu")).expect("the JSON report");
+    assert_eq!(report["ended"], "final sample");
+    check(&plant.finish(Duration::from_secs(60)), "plant");
+    let csv = std::fs::read_to_string(record.join("trajectory.csv")).unwrap();
+    let mut rows = csv.lines();
+    let header: Vec<&str> = rows.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (t, u, u_dot) = (col("t_s"), col("u_m"), col("u_dot_m_s"));
+    let w = 2.0 * std::f64::consts::PI * 2.0;
+    let mut n = 0;
+    for row in rows {
+        let v: Vec<f64> = row.split(',').map(|x| x.parse().unwrap()).collect();
+        // The plate at t_k, as the host computes t_k from the step's nanoseconds.
+        let k = (v[t] * 1e3).round() as u64;
+        let t_s = (k * 1_000_000) as f64 / 1e9;
+        assert_eq!(
+            v[u].to_bits(),
+            (0.01 * (w * t_s).sin()).to_bits(),
+            "u_m at step {k}"
+        );
+        assert_eq!(
+            v[u_dot].to_bits(),
+            (w * 0.01 * (w * t_s).cos()).to_bits(),
+            "u_dot_m_s at step {k}"
+        );
+        n += 1;
+    }
+    assert!(n >= 5000, "{n} rows");
 }

@@ -130,25 +130,45 @@ pub fn run_rig(
     timeout: Duration,
     resume: Duration,
 ) -> Result<LoopReport, ClientError> {
-    client.enable_road()?;
     let mut sampler: Option<qrm_plant::RoadSampler> = None;
-    let (mut n, mut last) = (0u64, 0u64);
-    while !stop.load(Ordering::Relaxed) {
-        let Some(s) = next(client, timeout, resume, stop)? else {
-            break;
-        };
+    let plate = |s: &SensorSample, target: u64| {
         if s.step == 0 {
             // A (new) plant starts: its grid starts again.
             sampler = None;
         }
         let dt_ns = s.dt_ns;
         let sampler = sampler.get_or_insert_with(|| road.sampler(dt_ns as f64 / 1e9));
+        let r = sampler.sample(target);
+        Ok::<_, Infallible>((r.u_m, r.u_dot_m_s))
+    };
+    run_plate(client, plate, stop, timeout, resume).map_err(|e| match e {
+        LawLoopError::Client(e) => e,
+        LawLoopError::Law(never) => match never {},
+    })
+}
+
+/// Answers every sample with the plate `plate` gives for the step the
+/// answer acts over (its second argument: k in lockstep, k + 1 in
+/// realtime, later by the delay the plant injects): (u \[m\], u_dot \[m/s\]).
+pub fn run_plate<E>(
+    client: &mut PlantClient,
+    mut plate: impl FnMut(&SensorSample, u64) -> Result<(f64, f64), E>,
+    stop: &AtomicBool,
+    timeout: Duration,
+    resume: Duration,
+) -> Result<LoopReport, LawLoopError<E>> {
+    client.enable_road()?;
+    let (mut n, mut last) = (0u64, 0u64);
+    while !stop.load(Ordering::Relaxed) {
+        let Some(s) = next(client, timeout, resume, stop)? else {
+            break;
+        };
         // The step this answer acts over: k in lockstep, k + 1 in realtime,
         // later by the delay the plant injects (the samples' flags say).
         let (road_delay, _) = qrm_protocol::wire::sensor_flags::delay_steps(s.flags);
         let target = if is_lockstep(&s) { s.step } else { s.step + 1 } + road_delay as u64;
-        let r = sampler.sample(target);
-        client.send_road(&s, target * dt_ns, r.u_m, r.u_dot_m_s)?;
+        let (u_m, u_dot_m_s) = plate(&s, target).map_err(LawLoopError::Law)?;
+        client.send_road(&s, target * s.dt_ns, u_m, u_dot_m_s)?;
         n += 1;
         last = s.step;
         if is_final(&s) {

@@ -570,8 +570,8 @@ pub struct ControlArgs {
     /// name, scale, sign (torque = sign * scale * output).
     #[arg(long, value_name = "MAP.toml")]
     pub map: Option<PathBuf>,
-    /// `qrm control fmu`: turn the FMU's own debug logging on (loggingOn);
-    /// its warnings and errors are printed either way.
+    /// `qrm control fmu`: print every message the FMU logs (it runs with
+    /// loggingOn); without it, only its warnings and errors.
     #[arg(long)]
     pub fmu_logging: bool,
     #[command(flatten)]
@@ -592,19 +592,38 @@ pub struct ControlArgs {
 /// `qrm rig`.
 #[derive(Debug, Args)]
 pub struct RigArgs {
+    /// `fmu`: play an FMI 2.0 or 3.0 co-simulation FMU (the positional
+    /// ROAD.fmu): its outputs u_m [m] and u_dot_m_s [m/s] at the time each
+    /// answer acts at; an input t_s, if it has one, gets that time [s].
+    #[arg(value_enum, requires = "road_fmu")]
+    pub source: Option<RigSource>,
+    /// The road FMU of `qrm rig fmu`.
+    #[arg(value_name = "ROAD.fmu")]
+    pub road_fmu: Option<PathBuf>,
+    /// `qrm rig fmu`: print every message the FMU logs; without it, only
+    /// its warnings and errors.
+    #[arg(long)]
+    pub fmu_logging: bool,
     #[command(flatten)]
     pub client: ClientArgs,
     /// Play this scenario's road (any kind, sine sweeps included).
     #[arg(
         long,
         value_name = "FILE",
-        conflicts_with = "drive",
-        required_unless_present = "drive"
+        conflicts_with_all = ["drive", "source"],
+        required_unless_present_any = ["drive", "source"]
     )]
     pub scenario: Option<PathBuf>,
     /// Play this drive file (CSV t_s,u_m[,u_dot_m_s]).
-    #[arg(long, value_name = "FILE.csv")]
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "source")]
     pub drive: Option<PathBuf>,
+}
+
+/// What `qrm rig` plays besides a scenario or a drive file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RigSource {
+    /// An FMU's outputs u_m and u_dot_m_s.
+    Fmu,
 }
 
 /// `qrm estop`.

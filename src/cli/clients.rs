@@ -8,7 +8,7 @@ use qrm_clients::{ClientError, PlantClient, SampleWait};
 use qrm_plant::road::DriveTrace;
 use qrm_plant::{Controller, RoadProfile, Scenario};
 
-use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs};
+use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs, RigSource};
 use super::shared::{check_wait_s, load_rover};
 
 pub(super) fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
@@ -69,7 +69,7 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
     }
     let (params, _) = load_rover(&a.rover)?;
     let law = match a.law {
-        Law::Fmu => return super::control_fmu::run(a),
+        Law::Fmu => return super::fmu_host::control(a),
         Law::Passive => Controller::Passive {},
         Law::Skyhook => Controller::Skyhook {
             c_sky_n_s_m: a.c_sky_n_s_m,
@@ -94,6 +94,12 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
 }
 
 pub fn rig(a: &RigArgs) -> Result<i32> {
+    if a.source == Some(RigSource::Fmu) {
+        return super::fmu_host::rig(a);
+    }
+    if a.road_fmu.is_some() || a.fmu_logging {
+        anyhow::bail!("an FMU and --fmu-logging are for `qrm rig fmu` only");
+    }
     let road = match (&a.scenario, &a.drive) {
         (Some(s), _) => Scenario::load(s).context("cannot use the scenario")?.road,
         (None, Some(d)) => {

@@ -9,10 +9,10 @@ mod bench;
 #[cfg(feature = "zenoh")]
 mod bench_zenoh;
 mod clients;
-mod control_fmu;
 mod demo;
 mod equilibrium;
 mod export;
+mod fmu_host;
 mod latency;
 mod link;
 mod lockstep_run;

@@ -111,7 +111,7 @@ fn gain(what: String, scale: f64, sign: i8) -> Result<f64, MapError> {
 }
 
 /// The real variable `name` of `causality`, or why not.
-fn real<'d>(
+pub(super) fn real<'d>(
     d: &'d ModelDescription,
     name: &str,
     causality: Causality,

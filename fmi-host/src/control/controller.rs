@@ -22,7 +22,7 @@ pub enum StartError {
     Initialize(CallError),
 }
 
-/// Why a sample got no torque.
+/// Why a sample got no answer.
 #[derive(Debug, thiserror::Error)]
 pub enum ControlError {
     /// Setting the inputs failed.
@@ -48,6 +48,17 @@ pub enum ControlError {
         step: u64,
         /// The call's error.
         source: CallError,
+    },
+    /// An answer for a time the FMU has passed (a restarted plant): an
+    /// FMU's time only goes forward.
+    #[error("ControlError::Backwards: at step {step}: the answer acts at {t_ns} ns, the FMU is at {fmu_t_ns} ns already")]
+    Backwards {
+        /// The sample's step.
+        step: u64,
+        /// The time asked for \[ns\].
+        t_ns: u64,
+        /// The FMU's time \[ns\].
+        fmu_t_ns: u64,
     },
 }
 
