@@ -5,8 +5,10 @@
 //! the FMU's message; a map that does not fit is refused with what the FMU
 //! has.
 //!
-//! The FMUs: the test FMU of `fmi-host/fixture/` (C, compiled here, written
-//! apart from the repository's exporter).
+//! The FMUs: those `qrm fmu export` writes (`--model skyhook`, `--model
+//! fault`), and the test FMUs of `fmi-host/fixture/` (C, compiled here,
+//! written apart from the exporter: a second implementation of the
+//! standard's calls, a variadic logger call with `%` arguments, a segfault).
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -15,6 +17,7 @@ use std::time::Duration;
 
 use crate::common;
 
+use common::fmi::export;
 use common::{check, instance, scratch, Proc, QRM};
 
 const FIXTURE: &str = concat!(env!("CARGO_MANIFEST_DIR"), "/fmi-host/fixture");
@@ -95,10 +98,15 @@ fn control_fmu(fmu: &Path, inst: &str, extra: &[&str]) -> Command {
 
 /// A lockstep run of the demo scenario with `fmu` as the controller equals
 /// `qrm simulate` of it (the internal skyhook), byte for byte.
-fn lockstep_equals_internal(test: &str, fmu: impl Fn(&Path) -> PathBuf, map_text: &str) {
+fn lockstep_equals_internal(test: &str, fmu: impl Fn(&Path) -> PathBuf, map_text: Option<&str>) {
     let dir = scratch(test);
     let fmu = fmu(&dir);
-    let law = map(&dir, "law.toml", map_text);
+    let mut extra = vec!["--json".to_string()];
+    if let Some(text) = map_text {
+        let law = map(&dir, "law.toml", text);
+        extra.extend(["--map".to_string(), law.to_str().unwrap().to_string()]);
+    }
+    let extra: Vec<&str> = extra.iter().map(String::as_str).collect();
     let offline = dir.join("offline.csv");
     check(
         &common::qrm(&[
@@ -114,9 +122,7 @@ fn lockstep_equals_internal(test: &str, fmu: impl Fn(&Path) -> PathBuf, map_text
     let record = dir.join("run");
     let plant = common::lockstep_damper_plant(DEMO, &inst, &record);
     let out = check(
-        &control_fmu(&fmu, &inst, &["--map", law.to_str().unwrap(), "--json"])
-            .output()
-            .unwrap(),
+        &control_fmu(&fmu, &inst, &extra).output().unwrap(),
         "qrm control fmu",
     );
     let report: serde_json::Value = serde_json::from_str(&out).expect("the JSON report");
@@ -133,21 +139,43 @@ fn lockstep_equals_internal(test: &str, fmu: impl Fn(&Path) -> PathBuf, map_text
     );
 }
 
+/// `qrm fmu export --model MODEL --fmi N ARGS` into `dir`.
+fn exported(dir: &Path, model: &str, v: Fmi, args: &[&str]) -> PathBuf {
+    let n = match v {
+        Fmi::V2 => "2",
+        Fmi::V3 => "3",
+    };
+    let mut all = vec!["--model", model, "--fmi", n];
+    all.extend_from_slice(args);
+    export(dir, &format!("{model}-fmi{n}.fmu"), &all)
+}
+
+/// The demo scenario's law as an exported skyhook FMU (its defaults: 2000 N s/m, a = 0.4 m).
+fn demo_skyhook(dir: &Path, v: Fmi) -> PathBuf {
+    exported(dir, "skyhook", v, &["--max-torque-nm", "400"])
+}
+
 #[test]
 fn an_fmi2_skyhook_fmu_equals_the_internal_skyhook_bit_for_bit() {
-    lockstep_equals_internal("fmu-fix2", |d| fixture_fmu(d, Fmi::V2), DEMO_LAW);
+    lockstep_equals_internal("fmu-sky2", |d| demo_skyhook(d, Fmi::V2), None);
 }
 
 #[test]
 fn an_fmi3_skyhook_fmu_equals_the_internal_skyhook_bit_for_bit() {
-    lockstep_equals_internal("fmu-fix3", |d| fixture_fmu(d, Fmi::V3), DEMO_LAW);
+    lockstep_equals_internal("fmu-sky3", |d| demo_skyhook(d, Fmi::V3), None);
+}
+
+#[test]
+fn the_fixture_fmus_equal_the_internal_skyhook_bit_for_bit_with_their_map() {
+    // The law's parameters set by the map, FMI 2 and 3.
+    lockstep_equals_internal("fmu-fix2", |d| fixture_fmu(d, Fmi::V2), Some(DEMO_LAW));
+    lockstep_equals_internal("fmu-fix3", |d| fixture_fmu(d, Fmi::V3), Some(DEMO_LAW));
 }
 
 #[test]
 fn the_latency_study_with_an_fmu_controller_equals_the_internal_one() {
     let dir = scratch("fmu-lat");
-    let fmu = fixture_fmu(&dir, Fmi::V2);
-    let law = map(&dir, "law.toml", DEMO_LAW);
+    let fmu = demo_skyhook(&dir, Fmi::V2);
     let study = |args: &[&str]| -> serde_json::Value {
         let mut a = vec!["study", "latency", "--scenario", DEMO, "--delays", "0,3"];
         a.extend_from_slice(args);
@@ -156,9 +184,8 @@ fn the_latency_study_with_an_fmu_controller_equals_the_internal_one() {
     };
     let internal = study(&["--out", dir.join("internal").to_str().unwrap()]);
     let cmd = format!(
-        "{QRM} control fmu {} --map {} --instance {{instance}} --wait poll",
-        fmu.display(),
-        law.display()
+        "{QRM} control fmu {} --instance {{instance}} --wait poll",
+        fmu.display()
     );
     let external = study(&[
         "--controller-cmd",
@@ -169,73 +196,97 @@ fn the_latency_study_with_an_fmu_controller_equals_the_internal_one() {
     assert_eq!(internal["study"]["points"], external["study"]["points"]);
 }
 
-/// The FMU of `fmu` with `fault` at doStep number 3 against a lockstep
-/// plant: the host's exit status and stderr.
-fn failing(
-    test: &str,
-    fmu: &Path,
-    fault: u32,
-    extra: &[&str],
-) -> (std::process::ExitStatus, String) {
+/// `fmu` against a lockstep plant with `extra` flags: the host's exit
+/// status and stderr.
+fn failing(test: &str, fmu: &Path, extra: &[&str]) -> (std::process::ExitStatus, String) {
     let dir = scratch(test);
-    let law = map(
-        &dir,
-        "fault.toml",
-        &format!("[parameters]\nfault = {fault}.0\nfault_at_step = 3.0\n"),
-    );
     let inst = instance(test);
     let _plant = common::lockstep_damper_plant(DEMO, &inst, &dir.join("run"));
-    let mut args = vec!["--map", law.to_str().unwrap()];
-    args.extend_from_slice(extra);
-    let ctl = Proc::start("control", &mut control_fmu(fmu, &inst, &args));
+    let ctl = Proc::start("control", &mut control_fmu(fmu, &inst, extra));
     let out = ctl.finish(Duration::from_secs(60));
-    (
-        out.status,
-        String::from_utf8_lossy(&out.stderr).into_owned(),
+    let err = String::from_utf8_lossy(&out.stderr).into_owned();
+    (out.status, err)
+}
+
+/// The exported fault FMU with `fault` at doStep call 3.
+fn fault_fmu(dir: &Path, v: Fmi, fault: u32) -> PathBuf {
+    let fault = format!("fault={fault}");
+    exported(
+        dir,
+        "fault",
+        v,
+        &["--start", &fault, "--start", "fault_at_step=3"],
     )
+}
+
+/// The fixture FMU `v` and a map that sets its `fault` at doStep 3.
+fn fixture_fault(dir: &Path, v: Fmi, fault: u32) -> (PathBuf, PathBuf) {
+    let m = map(
+        dir,
+        &format!("fault-{fault}.toml"),
+        &format!("[parameters]\nfault = {fault}.0\nfault_at_step = 3.0\n"),
+    );
+    (fixture_fmu(dir, v), m)
 }
 
 #[test]
 fn a_failing_fmu_ends_the_host_naming_its_call_status_and_message() {
     let dir = scratch("fmu-fail");
     for (v, fault, words) in [
-        (Fmi::V2, 1, "the FMU failed: ControlError::Step: at step 3: StepError::Failed: fmi2DoStep returned fmi2Error; the FMU's last message: fault error at step 3"),
-        (Fmi::V2, 2, "fmi2DoStep returned fmi2Discard; the FMU's last message: fault discard at step 3"),
-        (Fmi::V3, 1, "fmi3DoStep returned fmi3Error; the FMU's last message: error"),
+        (Fmi::V2, 1, "qrm control: the FMU failed: ControlError::Step: at step 3: StepError::Failed: fmi2DoStep returned fmi2Error; the FMU's last message: fmi2DoStep: ModelError::Injected: fault = 1: Error injected in doStep call 3"),
+        (Fmi::V3, 2, "fmi3DoStep returned fmi3Discard; the FMU's last message: fmi3DoStep: ModelError::Discard: fault = 2: Discard injected in doStep call 3"),
     ] {
-        let fmu = fixture_fmu(&dir, v);
-        let test = format!("fmu-fail-{fault}-{}", matches!(v, Fmi::V3) as u8 + 2);
-        let (status, err) = failing(&test, &fmu, fault, &[]);
+        let fmu = fault_fmu(&dir, v, fault);
+        let (status, err) = failing(&format!("fmu-fail-{fault}"), &fmu, &[]);
         assert_eq!(status.code(), Some(1), "{err}");
         assert!(err.contains(words), "{words}: {err}");
     }
+    // The fixture's FMI 2 logger call formats `%s` and `%ld` arguments.
+    let (fmu, m) = fixture_fault(&dir, Fmi::V2, 2);
+    let (status, err) = failing("fmu-fail-fix", &fmu, &["--map", m.to_str().unwrap()]);
+    assert_eq!(status.code(), Some(1), "{err}");
+    let words = "fmi2DoStep returned fmi2Discard; the FMU's last message: fault discard at step 3";
+    assert!(err.contains(words), "{err}");
 }
 
 #[test]
 fn a_hanging_fmu_is_named_by_the_watchdog() {
     let dir = scratch("fmu-hang");
-    let fmu = fixture_fmu(&dir, Fmi::V2);
-    let (status, err) = failing("fmu-hang-run", &fmu, 3, &["--timeout-s", "0.5"]);
+    let fmu = fault_fmu(&dir, Fmi::V2, 3);
+    let (status, err) = failing("fmu-hang-run", &fmu, &["--timeout-s", "0.5"]);
     assert_eq!(status.code(), Some(1), "{err}");
-    assert!(
-        err.contains("qrm control: the FMU hangs: fmi2DoStep has not returned within 0.500 s (--timeout-s); its last logged message: fault hang at step 3"),
-        "{err}"
+    let words =
+        "qrm control: the FMU hangs: fmi2DoStep has not returned within 0.500 s (--timeout-s)";
+    assert!(err.contains(words), "{err}");
+    // An FMU that says something before it hangs: its message is named.
+    let (fmu, m) = fixture_fault(&dir, Fmi::V3, 3);
+    let (status, err) = failing(
+        "fmu-hang-fix",
+        &fmu,
+        &["--map", m.to_str().unwrap(), "--timeout-s", "0.5"],
     );
+    assert_eq!(status.code(), Some(1), "{err}");
+    let words =
+        "fmi3DoStep has not returned within 0.500 s (--timeout-s); its last logged message: hang";
+    assert!(err.contains(words), "{err}");
 }
 
 #[test]
 fn a_crashing_fmu_is_named_before_the_process_dies() {
     use std::os::unix::process::ExitStatusExt;
     let dir = scratch("fmu-crash");
-    for (v, fault, signal, words) in [
-        (Fmi::V2, 4, libc::SIGABRT, "the FMU crashed with SIGABRT inside fmi2DoStep; its last logged message: fault abort at step 3"),
-        (Fmi::V3, 5, libc::SIGSEGV, "the FMU crashed with SIGSEGV inside fmi3DoStep; its last logged message: segfault"),
-    ] {
-        let fmu = fixture_fmu(&dir, v);
-        let (status, err) = failing(&format!("fmu-crash-{fault}"), &fmu, fault, &[]);
-        assert_eq!(status.signal(), Some(signal), "{err}");
-        assert!(err.contains(words), "{words}: {err}");
-    }
+    let fmu = fault_fmu(&dir, Fmi::V3, 4);
+    let (status, err) = failing("fmu-crash-abort", &fmu, &[]);
+    assert_eq!(status.signal(), Some(libc::SIGABRT), "{err}");
+    assert!(
+        err.contains("qrm control: the FMU crashed with SIGABRT inside fmi3DoStep"),
+        "{err}"
+    );
+    let (fmu, m) = fixture_fault(&dir, Fmi::V2, 5);
+    let (status, err) = failing("fmu-crash-segv", &fmu, &["--map", m.to_str().unwrap()]);
+    assert_eq!(status.signal(), Some(libc::SIGSEGV), "{err}");
+    let words = "the FMU crashed with SIGSEGV inside fmi2DoStep; its last logged message: fault segfault at step 3";
+    assert!(err.contains(words), "{err}");
 }
 
 #[test]

@@ -73,9 +73,13 @@ fn record(prefix: &str, instance: &[u8], status: c_int, category: &[u8], message
         .ok()
         .and_then(|s| STATUS.get(s))
         .map_or_else(|| format!("status {status}"), |s| format!("{prefix}{s}"));
+    // FMI 3's logger gets no instance name: the process runs one instance.
+    let who = match String::from_utf8_lossy(instance) {
+        name if name.is_empty() => "fmu".to_string(),
+        name => format!("fmu {name}"),
+    };
     eprintln!(
-        "fmu {} [{status}] {}: {}",
-        String::from_utf8_lossy(instance),
+        "{who} [{status}] {}: {}",
         String::from_utf8_lossy(category),
         String::from_utf8_lossy(message)
     );
