@@ -129,6 +129,10 @@ fn signal_name(sig: libc::c_int) -> &'static [u8] {
     }
 }
 
+/// The dispositions the crash report replaced, restored when it fires
+/// (Rust's own SIGSEGV handler reports a stack overflow).
+static PREVIOUS: OnceLock<[libc::sigaction; FATAL.len()]> = OnceLock::new();
+
 extern "C" fn on_fatal(sig: libc::c_int) {
     let function = current();
     if !function.is_empty() {
@@ -145,20 +149,38 @@ extern "C" fn on_fatal(sig: libc::c_int) {
             b"\n",
         ]);
     }
-    // Die of the signal itself (SA_RESETHAND restored the default): the
-    // exit status still says which; a fault re-raises on return.
-    // SAFETY: raise is async-signal-safe.
-    unsafe { libc::raise(sig) };
+    // Hand the signal to what handled it before: a fault re-executes and
+    // faults again into it on return; a raised signal is raised again.
+    let index = FATAL.iter().position(|&s| s == sig);
+    if let (Some(previous), Some(i)) = (PREVIOUS.get(), index) {
+        // SAFETY: sigaction and raise are async-signal-safe; the previous
+        // disposition was read by sigaction itself.
+        unsafe {
+            libc::sigaction(sig, &previous[i], std::ptr::null_mut());
+            if sig == libc::SIGABRT {
+                libc::raise(sig);
+            }
+        }
+    }
 }
 
 /// Names the FMU function a fatal signal (SIGSEGV, SIGBUS, SIGILL, SIGFPE,
-/// SIGABRT) came from in one line on stderr, then lets the signal kill the
-/// process as it would have. Outside an FMU call it writes nothing.
-/// Idempotent.
+/// SIGABRT) came from in one line on stderr, then lets the signal go where
+/// it went before (the process dies of it as it would have). Outside an
+/// FMU call it writes nothing. Idempotent.
 pub fn install_crash_report(who: &'static str) {
     static INSTALLED: Once = Once::new();
     INSTALLED.call_once(|| {
         let _ = WHO.set(who);
+        // SAFETY: zeroed sigactions are valid to be written by sigaction.
+        let mut previous: [libc::sigaction; FATAL.len()] = unsafe { std::mem::zeroed() };
+        for (sig, old) in FATAL.iter().zip(previous.iter_mut()) {
+            // SAFETY: reads the current disposition into `old`.
+            unsafe { libc::sigaction(*sig, std::ptr::null(), old) };
+        }
+        if PREVIOUS.set(previous).is_err() {
+            return;
+        }
         for sig in FATAL {
             // SAFETY: a zeroed sigaction with a handler of the plain
             // signature; SA_ONSTACK keeps Rust's alternate signal stack
@@ -166,7 +188,7 @@ pub fn install_crash_report(who: &'static str) {
             unsafe {
                 let mut action: libc::sigaction = std::mem::zeroed();
                 action.sa_sigaction = on_fatal as extern "C" fn(libc::c_int) as usize;
-                action.sa_flags = libc::SA_RESETHAND | libc::SA_ONSTACK | libc::SA_NODEFER;
+                action.sa_flags = libc::SA_ONSTACK;
                 libc::sigemptyset(&mut action.sa_mask);
                 libc::sigaction(sig, &action, std::ptr::null_mut());
             }
