@@ -404,3 +404,53 @@ fn qrm_rig_fmu_plays_the_fmus_plate_at_each_answers_time() {
     }
     assert!(n >= 5000, "{n} rows");
 }
+
+#[test]
+fn bench_throughput_sets_the_fmu_controller_beside_the_rust_skyhook() {
+    let dir = scratch("fmu-bench");
+    let fmu = demo_skyhook(&dir, Fmi::V3);
+    let bench = |fmu: &Path| {
+        Command::new(QRM)
+            .args([
+                "bench",
+                "throughput",
+                "--rounds",
+                "1",
+                "--duration-s",
+                "1",
+                "--json",
+                "--fmu",
+            ])
+            .arg(fmu)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap()
+    };
+    // The output's shape is judged, not its figures.
+    let v: serde_json::Value =
+        serde_json::from_str(&check(&bench(&fmu), "bench throughput")).unwrap();
+    for key in [
+        "skyhook_steps_per_s",
+        "fmu_steps_per_s",
+        "fmu_to_skyhook_ratio",
+    ] {
+        assert!(v[key].as_f64().is_some_and(|x| x > 0.0), "{key}: {v}");
+    }
+    assert_eq!(v["fmu_runs"].as_array().map(Vec::len), Some(1), "{v}");
+    // An FMU that does not bind by name is refused before any run.
+    let road = zip_fmu(
+        &dir,
+        "road",
+        "road3.xml",
+        "x86_64-linux",
+        "qrm_road",
+        "road",
+    );
+    let out = bench(&road);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--fmu") && err.contains("no output named t_a_nm"),
+        "{err}"
+    );
+}

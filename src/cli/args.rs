@@ -304,6 +304,11 @@ pub struct BenchThroughputArgs {
     /// Length of that realtime run [s].
     #[arg(long, default_value_t = 10.0)]
     pub python_realtime_s: f64,
+    /// A skyhook controller FMU (inputs z_dot_m_s, beta_rad; output t_a_nm, e.g. from `qrm fmu
+    /// export --model skyhook`): each round also runs `qrm control skyhook` and `qrm control fmu
+    /// FMU`, and the ratio of their steps per second is reported.
+    #[arg(long, value_name = "FMU")]
+    pub fmu: Option<PathBuf>,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,

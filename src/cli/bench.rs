@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use anyhow::{bail, Result};
+use anyhow::{bail, Context, Result};
 use qrm_plant::error::show_number;
 use qrm_probe::child::PlantWait;
 use qrm_probe::full_loop::{ClientWait, LoopRun};
@@ -185,6 +185,18 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         a.python.is_some() || hz == 0.0,
         "--python-realtime-hz needs --python PYTHON"
     );
+    if let Some(path) = &a.fmu {
+        // The FMU must bind by its names, as `qrm control fmu` without a map.
+        let fmu = qrm_fmi_host::Fmu::open(path)
+            .with_context(|| format!("--fmu {}: cannot use the FMU", path.display()))?;
+        let map = qrm_fmi_host::control::MapFile::default();
+        qrm_fmi_host::control::Binding::resolve(fmu.description(), &map).with_context(|| {
+            format!(
+                "--fmu {}: the FMU does not fit qrm control fmu without a map",
+                path.display()
+            )
+        })?;
+    }
     let t = ThroughputBench {
         qrm_exe: qrm_exe()?,
         duration_s: a.duration_s,
@@ -192,6 +204,7 @@ pub fn throughput(a: &BenchThroughputArgs) -> Result<()> {
         python: a.python.clone(),
         pure_python: !a.no_pure_python,
         python_realtime: (hz > 0.0).then_some((hz, s)),
+        fmu: a.fmu.clone(),
     }
     .run()?;
     if a.json {

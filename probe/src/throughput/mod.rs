@@ -1,5 +1,6 @@
 //! `qrm bench throughput`: lockstep steps per second with the Rust
-//! controller and, given a Python, the Python skyhook on both its backends,
+//! controller, given an FMU `qrm control fmu` beside `qrm control skyhook`,
+//! and, given a Python, the Python skyhook on both its backends,
 //! each round set against raw iceoryx2 round trips just before and after
 //! it; and, asked for, the Python skyhook against a realtime plant.
 
@@ -54,6 +55,9 @@ pub struct ThroughputBench {
     /// The Python skyhook against a realtime plant at this rate \[Hz\] for
     /// this long \[s\] (with a Python).
     pub python_realtime: Option<(f64, f64)>,
+    /// An FMU controller, run by `qrm control fmu` beside `qrm control
+    /// skyhook` in every round.
+    pub fmu: Option<PathBuf>,
 }
 
 /// The Python skyhook against a realtime plant, and the machine's floor.
@@ -86,6 +90,10 @@ pub struct Throughput {
     pub native: Vec<f64>,
     /// skyhook.py's steps per second on the pure-Python backend, each round.
     pub pure: Vec<f64>,
+    /// `qrm control skyhook`'s steps per second, each round (with an FMU).
+    pub skyhook: Vec<f64>,
+    /// `qrm control fmu`'s steps per second, each round.
+    pub fmu: Vec<f64>,
     /// Raw iceoryx2 round trip p50 before each round and after the last \[ns\].
     pub raw: Vec<f64>,
     /// The realtime run, if asked for.
@@ -102,6 +110,8 @@ impl ThroughputBench {
             rust_split: Vec::new(),
             native: Vec::new(),
             pure: Vec::new(),
+            skyhook: Vec::new(),
+            fmu: Vec::new(),
             raw: Vec::new(),
             realtime: None,
         };
@@ -132,6 +142,19 @@ impl ThroughputBench {
         let (rate, split) = lockstep_run(&self.qrm_exe, &mut rust, self.duration_s)?;
         t.rust.push(rate);
         t.rust_split.push(split);
+        if let Some(fmu) = &self.fmu {
+            // The same law in Rust and in the FMU, one after the other.
+            let mut skyhook = Command::new(&self.qrm_exe);
+            skyhook.args(["control", "skyhook", "--wait", "poll", "--instance"]);
+            t.skyhook
+                .push(lockstep_run(&self.qrm_exe, &mut skyhook, self.duration_s)?.0);
+            let mut host = Command::new(&self.qrm_exe);
+            host.args(["control", "fmu"])
+                .arg(std::path::absolute(fmu)?)
+                .args(["--wait", "poll", "--instance"]);
+            t.fmu
+                .push(lockstep_run(&self.qrm_exe, &mut host, self.duration_s)?.0);
+        }
         if let Some(py) = &self.python {
             let steps = |backend| -> Result<f64, ThroughputError> {
                 let mut c = skyhook(py, backend)?;
@@ -215,6 +238,19 @@ impl Throughput {
         (!self.pure.is_empty()).then(|| median(self.pure.clone()))
     }
 
+    /// The medians of `qrm control skyhook` and `qrm control fmu` and the
+    /// median of their ratio per round, if the bench ran an FMU.
+    pub fn fmu_medians(&self) -> Option<(f64, f64, f64)> {
+        (!self.fmu.is_empty()).then(|| {
+            let ratios = self.fmu.iter().zip(&self.skyhook).map(|(f, s)| f / s);
+            (
+                median(self.skyhook.clone()),
+                median(self.fmu.clone()),
+                median(ratios.collect()),
+            )
+        })
+    }
+
     /// The medians of the Rust runs' answer-seen and compute p50s \[ns\].
     pub fn rust_split_median(&self) -> PlantSplit {
         PlantSplit {
@@ -230,6 +266,9 @@ impl Throughput {
                "rust_compute_p50_ns": self.rust_split.iter().map(|s| s.compute_ns).collect::<Vec<_>>(),
                "python_native_steps_per_s": self.native_median(), "python_native_runs": self.native,
                "python_pure_steps_per_s": self.pure_median(), "python_pure_runs": self.pure,
+               "skyhook_steps_per_s": self.fmu_medians().map(|m| m.0), "skyhook_runs": self.skyhook,
+               "fmu_steps_per_s": self.fmu_medians().map(|m| m.1), "fmu_runs": self.fmu,
+               "fmu_to_skyhook_ratio": self.fmu_medians().map(|m| m.2),
                "raw_iceoryx2_round_trip_p50_ns": self.raw_p50_ns(),
                "raw_iceoryx2_round_trip_p50_ns_rounds": self.raw,
                "rust_steps_per_round_trip": self.rust_ratio(),
@@ -297,6 +336,15 @@ impl Throughput {
                 1e6 / rust_med
             ),
         ];
+        if let Some((skyhook, fmu, ratio)) = self.fmu_medians() {
+            lines.push(format!(
+                "  Rust `qrm control skyhook --wait poll`: {skyhook:.0} steps/s (runs: {}); \
+                 `qrm control fmu FMU --wait poll`: {fmu:.0} steps/s (runs: {}): {ratio:.3} of the skyhook's, \
+                 the median of each round's ratio",
+                runs(&self.skyhook).join(", "),
+                runs(&self.fmu).join(", ")
+            ));
+        }
         if let Some(p) = self.native_median() {
             lines.push(format!(
                 "  Python skyhook.py, native backend: {p:.0} steps/s (goal 100000; runs: {})",
