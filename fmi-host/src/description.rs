@@ -146,6 +146,8 @@ pub struct Variable {
     pub start: Option<f64>,
     /// Its unit, when declared.
     pub unit: Option<String>,
+    /// An FMI 3 array (it has `<Dimension>`s): this host sets scalars only.
+    pub is_array: bool,
 }
 
 impl Variable {
@@ -458,6 +460,9 @@ fn variable(version: FmiVersion, attrs: Node, typed: Node) -> Result<Variable, D
         variability,
         start,
         unit: typed.attribute("unit").map(str::to_string),
+        is_array: attrs
+            .children()
+            .any(|c| c.is_element() && c.tag_name().name() == "Dimension"),
     })
 }
 
@@ -538,6 +543,18 @@ mod tests {
         assert_eq!(t.causality, Causality::Independent);
         let a = d.variable("a_m").unwrap();
         assert_eq!((a.value_reference, a.start), (5, Some(0.4)));
+        assert!(!a.is_array);
+        let xml = FMI3.replace(
+            r#"unit="m/s"/>"#,
+            r#"unit="m/s"><Dimension start="3"/></Float64>"#,
+        );
+        assert!(
+            ModelDescription::parse(&xml)
+                .unwrap()
+                .variable("z_dot_m_s")
+                .unwrap()
+                .is_array
+        );
         let fault = d.variable("fault").unwrap();
         assert_eq!(
             (fault.type_name.as_str(), fault.variability),

@@ -623,8 +623,8 @@ pub struct ClientArgs {
     #[arg(long, default_value_t = 10.0)]
     pub connect_timeout_s: f64,
     /// Longest wait for the next sample; past it the plant is taken as gone
-    /// (`qrm control fmu`: also the longest FMU call; past it the FMU is
-    /// taken as hung and the process exits 1) [s].
+    /// (`qrm control fmu`, `qrm rig fmu`: also the longest FMU call; past
+    /// it the FMU is taken as hung and the process exits 1) [s].
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
     /// When the plant is gone, wait this long for a plant on the instance

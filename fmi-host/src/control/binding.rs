@@ -70,6 +70,12 @@ pub enum MapError {
         /// Its type.
         type_name: String,
     },
+    /// An FMI 3 array variable.
+    #[error("MapError::Array: {name} is an array; this host sets and reads scalars only")]
+    Array {
+        /// The variable.
+        name: String,
+    },
     /// A sample field that does not exist.
     #[error("MapError::UnknownField: input {input}: no sample field {field}; the fields: {have}")]
     UnknownField {
@@ -134,6 +140,11 @@ pub(super) fn real<'d>(
         return Err(MapError::NotReal {
             name: name.to_string(),
             type_name: v.type_name.clone(),
+        });
+    }
+    if v.is_array {
+        return Err(MapError::Array {
+            name: name.to_string(),
         });
     }
     Ok(v)
