@@ -67,7 +67,6 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
     if a.law != Law::Fmu && (a.fmu.is_some() || a.map.is_some() || a.fmu_logging) {
         anyhow::bail!("an FMU, --map and --fmu-logging are for `qrm control fmu` only");
     }
-    let (params, _) = load_rover(&a.rover)?;
     let law = match a.law {
         Law::Fmu => return super::fmu_host::control(a),
         Law::Passive => Controller::Passive {},
@@ -80,6 +79,7 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
         },
     };
     law.validate().context("bad controller gains")?;
+    let (params, _) = load_rover(&a.rover)?;
     let stop = qrm_bridge::signals::install();
     let mut client = connect(&a.client, "control")?;
     let r = run_controller(
