@@ -149,17 +149,16 @@ extern "C" fn on_fatal(sig: libc::c_int) {
             b"\n",
         ]);
     }
-    // Hand the signal to what handled it before: a fault re-executes and
-    // faults again into it on return; a raised signal is raised again.
+    // Hand the signal to what handled it before: raised again, it waits
+    // (blocked in its handler) and is delivered there on return; a fault
+    // that re-executes faults into it again.
     let index = FATAL.iter().position(|&s| s == sig);
     if let (Some(previous), Some(i)) = (PREVIOUS.get(), index) {
         // SAFETY: sigaction and raise are async-signal-safe; the previous
         // disposition was read by sigaction itself.
         unsafe {
             libc::sigaction(sig, &previous[i], std::ptr::null_mut());
-            if sig == libc::SIGABRT {
-                libc::raise(sig);
-            }
+            libc::raise(sig);
         }
     }
 }
