@@ -13,6 +13,7 @@ mod delay;
 mod exit_codes;
 mod flight_log;
 mod fmu_export;
+mod fmu_host;
 mod foxglove;
 mod hardening;
 mod hil;

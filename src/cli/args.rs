@@ -312,6 +312,11 @@ pub struct BenchThroughputArgs {
     /// Length of that realtime run [s].
     #[arg(long, default_value_t = 10.0)]
     pub python_realtime_s: f64,
+    /// A skyhook controller FMU (inputs z_dot_m_s, beta_rad; output t_a_nm, e.g. from `qrm fmu
+    /// export --model skyhook`): each round also runs `qrm control skyhook` and `qrm control fmu
+    /// FMU`, and the ratio of their steps per second is reported.
+    #[arg(long, value_name = "FMU")]
+    pub fmu: Option<PathBuf>,
     /// One JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
@@ -600,6 +605,10 @@ pub enum Law {
     Skyhook,
     /// A constant torque.
     Constant,
+    /// An FMI 2.0 or 3.0 co-simulation FMU (the positional FMU path): its
+    /// inputs from each sample, one doStep over the plant's step, its
+    /// output the torque.
+    Fmu,
 }
 
 /// How a client waits for samples.
@@ -615,7 +624,9 @@ pub struct ClientArgs {
     /// Longest wait for the plant to appear [s].
     #[arg(long, default_value_t = 10.0)]
     pub connect_timeout_s: f64,
-    /// Longest wait for the next sample; past it the plant is taken as gone [s].
+    /// Longest wait for the next sample; past it the plant is taken as gone
+    /// (`qrm control fmu`, `qrm rig fmu`: also the longest FMU call; past
+    /// it the FMU is taken as hung and the process exits 1) [s].
     #[arg(long, default_value_t = 5.0)]
     pub timeout_s: f64,
     /// When the plant is gone, wait this long for a plant on the instance
@@ -638,6 +649,23 @@ pub struct ControlArgs {
     /// The control law.
     #[arg(value_enum)]
     pub law: Law,
+    /// The FMU of `qrm control fmu`: an FMI 2.0 or 3.0 co-simulation FMU
+    /// (binaries/linux64 or binaries/x86_64-linux). By default each FMU
+    /// input named like a sample field (z_dot_m_s, beta_rad, ..., t_s) gets
+    /// that field and the output t_a_nm is the torque [N m]; --map says
+    /// otherwise.
+    #[arg(value_name = "FMU", required_if_eq("law", "fmu"))]
+    pub fmu: Option<PathBuf>,
+    /// `qrm control fmu`: a TOML map of the FMU's names: [parameters]
+    /// name = value (set before initialization), [inputs.NAME] field =
+    /// "z_dot_m_s", scale, sign (input = sign * scale * field), [output]
+    /// name, scale, sign (torque = sign * scale * output).
+    #[arg(long, value_name = "MAP.toml")]
+    pub map: Option<PathBuf>,
+    /// `qrm control fmu`: print every message the FMU logs (it runs with
+    /// loggingOn); without it, only its warnings and errors.
+    #[arg(long)]
+    pub fmu_logging: bool,
     #[command(flatten)]
     pub client: ClientArgs,
     #[command(flatten)]
@@ -656,19 +684,38 @@ pub struct ControlArgs {
 /// `qrm rig`.
 #[derive(Debug, Args)]
 pub struct RigArgs {
+    /// `fmu`: play an FMI 2.0 or 3.0 co-simulation FMU (the positional
+    /// ROAD.fmu): its outputs u_m [m] and u_dot_m_s [m/s] at the time each
+    /// answer acts at; an input t_s, if it has one, gets that time [s].
+    #[arg(value_enum, requires = "road_fmu")]
+    pub source: Option<RigSource>,
+    /// The road FMU of `qrm rig fmu`.
+    #[arg(value_name = "ROAD.fmu")]
+    pub road_fmu: Option<PathBuf>,
+    /// `qrm rig fmu`: print every message the FMU logs; without it, only
+    /// its warnings and errors.
+    #[arg(long)]
+    pub fmu_logging: bool,
     #[command(flatten)]
     pub client: ClientArgs,
     /// Play this scenario's road (any kind, sine sweeps included).
     #[arg(
         long,
         value_name = "FILE",
-        conflicts_with = "drive",
-        required_unless_present = "drive"
+        conflicts_with_all = ["drive", "source"],
+        required_unless_present_any = ["drive", "source"]
     )]
     pub scenario: Option<PathBuf>,
     /// Play this drive file (CSV t_s,u_m[,u_dot_m_s]).
-    #[arg(long, value_name = "FILE.csv")]
+    #[arg(long, value_name = "FILE.csv", conflicts_with = "source")]
     pub drive: Option<PathBuf>,
+}
+
+/// What `qrm rig` plays besides a scenario or a drive file.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum RigSource {
+    /// An FMU's outputs u_m and u_dot_m_s.
+    Fmu,
 }
 
 /// `qrm estop`.

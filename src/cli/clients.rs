@@ -8,10 +8,10 @@ use qrm_clients::{ClientError, PlantClient, SampleWait};
 use qrm_plant::road::DriveTrace;
 use qrm_plant::{Controller, RoadProfile, Scenario};
 
-use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs};
+use super::args::{ClientArgs, ControlArgs, EstopArgs, EstopService, Law, RigArgs, RigSource};
 use super::shared::{check_wait_s, load_rover};
 
-fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
+pub(super) fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
     let wait: SampleWait = c.wait.parse().map_err(anyhow::Error::msg)?;
     check_wait_s("--connect-timeout-s", c.connect_timeout_s, true)?;
     check_wait_s("--resume-s", c.resume_s, true)?;
@@ -29,7 +29,11 @@ fn connect(c: &ClientArgs, role: &str) -> Result<PlantClient> {
 
 /// The loop's end as an exit status: losing the source to another client
 /// is a fault of the run (1), not bad input (2).
-fn finish(role: &str, c: &ClientArgs, r: Result<LoopReport, ClientError>) -> Result<i32> {
+pub(super) fn finish(
+    role: &str,
+    c: &ClientArgs,
+    r: Result<LoopReport, ClientError>,
+) -> Result<i32> {
     match r {
         Ok(r) => print_report(role, c, &r).map(|_| 0),
         Err(e @ (ClientError::NotOwner { .. } | ClientError::TakenOver { .. })) => {
@@ -60,8 +64,11 @@ fn print_report(role: &str, c: &ClientArgs, r: &LoopReport) -> Result<()> {
 }
 
 pub fn control(a: &ControlArgs) -> Result<i32> {
-    let (params, _) = load_rover(&a.rover)?;
+    if a.law != Law::Fmu && (a.fmu.is_some() || a.map.is_some() || a.fmu_logging) {
+        anyhow::bail!("an FMU, --map and --fmu-logging are for `qrm control fmu` only");
+    }
     let law = match a.law {
+        Law::Fmu => return super::fmu_host::control(a),
         Law::Passive => Controller::Passive {},
         Law::Skyhook => Controller::Skyhook {
             c_sky_n_s_m: a.c_sky_n_s_m,
@@ -72,6 +79,7 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
         },
     };
     law.validate().context("bad controller gains")?;
+    let (params, _) = load_rover(&a.rover)?;
     let stop = qrm_bridge::signals::install();
     let mut client = connect(&a.client, "control")?;
     let r = run_controller(
@@ -86,6 +94,12 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
 }
 
 pub fn rig(a: &RigArgs) -> Result<i32> {
+    if a.source == Some(RigSource::Fmu) {
+        return super::fmu_host::rig(a);
+    }
+    if a.road_fmu.is_some() || a.fmu_logging {
+        anyhow::bail!("an FMU and --fmu-logging are for `qrm rig fmu` only");
+    }
     let road = match (&a.scenario, &a.drive) {
         (Some(s), _) => Scenario::load(s).context("cannot use the scenario")?.road,
         (None, Some(d)) => {

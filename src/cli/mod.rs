@@ -13,6 +13,7 @@ mod demo;
 mod equilibrium;
 mod export;
 mod fmu;
+mod fmu_host;
 mod latency;
 mod link;
 mod lockstep_run;
