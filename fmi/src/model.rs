@@ -66,6 +66,12 @@ pub trait CoSimModel: Send {
     /// the inputs as set, at `start_time_s`.
     fn initialize(&mut self, start_time_s: f64) -> Result<(), ModelError>;
 
+    /// What the model wants said before its next doStep (the fault FMU
+    /// announces a hang or an abort, which leave no time to log after).
+    fn before_step(&self) -> Option<String> {
+        None
+    }
+
     /// Advances from the model's time by `h_s`.
     fn do_step(&mut self, h_s: f64) -> Result<(), ModelError>;
 

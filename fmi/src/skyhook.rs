@@ -258,11 +258,7 @@ impl SkyhookFmu {
             Fault::Hang => loop {
                 std::thread::sleep(std::time::Duration::from_secs(3600));
             },
-            Fault::Abort => {
-                // The only word the host gets: the abort ends it before any log could be read.
-                eprintln!("qrm_fault: fault = 4: aborting the process in doStep call {at}");
-                std::process::abort()
-            }
+            Fault::Abort => std::process::abort(),
         }
     }
 }
@@ -328,6 +324,21 @@ impl CoSimModel for SkyhookFmu {
 
     fn initialized(&self) -> bool {
         self.initialized
+    }
+
+    fn before_step(&self) -> Option<String> {
+        let fault = Fault::ALL.get(self.fault as usize).copied()?;
+        let what = match fault {
+            Fault::Hang => "hanging (this doStep never returns)",
+            Fault::Abort => "aborting the process",
+            _ => return None,
+        };
+        (self.steps == self.fault_at_step as u64).then(|| {
+            format!(
+                "fault = {}: {what} in doStep call {}",
+                self.fault, self.steps
+            )
+        })
     }
 
     fn reset(&mut self) {

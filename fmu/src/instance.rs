@@ -160,15 +160,15 @@ impl Instance {
         })
     }
 
-    /// Logs through the tool's logger. Refusals and failures are always
-    /// logged; the rest only with logging on.
+    /// Logs through the tool's logger. Warnings, refusals and failures are
+    /// always logged; the rest only with logging on.
     pub fn log(&self, status: Status, message: &str) {
-        let category = if status >= Status::Discard {
+        let category = if status >= Status::Warning {
             "logStatusError"
         } else {
             "logEvents"
         };
-        if status < Status::Discard && !self.logging_on {
+        if status == Status::Ok && !self.logging_on {
             return;
         }
         let (name, category, message) =
@@ -498,6 +498,9 @@ impl Instance {
         if !(h_s.is_finite() && h_s > 0.0) {
             let why = format!("communicationStepSize = {h_s} s refused: it must be finite and > 0");
             return self.refuse(function, Status::Error, &why);
+        }
+        if let Some(note) = self.model.before_step() {
+            self.log(Status::Warning, &format!("{function}: {note}"));
         }
         let status = match self.model.do_step(h_s) {
             Ok(()) => {
