@@ -198,14 +198,22 @@ fn the_latency_study_with_an_fmu_controller_equals_the_internal_one() {
 
 /// `fmu` against a lockstep plant with `extra` flags: the host's exit
 /// status and stderr.
-fn failing(test: &str, fmu: &Path, extra: &[&str]) -> (std::process::ExitStatus, String) {
+/// The host's status and standard error, and how many unpacked FMU folders
+/// it left in its own TMPDIR (a crash leaves one; the scratch removes it).
+fn failing(test: &str, fmu: &Path, extra: &[&str]) -> (std::process::ExitStatus, String, usize) {
     let dir = scratch(test);
     let inst = instance(test);
+    let tmp = dir.join("tmp");
+    std::fs::create_dir_all(&tmp).unwrap();
     let _plant = common::lockstep_damper_plant(DEMO, &inst, &dir.join("run"));
-    let ctl = Proc::start("control", &mut control_fmu(fmu, &inst, extra));
+    let ctl = Proc::start(
+        "control",
+        control_fmu(fmu, &inst, extra).env("TMPDIR", &tmp),
+    );
     let out = ctl.finish(Duration::from_secs(60));
     let err = String::from_utf8_lossy(&out.stderr).into_owned();
-    (out.status, err)
+    let left = std::fs::read_dir(&tmp).unwrap().count();
+    (out.status, err, left)
 }
 
 /// The exported fault FMU with `fault` at doStep call 3.
@@ -237,15 +245,24 @@ fn a_failing_fmu_ends_the_host_naming_its_call_status_and_message() {
         (Fmi::V3, 2, "fmi3DoStep returned fmi3Discard; the FMU's last message: fmi3DoStep: ModelError::Discard: fault = 2: Discard injected in doStep call 3"),
     ] {
         let fmu = fault_fmu(&dir, v, fault);
-        let (status, err) = failing(&format!("fmu-fail-{fault}"), &fmu, &[]);
+        let (status, err, left) = failing(&format!("fmu-fail-{fault}"), &fmu, &[]);
         assert_eq!(status.code(), Some(1), "{err}");
+        assert_eq!(left, 0, "the unpacked FMU was left behind");
         assert!(err.contains(words), "{words}: {err}");
     }
     // The fixture's FMI 2 logger call formats `%s` and `%ld` arguments.
     let (fmu, m) = fixture_fault(&dir, Fmi::V2, 2);
-    let (status, err) = failing("fmu-fail-fix", &fmu, &["--map", m.to_str().unwrap()]);
+    let (status, err, _) = failing("fmu-fail-fix", &fmu, &["--map", m.to_str().unwrap()]);
     assert_eq!(status.code(), Some(1), "{err}");
     let words = "fmi2DoStep returned fmi2Discard; the FMU's last message: fault discard at step 3";
+    assert!(err.contains(words), "{err}");
+    // A torque that is no number is never sent: the host ends naming it.
+    let (fmu, m) = fixture_fault(&dir, Fmi::V3, 6);
+    let (status, err, left) = failing("fmu-fail-nan", &fmu, &["--map", m.to_str().unwrap()]);
+    assert_eq!(status.code(), Some(1), "{err}");
+    assert_eq!(left, 0, "the unpacked FMU was left behind");
+    let words =
+        "qrm control: the FMU failed: ControlError::NonFinite: at step 3: the FMU's torque is NaN";
     assert!(err.contains(words), "{err}");
 }
 
@@ -253,14 +270,14 @@ fn a_failing_fmu_ends_the_host_naming_its_call_status_and_message() {
 fn a_hanging_fmu_is_named_by_the_watchdog() {
     let dir = scratch("fmu-hang");
     let fmu = fault_fmu(&dir, Fmi::V2, 3);
-    let (status, err) = failing("fmu-hang-run", &fmu, &["--timeout-s", "0.5"]);
+    let (status, err, left) = failing("fmu-hang-run", &fmu, &["--timeout-s", "0.5"]);
     assert_eq!(status.code(), Some(1), "{err}");
-    let words =
-        "qrm control: the FMU hangs: fmi2DoStep has not returned within 0.500 s (--timeout-s)";
+    assert_eq!(left, 0, "the watchdog left the unpacked FMU behind");
+    let words = "qrm control: the FMU hangs: fmi2DoStep has not returned within 0.500 s (--timeout-s); its last logged message: fmi2DoStep: fault = 3: hanging (this doStep never returns) in doStep call 3";
     assert!(err.contains(words), "{err}");
     // An FMU that says something before it hangs: its message is named.
     let (fmu, m) = fixture_fault(&dir, Fmi::V3, 3);
-    let (status, err) = failing(
+    let (status, err, _) = failing(
         "fmu-hang-fix",
         &fmu,
         &["--map", m.to_str().unwrap(), "--timeout-s", "0.5"],
@@ -276,14 +293,14 @@ fn a_crashing_fmu_is_named_before_the_process_dies() {
     use std::os::unix::process::ExitStatusExt;
     let dir = scratch("fmu-crash");
     let fmu = fault_fmu(&dir, Fmi::V3, 4);
-    let (status, err) = failing("fmu-crash-abort", &fmu, &[]);
+    let (status, err, _) = failing("fmu-crash-abort", &fmu, &[]);
     assert_eq!(status.signal(), Some(libc::SIGABRT), "{err}");
     assert!(
-        err.contains("qrm control: the FMU crashed with SIGABRT inside fmi3DoStep"),
+        err.contains("qrm control: the FMU crashed with SIGABRT inside fmi3DoStep; its last logged message: fmi3DoStep: fault = 4: aborting the process in doStep call 3"),
         "{err}"
     );
     let (fmu, m) = fixture_fault(&dir, Fmi::V2, 5);
-    let (status, err) = failing("fmu-crash-segv", &fmu, &["--map", m.to_str().unwrap()]);
+    let (status, err, _) = failing("fmu-crash-segv", &fmu, &["--map", m.to_str().unwrap()]);
     assert_eq!(status.signal(), Some(libc::SIGSEGV), "{err}");
     let words = "the FMU crashed with SIGSEGV inside fmi2DoStep; its last logged message: fault segfault at step 3";
     assert!(err.contains(words), "{err}");

@@ -150,6 +150,8 @@ fn what_cannot_run_is_refused_at_open() {
         (v2.replace("<CoSimulation", "<ModelExchange"), true, "NoCoSimulation"),
         (v2.clone(), false, "no binaries/linux64/qrm_fixture.so in the FMU; its binaries: none"),
         (v2.replace("qrm_fixture\"", "other\""), true, "no binaries/linux64/other.so in the FMU; its binaries: binaries/linux64/qrm_fixture.so"),
+        // The identifier names a file of the FMU, never a path out of it.
+        (v2.replace("qrm_fixture\"", "../../tmp/qrm_fixture\""), true, "OpenError::BadIdentifier"),
     ];
     for (xml, binary, words) in cases {
         let path = fmu_with(dir.path(), FmiVersion::V2, &xml, binary);
@@ -187,6 +189,36 @@ fn what_cannot_run_is_refused_at_open() {
         .unwrap_err()
         .to_string();
     assert!(e.starts_with("OpenError::Io: cannot open"), "{e}");
+    // A member that is a link, and one that leaves the folder, are refused.
+    for (name, link) in [("resources/link", true), ("../outside", false)] {
+        let path = dir.path().join("hostile.fmu");
+        let mut zip = zip::ZipWriter::new(std::fs::File::create(&path).unwrap());
+        let o = zip::write::SimpleFileOptions::default();
+        zip.start_file("modelDescription.xml", o).unwrap();
+        zip.write_all(v2.as_bytes()).unwrap();
+        if link {
+            zip.add_symlink(name, "/etc/passwd", o).unwrap();
+        } else {
+            zip.start_file(name, o).unwrap();
+            zip.write_all(b"x").unwrap();
+        }
+        zip.finish().unwrap();
+        let e = Fmu::open(&path).unwrap_err().to_string();
+        assert!(
+            e.contains("leaves the FMU's folder, or is a link"),
+            "{name}: {e}"
+        );
+    }
+    // The unpacked folder is this user's alone.
+    {
+        use std::os::unix::fs::PermissionsExt;
+        let f = Fmu::open(&fmu(dir.path(), FmiVersion::V2)).unwrap();
+        let mode = std::fs::metadata(f.unpacked_at())
+            .unwrap()
+            .permissions()
+            .mode();
+        assert_eq!(mode & 0o777, 0o700, "{mode:o}");
+    }
     std::fs::write(dir.path().join("text.fmu"), "not a zip").unwrap();
     let e = Fmu::open(&dir.path().join("text.fmu"))
         .unwrap_err()

@@ -42,6 +42,20 @@ pub enum OpenError {
         /// `modelName`.
         model: String,
     },
+    /// The archive unpacks to more than [`MAX_UNPACKED_BYTES`].
+    #[error("OpenError::TooLarge: {path} unpacks to {bytes} bytes or more, over the {MAX_UNPACKED_BYTES} this host unpacks")]
+    TooLarge {
+        /// The FMU file.
+        path: PathBuf,
+        /// The bytes declared or written when refused.
+        bytes: u64,
+    },
+    /// A `modelIdentifier` that is no C identifier (it names the library's file).
+    #[error("OpenError::BadIdentifier: modelIdentifier {identifier:?} is no C identifier (letters, digits and _, not starting with a digit)")]
+    BadIdentifier {
+        /// The identifier given.
+        identifier: String,
+    },
     /// No library for this platform.
     #[error("OpenError::NoBinary: no {expected} in the FMU; its binaries: {found}")]
     NoBinary {
@@ -98,10 +112,14 @@ impl Fmu {
     /// is dropped), reads its description and loads its co-simulation
     /// library for this platform.
     pub fn open(path: &Path) -> Result<Fmu, OpenError> {
+        use std::os::unix::fs::PermissionsExt;
+        // Only this user may read what an FMU holds (often a vendor's model).
         let dir = tempfile::Builder::new()
             .prefix("qrm-fmu-")
+            .permissions(std::fs::Permissions::from_mode(0o700))
             .tempdir()
             .map_err(io("cannot make a temporary folder"))?;
+        crate::watch::unpacked_in(dir.path());
         unpack(path, dir.path())?;
         let xml_path = dir.path().join("modelDescription.xml");
         if !xml_path.is_file() {
@@ -115,6 +133,16 @@ impl Fmu {
                 model: description.model_name.clone(),
             });
         };
+        // The identifier names a file of the FMU, never a path out of it.
+        let id = &cs.model_identifier;
+        let plain = !id.is_empty()
+            && !id.starts_with(|c: char| c.is_ascii_digit())
+            && id.chars().all(|c| c.is_ascii_alphanumeric() || c == '_');
+        if !plain {
+            return Err(OpenError::BadIdentifier {
+                identifier: id.clone(),
+            });
+        }
         let relative = format!(
             "binaries/{}/{}.so",
             description.version.platform_folder(),
@@ -164,15 +192,65 @@ impl Fmu {
     }
 }
 
+/// The most an FMU may unpack to \[bytes\]: far above a large vendor FMU,
+/// short of filling a disk from a small archive (a zip bomb).
+pub const MAX_UNPACKED_BYTES: u64 = 4 << 30;
+
 fn unpack(path: &Path, into: &Path) -> Result<(), OpenError> {
+    use std::os::unix::fs::PermissionsExt;
     let archive = |source| OpenError::Archive {
         path: path.to_path_buf(),
         source,
     };
     let file = std::fs::File::open(path).map_err(io(format!("cannot open {}", path.display())))?;
     let mut zip = zip::ZipArchive::new(file).map_err(archive)?;
-    // `extract` refuses members whose names leave the folder.
-    zip.extract(into).map_err(archive)
+    let declared: u64 = (0..zip.len())
+        .filter_map(|i| zip.by_index_raw(i).ok().map(|e| e.size()))
+        .sum();
+    if declared > MAX_UNPACKED_BYTES {
+        return Err(OpenError::TooLarge {
+            path: path.to_path_buf(),
+            bytes: declared,
+        });
+    }
+    let mut written = 0u64;
+    for i in 0..zip.len() {
+        let mut entry = zip.by_index(i).map_err(archive)?;
+        // A member whose name leaves the folder, or a link (which could
+        // point out of it), is refused, not skipped.
+        let (Some(name), false) = (entry.enclosed_name(), entry.is_symlink()) else {
+            return Err(archive(zip::result::ZipError::InvalidArchive(
+                "a member's path leaves the FMU's folder, or is a link".into(),
+            )));
+        };
+        let to = into.join(name);
+        if entry.is_dir() {
+            std::fs::create_dir_all(&to).map_err(io(format!("cannot make {}", to.display())))?;
+            continue;
+        }
+        if let Some(dir) = to.parent() {
+            std::fs::create_dir_all(dir).map_err(io(format!("cannot make {}", dir.display())))?;
+        }
+        let mut out =
+            std::fs::File::create(&to).map_err(io(format!("cannot write {}", to.display())))?;
+        // Read no more than the archive may hold, whatever a member declares.
+        let room = MAX_UNPACKED_BYTES - written;
+        let n = std::io::copy(&mut std::io::Read::take(&mut entry, room + 1), &mut out)
+            .map_err(io(format!("cannot unpack {}", to.display())))?;
+        written += n;
+        if written > MAX_UNPACKED_BYTES {
+            return Err(OpenError::TooLarge {
+                path: path.to_path_buf(),
+                bytes: written,
+            });
+        }
+        // The archive's modes without setuid, setgid or write for others:
+        // at most rwxr-xr-x, inside a folder only this user can enter.
+        let mode = entry.unix_mode().unwrap_or(0o644) & 0o755 | 0o600;
+        std::fs::set_permissions(&to, std::fs::Permissions::from_mode(mode))
+            .map_err(io(format!("cannot set the mode of {}", to.display())))?;
+    }
+    Ok(())
 }
 
 /// The files under `binaries/`, relative to the FMU's root, for a message.

@@ -77,6 +77,15 @@ pub fn spawn_watchdog(limit: Duration, who: &'static str, hint: &'static str) {
     });
 }
 
+/// The folder the FMU is unpacked in, for the watchdog to remove before it
+/// ends the process (one FMU per process, as the rest of this module).
+static UNPACKED: std::sync::OnceLock<std::path::PathBuf> = std::sync::OnceLock::new();
+
+/// Names the folder the watchdog removes when it ends a hung process.
+pub(crate) fn unpacked_in(dir: &std::path::Path) {
+    let _ = UNPACKED.set(dir.to_path_buf());
+}
+
 fn watch(limit: Duration, period: Duration, hint: &'static str) {
     let mut seen = (u64::MAX, Instant::now());
     loop {
@@ -102,7 +111,11 @@ fn watch(limit: Duration, period: Duration, hint: &'static str) {
                 if last.is_empty() { b"none" } else { &last },
                 b"\n",
             ]);
-            // The FMU's thread is stuck in C code: no unwinding reaches it.
+            // The FMU's thread is stuck in C code: no unwinding reaches it,
+            // so no drop removes the unpacked FMU; this thread does.
+            if let Some(dir) = UNPACKED.get() {
+                let _ = std::fs::remove_dir_all(dir);
+            }
             // SAFETY: ends the process at once.
             unsafe { libc::_exit(1) };
         }

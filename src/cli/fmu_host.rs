@@ -54,6 +54,9 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
         .fmu
         .as_deref()
         .context("qrm control fmu needs the FMU's path")?;
+    // Before the FMU is unpacked: a signal while it unpacks or starts ends
+    // the run through the loop, which removes the unpacked folder.
+    let stop = qrm_bridge::signals::install();
     let (fmu, binding) = bind(path, a.map.as_deref())?;
     let timeout = guard(a.client.timeout_s, a.fmu_logging)?;
     let name = format!("qrm-control-{}", std::process::id());
@@ -61,7 +64,6 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
     // is often of status OK, and it is what the exit line names.
     let mut law = FmuController::start(fmu, binding, &name, true)
         .with_context(|| format!("the FMU {} did not start", path.display()))?;
-    let stop = qrm_bridge::signals::install();
     let mut client = connect(&a.client, "control")?;
     let r = run_law(
         &mut client,
@@ -77,11 +79,14 @@ pub fn control(a: &ControlArgs) -> Result<i32> {
         }
         Err(LawLoopError::Client(e)) => finish("control", &a.client, Err(e)),
         Ok(report) => {
-            if let Err(e) = law.finish() {
+            // The run's report stands whatever the FMU does at its end.
+            let ended = law.finish();
+            let code = finish("control", &a.client, Ok(report))?;
+            if let Err(e) = ended {
                 eprintln!("{WHO}: the FMU failed at its end: {e}");
                 return Ok(1);
             }
-            finish("control", &a.client, Ok(report))
+            Ok(code)
         }
     }
 }
@@ -91,6 +96,7 @@ pub fn rig(a: &RigArgs) -> Result<i32> {
         .road_fmu
         .as_deref()
         .context("qrm rig fmu needs the FMU's path")?;
+    let stop = qrm_bridge::signals::install();
     let fmu = Fmu::open(path).with_context(|| format!("cannot use the FMU {}", path.display()))?;
     let binding = RoadBinding::resolve(fmu.description())
         .with_context(|| format!("the FMU {} is no road", path.display()))?;
@@ -101,7 +107,6 @@ pub fn rig(a: &RigArgs) -> Result<i32> {
     let name = format!("qrm-rig-{}", std::process::id());
     let mut road = FmuRoad::start(fmu, binding, &name, true)
         .with_context(|| format!("the FMU {} did not start", path.display()))?;
-    let stop = qrm_bridge::signals::install();
     let mut client = connect(&a.client, "rig")?;
     let r = run_plate(
         &mut client,
@@ -117,11 +122,14 @@ pub fn rig(a: &RigArgs) -> Result<i32> {
         }
         Err(LawLoopError::Client(e)) => finish("rig", &a.client, Err(e)),
         Ok(report) => {
-            if let Err(e) = road.finish() {
+            // The run's report stands whatever the FMU does at its end.
+            let ended = road.finish();
+            let code = finish("rig", &a.client, Ok(report))?;
+            if let Err(e) = ended {
                 eprintln!("{WHO_RIG}: the FMU failed at its end: {e}");
                 return Ok(1);
             }
-            finish("rig", &a.client, Ok(report))
+            Ok(code)
         }
     }
 }

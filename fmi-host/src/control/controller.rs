@@ -49,6 +49,16 @@ pub enum ControlError {
         /// The call's error.
         source: CallError,
     },
+    /// The FMU's output is NaN or infinite: no command is sent with it.
+    #[error("ControlError::NonFinite: at step {step}: the FMU's {what} is {value}, not a number a command can carry")]
+    NonFinite {
+        /// The sample's step.
+        step: u64,
+        /// Which output (`torque`, `u_m`, `u_dot_m_s`).
+        what: &'static str,
+        /// The value.
+        value: f64,
+    },
     /// An answer for a time the FMU has passed (a restarted plant): an
     /// FMU's time only goes forward.
     #[error("ControlError::Backwards: at step {step}: the answer acts at {t_ns} ns, the FMU is at {fmu_t_ns} ns already")]
@@ -108,10 +118,28 @@ impl FmuController {
         })
     }
 
-    /// The torque answering `s` \[N m\]: the inputs from `s`, one step of
-    /// the sample's `dt_ns`, the output.
+    /// The torque answering `s` \[N m\]: the inputs from `s`, one doStep
+    /// over the sample's `dt_ns`, the output. Read after the step, the
+    /// output answers this sample whether the FMU computes it from its
+    /// inputs at once or in its doStep (as many exported FMUs do). The FMU
+    /// follows the plant's time: after samples a realtime loop skipped it is
+    /// first stepped over the gap, the inputs of its last answer held.
     pub fn torque_nm(&mut self, s: &SensorSample) -> Result<f64, ControlError> {
         let step = s.step;
+        let t_ns = s.step.saturating_mul(s.dt_ns);
+        if t_ns < self.t_ns {
+            return Err(ControlError::Backwards {
+                step,
+                t_ns,
+                fmu_t_ns: self.t_ns,
+            });
+        }
+        if t_ns > self.t_ns {
+            self.slave
+                .do_step(self.t_ns as f64 / 1e9, (t_ns - self.t_ns) as f64 / 1e9)
+                .map_err(|source| ControlError::Step { step, source })?;
+            self.t_ns = t_ns;
+        }
         for (v, f) in self.values.iter_mut().zip(&self.binding.feeds) {
             *v = f.gain * f.field.of(s);
         }
@@ -128,7 +156,15 @@ impl FmuController {
         self.slave
             .get_reals(&[self.binding.output_reference], &mut out)
             .map_err(|source| ControlError::Output { step, source })?;
-        Ok(self.binding.output_gain * out[0])
+        let torque = self.binding.output_gain * out[0];
+        if !torque.is_finite() {
+            return Err(ControlError::NonFinite {
+                step,
+                what: "torque",
+                value: torque,
+            });
+        }
+        Ok(torque)
     }
 
     /// Terminates the FMU (it is freed when dropped).

@@ -104,6 +104,11 @@ impl FmuRoad {
         self.slave
             .get_reals(&self.binding.outputs, &mut out)
             .map_err(|source| ControlError::Output { step, source })?;
+        for (what, value) in [("u_m", out[0]), ("u_dot_m_s", out[1])] {
+            if !value.is_finite() {
+                return Err(ControlError::NonFinite { step, what, value });
+            }
+        }
         Ok((out[0], out[1]))
     }
 
