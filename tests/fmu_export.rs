@@ -235,6 +235,37 @@ fn qrm_fmu_export_refuses_bad_flags_naming_them() {
     );
 }
 
+/// The body of docs/fmi.md's fenced block with the info string `tag`.
+fn doc_block(doc: &str, tag: &str) -> String {
+    let open = format!("```{tag}\n");
+    let a = doc
+        .find(&open)
+        .unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block"))
+        + open.len();
+    doc[a..a + doc[a..].find("```").unwrap()].to_string()
+}
+
+/// Runs a shell block's `qrm fmu export` lines (their comments cut, the
+/// repository's config/ made absolute, `extra` added) with this build's qrm in `dir`.
+fn run_exports(block: &str, dir: &Path, extra: &[&str]) {
+    for line in block.lines().filter(|l| l.starts_with("qrm fmu export")) {
+        let command = line.split('#').next().unwrap_or(line);
+        let config = format!("{}/config/", env!("CARGO_MANIFEST_DIR"));
+        let mut words: Vec<String> = command
+            .split_whitespace()
+            .skip(1)
+            .map(|w| w.replace("config/", &config))
+            .collect();
+        words.extend(extra.iter().map(|w| w.to_string()));
+        let out = std::process::Command::new(common::QRM)
+            .args(&words)
+            .current_dir(dir)
+            .output()
+            .unwrap();
+        check(&out, line);
+    }
+}
+
 /// docs/fmi.md's variable tables, written from the models' own tables
 /// (`QRM_BLESS_FMI_DOC=1` writes them).
 #[test]
@@ -296,39 +327,10 @@ fn the_fmpy_example_of_docs_fmi_md_runs() {
     let dir = scratch("fmu-doc-example");
     let doc =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
-    let block = |tag: &str| {
-        let open = format!("```{tag}\n");
-        let a = doc
-            .find(&open)
-            .unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block"))
-            + open.len();
-        doc[a..a + doc[a..].find("```").unwrap()].to_string()
-    };
     // The shell block's exports, with this build's qrm.
-    for line in block("sh")
-        .lines()
-        .filter(|l| l.starts_with("qrm fmu export"))
-    {
-        let command = line.split('#').next().unwrap_or(line);
-        let words: Vec<String> = command
-            .split_whitespace()
-            .skip(1)
-            .map(|w| {
-                w.replace(
-                    "config/",
-                    &format!("{}/config/", env!("CARGO_MANIFEST_DIR")),
-                )
-            })
-            .collect();
-        let out = std::process::Command::new(common::QRM)
-            .args(&words)
-            .current_dir(&*dir)
-            .output()
-            .unwrap();
-        check(&out, line);
-    }
+    run_exports(&doc_block(&doc, "sh"), &dir, &[]);
     let script = dir.join("example.py");
-    std::fs::write(&script, block("python")).unwrap();
+    std::fs::write(&script, doc_block(&doc, "python")).unwrap();
     let out = std::process::Command::new(fmpy_python().unwrap())
         .arg(&script)
         .current_dir(&*dir)
@@ -400,16 +402,8 @@ fn the_cosimulation_of_docs_fmi_md_equals_the_lockstep_run() {
     let dir = scratch("fmu-cosim");
     let doc =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("docs/fmi.md")).unwrap();
-    let block = |tag: &str| {
-        let open = format!("```{tag}\n");
-        let a = doc
-            .find(&open)
-            .unwrap_or_else(|| panic!("docs/fmi.md has no ```{tag} block"))
-            + open.len();
-        doc[a..a + doc[a..].find("```").unwrap()].to_string()
-    };
     let script = dir.join("cosim.py");
-    std::fs::write(&script, block("python cosim")).unwrap();
+    std::fs::write(&script, doc_block(&doc, "python cosim")).unwrap();
     let s = scenario(SKYHOOK_CLASS_C);
     let (record, _) = common::lockstep_run(
         "fmu-cosim",
@@ -434,28 +428,11 @@ fn the_cosimulation_of_docs_fmi_md_equals_the_lockstep_run() {
         "qrm simulate --delay-steps 1",
     );
     for fmi in ["2", "3"] {
-        for line in block("sh cosim")
-            .lines()
-            .filter(|l| l.starts_with("qrm fmu export"))
-        {
-            let mut words: Vec<String> = line
-                .split_whitespace()
-                .skip(1)
-                .map(|w| {
-                    w.replace(
-                        "config/",
-                        &format!("{}/config/", env!("CARGO_MANIFEST_DIR")),
-                    )
-                })
-                .collect();
-            words.extend(["--fmi", fmi, "--overwrite"].map(String::from));
-            let out = std::process::Command::new(common::QRM)
-                .args(&words)
-                .current_dir(&*dir)
-                .output()
-                .unwrap();
-            check(&out, line);
-        }
+        run_exports(
+            &doc_block(&doc, "sh cosim"),
+            &dir,
+            &["--fmi", fmi, "--overwrite"],
+        );
         for (order, twin) in [("seidel", &lockstep), ("jacobi", &delayed)] {
             let csv = dir.join(format!("{order}{fmi}.csv"));
             let out = std::process::Command::new(fmpy_python().unwrap())

@@ -42,7 +42,7 @@ pub enum OpenError {
         /// `modelName`.
         model: String,
     },
-    /// The archive unpacks to more than [`MAX_UNPACKED_BYTES`].
+    /// The archive unpacks to more than the 4 GiB this host unpacks (a zip bomb).
     #[error("OpenError::TooLarge: {path} unpacks to {bytes} bytes or more, over the {MAX_UNPACKED_BYTES} this host unpacks")]
     TooLarge {
         /// The FMU file.
