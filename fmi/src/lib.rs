@@ -79,47 +79,48 @@ fn spec_of(m: &Manifest, dir: &Path) -> Result<Spec, ResourcesError> {
     })
 }
 
-/// Sets the start values the manifest gives, each checked against its
-/// variable: a parameter or an input, within its range.
+/// Sets the start values the manifest gives, each on a parameter or an
+/// input (the ranges are [`check_starts`]'s, for every start alike).
 fn apply_starts(
     variables: &mut [Variable],
     starts: &std::collections::BTreeMap<String, f64>,
 ) -> Result<(), ResourcesError> {
-    for (name, value) in starts {
-        let settable: Vec<&str> = variables
+    let settable = |variables: &[Variable]| {
+        variables
             .iter()
             .filter(|v| matches!(v.causality, Causality::Parameter | Causality::Input))
             .map(|v| v.name)
-            .collect();
-        let Some(v) = variables.iter_mut().find(|v| v.name == name) else {
+            .collect::<Vec<_>>()
+            .join(", ")
+    };
+    for (name, value) in starts {
+        let Some(i) = variables.iter().position(|v| v.name == name) else {
             return Err(ResourcesError::Start(format!(
                 "{name} is no variable of this model; the parameters and inputs are: {}",
-                settable.join(", ")
+                settable(variables)
             )));
         };
+        let v = &variables[i];
         if !matches!(v.causality, Causality::Parameter | Causality::Input) {
             return Err(ResourcesError::Start(format!(
                 "{name} is an output; a start value is for one of: {}",
-                settable.join(", ")
+                settable(variables)
             )));
         }
+        let whole_i32 =
+            value.fract() == 0.0 && *value >= f64::from(i32::MIN) && *value <= f64::from(i32::MAX);
         match v.kind {
-            Kind::Real { .. } => v.check_real(*value),
-            Kind::Integer { .. }
-                if value.fract() == 0.0
-                    && *value >= f64::from(i32::MIN)
-                    && *value <= f64::from(i32::MAX) =>
-            {
-                v.check_integer(*value as i32)
+            Kind::Real { .. } => {}
+            Kind::Integer { .. } if whole_i32 => {}
+            _ => {
+                return Err(ResourcesError::Start(format!(
+                    "{name} = {value} refused: it must be a whole number in [{}, {}]",
+                    i32::MIN,
+                    i32::MAX
+                )))
             }
-            _ => Err(format!(
-                "{name} = {value} refused: it must be a whole number in [{}, {}]",
-                i32::MIN,
-                i32::MAX
-            )),
         }
-        .map_err(ResourcesError::Start)?;
-        *v = v.clone().start(*value);
+        variables[i] = v.clone().start(*value);
     }
     Ok(())
 }

@@ -411,23 +411,26 @@ impl PlantFmu {
         StageInputs::from_road(hold_stages(u_m, held.u_dot_m_s, dt_s), held.t_a_nm)
     }
 
-    /// The sample at the current instant (state, inputs, outputs).
-    fn current(&mut self) -> Option<Sample> {
-        if self.sample.is_none() {
-            let k = self.running.as_ref()?.plant.step_index();
-            let stage = self.stage_inputs(k);
-            self.sample = self.running.as_ref().map(|r| r.plant.sample(&stage.start));
+    /// The sample at the current instant (state, inputs, outputs), made when
+    /// first read and kept until a value is set or a step taken. Before
+    /// initialization ends it is the sample the model would start with now.
+    fn current(&mut self) -> Result<Sample, ModelError> {
+        if let Some(s) = self.sample {
+            return Ok(s);
         }
-        self.sample
-    }
-
-    /// Before initialization ends: the model as it would start now, for
-    /// reading the initial outputs.
-    fn provisional(&self) -> Option<PlantFmu> {
-        let run = self.build(0.0).ok()?;
-        let mut p = self.clone();
-        p.running = Some(run);
-        Some(p)
+        let sample = match self.running.as_ref().map(|r| r.plant.step_index()) {
+            Some(k) => {
+                let stage = self.stage_inputs(k);
+                self.running.as_ref().map(|r| r.plant.sample(&stage.start))
+            }
+            None => {
+                let mut start = self.clone();
+                start.running = Some(self.build(0.0)?);
+                start.current().ok()
+            }
+        };
+        self.sample = sample;
+        sample.ok_or_else(|| ModelError::Setup("no sample at the current instant".into()))
     }
 
     fn parameter(&self, vr: u32) -> Option<f64> {
@@ -525,7 +528,7 @@ impl CoSimModel for PlantFmu {
                 // A new plate value starts a new hold from this instant.
                 if self.held.since_step != step {
                     let now = self.current().map(|c| c.inputs);
-                    if let Some(now) = now {
+                    if let Ok(now) = now {
                         self.held.u_m = now.u_m;
                     }
                     self.held.since_step = step;
@@ -554,21 +557,18 @@ impl CoSimModel for PlantFmu {
         if let Some(p) = self.parameter(vr) {
             return p;
         }
-        if self.running.is_none() {
-            return match vr {
-                vr::U_M => self.held.u_m,
-                vr::U_DOT_M_S => self.held.u_dot_m_s,
-                vr::T_A_NM => self.held.t_a_nm,
-                _ => self
-                    .provisional()
-                    .and_then(|mut p| p.current())
-                    .map_or(f64::NAN, |s| sample_value(&s, vr)),
-            };
+        match (self.current(), vr) {
+            (Ok(s), _) => sample_value(&s, vr),
+            // Parameters without a start state: the inputs as set.
+            (Err(_), vr::U_M) => self.held.u_m,
+            (Err(_), vr::U_DOT_M_S) => self.held.u_dot_m_s,
+            (Err(_), vr::T_A_NM) => self.held.t_a_nm,
+            (Err(_), _) => f64::NAN,
         }
-        self.current().map_or(f64::NAN, |s| sample_value(&s, vr))
     }
 
     fn set_integer(&mut self, vr: u32, value: i32) {
+        self.sample = None;
         if vr == vr::INTEGRATOR {
             self.settings.integrator = value;
         }
@@ -582,11 +582,7 @@ impl CoSimModel for PlantFmu {
     }
 
     fn get_boolean(&mut self, vr: u32) -> bool {
-        let sample = match self.running {
-            Some(_) => self.current(),
-            None => self.provisional().and_then(|mut p| p.current()),
-        };
-        let Some(s) = sample else {
+        let Ok(s) = self.current() else {
             return false;
         };
         match vr {
@@ -597,10 +593,7 @@ impl CoSimModel for PlantFmu {
     }
 
     fn outputs_ready(&mut self) -> Result<(), ModelError> {
-        match self.running {
-            Some(_) => Ok(()),
-            None => self.build(0.0).map(|_| ()),
-        }
+        self.current().map(|_| ())
     }
 
     fn initialized(&self) -> bool {

@@ -8,7 +8,7 @@
 
 use std::ffi::{c_char, c_void};
 
-use crate::guard::{path_of_uri, slice, slice_mut, text, with_instance, without_instance};
+use crate::guard::{arrays, path_of_uri, slice, text, with_instance, without_instance};
 use crate::instance::{Fmi2Logger, Instance, Logger, Status};
 use crate::state;
 
@@ -185,17 +185,6 @@ pub unsafe extern "C" fn fmi2Reset(c: Component) -> Fmi2Status {
     unsafe { with_instance(c, "fmi2Reset", |i| i.reset()) }
 }
 
-macro_rules! arrays {
-    ($i:ident, $f:literal, $vr:ident, $nvr:ident, $values:ident, $get:ident) => {{
-        // Called inside the entry point's unsafe block: the tool passes
-        // arrays of `nvr` elements.
-        match (slice($vr, $nvr), $get($values, $nvr)) {
-            (Some(v), Some(x)) => (v, x),
-            _ => return $i.refuse($f, Status::Error, "a null array with nvr > 0"),
-        }
-    }};
-}
-
 #[no_mangle]
 pub unsafe extern "C" fn fmi2GetReal(
     c: Component,
@@ -206,7 +195,7 @@ pub unsafe extern "C" fn fmi2GetReal(
     // SAFETY: as above.
     unsafe {
         with_instance(c, "fmi2GetReal", |i| {
-            let (vrs, out) = arrays!(i, "fmi2GetReal", vr, nvr, value, slice_mut);
+            let (vrs, out) = arrays!(i, "fmi2GetReal", vr, nvr, value, nvr, slice_mut);
             i.get_reals("fmi2GetReal", vrs, out)
         })
     }
@@ -222,7 +211,7 @@ pub unsafe extern "C" fn fmi2GetInteger(
     // SAFETY: as above.
     unsafe {
         with_instance(c, "fmi2GetInteger", |i| {
-            let (vrs, out) = arrays!(i, "fmi2GetInteger", vr, nvr, value, slice_mut);
+            let (vrs, out) = arrays!(i, "fmi2GetInteger", vr, nvr, value, nvr, slice_mut);
             i.get_integers("fmi2GetInteger", vrs, out)
         })
     }
@@ -238,7 +227,7 @@ pub unsafe extern "C" fn fmi2GetBoolean(
     // SAFETY: as above.
     unsafe {
         with_instance(c, "fmi2GetBoolean", |i| {
-            let (vrs, out) = arrays!(i, "fmi2GetBoolean", vr, nvr, value, slice_mut);
+            let (vrs, out) = arrays!(i, "fmi2GetBoolean", vr, nvr, value, nvr, slice_mut);
             let mut flags = vec![false; vrs.len()];
             let s = i.get_booleans("fmi2GetBoolean", vrs, &mut flags);
             for (o, f) in out.iter_mut().zip(flags) {
@@ -275,7 +264,7 @@ pub unsafe extern "C" fn fmi2SetReal(
     // SAFETY: as above.
     unsafe {
         with_instance(c, "fmi2SetReal", |i| {
-            let (vrs, values) = arrays!(i, "fmi2SetReal", vr, nvr, value, slice);
+            let (vrs, values) = arrays!(i, "fmi2SetReal", vr, nvr, value, nvr, slice);
             i.set_reals("fmi2SetReal", vrs, values)
         })
     }
@@ -291,7 +280,7 @@ pub unsafe extern "C" fn fmi2SetInteger(
     // SAFETY: as above.
     unsafe {
         with_instance(c, "fmi2SetInteger", |i| {
-            let (vrs, values) = arrays!(i, "fmi2SetInteger", vr, nvr, value, slice);
+            let (vrs, values) = arrays!(i, "fmi2SetInteger", vr, nvr, value, nvr, slice);
             i.set_integers("fmi2SetInteger", vrs, values)
         })
     }

@@ -9,7 +9,7 @@
 
 use std::ffi::{c_char, c_void};
 
-use crate::guard::{slice, slice_mut, text, with_instance, without_instance};
+use crate::guard::{arrays, slice, text, with_instance, without_instance};
 use crate::instance::{Fmi3Logger, Instance, Logger, Status};
 use crate::state;
 
@@ -326,18 +326,6 @@ pub unsafe extern "C" fn fmi3SetBinary(
             None => i.refuse_null(),
         })
     }
-}
-
-/// The arrays of a getter or setter, or the refusal of null ones.
-macro_rules! arrays {
-    ($i:ident, $f:expr, $vr:ident, $nvr:ident, $values:ident, $n:ident, $get:ident) => {{
-        // Called inside the entry point's unsafe block: the tool passes
-        // `nvr` references and `n` values.
-        match (slice($vr, $nvr), $get($values, $n)) {
-            (Some(v), Some(x)) => (v, x),
-            _ => return $i.refuse($f, Status::Error, "a null array with a count > 0"),
-        }
-    }};
 }
 
 #[no_mangle]

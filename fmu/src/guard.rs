@@ -95,6 +95,29 @@ pub unsafe fn slice_mut<'a, T>(p: *mut T, n: usize) -> Option<&'a mut [T]> {
     Some(unsafe { std::slice::from_raw_parts_mut(p, n) })
 }
 
+/// The value references and values of a getter or setter as slices
+/// (`$get`: [`slice`] or [`slice_mut`]), or the call refused for a null
+/// array. Expands inside an entry point's unsafe block, where the tool has
+/// passed `$nvr` references and `$n` values.
+macro_rules! arrays {
+    ($i:ident, $f:expr, $vr:ident, $nvr:ident, $values:ident, $n:ident, $get:ident) => {{
+        match (
+            $crate::guard::slice($vr, $nvr),
+            $crate::guard::$get($values, $n),
+        ) {
+            (Some(v), Some(x)) => (v, x),
+            _ => {
+                return $i.refuse(
+                    $f,
+                    $crate::instance::Status::Error,
+                    "a null array with a count > 0",
+                )
+            }
+        }
+    }};
+}
+pub(crate) use arrays;
+
 /// The resources folder from FMI 2's `fmuResourceLocation`, a `file:` URI
 /// (`file:///a/b`, `file:/a/b`, `file://localhost/a/b`, percent-encoded).
 pub fn path_of_uri(uri: &str) -> Option<std::path::PathBuf> {
